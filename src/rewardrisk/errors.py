@@ -1,0 +1,104 @@
+"""Errors, warnings and parameter checks shared by the API and the CLI.
+
+Checks run only on concrete values: inside `jit` or `vmap` a risk parameter is
+a tracer and is passed through unchecked (validate at the boundary instead).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import warnings
+
+import jax
+import numpy as np
+
+
+class RewardRiskError(ValueError):
+    """Invalid user input. The CLI prints its message on one line and exits 2."""
+
+
+class CoherenceWarning(UserWarning):
+    """A risk parameter lies outside the range where its measure is coherent."""
+
+
+def _concrete(x) -> np.ndarray | None:
+    """`x` as a numpy array, or None when it is traced (no check possible)."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    if not isinstance(x, (numbers.Number, np.ndarray, np.generic, jax.Array, list, tuple, str)):
+        return None  # e.g. a placeholder leaf while JAX rebuilds a pytree
+    try:
+        return np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise RewardRiskError(f"expected a number or array of numbers, got {x!r}") from None
+
+
+def check_alpha(alpha, name: str = "alpha"):
+    a = _concrete(alpha)
+    if a is not None and not np.all((a > 0) & (a <= 1)):
+        raise RewardRiskError(f"{name} must lie in (0, 1], got {_show(a)}")
+    return alpha
+
+
+def check_nonnegative(value, name: str):
+    v = _concrete(value)
+    if v is not None and not np.all(v >= 0):
+        raise RewardRiskError(f"{name} must be >= 0, got {_show(v)}")
+    return value
+
+
+def check_positive(value, name: str):
+    v = _concrete(value)
+    if v is not None and not np.all(v > 0):
+        raise RewardRiskError(f"{name} must be > 0, got {_show(v)}")
+    return value
+
+
+def check_gamma(gamma, name: str = "gamma"):
+    g = _concrete(gamma)
+    if g is not None and not np.all((g > 0) & (g < 1)):
+        raise RewardRiskError(f"{name} must lie in (0, 1), got {_show(g)}")
+    return gamma
+
+
+def check_lam(lam, name: str = "lam"):
+    """lam >= 0; warns above 1/2, where Mean-RMAD stops being coherent (SPEC 2)."""
+    check_nonnegative(lam, name)
+    v = _concrete(lam)
+    if v is not None and np.any(v > 0.5):
+        warnings.warn(
+            f"{name}={_show(v)} > 1/2: Mean-RMAD is no longer coherent (not monotone)",
+            CoherenceWarning,
+            stacklevel=3,
+        )
+    return lam
+
+
+def check_semi_beta(beta, name: str = "beta"):
+    """beta >= 0; warns above 1, where Mean-sqrt-Semi-Volatility stops being coherent."""
+    check_nonnegative(beta, name)
+    v = _concrete(beta)
+    if v is not None and np.any(v > 1):
+        warnings.warn(
+            f"{name}={_show(v)} > 1: Mean-sqrt-Semi-Volatility is no longer coherent",
+            CoherenceWarning,
+            stacklevel=3,
+        )
+    return beta
+
+
+def check_finite(values, name: str):
+    v = _concrete(values)
+    if v is not None and not np.all(np.isfinite(v)):
+        bad = int(np.size(v) - np.count_nonzero(np.isfinite(v)))
+        raise RewardRiskError(f"{name} must be finite: found {bad} NaN or infinite value(s)")
+    return values
+
+
+def _show(v: np.ndarray) -> str:
+    flat = np.ravel(v)
+    if flat.size == 1:
+        x = float(flat[0])
+        return repr(x) if math.isfinite(x) else str(x)
+    return np.array2string(flat, separator=", ", threshold=8)

@@ -1,0 +1,167 @@
+"""Exact vectors worked by hand (SPEC 1-2), batching, vmap and jit."""
+
+import math
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rewardrisk import measures as m
+from rewardrisk.errors import CoherenceWarning, RewardRiskError
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+R4 = np.array([1.0, 2.0, 3.0, 4.0])
+U4 = np.ones(4)
+
+
+def close(a, b, tol=1e-12):
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol)
+
+
+def test_uniform_four_points():
+    close(m.expected_reward(R4, U4), 2.5)
+    close(m.rmad(R4, U4), 1.0)
+    close(m.mean_sign_deviation(R4, U4), 0.0)
+    close(m.volatility(R4, U4), 1.25)
+    close(m.semi_rmad(R4, U4), 0.5)
+    close(m.semi_volatility(R4, U4), 0.625)
+    close(m.mean_rmad(R4, U4, 0.5), 2.0)
+    close(m.mean_volatility(R4, U4, 2.0), 0.0)
+    close(m.mean_sqrt_volatility(R4, U4, 1.0), 2.5 - math.sqrt(1.25))
+    close(m.mean_sqrt_semi_volatility(R4, U4, 1.0), 2.5 - math.sqrt(0.625))
+
+
+@pytest.mark.parametrize(
+    "alpha, var, cvar",
+    [
+        (0.1, 1.0, 1.0),
+        (0.25, 1.0, 1.0),  # cumulative weight reaches alpha exactly at the first point
+        (0.26, 2.0, 2.0 - (0.25 * 1.0) / 0.26),
+        (0.375, 2.0, (0.25 * 1 + 0.125 * 2) / 0.375),  # mean of the lowest 37.5 %
+        (0.5, 2.0, 1.5),
+        (1.0, 4.0, 2.5),  # RCVaR_1 is the mean
+    ],
+)
+def test_rvar_rcvar_uniform(alpha, var, cvar):
+    close(m.rvar(R4, U4, alpha), var)
+    close(m.rcvar(R4, U4, alpha), cvar)
+
+
+def test_ties_and_atoms():
+    r = jnp.array([5.0, 0.0, 1.0, 0.0])  # an atom of mass 1/2 at 0, unsorted
+    w = jnp.ones(4)
+    close(m.rvar(r, w, 0.4), 0.0)
+    close(m.rvar(r, w, 0.5), 0.0)
+    close(m.rvar(r, w, 0.51), 1.0)
+    close(m.rcvar(r, w, 0.5), 0.0)
+    close(m.rcvar(r, w, 0.75), 1.0 / 3.0)
+    close(m.rcvar(r, w, 0.6), (0.5 * 0.0 + 0.1 * 1.0) / 0.6)  # mean of the lowest 60 %
+    close(m.mean_sign_deviation(r, w), (1 + -1 + -1 + -1) / 4)  # J = 1.5
+
+
+def test_unnormalised_weights():
+    r = jnp.array([-1.0, 0.0, 3.0])
+    w = jnp.array([2.0, 1.0, 1.0])  # normalised: 1/2, 1/4, 1/4
+    close(m.expected_reward(r, w), 0.25)
+    close(m.rmad(r, w), 1.375)
+    close(m.mean_sign_deviation(r, w), -0.5)
+    close(m.volatility(r, w), 2.6875)
+    close(m.rvar(r, w, 0.5), -1.0)
+    close(m.rcvar(r, w, 0.5), -1.0)
+    close(m.rcvar(r, w, 0.6), -0.5 / 0.6)
+    close(m.rvar(r, 10 * w, 0.6), 0.0)  # scale-free in w
+
+
+def test_rvar_rounding_of_cumulative_weights():
+    # ten weights of 0.1 sum in floating point to 0.30000000000000004 or 0.2999...
+    r = jnp.arange(10.0)
+    w = jnp.full(10, 0.1)
+    for i in range(1, 11):
+        close(m.rvar(r, w, i / 10), i - 1.0)
+
+
+def test_zero_weight_samples_are_ignored():
+    r = jnp.array([-100.0, 1.0, 2.0, 100.0])
+    w = jnp.array([0.0, 1.0, 1.0, 0.0])
+    close(m.expected_reward(r, w), 1.5)
+    close(m.rvar(r, w, 0.01), 1.0)
+    close(m.rcvar(r, w, 0.5), 1.0)
+    close(m.entropic(r, w, 1.0), -math.log(0.5 * (math.exp(-1) + math.exp(-2))))
+
+
+def test_entropic():
+    r = jnp.array([0.0, math.log(2.0)])
+    close(m.entropic(r, jnp.ones(2), 1.0), -math.log(0.75))
+    # large theta tends to the minimum, small theta to the mean; stable for huge theta
+    close(m.entropic(R4, U4, 1e4), 1.0 + math.log(4) / 1e4, tol=1e-9)
+    close(m.entropic(R4, U4, 1e-6), 2.5, tol=1e-5)
+
+
+def test_return_based():
+    g = jnp.array([4.0, 1.0, 3.0, 2.0])
+    close(m.return_mean(g), 2.5)
+    close(m.return_mad(g), 1.0)
+    close(m.return_mean_mad(g, 0.5), 2.0)
+    close(m.return_variance(g), 1.25)
+    close(m.return_mean_variance(g, 1.0), 1.25)
+    close(m.return_var(g, 0.25), 1.0)
+    close(m.return_cvar(g, 0.5), 1.5)
+    close(m.return_semi_variance(g), 0.625)
+    close(m.return_std(g), math.sqrt(1.25))
+    close(m.discounted_returns(jnp.array([[1.0, 1.0, 1.0], [0.0, 0.0, 4.0]]), 0.5), [1.75, 1.0])
+
+
+def test_batch_dimensions_and_broadcast_parameters():
+    r = jnp.stack([R4, 2 * R4, R4 - 1])
+    w = jnp.ones((3, 4))
+    close(m.expected_reward(r, w), [2.5, 5.0, 1.5])
+    close(m.rcvar(r, w, jnp.array([0.5, 0.5, 1.0])), [1.5, 3.0, 1.5])
+    close(m.mean_rmad(r, w, 0.5), [2.0, 4.0, 1.0])
+    close(m.rvar(R4[None], U4[None], jnp.array([0.25, 0.5, 1.0])), [1.0, 2.0, 4.0])
+
+
+def test_vmap_over_risk_parameters_and_samples():
+    lams = jnp.array([0.0, 0.25, 0.5])
+    close(jax.vmap(m.mean_rmad, (None, None, 0))(R4, U4, lams), 2.5 - lams)
+    alphas = jnp.array([0.25, 0.5, 1.0])
+    close(jax.vmap(m.rcvar, (None, None, 0))(R4, U4, alphas), [1.0, 1.5, 2.5])
+    batch = jnp.stack([R4, R4 + 1])
+    close(jax.vmap(m.rcvar, (0, None, None))(batch, U4, 0.5), [1.5, 2.5])
+
+
+def test_jit():
+    f = jax.jit(lambda r, w, a, lam: (m.rcvar(r, w, a), m.mean_rmad(r, w, lam)))
+    cvar, mr = f(R4, U4, 0.5, 0.5)
+    close(cvar, 1.5)
+    close(mr, 2.0)
+
+
+def test_float32_default_dtype():
+    with jax.enable_x64(False):
+        assert m.rcvar(np.array([1, 2, 3, 4]), np.ones(4), 0.5).dtype == jnp.float32
+
+
+@pytest.mark.parametrize("alpha", [0.0, -0.1, 1.5, float("nan")])
+def test_bad_alpha(alpha):
+    with pytest.raises(RewardRiskError, match=r"alpha must lie in \(0, 1\]"):
+        m.rcvar(R4, U4, alpha)
+
+
+def test_bad_lam_beta_theta():
+    with pytest.raises(RewardRiskError, match="lam must be >= 0"):
+        m.mean_rmad(R4, U4, -0.1)
+    with pytest.raises(RewardRiskError, match="beta must be >= 0"):
+        m.mean_volatility(R4, U4, -1.0)
+    with pytest.raises(RewardRiskError, match="theta must be > 0"):
+        m.entropic(R4, U4, 0.0)
+
+
+def test_lam_above_half_warns():
+    with pytest.warns(CoherenceWarning, match="no longer coherent"):
+        m.mean_rmad(R4, U4, 0.6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m.mean_rmad(R4, U4, 0.5)

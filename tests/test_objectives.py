@@ -1,0 +1,152 @@
+"""Transformed rewards (SPEC 3): closed form = autodiff = finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rewardrisk import measures as m
+from rewardrisk import objectives as o
+from rewardrisk.errors import RewardRiskError
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+
+def sample(seed=0, n=9):
+    rng = np.random.default_rng(seed)
+    return jnp.asarray(rng.normal(size=n)), jnp.asarray(rng.uniform(0.1, 1.0, size=n))
+
+
+def all_objectives():
+    return [
+        o.Neutral(),
+        o.MeanRMAD(0.0),
+        o.MeanRMAD(0.37),
+        o.RCVaR(0.3),
+        o.RCVaR(1.0),
+        o.MeanVolatility(0.8),
+        o.MeanSqrtVolatility(0.6),
+        o.MeanSqrtSemiVolatility(0.9),
+    ]
+
+
+@pytest.mark.parametrize("obj", all_objectives(), ids=lambda ob: f"{ob.name}{ob.params}")
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_closed_form_equals_autodiff_exactly(obj, seed):
+    r, w = sample(seed)
+    closed = obj.transform(r, obj.stats(r, w))
+    np.testing.assert_allclose(closed, obj.transform_autodiff(r, w), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("obj", all_objectives(), ids=lambda ob: f"{ob.name}{ob.params}")
+def test_closed_form_matches_finite_differences(obj):
+    """R~(r_i) = d eta / d w_i of the raw sum form at sum w = 1; the normalised
+    measure's derivative is the same up to the common constant sum_j w_j R~_j."""
+    r, w = sample(3)
+    w = w / w.sum()
+    closed = np.asarray(obj.transform(r, obj.stats(r, w)))
+    eps = 1e-6
+    raw_fd, norm_fd = [], []
+    for i in range(len(r)):
+        e = jnp.zeros_like(w).at[i].set(eps)
+        raw_fd.append((obj._raw(r, w + e) - obj._raw(r, w - e)) / (2 * eps))
+        norm_fd.append((obj.value(r, w + e) - obj.value(r, w - e)) / (2 * eps))
+    np.testing.assert_allclose(raw_fd, closed, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(norm_fd, closed - np.sum(np.asarray(w) * closed), rtol=1e-6, atol=1e-6)
+
+
+def test_rcvar_offset_variants_differ_by_rho():
+    r, w = sample(4)
+    with_offset, without = o.RCVaR(0.4), o.RCVaR(0.4, offset=False)
+    rho = m.rvar(r, w, 0.4)
+    diff = with_offset.transform(r, with_offset.stats(r, w)) - without.transform(r, without.stats(r, w))
+    np.testing.assert_allclose(diff, jnp.full_like(r, rho), rtol=1e-14)
+    np.testing.assert_allclose(without.transform_autodiff(r, w) - rho, without.transform(r, without.stats(r, w)), atol=1e-12)
+
+
+@pytest.mark.parametrize("obj", all_objectives(), ids=lambda ob: f"{ob.name}{ob.params}")
+def test_transform_at_other_rewards(obj):
+    """R~ at rewards outside the batch (e.g. an absorbing reward) as a zero-weight atom."""
+    r, w = sample(5)
+    at = jnp.array([-3.0, 0.1, 2.5])
+    np.testing.assert_allclose(obj.transform_autodiff(r, w, at=at), obj.transform(at, obj.stats(r, w)), atol=1e-12)
+
+
+def test_custom_measure_from_library_matches_closed_form():
+    r, w = sample(6)
+    for custom, closed in [
+        (o.Custom(m.mean_rmad, (0.3,)), o.MeanRMAD(0.3)),
+        (o.Custom(m.rcvar, (0.25,)), o.RCVaR(0.25)),
+        (o.Custom(m.mean_volatility, (2.0,)), o.MeanVolatility(2.0)),
+    ]:
+        np.testing.assert_allclose(custom.value(r, w), closed.value(r, w), rtol=1e-14)
+        np.testing.assert_allclose(custom.transform(r, custom.stats(r, w)), closed.transform(r, closed.stats(r, w)), atol=1e-12)
+
+
+def test_custom_user_measure_normalising_itself_is_right_up_to_a_constant():
+    def mean_minus_half_mad(r, w):  # the user normalises inside
+        p = w / w.sum()
+        j = jnp.sum(p * r)
+        return j - 0.5 * jnp.sum(p * jnp.abs(r - j))
+
+    r, w = sample(7)
+    user = o.Custom(mean_minus_half_mad)
+    ours = o.MeanRMAD(0.5)
+    diff = user.transform(r, user.stats(r, w)) - ours.transform(r, ours.stats(r, w))
+    np.testing.assert_allclose(diff, jnp.full_like(diff, diff[0]), atol=1e-12)
+
+
+def test_custom_entropic_closed_form():
+    r, w = sample(8)
+    theta = 1.7
+    p = np.asarray(w / w.sum())
+    expected = -np.exp(-theta * np.asarray(r)) / (theta * np.sum(p * np.exp(-theta * np.asarray(r))))
+    obj = o.Custom(m.entropic, (theta,))
+    np.testing.assert_allclose(obj.transform(r, obj.stats(r, w)), expected, rtol=1e-12)
+
+
+def test_vmap_over_risk_levels_and_jit():
+    r, w = sample(9)
+    lams = jnp.array([0.0, 0.2, 0.5])
+    obj = o.MeanRMAD(lams)
+    values = jax.jit(jax.vmap(lambda ob: ob.value(r, w)))(obj)
+    np.testing.assert_allclose(values, [float(m.mean_rmad(r, w, lam)) for lam in lams], rtol=1e-12)
+    transformed = jax.vmap(lambda ob: ob.transform(r, ob.stats(r, w)))(obj)
+    assert transformed.shape == (3, 9)
+    np.testing.assert_allclose(transformed[1], o.MeanRMAD(0.2).transform(r, o.MeanRMAD(0.2).stats(r, w)), rtol=1e-12)
+    alphas = jnp.array([0.1, 0.5, 1.0])
+    cvars = jax.vmap(lambda ob: ob.value(r, w))(o.RCVaR(alphas))
+    np.testing.assert_allclose(cvars, [float(m.rcvar(r, w, a)) for a in alphas], rtol=1e-12)
+
+
+def test_closed_form_batched_samples():
+    r = jnp.stack([sample(10)[0], sample(11)[0]])
+    w = jnp.stack([sample(10)[1], sample(11)[1]])
+    obj = o.MeanSqrtSemiVolatility(0.5)
+    np.testing.assert_allclose(obj.transform(r, obj.stats(r, w)), obj.transform_autodiff(r, w), atol=1e-12)
+
+
+def test_degenerate_sample_no_nan():
+    r, w = jnp.ones(4), jnp.ones(4)
+    for obj in all_objectives():
+        assert np.all(np.isfinite(obj.transform(r, obj.stats(r, w))))
+
+
+def test_alpha_curriculum():
+    alpha_bar, tau = 0.2, 10 * (1 - 0.2)
+    np.testing.assert_allclose(o.alpha_curriculum(0, alpha_bar, tau), 1.0)
+    np.testing.assert_allclose(o.alpha_curriculum(tau, alpha_bar, tau), 0.6)
+    np.testing.assert_allclose(o.alpha_curriculum(1e6, alpha_bar, tau), alpha_bar)
+    ks = jnp.arange(50)
+    assert np.all(np.diff(np.asarray(o.alpha_curriculum(ks, alpha_bar, tau))) < 0)
+
+
+def test_bad_parameters():
+    with pytest.raises(RewardRiskError, match="alpha"):
+        o.RCVaR(0.0)
+    with pytest.raises(RewardRiskError, match="lam"):
+        o.MeanRMAD(-1.0)
+    with pytest.raises(RewardRiskError, match="beta"):
+        o.MeanVolatility(-1.0)
+    with pytest.raises(RewardRiskError, match="alpha_bar"):
+        o.alpha_curriculum(3, 1.5, 1.0)

@@ -1,0 +1,78 @@
+"""Occupancy weights and the absorbing tail (SPEC 1)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rewardrisk import measures as m
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.occupancy import discount_sum, episode_sample, occupancy_weights, pad_episodes
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+
+def test_weights_normalised_not_paper_style():
+    w = occupancy_weights(jnp.array([0, 1, 2]), 0.5)
+    np.testing.assert_allclose(w, np.array([4.0, 2.0, 1.0]) / 7.0, rtol=1e-14)
+    # gamma = 0.999, T = 500: the paper's (1-gamma) gamma^k weights would sum to 0.39
+    w = occupancy_weights(jnp.arange(500), 0.999)
+    np.testing.assert_allclose(w.sum(), 1.0, rtol=1e-14)
+    paper = (1 - 0.999) * 0.999 ** np.arange(500)
+    assert abs(paper.sum() - 0.394) < 1e-3
+
+
+def test_absorbing_tail_weight():
+    # step 1 terminates; the tail pays from step 2 up to horizon 5: gamma^2 + gamma^3 + gamma^4
+    w = occupancy_weights(jnp.array([0, 1]), 0.5, absorbing_tail=jnp.array([0, 3]))
+    raw = np.array([1.0, 0.5, 0.0, 0.25 + 0.125 + 0.0625])
+    np.testing.assert_allclose(w, raw / raw.sum(), rtol=1e-14)
+    np.testing.assert_allclose(discount_sum(0.5, 2, 5), 0.4375, rtol=1e-14)
+    np.testing.assert_allclose(discount_sum(0.5, 5, 2), 0.0)
+
+
+def test_valid_mask_and_batched_gamma():
+    w = occupancy_weights(jnp.array([[0, 1, 2], [0, 1, 2]]), jnp.array([0.5, 0.9]), valid=jnp.array([True, True, False]))
+    np.testing.assert_allclose(w[0], [2 / 3, 1 / 3, 0.0], rtol=1e-14)
+    np.testing.assert_allclose(w[1], [1 / 1.9, 0.9 / 1.9, 0.0], rtol=1e-14)
+
+
+def test_tail_pseudo_sample_equals_simulated_absorbing_steps():
+    """One pseudo-sample per terminated episode is the same distribution as the
+    absorbing steps simulated until the horizon."""
+    rng = np.random.default_rng(0)
+    horizon, gamma, r_abs = 6, 0.8, -0.5
+    lengths = np.array([6, 2, 4, 1])
+    rewards = rng.normal(size=(4, horizon))
+    simulated = rewards.copy()
+    for n, length in enumerate(lengths):
+        simulated[n, length:] = r_abs
+    r_tail, w_tail = episode_sample(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=r_abs)
+    r_full, w_full = episode_sample(simulated, gamma)
+    assert r_tail.shape == (4 * horizon + 4,)
+    for fn in (m.expected_reward, m.rmad, m.volatility, m.semi_volatility):
+        np.testing.assert_allclose(fn(r_tail, w_tail), fn(r_full, w_full), rtol=1e-12)
+    for alpha in (0.05, 0.3, 0.7, 1.0):
+        np.testing.assert_allclose(m.rcvar(r_tail, w_tail, alpha), m.rcvar(r_full, w_full, alpha), rtol=1e-12)
+
+
+def test_episode_sample_jits_and_vmaps():
+    rewards = jnp.arange(12.0).reshape(2, 2, 3)
+    r, w = jax.jit(lambda x: episode_sample(x, 0.5))(rewards)
+    assert r.shape == w.shape == (2, 6)
+    np.testing.assert_allclose(w.sum(-1), 1.0)
+    gammas = jnp.array([0.5, 0.9])
+    _, wv = jax.vmap(lambda g: episode_sample(rewards[0], g))(gammas)
+    np.testing.assert_allclose(wv[1, :3], np.array([1, 0.9, 0.81]) / 2 / 2.71, rtol=1e-12)
+
+
+def test_pad_episodes_any_row_order():
+    rewards, lengths, ids = pad_episodes(["b", "a", "a", "b", "a"], [1, 1, 0, 0, 2], [4.0, 2.0, 1.0, 3.0, 5.0])
+    assert list(ids) == ["a", "b"]
+    np.testing.assert_array_equal(lengths, [3, 2])
+    np.testing.assert_array_equal(rewards, [[1.0, 2.0, 5.0], [3.0, 4.0, 0.0]])
+
+
+def test_bad_gamma():
+    with pytest.raises(RewardRiskError, match=r"gamma must lie in \(0, 1\)"):
+        occupancy_weights(jnp.arange(3), 1.0)
