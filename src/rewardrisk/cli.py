@@ -71,6 +71,110 @@ def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_r
         _print_table(out, info)
 
 
+
+def _risk_levels(algo_name: str, lam, alpha, beta):
+    """The one risk parameter the algorithm takes, from --lam/--alpha/--beta."""
+    from rewardrisk.algos import get_algorithm
+
+    algo = get_algorithm(algo_name)
+    given = {name: list(v) for name, v in (("lam", lam), ("alpha", alpha), ("beta", beta)) if v}
+    wrong = [f"--{name}" for name in given if name != algo.risk_param]
+    if wrong:
+        takes = f"--{algo.risk_param}" if algo.risk_param else "no risk parameter"
+        raise RewardRiskError(f"algorithm {algo.name} takes {takes}, not {', '.join(wrong)}")
+    return algo, given.get(algo.risk_param) if algo.risk_param else None
+
+
+_ENV_HELP = "Environment: bandit, point-reacher, noisy-point-reacher."
+_ALGO_HELP = "Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo."
+
+
+@cli.command()
+@click.option("--env", "env_name", required=True, help=_ENV_HELP)
+@click.option("--algo", "algo_name", required=True, help=_ALGO_HELP)
+@click.option("--lam", type=float, multiple=True, help="Mean-RMAD level(s) (rmad-*); several make one vmapped sweep.")
+@click.option("--alpha", type=float, multiple=True, help="RCVaR level(s) in (0, 1] (rcvar-*).")
+@click.option("--beta", type=float, multiple=True, help="Mean-Volatility level(s) (trvo, mvpi-ppo).")
+@click.option("--steps", type=int, default=None, help="Env steps per run. [default: the paper's budget, SPEC 6]")
+@click.option("--seeds", type=int, default=1, show_default=True, help="Seeds 0..K-1 per risk level.")
+@click.option("--batch-size", type=int, default=None, help="Steps per iteration. [default: the paper's]")
+@click.option("--n-envs", type=int, default=None, help="Parallel envs per run. [default: batch / horizon]")
+@click.option("--no-offset", is_flag=True, help="RCVaR: transformed reward without the rho offset.")
+@click.option("--curriculum-tau", type=float, default=None, help="RCVaR alpha curriculum time constant (SPEC 3).")
+@click.option("--eval-episodes", type=int, default=2000, show_default=True, help="Validation episodes per policy.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Output directory.")
+@click.option("--json", "as_json", is_flag=True, help="Print the evaluation as JSON.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_envs, no_offset, curriculum_tau,
+          eval_episodes, out_dir, as_json, no_progress):
+    """Train ALGO on ENV at every risk level x seed, in one vmapped program.
+
+    Writes to --out: metrics.parquet (per iteration, level and seed),
+    evaluation.json, policies/*.npz (checkpoints), training.npz (resume state).
+    """
+    from rewardrisk import envs
+    from rewardrisk.experiment import train_and_evaluate
+
+    envs.make(env_name)
+    algo, levels = _risk_levels(algo_name, lam, alpha, beta)
+    if seeds < 1:
+        raise RewardRiskError(f"--seeds must be >= 1, got {seeds}")
+    if eval_episodes < 1:
+        raise RewardRiskError(f"--eval-episodes must be >= 1, got {eval_episodes}")
+    overrides = {k: v for k, v in dict(total_steps=steps, batch_size=batch_size, n_envs=n_envs,
+                                         curriculum_tau=curriculum_tau).items() if v is not None}
+    if no_offset:
+        overrides["offset"] = False
+    rows = train_and_evaluate(env_name, algo.name, levels, range(seeds), out_dir, overrides=overrides,
+                              eval_episodes=eval_episodes, progress=not no_progress)
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+    else:
+        _print_rows(rows, algo.risk_param, f"{algo.name} on {env_name}: deterministic policies ({out_dir})")
+
+
+@cli.command()
+@click.option("--env", "env_name", required=True, help=_ENV_HELP)
+@click.option("--algo", "algo_name", required=True, help=_ALGO_HELP + " (its objective is what counts)")
+@click.option("--lam", type=float, multiple=True, help="Mean-RMAD level(s).")
+@click.option("--alpha", type=float, multiple=True, help="RCVaR level(s) in (0, 1].")
+@click.option("--beta", type=float, multiple=True, help="Mean-Volatility level(s).")
+@click.option("--episodes", type=int, default=20_000, show_default=True, help="Monte Carlo episodes per fixed policy.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def optimum(env_name, algo_name, lam, alpha, beta, episodes, as_json):
+    """The best fixed policy per risk level (brute force, SPEC 6)."""
+    from rewardrisk import envs
+    from rewardrisk.optimum import optimum as brute_force
+
+    envs.make(env_name)
+    algo, levels = _risk_levels(algo_name, lam, alpha, beta)
+    if algo.risk_param is not None and not levels:
+        raise RewardRiskError(f"algorithm {algo.name} needs --{algo.risk_param} (one or more values)")
+    from rewardrisk.train import check_levels
+
+    check_levels(algo, levels)
+    if episodes < 1:
+        raise RewardRiskError(f"--episodes must be >= 1, got {episodes}")
+    result = brute_force(env_name, algo.name, levels, n_episodes=episodes)
+    if as_json:
+        click.echo(json.dumps({k: v for k, v in result.items() if k != "values"} | {"values": result["values"]}))
+    else:
+        _print_rows(result["optimum"], algo.risk_param, f"optimum of {algo.objective} on {env_name} over fixed policies")
+
+
+def _print_rows(rows: list[dict], risk_param, title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left")
+    columns = [k for k in rows[0] if not isinstance(rows[0][k], (dict, list))]
+    for c in columns:
+        table.add_column(risk_param if c == "level" and risk_param else c, justify="right")
+    for row in rows:
+        table.add_row(*[f"{row[c]:.4g}" if isinstance(row[c], float) else str(row[c]) for c in columns])
+    Console().print(table)
+
+
 def _print_table(out: dict, info: dict) -> None:
     from rich.console import Console
     from rich.table import Table

@@ -68,7 +68,7 @@ def check_lam(lam, name: str = "lam"):
     v = _concrete(lam)
     if v is not None and np.any(v > 0.5):
         warnings.warn(
-            f"{name}={_show(v)} > 1/2: Mean-RMAD is no longer coherent (not monotone)",
+            f"{name}={_show(v[v > 0.5])} > 1/2: Mean-RMAD is no longer coherent (not monotone)",
             CoherenceWarning,
             stacklevel=3,
         )
@@ -81,7 +81,7 @@ def check_semi_beta(beta, name: str = "beta"):
     v = _concrete(beta)
     if v is not None and np.any(v > 1):
         warnings.warn(
-            f"{name}={_show(v)} > 1: Mean-sqrt-Semi-Volatility is no longer coherent",
+            f"{name}={_show(v[v > 1])} > 1: Mean-sqrt-Semi-Volatility is no longer coherent",
             CoherenceWarning,
             stacklevel=3,
         )

@@ -1,0 +1,74 @@
+"""Acceptance run (issue 3): the paper's bandit sweep against the exact optimum.
+
+For rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo and trvo at the paper's levels
+and budget (SPEC 6: 500k steps, batch 400, 5 seeds), trains all 25 runs of an
+algorithm as one vmapped program, then scores each trained *deterministic*
+policy (its mean action a) exactly with the closed-form objective of the
+bandit. Reports per level the gap optimum - mean over seeds, and the distance
+of the mean |a| from the optimal action. Targets: gap <= 0.02, action <= 0.05.
+
+    .venv/bin/python experiments/acceptance/bandit.py [--steps 500000] [--out results/acceptance-bandit]
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from rewardrisk.algos import get_algorithm
+from rewardrisk.checkpoint import atomic_write_text
+from rewardrisk.envs.bandit import closed_form_objective
+from rewardrisk.optimum import bandit_exact
+from rewardrisk.train import PAPER_LEVELS, Trainer, paper_config, train
+
+ALGOS = ["rmad-ppo", "rmad-trpo", "rcvar-ppo", "rcvar-trpo", "trvo"]
+
+
+def mean_actions(result):
+    trainer = Trainer(result.config)
+    obs = trainer.env.observe(trainer.env.reset(jax.random.PRNGKey(0))[1])
+    means = jax.vmap(lambda p: trainer.policy.mode(trainer.policy.distribution(p, obs))[0])(result.state.policy_params)
+    return np.abs(np.clip(np.asarray(means), -1, 1)).reshape(len(result.levels), len(result.seeds))
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--steps", type=int, default=500_000)
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--algos", nargs="*", default=ALGOS)
+    parser.add_argument("--out", default="results/acceptance-bandit")
+    args = parser.parse_args()
+    rows, timings = [], {}
+    start = time.perf_counter()
+    for name in args.algos:
+        algo = get_algorithm(name)
+        levels = PAPER_LEVELS["bandit"][algo.risk_param]
+        t0 = time.perf_counter()
+        result = train(paper_config("bandit", name, total_steps=args.steps), levels, range(args.seeds), progress=True)
+        timings[name] = time.perf_counter() - t0
+        actions = mean_actions(result)
+        for i, level in enumerate(levels):
+            exact = bandit_exact(algo.objective, level)
+            values = closed_form_objective(actions[i], algo.objective, level)
+            rows.append({"algo": name, "level": level, "optimum": exact["exact_value"],
+                         "optimal_action": exact["exact_action"], "trained_mean": float(values.mean()),
+                         "trained_min": float(values.min()), "gap": exact["exact_value"] - float(values.mean()),
+                         "mean_action": float(actions[i].mean()),
+                         "action_error": abs(float(actions[i].mean()) - exact["exact_action"])})
+        print(f"{name}: {timings[name]:.1f} s (compile included)", flush=True)
+    total = time.perf_counter() - start
+    print(f"\n{'algo':11s} {'level':>7s} {'optimum':>8s} {'trained':>8s} {'gap':>7s} {'a*':>6s} {'a':>6s} {'|da|':>6s}")
+    for r in rows:
+        print(f"{r['algo']:11s} {r['level']:7g} {r['optimum']:8.4f} {r['trained_mean']:8.4f} {r['gap']:7.4f} "
+              f"{r['optimal_action']:6.3f} {r['mean_action']:6.3f} {r['action_error']:6.3f}")
+    print(f"\nwhole sweep ({len(args.algos)} algorithms x 25 runs x {args.steps} steps): {total:.1f} s")
+    out = Path(args.out)
+    atomic_write_text(out / "bandit.json", json.dumps({"rows": rows, "seconds": timings, "total_seconds": total,
+                                                       "steps": args.steps, "seeds": args.seeds}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

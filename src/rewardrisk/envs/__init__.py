@@ -1,0 +1,24 @@
+"""Environments: JAX functional envs (SPEC 5), also registered with gymnasium.
+
+`make(name)` returns a functional env; `ENVS` lists the names.
+"""
+
+from __future__ import annotations
+
+from rewardrisk.envs.bandit import Bandit
+from rewardrisk.envs.base import Box, Discrete, EnvState, FunctionalEnv
+from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
+from rewardrisk.errors import RewardRiskError
+
+ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher)}
+ALIASES = {"mab": "bandit"}
+
+
+def make(name: str) -> FunctionalEnv:
+    key = ALIASES.get(name, name)
+    if key not in ENVS:
+        raise RewardRiskError(f"unknown environment {name!r}; valid: {', '.join(sorted(ENVS))}")
+    return ENVS[key]()
+
+
+__all__ = ["ENVS", "make", "Box", "Discrete", "EnvState", "FunctionalEnv"]

@@ -1,0 +1,87 @@
+"""The functional environment API (gymnax-style), shared by every JAX-native env.
+
+    obs, state = env.reset(key, params)
+    obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
+
+`params` is a frozen pytree dataclass, so one compiled rollout serves every
+parameterisation, and everything vmaps over keys and params. Episodes have a
+fixed horizon T; `truncated` is True exactly at the horizon (SPEC 1: nothing is
+bootstrapped there). An env with absorbing termination declares
+`absorbing_reward` (SPEC 1); `None` means a terminated episode pays nothing more.
+Observations end with the "time remaining" feature (T - k) / T.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class EnvState(NamedTuple):
+    """Every env's state: its own physical state plus the in-episode time index."""
+
+    inner: Any
+    time: jax.Array  # k, the 0-based index of the next step
+
+
+@dataclasses.dataclass(frozen=True)
+class Box:
+    low: float
+    high: float
+    shape: tuple[int, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class Discrete:
+    n: int
+
+
+class FunctionalEnv:
+    """Subclasses implement `_reset(key, params) -> inner`, `_step(...)`, `_observe(inner, params)`."""
+
+    name: str
+    action_space: Box | Discrete
+    observation_size: int  # including the time-remaining feature
+    observation_bounds: tuple[tuple[float, ...], tuple[float, ...]]  # (low, high) per component
+    horizon: int
+    gamma: float
+    absorbing_reward: float | None = None
+    default_params: Any = None
+
+    def reset(self, key, params=None):
+        params = self.default_params if params is None else params
+        inner = self._reset(key, params)
+        state = EnvState(inner=inner, time=jnp.zeros((), jnp.int32))
+        return self.observe(state, params), state
+
+    def step(self, key, state: EnvState, action, params=None):
+        params = self.default_params if params is None else params
+        inner, reward, terminated = self._step(key, state.inner, action, params)
+        time = state.time + 1
+        truncated = jnp.logical_and(time >= self.horizon, jnp.logical_not(terminated))
+        new_state = EnvState(inner=inner, time=time)
+        return self.observe(new_state, params), new_state, reward, terminated, truncated, {}
+
+    def observe(self, state: EnvState, params=None):
+        params = self.default_params if params is None else params
+        remaining = (self.horizon - state.time).astype(jnp.float32) / self.horizon
+        return jnp.concatenate([jnp.atleast_1d(self._observe(state.inner, params)).astype(jnp.float32), remaining[None]])
+
+    # Subclass hooks --------------------------------------------------------------------
+    def _reset(self, key, params):
+        raise NotImplementedError
+
+    def _step(self, key, inner, action, params):
+        """-> (inner, reward, terminated)."""
+        raise NotImplementedError
+
+    def _observe(self, inner, params):
+        raise NotImplementedError
+
+    def clip_action(self, action):
+        if isinstance(self.action_space, Box):
+            return jnp.clip(action, self.action_space.low, self.action_space.high)
+        return action

@@ -1,0 +1,136 @@
+"""GAE with SPEC 1's bootstraps, TRPO's pieces, and the RMAD-TRPO channels, by hand."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rewardrisk import objectives as o
+from rewardrisk.advantages import gae, tail_value
+from rewardrisk.algos import ALGORITHMS, get_algorithm
+from rewardrisk.algos.ppo import Batch
+from rewardrisk.algos.trpo import TRPOConfig, conjugate_gradient, trpo_policy_step
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.policies import CategoricalPolicy, GaussianPolicy
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+
+def col(x):
+    return jnp.asarray(x, jnp.float64)[:, None, None]  # [T, E=1, C=1]
+
+
+def test_gae_by_hand():
+    """Steps: 0 ordinary, 1 terminates (absorbing tail worth 7), 2 reaches the
+    horizon (no bootstrap), 3 is cut by the end of the rollout (critic's 50)."""
+    rewards, values = col([1.0, 2.0, 3.0, 4.0]), col([10.0, 20.0, 30.0, 40.0])
+    terminated = jnp.array([[False], [True], [False], [False]])
+    truncated = jnp.array([[False], [False], [True], [False]])
+    tails = col([0.0, 7.0, 0.0, 0.0])
+    last = jnp.array([[50.0]])
+    # gamma 0.5, lambda 1: deltas 1, -14.5, -27, -11; A0 = 1 + 0.5 * (-14.5)
+    adv, targets = gae(rewards, values, last, terminated, truncated, tails, 0.5, 1.0)
+    np.testing.assert_allclose(adv[:, 0, 0], [-6.25, -14.5, -27.0, -11.0])
+    np.testing.assert_allclose(targets[:, 0, 0], [3.75, 5.5, 3.0, 29.0])
+    adv, _ = gae(rewards, values, last, terminated, truncated, tails, 0.5, 0.5)
+    np.testing.assert_allclose(adv[:, 0, 0], [1 + 0.25 * -14.5, -14.5, -27.0, -11.0])
+
+
+def test_gae_channels_and_envs_are_independent():
+    rng = np.random.default_rng(0)
+    shape = (6, 3, 2)
+    r, v = jnp.asarray(rng.normal(size=shape)), jnp.asarray(rng.normal(size=shape))
+    last = jnp.asarray(rng.normal(size=shape[1:]))
+    term = jnp.asarray(rng.uniform(size=shape[:2]) < 0.2)
+    trunc = jnp.asarray(rng.uniform(size=shape[:2]) < 0.2) & ~term
+    tails = jnp.asarray(rng.normal(size=shape))
+    adv, _ = gae(r, v, last, term, trunc, tails, 0.9, 0.95)
+    for e in range(3):
+        for c in range(2):
+            single, _ = gae(r[:, e : e + 1, c : c + 1], v[:, e : e + 1, c : c + 1], last[e : e + 1, c : c + 1],
+                            term[:, e : e + 1], trunc[:, e : e + 1], tails[:, e : e + 1, c : c + 1], 0.9, 0.95)  # fmt: skip
+            np.testing.assert_allclose(adv[:, e, c], single[:, 0, 0], rtol=1e-12)
+
+
+def test_tail_value():
+    # R~(r_abs) = 2 paid for L = 3 absorbing steps: 2 (1 + .5 + .25)
+    np.testing.assert_allclose(tail_value(2.0, 0.5, 3), 3.5)
+    np.testing.assert_allclose(tail_value(2.0, 0.5, 0), 0.0)
+
+
+def test_conjugate_gradient_on_a_quadratic():
+    rng = np.random.default_rng(1)
+    m = rng.normal(size=(8, 8))
+    a = jnp.asarray(m @ m.T + 0.5 * np.eye(8))
+    b = jnp.asarray(rng.normal(size=8))
+    x = conjugate_gradient(lambda v: a @ v, b, iters=15)
+    np.testing.assert_allclose(x, np.linalg.solve(np.asarray(a), np.asarray(b)), rtol=1e-6, atol=1e-8)
+
+
+def _batch(policy, params, key, n=256, scale=100.0):
+    k_obs, k_act, k_adv = jax.random.split(key, 3)
+    obs = jax.random.normal(k_obs, (n, 3))
+    dist = policy.distribution(params, obs)
+    action = policy.sample(k_act, dist)
+    adv = scale * jax.random.normal(k_adv, (n,))
+    return Batch(obs, action, policy.log_prob(dist, action), adv, adv[:, None], jnp.zeros((n, 1)))
+
+
+@pytest.mark.parametrize("policy", [GaussianPolicy(2, log_std_init=-0.5), CategoricalPolicy(4)], ids=["gaussian", "categorical"])
+@pytest.mark.parametrize("seed", range(4))
+def test_line_search_never_exceeds_max_kl(policy, seed):
+    key = jax.random.PRNGKey(seed)
+    params = policy.init(key, 3)
+    batch = _batch(policy, params, key)
+    cfg = TRPOConfig(max_kl=0.003)
+    surrogate = lambda ratio, a: jnp.mean(ratio * a[..., 0])  # noqa: E731
+    new, info = trpo_policy_step(policy, params, batch, cfg, surrogate)
+    kl = jnp.mean(policy.kl(policy.distribution(params, batch.obs), policy.distribution(new, batch.obs)))
+    assert float(kl) <= cfg.max_kl * (1 + 1e-6)
+    np.testing.assert_allclose(float(kl), float(info["kl"]), rtol=1e-6, atol=1e-12)
+    if info["step_accepted"]:
+        old_value = surrogate(jnp.ones(256), batch.advantages)
+        new_dist = policy.distribution(new, batch.obs)
+        ratio = jnp.exp(policy.log_prob(new_dist, batch.action) - batch.log_prob)
+        assert surrogate(ratio, batch.advantages) > old_value
+
+
+def test_line_search_rejects_when_nothing_improves():
+    policy = GaussianPolicy(1)
+    params = policy.init(jax.random.PRNGKey(0), 3)
+    batch = _batch(policy, params, jax.random.PRNGKey(1), scale=0.0)  # zero advantages: no strict improvement
+    new, info = trpo_policy_step(policy, params, batch, TRPOConfig(), lambda ratio, a: jnp.mean(ratio * a[..., 0]))
+    assert float(info["step_accepted"]) == 0.0
+    jax.tree.map(np.testing.assert_array_equal, new, params)
+
+
+def test_rmad_trpo_channels_direction_and_line_search_by_hand():
+    algo = get_algorithm("rmad-trpo")
+    assert algo.n_channels == 2 and algo.optimiser == "trpo"
+    obj = o.MeanRMAD(0.5)
+    r = jnp.array([1.0, 3.0])
+    stats = {"J": jnp.asarray(2.0), "psi": jnp.asarray(0.2)}
+    np.testing.assert_allclose(algo.channel_rewards(obj, r, stats), [[1.0, 0.5], [3.0, 2.5]])
+    adv = jnp.array([[1.0, 2.0], [3.0, -1.0]])  # columns: A (of r), A^lam (of r - lam |r - J|)
+    np.testing.assert_allclose(algo.direction_advantage(obj, adv, stats), [2.0 + 0.1 * 1.0, -1.0 + 0.1 * 3.0])
+    ratio = jnp.array([1.1, 0.9])
+    # mean(ratio A^lam) - lam |mean(ratio A)| = (2.2 - 0.9) / 2 - 0.5 (1.1 + 2.7) / 2
+    np.testing.assert_allclose(algo.surrogate(obj, ratio, adv), 0.65 - 0.95)
+
+
+def test_single_channel_algorithms_use_the_transformed_reward():
+    r = jnp.array([0.0, 1.0, 4.0])
+    w = jnp.ones(3)
+    for name in ("rmad-ppo", "rcvar-ppo", "rcvar-trpo", "trvo", "mvpi-ppo", "ppo", "trpo"):
+        algo = ALGORITHMS[name]
+        obj = algo.make_objective(0.4)
+        stats = obj.stats(r, w)
+        np.testing.assert_allclose(algo.channel_rewards(obj, r, stats)[..., 0], obj.transform(r, stats))
+    assert ALGORITHMS["rcvar-trpo"].make_objective(0.3, offset=False).offset is False
+    curriculum = ALGORITHMS["rcvar-ppo"].make_objective(0.2, iteration=8, curriculum_tau=8.0)
+    np.testing.assert_allclose(curriculum.alpha, 0.6)
+
+
+def test_unknown_algorithm_lists_valid_ones():
+    with pytest.raises(RewardRiskError, match="valid: ppo, trpo, rmad-ppo"):
+        get_algorithm("sac")

@@ -1,0 +1,132 @@
+"""Environment dynamics and reward moments (SPEC 5), fixed seeds, stated tolerances."""
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import rewardrisk  # noqa: F401  (registers the gymnasium ids)
+from rewardrisk import envs
+from rewardrisk.envs.bandit import closed_form_objective
+from rewardrisk.envs.gym_adapter import GYM_IDS
+from rewardrisk.errors import RewardRiskError
+
+N = 200_000
+
+
+def steps_from(env, s0, action, n=N, seed=0):
+    """n independent single steps from position s0 with a fixed action."""
+    _, state = env.reset(jax.random.PRNGKey(0))
+    state = state._replace(inner=jnp.asarray(s0, jnp.float32))
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    obs, _, reward, term, trunc, _ = jax.vmap(lambda k: env.step(k, state, jnp.array([action])))(keys)
+    return np.asarray(obs[:, 0], float), np.asarray(reward, float)
+
+
+def within(sample, mean, var, k=5.0):
+    """Sample mean within k standard errors of mean; sample variance within 3 %."""
+    se = np.sqrt(var / len(sample))
+    assert abs(sample.mean() - mean) < k * se + 1e-9, (sample.mean(), mean)
+    np.testing.assert_allclose(sample.var(), var, rtol=0.03)
+
+
+@pytest.mark.parametrize("action", [0.0, 0.3, -0.7, 1.5])
+def test_bandit_reward_moments(action):
+    env = envs.make("bandit")
+    _, rewards = steps_from(env, 0.0, action)
+    x = 1 - min(abs(action), 1.0)
+    within(rewards, x, 2 * (x**2 + 1e-5) ** 2)
+
+
+def test_bandit_one_step_episodes_and_constant_observation():
+    env = envs.make("mab")
+    obs0, state = env.reset(jax.random.PRNGKey(3))
+    obs, _, _, term, trunc, _ = env.step(jax.random.PRNGKey(4), state, jnp.array([0.2]))
+    assert bool(trunc) and not bool(term)
+    np.testing.assert_array_equal(obs0, env.reset(jax.random.PRNGKey(9))[0])
+
+
+def test_bandit_closed_form_against_samples():
+    from rewardrisk import measures as m
+
+    rng = np.random.default_rng(0)
+    a = 0.3
+    x, sigma = 0.7, np.sqrt(2) * (0.49 + 1e-5)
+    z = x + sigma * rng.standard_normal(2_000_000)
+    w = np.ones_like(z)
+    for objective, level, sample_value in [
+        ("mean_rmad", 0.7, m.mean_rmad(z, w, 0.7)),
+        ("rcvar", 0.2, m.rcvar(z, w, 0.2)),
+        ("mean_volatility", 2.0, m.mean_volatility(z, w, 2.0)),
+        ("neutral", 0.0, m.expected_reward(z, w)),
+    ]:
+        assert abs(closed_form_objective(a, objective, level) - float(sample_value)) < 5e-3
+
+
+@pytest.mark.parametrize("s0, action", [(5.0, -1.0), (-5.05, 2.0), (3.0, -0.4), (9.5, 1.8)])
+def test_point_reacher_dynamics_and_reward(s0, action):
+    env = envs.make("point-reacher")
+    s1, reward = steps_from(env, s0, action)
+    # the reward is a deterministic function of s' and a
+    np.testing.assert_allclose(reward, -(0.1 * np.abs(s1) + max(abs(action) - 1, 0) ** 2), rtol=1e-5, atol=1e-6)
+    assert np.all(np.abs(s1) <= 10.0)
+    if abs(s0 + action) < 6:  # far from the clip: Normal(s + a, a^2 + 0.01)
+        within(s1, s0 + action, action**2 + 0.01)
+
+
+@pytest.mark.parametrize("s0, action", [(5.0, -1.0), (-3.0, 0.5), (2.0, 0.0)])
+def test_noisy_point_reacher_moments(s0, action):
+    env = envs.make("noisy-point-reacher")
+    s1, reward = steps_from(env, s0, action)
+    within(s1, s0 + action, (abs(action) + 0.01) ** 0.26)
+    noise = reward - (-((0.1 * np.abs(s1)) ** 0.26))
+    if action == 0.0:
+        np.testing.assert_allclose(noise, 0.0, atol=1e-6)
+    else:
+        within(noise, 0.0, abs(action) ** 3)
+
+
+def test_noisy_point_reacher_clips_position():
+    s1, _ = steps_from(envs.make("noisy-point-reacher"), 9.9, 2.0)
+    assert np.all(np.abs(s1) <= 10.0) and np.mean(s1 == 10.0) > 0.5
+
+
+def test_point_reacher_reset_and_horizon():
+    env = envs.make("point-reacher")
+    obs, _ = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 20_000))
+    s0 = np.asarray(obs[:, 0])
+    assert np.all((np.abs(s0) >= 5.0) & (np.abs(s0) <= 5.1))
+    assert abs(np.mean(s0 > 0) - 0.5) < 0.02
+    np.testing.assert_array_equal(obs[:, 1], 1.0)  # time remaining
+    _, state = env.reset(jax.random.PRNGKey(1))
+    for k in range(10):
+        obs, state, _, term, trunc, _ = env.step(jax.random.PRNGKey(k), state, jnp.array([0.1]))
+        assert bool(trunc) == (k == 9) and not bool(term)
+        np.testing.assert_allclose(obs[1], (10 - k - 1) / 10)
+
+
+@pytest.mark.parametrize("name", sorted(GYM_IDS))
+def test_gymnasium_registration_and_checker(name):
+    env = gymnasium.make(GYM_IDS[name])
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    steps, done = 0, False
+    while not done:
+        obs, reward, term, trunc, _ = env.step(env.action_space.sample())
+        steps += 1
+        assert not trunc  # the horizon is terminal for peers (see gym_adapter)
+        done = term
+    assert steps == envs.make(name).horizon
+    # seeded resets are reproducible
+    a = env.reset(seed=5)[0], env.step(np.zeros(1, np.float32))[1]
+    b = env.reset(seed=5)[0], env.step(np.zeros(1, np.float32))[1]
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1] == b[1]
+
+
+def test_unknown_env_lists_valid_ones():
+    with pytest.raises(RewardRiskError, match="valid: bandit, noisy-point-reacher, point-reacher"):
+        envs.make("hopper-v9")

@@ -1,0 +1,76 @@
+"""Policies, critic and the LAPACK-free orthogonal initialiser."""
+
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rewardrisk.policies import CategoricalPolicy, GaussianPolicy, critic, init_critic, orthogonal
+
+
+@pytest.mark.parametrize("shape", [(2, 64), (64, 64), (64, 1), (64, 8)])
+def test_orthogonal_is_orthonormal_with_gain(shape):
+    w = np.asarray(orthogonal(jax.random.PRNGKey(0), shape, 2.0), float)
+    gram = w.T @ w if shape[0] >= shape[1] else w @ w.T
+    np.testing.assert_allclose(gram, 4.0 * np.eye(len(gram)), atol=1e-5)
+
+
+def test_orthogonal_is_haar_not_biased():
+    """Entries of Haar-random orthogonal 8x8 matrices have mean 0 and variance 1/8."""
+    ws = jax.vmap(lambda k: orthogonal(k, (8, 8)))(jax.random.split(jax.random.PRNGKey(1), 4000))
+    ws = np.asarray(ws)
+    assert abs(ws.mean()) < 0.005
+    np.testing.assert_allclose(ws.var(), 1 / 8, rtol=0.02)
+    assert abs(np.mean(np.diagonal(ws, axis1=1, axis2=2))) < 0.01  # no sign bias on the diagonal
+
+
+def test_vmapped_init_does_not_deadlock():
+    """Several LAPACK QR calls in one vmapped init hung XLA:CPU on 2 cores."""
+    code = (
+        "import jax; from rewardrisk.train import Trainer, paper_config;"
+        "t = Trainer(paper_config('noisy-point-reacher', 'trpo'));"
+        "jax.block_until_ready(jax.jit(jax.vmap(t.init))(jax.random.split(jax.random.PRNGKey(0), 4))); print('ok')"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
+
+
+def test_gaussian_policy_log_prob_entropy_kl():
+    pol = GaussianPolicy(2, log_std_init=-0.5, mean_bias=0.3)
+    params = pol.init(jax.random.PRNGKey(0), 3)
+    obs = jnp.zeros((5, 3))
+    mean, log_std = pol.distribution(params, obs)
+    np.testing.assert_allclose(mean, 0.3, atol=1e-6)  # zero input: the output bias
+    a = jnp.full((5, 2), 0.8)
+    z = (0.8 - 0.3) / np.exp(-0.5)
+    expected = 2 * (-0.5 * z**2 + 0.5 - 0.5 * np.log(2 * np.pi))
+    np.testing.assert_allclose(pol.log_prob((mean, log_std), a), expected, rtol=1e-5)
+    np.testing.assert_allclose(pol.entropy((mean, log_std)), 2 * (-0.5 + 0.5 * np.log(2 * np.pi * np.e)), rtol=1e-6)
+    np.testing.assert_allclose(pol.kl((mean, log_std), (mean, log_std)), 0.0, atol=1e-7)
+    other = (mean + 1.0, log_std)
+    np.testing.assert_allclose(pol.kl((mean, log_std), other), 2 * 0.5 / np.exp(-1.0), rtol=1e-5)
+
+
+def test_fixed_std_gets_no_gradient():
+    pol = GaussianPolicy(1, log_std_init=-2.0, trainable_std=False)
+    params = pol.init(jax.random.PRNGKey(0), 2)
+    g = jax.grad(lambda p: jnp.sum(pol.log_prob(pol.distribution(p, jnp.ones((4, 2))), jnp.ones((4, 1)))))(params)
+    assert float(jnp.abs(g["log_std"]).sum()) == 0.0
+
+
+def test_categorical_policy():
+    pol = CategoricalPolicy(3)
+    params = pol.init(jax.random.PRNGKey(0), 2)
+    logits = pol.distribution(params, jnp.zeros((4, 2)))
+    np.testing.assert_allclose(jnp.exp(logits).sum(-1), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(pol.entropy(logits), np.log(3), rtol=1e-2)  # near-uniform at init
+    samples = pol.sample(jax.random.PRNGKey(1), jnp.log(jnp.array([[0.2, 0.3, 0.5]]).repeat(20000, 0)))
+    np.testing.assert_allclose(np.bincount(np.asarray(samples), minlength=3) / 20000, [0.2, 0.3, 0.5], atol=0.015)
+
+
+def test_critic_has_one_output_per_channel():
+    params = init_critic(jax.random.PRNGKey(0), 4, 2)
+    assert critic(params, jnp.ones((7, 4))).shape == (7, 2)
