@@ -7,7 +7,7 @@ import pytest
 
 from rewardrisk import measures as m
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.occupancy import discount_sum, episode_sample, occupancy_weights, pad_episodes
+from rewardrisk.occupancy import discount_sum, episode_sample, long_format_sample, occupancy_weights, pad_episodes
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -76,3 +76,15 @@ def test_pad_episodes_any_row_order():
 def test_bad_gamma():
     with pytest.raises(RewardRiskError, match=r"gamma must lie in \(0, 1\)"):
         occupancy_weights(jnp.arange(3), 1.0)
+
+
+def test_long_format_sample_equals_matrix_sample():
+    episode, step = [1, 0, 0, 1, 0], [1, 1, 0, 0, 2]
+    reward = [4.0, 2.0, 1.0, 3.0, 5.0]
+    r, w = long_format_sample(episode, step, reward, 0.5, horizon=3, absorbing_reward=-1.0)
+    r2, w2 = episode_sample(np.array([[1.0, 2.0, 5.0], [3.0, 4.0, 0.0]]), 0.5, lengths=np.array([3, 2]), horizon=3,
+                            absorbing_reward=-1.0)  # fmt: skip
+    np.testing.assert_allclose(r, r2)
+    np.testing.assert_allclose(w, w2, rtol=1e-14)
+    # episode 1 pays -1 at step 2 with weight 0.25: J = (1 + 1 + 1.25 + 3 + 2 - 0.25) / 3.5
+    np.testing.assert_allclose(m.expected_reward(r, w), (1 + 1 + 1.25 + 3 + 2 - 0.25) / 3.5, rtol=1e-12)

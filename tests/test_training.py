@@ -193,7 +193,7 @@ def test_cli_train_json_and_files(capsys, tmp_path):
     assert code == 0, err
     rows = json.loads(out)
     assert len(rows) == 4 and {r["seed"] for r in rows} == {0, 1}
-    assert all({"objective", "J", "rmad", "mean_action", "exact_objective"} <= set(r) for r in rows)
+    assert all({"objective", "stochastic_objective", "J", "rmad", "mean_action", "exact_objective"} <= set(r) for r in rows)
     frame = pd.read_parquet(tmp_path / "metrics.parquet")
     assert len(frame) == 4 * 5 and {"level", "seed", "iteration", "J", "kl"} <= set(frame.columns)
     assert len(list((tmp_path / "policies").glob("*.npz"))) == 4
@@ -230,3 +230,13 @@ def test_cli_bad_input(capsys, tmp_path, monkeypatch, args, message):
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and re.search(message, err), err
     assert not (tmp_path / "x").exists()  # nothing half-written
+
+
+def test_alpha_curriculum_and_no_offset_reach_training():
+    from rewardrisk.objectives import alpha_curriculum
+
+    config = paper_config("bandit", "rcvar-trpo", total_steps=2000, curriculum_tau=2.0, offset=False)
+    result = train(config, [0.2], seeds=[0], progress=False)
+    alphas = result.metrics["alpha"][0, 0]
+    np.testing.assert_allclose(alphas, alpha_curriculum(np.arange(5), 0.2, 2.0), rtol=1e-6)
+    assert np.all(np.isfinite(result.metrics["objective"]))

@@ -25,7 +25,7 @@ from rewardrisk.optimum import family, fixed_policy_values
 from rewardrisk.train import PAPER_LEVELS, Trainer, paper_config, train
 
 ENV = "noisy-point-reacher"
-ALGOS = ["rmad-ppo", "rmad-trpo", "rcvar-ppo", "rcvar-trpo", "trvo"]
+ALGOS = ["rmad-trpo", "rcvar-ppo", "rcvar-trpo", "rmad-ppo", "trvo"]  # most telling first: each is saved as it ends
 EVAL_SEED = 0  # the brute force's seed too: the same episodes' random numbers
 
 

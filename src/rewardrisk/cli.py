@@ -146,12 +146,10 @@ def optimum(env_name, algo_name, lam, alpha, beta, episodes, as_json):
     from rewardrisk import envs
     from rewardrisk.optimum import optimum as brute_force
 
-    envs.make(env_name)
-    algo, levels = _risk_levels(algo_name, lam, alpha, beta)
-    if algo.risk_param is not None and not levels:
-        raise RewardRiskError(f"algorithm {algo.name} needs --{algo.risk_param} (one or more values)")
     from rewardrisk.train import check_levels
 
+    envs.make(env_name)
+    algo, levels = _risk_levels(algo_name, lam, alpha, beta)
     check_levels(algo, levels)
     if episodes < 1:
         raise RewardRiskError(f"--episodes must be >= 1, got {episodes}")

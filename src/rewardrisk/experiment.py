@@ -21,6 +21,7 @@ import pandas as pd
 from rewardrisk import checkpoint, envs
 from rewardrisk.envs.bandit import closed_form_objective
 from rewardrisk.evaluate import evaluate_episodes, policy_actor, rollout_episodes
+from rewardrisk.occupancy import episode_sample
 from rewardrisk.train import TrainResult, Trainer, paper_config, train
 
 
@@ -38,15 +39,17 @@ def write_parquet(path: Path, frame: pd.DataFrame) -> None:
 
 
 def evaluate_result(result: TrainResult, eval_episodes: int, seed: int = 12345) -> list[dict]:
-    """The deterministic policy of every run on `eval_episodes` validation episodes."""
+    """Every run's policy on `eval_episodes` validation episodes: the deterministic
+    one (mean / most likely action) in full, and the stochastic one's objective."""
     trainer = Trainer(result.config)
     env, algo, policy = trainer.env, trainer.algo, trainer.policy
     keys = jax.random.split(jax.random.PRNGKey(seed), len(result.levels) * len(result.seeds))
 
-    def run(params, key):
-        return rollout_episodes(env, policy_actor(policy, params, deterministic=True), key, eval_episodes)
+    def run(params, key, deterministic):
+        return rollout_episodes(env, policy_actor(policy, params, deterministic), key, eval_episodes)
 
-    rewards, lengths, _ = jax.jit(jax.vmap(run))(result.state.policy_params, keys)
+    rewards, lengths, _ = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(result.state.policy_params, keys)
+    sto_rewards, sto_lengths, _ = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(result.state.policy_params, keys)
     rows = []
     for i, level in enumerate(result.levels):
         for j, seed_ in enumerate(result.seeds):
@@ -59,7 +62,10 @@ def evaluate_result(result: TrainResult, eval_episodes: int, seed: int = 12345) 
             row = {"level": float(level) if algo.risk_param else None, "seed": int(seed_),
                    "objective": ev["objective"], "objective_ci": ev["ci"]["objective"],
                    "J": ev["expected_reward"], "rmad": ev["rmad"], "volatility": ev["volatility"],
-                   f"rcvar_{alpha:g}": ev["rcvar"][f"{alpha:g}"], "return_mean": ev["return_mean"]}  # fmt: skip
+                   f"rcvar_{alpha:g}": ev["rcvar"][f"{alpha:g}"], "return_mean": ev["return_mean"],
+                   "stochastic_objective": float(objective.value(*episode_sample(
+                       sto_rewards[run_index], trainer.gamma, lengths=sto_lengths[run_index], horizon=env.horizon,
+                       absorbing_reward=env.absorbing_reward)))}  # fmt: skip
             if env.name == "bandit":
                 params = result.policy_params(i, j)
                 obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from rewardrisk.errors import check_alpha, check_lam, check_nonnegative, check_positive, check_semi_beta
 from rewardrisk.occupancy import (  # re-exported: SPEC 1 lives beside the measures
     episode_sample,
+    long_format_sample,
     normalise,
     occupancy_weights,
 )
@@ -33,6 +34,7 @@ from rewardrisk.occupancy import (  # re-exported: SPEC 1 lives beside the measu
 __all__ = [
     "occupancy_weights",
     "episode_sample",
+    "long_format_sample",
     "normalise",
     "expected_reward",
     "rmad",

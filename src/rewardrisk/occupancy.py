@@ -104,6 +104,15 @@ def episode_sample(rewards, gamma, *, lengths=None, horizon=None, absorbing_rewa
     )
 
 
+def long_format_sample(episode, step, reward, gamma, *, horizon=None, absorbing_reward=None):
+    """(r, w) from long-format columns (episode, step, reward), any row order.
+
+    Episodes shorter than `horizon` terminated; see `episode_sample`.
+    """
+    rewards, lengths, _ = pad_episodes(episode, step, reward)
+    return episode_sample(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward)
+
+
 def pad_episodes(episode, step, reward, *, fill=0.0):
     """Long format (episode, step, reward columns) to a padded [N, T_max] matrix.
 

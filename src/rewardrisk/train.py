@@ -330,7 +330,7 @@ class _progress:
         )  # fmt: skip
         self._bar.start()
         self._task = self._bar.add_task(self.label, total=self.total, runs=n, rate="")
-        self._t0, self._first = time.perf_counter(), None
+        self._t0 = time.perf_counter()
         return self
 
     def advance(self, steps):
