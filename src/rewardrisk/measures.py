@@ -62,14 +62,23 @@ __all__ = [
 ]
 
 
-def _neg(x):
+def negative_part(x):
     """(x)_- = max(-x, 0), the negative part (>= 0)."""
     return jnp.maximum(-x, 0.0)
+
+
+_neg = negative_part
 
 
 def _as_float(x):
     x = jnp.asarray(x)
     return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.result_type(float))
+
+
+def as_sample(r, w):
+    """(r, w) as float arrays of one shape: w broadcast against r."""
+    r = _as_float(r)
+    return r, jnp.broadcast_to(jnp.asarray(w, r.dtype), r.shape)
 
 
 def weighted_measure(raw):
@@ -80,8 +89,7 @@ def weighted_measure(raw):
 
     @functools.wraps(raw)
     def measure(r, w, *params):
-        r = _as_float(r)
-        w = jnp.broadcast_to(jnp.asarray(w, r.dtype), r.shape)
+        r, w = as_sample(r, w)
         return raw(r, normalise(w), *params)
 
     measure.raw = raw

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from rewardrisk import measures as m
+from rewardrisk.measures import as_sample, negative_part
 from rewardrisk.errors import check_alpha, check_lam, check_nonnegative, check_semi_beta
 from rewardrisk.occupancy import normalise
 
@@ -35,10 +36,6 @@ from rewardrisk.occupancy import normalise
 def _last(x):
     """A statistic of shape [...] lined up against samples [..., n]."""
     return jnp.expand_dims(x, -1)
-
-
-def _neg(x):
-    return jnp.maximum(-x, 0.0)
 
 
 def _safe_inverse(x):
@@ -69,7 +66,7 @@ class Objective:
         raise NotImplementedError
 
     def value(self, r, w):
-        r, w = _sample(r, w)
+        r, w = as_sample(r, w)
         return self._raw(r, normalise(w))
 
     def transform_autodiff(self, r, w, at=None):
@@ -78,7 +75,7 @@ class Objective:
         Leading batch dimensions are independent samples; their raw values are
         summed before differentiating, which leaves each sample's gradient alone.
         """
-        r, w = _sample(r, w)
+        r, w = as_sample(r, w)
         w = normalise(w)
         if at is not None:
             at = jnp.asarray(at, r.dtype)
@@ -91,13 +88,6 @@ class Objective:
     @property
     def params(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.metadata.get("static")}
-
-
-def _sample(r, w):
-    r = jnp.asarray(r)
-    if not jnp.issubdtype(r.dtype, jnp.floating):
-        r = r.astype(jnp.result_type(float))
-    return r, jnp.broadcast_to(jnp.asarray(w, r.dtype), r.shape)
 
 
 @_objective
@@ -160,7 +150,7 @@ class RCVaR(Objective):
 
     def transform(self, r, stats):
         rho = _last(stats["rho"])
-        shortfall = _neg(r - rho) / _last(jnp.asarray(self.alpha))
+        shortfall = negative_part(r - rho) / _last(jnp.asarray(self.alpha))
         return rho - shortfall if self.offset else -shortfall
 
 
@@ -228,7 +218,7 @@ class MeanSqrtSemiVolatility(Objective):
 
     def transform(self, r, stats):
         scale = _last(jnp.asarray(self.beta) * 0.5 * _safe_inverse(stats["nu_minus"]))
-        below = _neg(r - _last(stats["J"])) ** 2
+        below = negative_part(r - _last(stats["J"])) ** 2
         return r - scale * (below + 2.0 * _last(stats["omega_minus"]) * r)
 
 
@@ -256,7 +246,7 @@ class Custom(Objective):
 
     def stats(self, r, w):
         # A general measure depends on the whole sample: keep it.
-        r, w = _sample(r, w)
+        r, w = as_sample(r, w)
         return {"r": r, "w": normalise(w)}
 
     def transform(self, r, stats):
