@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/rewardrisk measure --example --gamma 0.9 --alpha 0.05 --alpha 0.25 --alpha 1 --lam 0.5 --beta 0.5
+	$(VENV)/bin/rewardrisk reproduce bandit --quick --jobs 2
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 -q

@@ -160,6 +160,112 @@ def optimum(env_name, algo_name, lam, alpha, beta, episodes, as_json):
         _print_rows(result["optimum"], algo.risk_param, f"optimum of {algo.objective} on {env_name} over fixed policies")
 
 
+def _default_out(config) -> str:
+    return f"results/{config.name}" + (f"-{config.profile}" if config.profile else "")
+
+
+def _run_sweep(config_name, profile, out_dir, jobs, force, no_progress):
+    from rewardrisk.config import load_config
+    from rewardrisk.sweep import sweep as run_sweep
+
+    config = load_config(config_name, profile)
+    if jobs < 1:
+        raise RewardRiskError(f"--jobs must be >= 1, got {jobs}")
+    out_dir = out_dir or _default_out(config)
+    n_runs = sum(max(len(g.levels), 1) for g in config.algorithms) * len(config.seeds)
+    click.echo(f"sweep {config.name}" + (f" (profile {config.profile})" if config.profile else "")
+               + f": {len(config.algorithms)} algorithms, {n_runs} runs on {config.env} -> {out_dir}", err=True)
+    index = run_sweep(config, out_dir, jobs=jobs, force=force, progress=not no_progress,
+                      echo=lambda line: click.echo(line, err=True))  # fmt: skip
+    return out_dir, index
+
+
+_SWEEP_OPTIONS = [
+    click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+                 help="Results directory. [default: results/NAME[-PROFILE]]"),
+    click.option("--jobs", type=int, default=1, show_default=True,
+                 help="Algorithm groups trained in parallel processes (one core each)."),
+    click.option("--force", is_flag=True, help="Start afresh: replace the results directory's sweep."),
+    click.option("--no-progress", is_flag=True, help="No progress display."),
+]  # fmt: skip
+
+
+def _sweep_options(f):
+    for option in reversed(_SWEEP_OPTIONS):
+        f = option(f)
+    return f
+
+
+@cli.command()
+@click.argument("config_name", metavar="CONFIG")
+@click.option("--profile", default=None, help="A profile of the config (e.g. quick).")
+@_sweep_options
+def sweep(config_name, profile, out_dir, jobs, force, no_progress):
+    """Run every (algorithm, risk level, seed) of CONFIG (a .toml file or a bundled name).
+
+    Resumes an interrupted sweep in the same --out: finished runs are kept, an
+    unfinished group restarts from its last checkpoint.
+    """
+    out_dir, index = _run_sweep(config_name, profile, out_dir, jobs, force, no_progress)
+    _print_summary(index, f"sweep results ({out_dir}/index.csv)")
+
+
+@cli.command()
+@click.argument("kind", type=click.Choice(["all", "learning-curves", "frontier", "rcvar-alpha", "histograms",
+                                         "fixed-policies", "layout"]))
+@click.argument("results_dir", type=click.Path(file_okay=False))
+def plot(kind, results_dir):
+    """Draw figures of a sweep into RESULTS_DIR/figures (PNG and PDF)."""
+    from rewardrisk.plots import plot as draw
+
+    for path in draw(kind, results_dir):
+        click.echo(str(path))
+
+
+@cli.command()
+@click.argument("results_dir", type=click.Path(file_okay=False))
+@click.option("--tolerance", type=float, default=0.02, show_default=True, help="Gap counted as reaching the optimum.")
+def report(results_dir, tolerance):
+    """Write RESULTS_DIR/report.html: a self-contained page of tables and figures."""
+    from rewardrisk.report import write_report
+
+    click.echo(str(write_report(results_dir, tolerance)))
+
+
+@cli.command()
+@click.argument("name")
+@click.option("--quick", is_flag=True, help="The config's quick profile: a reduced budget.")
+@_sweep_options
+def reproduce(name, quick, out_dir, jobs, force, no_progress):
+    """Sweep + evaluation + optimum + figures + report for a bundled experiment NAME."""
+    from rewardrisk.config import bundled_names
+    from rewardrisk.report import write_report
+
+    if name not in bundled_names():
+        raise RewardRiskError(f"unknown experiment {name!r}; bundled: {', '.join(bundled_names())}")
+    out_dir, index = _run_sweep(name, "quick" if quick else None, out_dir, jobs, force, no_progress)
+    path = write_report(out_dir)
+    _print_summary(index, f"{name}{' (quick)' if quick else ''}: trained deterministic policies vs the optimum")
+    click.echo(f"report: {path}")
+
+
+def _print_summary(index, title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from rewardrisk.sweep import summary
+
+    table = Table(title=title, title_justify="left")
+    frame = summary(index)
+    for column in ("algo", "param", "level", "seeds", "trained", "std", "optimum", "gap"):
+        table.add_column(column, justify="left" if column in ("algo", "param") else "right")
+    fmt = lambda v: "-" if v is None or v != v else f"{v:.4f}"  # noqa: E731
+    for _, row in frame.iterrows():
+        table.add_row(row.algo, str(row.risk_param or "-"), f"{row.level:g}", str(row.seeds), fmt(row.trained),
+                      fmt(row.trained_std), fmt(row.optimum), fmt(row.gap))  # fmt: skip
+    Console().print(table)
+
+
 def _print_rows(rows: list[dict], risk_param, title: str) -> None:
     from rich.console import Console
     from rich.table import Table

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import contextlib
 import warnings
 
 import jax
@@ -102,3 +103,11 @@ def _show(v: np.ndarray) -> str:
         x = float(flat[0])
         return repr(x) if math.isfinite(x) else str(x)
     return np.array2string(flat, separator=", ", threshold=8)
+
+
+@contextlib.contextmanager
+def quiet_coherence():
+    """Silence CoherenceWarning where the same levels were already warned about."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CoherenceWarning)
+        yield

@@ -96,7 +96,8 @@ def bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, obje
     return {k: [float(np.percentile(v, lo)), float(np.percentile(v, hi))] for k, v in draws.items()}
 
 
-def occupancy_samples(env, act: Actor, key, n_samples: int, gamma: float, n_envs: int = 256, env_params=None):
+def occupancy_samples(env, act: Actor, key, n_samples: int, gamma: float, n_envs: int = 256, env_params=None,
+                      as_numpy: bool = True):
     """Rewards of steps distributed as the discounted occupancy measure (SPEC 5).
 
     Each env restarts from the initial distribution with probability 1 - gamma
@@ -118,4 +119,5 @@ def occupancy_samples(env, act: Actor, key, n_samples: int, gamma: float, n_envs
         return jax.tree.map(pick, fresh, carry), reward
 
     _, rewards = jax.lax.scan(one_step, carry, jax.random.split(k_run, n_steps))
-    return np.asarray(rewards[env.horizon :]).reshape(-1)[:n_samples]
+    out = rewards[env.horizon :].reshape(-1)[:n_samples]
+    return np.asarray(out) if as_numpy else out

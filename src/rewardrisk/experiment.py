@@ -1,10 +1,11 @@
-"""Train a grid of risk levels x seeds, evaluate each trained policy, write files.
+"""Train runs, evaluate each trained policy, write files (SPEC 6).
 
-Files in the output directory (all written atomically):
+`rewardrisk train --out DIR` writes (all atomically):
   metrics.parquet   per (level, seed, iteration) training metrics
   evaluation.json   per (level, seed) the deterministic policy's evaluation
   policies/*.npz    one checkpoint per (level, seed), loadable by checkpoint.load_policy
   training.npz      the whole runner state, to resume an interrupted training
+Sweeps (`rewardrisk.sweep`) reuse `evaluate_runs` and `runs_frame` per run.
 """
 
 from __future__ import annotations
@@ -20,16 +21,24 @@ import pandas as pd
 
 from rewardrisk import checkpoint, envs
 from rewardrisk.envs.bandit import closed_form_objective
-from rewardrisk.evaluate import evaluate_episodes, policy_actor, rollout_episodes
+from rewardrisk.errors import quiet_coherence
+from rewardrisk.evaluate import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
 from rewardrisk.occupancy import episode_sample
-from rewardrisk.train import TrainResult, Trainer, paper_config, train
+from rewardrisk.summary import format_alpha
+from rewardrisk.train import Trainer, paper_config, train
+
+EVAL_ALPHAS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+HISTOGRAM_BINS = 40
 
 
-def metrics_frame(result: TrainResult) -> pd.DataFrame:
-    """Long format: one row per (level, seed, iteration)."""
-    n_levels, n_seeds, n_iter = result.metrics["J"].shape
-    index = pd.MultiIndex.from_product([result.levels, result.seeds, np.arange(n_iter)], names=["level", "seed", "iteration"])
-    return pd.DataFrame({k: v.reshape(-1) for k, v in result.metrics.items()}, index=index).reset_index()
+def runs_frame(metrics: dict[str, np.ndarray], run_levels, run_seeds) -> pd.DataFrame:
+    """Long format of [n_runs, iterations] metrics: one row per (level, seed, iteration)."""
+    n_runs, n_iter = metrics["J"].shape
+    frame = pd.DataFrame({k: np.asarray(v).reshape(-1) for k, v in metrics.items()})
+    frame.insert(0, "iteration", np.tile(np.arange(n_iter), n_runs))
+    frame.insert(0, "seed", np.repeat(np.asarray(run_seeds, np.int64), n_iter))
+    frame.insert(0, "level", np.repeat(np.asarray(run_levels, float), n_iter))
+    return frame
 
 
 def write_parquet(path: Path, frame: pd.DataFrame) -> None:
@@ -38,41 +47,56 @@ def write_parquet(path: Path, frame: pd.DataFrame) -> None:
     checkpoint.atomic_write_bytes(path, lambda f: f.write(buffer.getvalue()))
 
 
-def evaluate_result(result: TrainResult, eval_episodes: int, seed: int = 12345) -> list[dict]:
-    """Every run's policy on `eval_episodes` validation episodes: the deterministic
-    one (mean / most likely action) in full, and the stochastic one's objective."""
-    trainer = Trainer(result.config)
+def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int = 2000,
+                  alphas: Sequence[float] = EVAL_ALPHAS, histogram_samples: int = 20_000, seed: int = 12345,
+                  n_bootstrap: int = 200) -> list[dict]:  # fmt: skip
+    """Every run's trained policy (leaves of `policy_params` stacked [n_runs, ...]).
+
+    The deterministic policy (mean / most likely action) gets every measure of
+    SPEC 2 with bootstrap intervals, RCVaR on `alphas`, and a histogram of
+    occupancy-sampled rewards (SPEC 5); the stochastic one its objective.
+    """
+    trainer = Trainer(config)
     env, algo, policy = trainer.env, trainer.algo, trainer.policy
-    keys = jax.random.split(jax.random.PRNGKey(seed), len(result.levels) * len(result.seeds))
+    n_runs = len(run_seeds)
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
 
     def run(params, key, deterministic):
-        return rollout_episodes(env, policy_actor(policy, params, deterministic), key, eval_episodes)
+        return rollout_episodes(env, policy_actor(policy, params, deterministic), key, episodes)
 
-    rewards, lengths, _ = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(result.state.policy_params, keys)
-    sto_rewards, sto_lengths, _ = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(result.state.policy_params, keys)
+    rewards, lengths, _ = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
+    sto_rewards, sto_lengths, _ = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
+    samples = jax.jit(jax.vmap(lambda p, k: occupancy_samples(env, policy_actor(policy, p, True), k,
+                                                              histogram_samples, trainer.gamma, as_numpy=False)))(
+        policy_params, keys)  # fmt: skip
     rows = []
-    for i, level in enumerate(result.levels):
-        for j, seed_ in enumerate(result.seeds):
-            run_index = i * len(result.seeds) + j
-            objective = algo.make_objective(float(level))
-            alpha = getattr(objective, "alpha", result.config.metric_alpha)
-            ev = evaluate_episodes(np.asarray(rewards[run_index]), np.asarray(lengths[run_index]), trainer.gamma,
-                                   horizon=env.horizon, absorbing_reward=env.absorbing_reward, objective=objective,
-                                   alphas=sorted({float(alpha), 0.1, 0.5, 1.0}), n_bootstrap=200)  # fmt: skip
-            row = {"level": float(level) if algo.risk_param else None, "seed": int(seed_),
-                   "objective": ev["objective"], "objective_ci": ev["ci"]["objective"],
-                   "J": ev["expected_reward"], "rmad": ev["rmad"], "volatility": ev["volatility"],
-                   f"rcvar_{alpha:g}": ev["rcvar"][f"{alpha:g}"], "return_mean": ev["return_mean"],
-                   "stochastic_objective": float(objective.value(*episode_sample(
-                       sto_rewards[run_index], trainer.gamma, lengths=sto_lengths[run_index], horizon=env.horizon,
-                       absorbing_reward=env.absorbing_reward)))}  # fmt: skip
-            if env.name == "bandit":
-                params = result.policy_params(i, j)
-                obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
-                action = float(np.clip(policy.mode(policy.distribution(params, obs))[0], -1, 1))
-                row["mean_action"] = abs(action)
-                row["exact_objective"] = float(closed_form_objective(action, algo.objective, float(level)))
-            rows.append(row)
+    for i in range(n_runs):
+        level = float(run_levels[i])
+        objective = algo.make_objective(level)
+        alpha = float(getattr(objective, "alpha", config.metric_alpha))
+        grid = sorted({float(a) for a in alphas} | {alpha})
+        ev = evaluate_episodes(np.asarray(rewards[i]), np.asarray(lengths[i]), trainer.gamma, horizon=env.horizon,
+                               absorbing_reward=env.absorbing_reward, objective=objective, alphas=grid,
+                               n_bootstrap=n_bootstrap)  # fmt: skip
+        sample = np.asarray(samples[i])
+        density, edges = np.histogram(sample, bins=HISTOGRAM_BINS, density=True)
+        row = {"level": level if algo.risk_param else None, "seed": int(run_seeds[i]),
+               "objective": ev["objective"], "objective_ci": ev["ci"]["objective"],
+               "J": ev["expected_reward"], "rmad": ev["rmad"], "volatility": ev["volatility"],
+               "rcvar_alpha": alpha, "rcvar": ev["rcvar"][format_alpha(alpha)], "return_mean": ev["return_mean"],
+               "stochastic_objective": float(objective.value(*episode_sample(
+                   sto_rewards[i], trainer.gamma, lengths=sto_lengths[i], horizon=env.horizon,
+                   absorbing_reward=env.absorbing_reward))),
+               "rcvar_curve": {format_alpha(a): ev["rcvar"][format_alpha(a)] for a in grid},
+               "histogram": {"edges": edges.tolist(), "density": density.tolist()},
+               "measures": ev}  # fmt: skip
+        if env.name == "bandit":
+            params = jax.tree.map(lambda x: x[i], policy_params)
+            obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
+            action = float(np.clip(policy.mode(policy.distribution(params, obs))[0], -1, 1))
+            row["mean_action"] = abs(action)
+            row["exact_objective"] = float(closed_form_objective(action, algo.objective, level))
+        rows.append(row)
     return rows
 
 
@@ -81,12 +105,19 @@ def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seed
     out = Path(out_dir)
     config = paper_config(envs.ALIASES.get(env, env), algo, **(overrides or {}))
     result = train(config, levels, list(seeds), progress=progress, checkpoint_dir=out)
-    write_parquet(out / "metrics.parquet", metrics_frame(result))
+    run_levels = np.repeat(result.levels, len(result.seeds))
+    run_seeds = np.tile(result.seeds, len(result.levels))
+    flat_metrics = {k: v.reshape(len(run_seeds), -1) for k, v in result.metrics.items()}
+    write_parquet(out / "metrics.parquet", runs_frame(flat_metrics, run_levels, run_seeds))
     for i, level in enumerate(result.levels):
         for j, seed in enumerate(result.seeds):
             name = f"{algo}_level{level:g}_seed{seed}.npz"
             checkpoint.save_policy(out / "policies" / name, config, float(level), int(seed), result.policy_params(i, j))
-    rows = evaluate_result(result, eval_episodes)
+    with quiet_coherence():  # train warned about these levels
+        rows = evaluate_runs(config, result.state.policy_params, run_levels, run_seeds, episodes=eval_episodes)
+    for row in rows:  # the CLI's JSON stays short: curves and histograms are in the sweep's files
+        for key in ("rcvar_curve", "histogram", "measures"):
+            row.pop(key)
     checkpoint.atomic_write_text(out / "evaluation.json", json.dumps(
         {"config": config.to_dict(), "levels": result.levels.tolist(), "seeds": result.seeds.tolist(),
          "train_seconds": result.wall_time, "runs": rows}, indent=2))  # fmt: skip

@@ -6,6 +6,8 @@
 Each fixed policy is evaluated by Monte Carlo on `n_episodes` episodes, with
 the same random numbers for every member of the family (common random
 numbers), under the algorithm's objective at every risk level.
+- Garden, Bridge: their three named fixed policies (issue 6), evaluated
+  exactly by dynamic programming (`rewardrisk.tabular`).
 """
 
 from __future__ import annotations
@@ -50,11 +52,37 @@ FAMILIES = {
 }
 
 
+EXACT = ("garden", "bridge")  # tabular envs: fixed policies evaluated exactly
+
+
+def has_optimum(env_name: str) -> bool:
+    return envs.ALIASES.get(env_name, env_name) in (*FAMILIES, *EXACT)
+
+
 def family(env_name: str) -> Family:
     name = envs.ALIASES.get(env_name, env_name)
     if name not in FAMILIES:
-        raise RewardRiskError(f"no fixed-policy family for {env_name!r}; valid: {', '.join(FAMILIES)}")
+        raise RewardRiskError(f"no fixed-policy family for {env_name!r}; valid: {', '.join((*FAMILIES, *EXACT))}")
     return FAMILIES[name]
+
+
+def exact_policy_atoms(env_name: str) -> dict:
+    """name -> exact occupancy reward distribution (r, w) of each named fixed policy."""
+    from rewardrisk.tabular import occupancy_distribution
+
+    env = envs.make(env_name)
+    return {name: occupancy_distribution(env.P, env.R, env.start, pi, env.gamma, env.horizon)
+            for name, pi in env.fixed_policies().items()}  # fmt: skip
+
+
+def exact_policy_values(env_name, algo_name, levels) -> tuple[list[str], np.ndarray]:
+    """Exact objective of each named fixed policy at every level -> (names, [L, P])."""
+    algo = get_algorithm(algo_name)
+    atoms = exact_policy_atoms(env_name)
+    with jax.enable_x64(True):
+        values = [[float(algo.make_objective(float(lv)).value(np.asarray(r), np.asarray(w))) for r, w in atoms.values()]
+                  for lv in (levels if algo.risk_param else [0.0])]  # fmt: skip
+    return list(atoms), np.asarray(values)
 
 
 def fixed_policy_values(env_name, algo_name, levels, *, n_episodes=20_000, seed=0, gamma=None):
@@ -78,6 +106,13 @@ def fixed_policy_values(env_name, algo_name, levels, *, n_episodes=20_000, seed=
 def optimum(env_name, algo_name, levels, *, n_episodes=20_000, seed=0):
     """Per level: the best fixed policy's parameter and value (and the bandit's exact optimum)."""
     algo = get_algorithm(algo_name)
+    if envs.ALIASES.get(env_name, env_name) in EXACT:
+        names, values = exact_policy_values(env_name, algo_name, levels)
+        rows = [{"level": level, "policy": names[int(np.argmax(values[i]))], "value": float(values[i].max()),
+                 "values": dict(zip(names, values[i].tolist()))}
+                for i, level in enumerate(levels if algo.risk_param else [None])]  # fmt: skip
+        return {"env": env_name, "algo": algo_name, "risk_param": algo.risk_param, "param": "policy", "grid": names,
+                "values": values.tolist(), "optimum": rows, "exact": True}  # fmt: skip
     fam = family(env_name)
     values = fixed_policy_values(env_name, algo_name, levels, n_episodes=n_episodes, seed=seed)
     rows = []
@@ -97,3 +132,35 @@ def bandit_exact(objective: str, level: float, resolution: int = 100_001) -> dic
     values = closed_form_objective(grid, objective, level)
     best = int(np.argmax(values))
     return {"exact_action": float(grid[best]), "exact_value": float(values[best])}
+
+
+def family_measures(env_name, alphas, *, n_episodes=20_000, seed=0, gamma=None) -> dict:
+    """J, RMAD, volatility and RCVaR on `alphas` of every fixed policy of the family
+    (the frontier the trained policies are drawn against)."""
+    from rewardrisk import measures as m
+
+    if envs.ALIASES.get(env_name, env_name) in EXACT:
+        from rewardrisk.tabular import exact_measures
+
+        atoms = exact_policy_atoms(env_name)
+        ms = {k: exact_measures(r, w, alphas=alphas) for k, (r, w) in atoms.items()}
+        return {"param": "policy", "grid": list(ms), "J": [v["J"] for v in ms.values()],
+                "rmad": [v["rmad"] for v in ms.values()], "volatility": [v["volatility"] for v in ms.values()],
+                "alphas": [float(a) for a in alphas], "exact": True,
+                "rcvar": [[v["rcvar"][f"{a:g}"] for v in ms.values()] for a in alphas]}  # fmt: skip
+    env = envs.make(env_name)
+    fam = family(env_name)
+    gamma = env.gamma if gamma is None else gamma
+    key = jax.random.PRNGKey(seed)
+    alphas = jnp.asarray(alphas, jnp.float32)
+
+    def measures_of(p):
+        rewards, lengths, _ = rollout_episodes(env, fam.actor(p), key, n_episodes)
+        r, w = episode_sample(rewards, gamma, lengths=lengths)
+        rcvar = jax.vmap(lambda a: m.rcvar(r, w, a))(alphas)
+        return m.expected_reward(r, w), m.rmad(r, w), m.volatility(r, w), rcvar
+
+    J, rmad, vol, rcvar = jax.lax.map(measures_of, jnp.asarray(fam.grid, jnp.float32))
+    return {"param": fam.param_name, "grid": fam.grid.tolist(), "J": np.asarray(J).tolist(),
+            "rmad": np.asarray(rmad).tolist(), "volatility": np.asarray(vol).tolist(),
+            "alphas": np.asarray(alphas).tolist(), "rcvar": np.asarray(rcvar).T.tolist()}  # fmt: skip

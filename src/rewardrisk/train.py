@@ -30,7 +30,7 @@ from rewardrisk.algos import Algorithm, get_algorithm
 from rewardrisk.algos.ppo import Batch, PPOConfig, make_optimizer, ppo_update
 from rewardrisk.algos.trpo import TRPOConfig, fit_critic, make_critic_optimizer, trpo_policy_step
 from rewardrisk.envs import Box
-from rewardrisk.errors import RewardRiskError, check_alpha, check_gamma, check_lam, check_nonnegative
+from rewardrisk.errors import RewardRiskError, check_alpha, check_gamma, check_lam, check_nonnegative, quiet_coherence
 from rewardrisk.occupancy import occupancy_weights
 from rewardrisk.policies import CategoricalPolicy, GaussianPolicy, init_critic
 from rewardrisk.rollout import EnvCarry, reset_envs, rollout
@@ -76,6 +76,10 @@ PAPER = {
                                 trainable_std=False, max_kl=0.005, trpo_ent=0.0, vf_iters=10, ppo_ent=0.0),
     "point-reacher": dict(total_steps=2_000_000, batch_size=2000, gamma=0.9, log_std_init=-2.0,
                           trainable_std=False, max_kl=0.005, trpo_ent=0.0, vf_iters=10, ppo_ent=0.0),
+    "bridge": dict(total_steps=300_000, batch_size=1000, gamma=0.86, max_kl=0.005, trpo_ent=0.01, vf_iters=10,
+                   ppo_ent=0.01, curriculum_tau=4.0),
+    "garden": dict(total_steps=400_000, batch_size=1000, gamma=0.92, max_kl=0.005, trpo_ent=0.01, vf_iters=10,
+                   ppo_ent=0.01, curriculum_tau=16.0),
 }  # fmt: skip
 
 PAPER_LEVELS = {
@@ -83,6 +87,9 @@ PAPER_LEVELS = {
                "beta": [0.0, 0.25, 0.6, 2.0, 10.0]},
     "noisy-point-reacher": {"lam": [0.0, 0.2, 0.26, 0.45, 1.5], "alpha": [0.9999, 0.95, 0.88, 0.78, 0.2],
                             "beta": [0.0, 0.1, 0.2, 0.8, 2.0]},
+    # grid-worlds: one level each (issue 6); beta is ours (SPEC 6 gives none): inside the safe policy's range
+    "bridge": {"lam": [0.5], "alpha": [0.6], "beta": [1.0]},
+    "garden": {"lam": [0.55], "alpha": [0.6], "beta": [1.0]},
 }  # fmt: skip
 
 
@@ -273,22 +280,68 @@ def train(
     checkpoint_dir: str | Path | None = None,
 ) -> TrainResult:
     """Train `config.algo` at every risk level x seed in one vmapped program."""
-    from rewardrisk import checkpoint
-
     trainer = Trainer(config)
-    levels = check_levels(trainer.algo, levels)
+    with quiet_coherence():  # train_runs warns, once per level
+        levels = check_levels(trainer.algo, levels)
     seeds = np.asarray(seeds, np.int64)
     if seeds.size == 0:
         raise RewardRiskError("seeds must not be empty")
-    run_levels = jnp.asarray(np.repeat(levels, len(seeds)), jnp.float32)
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(np.tile(seeds, len(levels))))
-    n_runs, total = len(run_levels), trainer.n_iterations
+    runs = train_runs(config, np.repeat(levels, len(seeds)), np.tile(seeds, len(levels)), progress=progress,
+                      chunks=chunks, checkpoint_dir=checkpoint_dir)  # fmt: skip
+    metrics = {k: v.reshape(len(levels), len(seeds), -1) for k, v in runs.metrics.items()}
+    return TrainResult(config, levels, seeds, metrics, runs.state, runs.wall_time)
+
+
+@dataclasses.dataclass
+class RunsResult:
+    """`train_runs`' answer: run i trained at level run_levels[i] with seed run_seeds[i]."""
+
+    config: TrainConfig
+    run_levels: np.ndarray  # [n]
+    run_seeds: np.ndarray  # [n]
+    metrics: dict[str, np.ndarray]  # each [n, iterations]
+    state: RunnerState  # leaves [n, ...]
+    wall_time: float
+
+
+def train_runs(
+    config: TrainConfig,
+    run_levels: Sequence[float],
+    run_seeds: Sequence[int],
+    *,
+    progress: bool = True,
+    chunks: int = 20,
+    checkpoint_dir: str | Path | None = None,
+    on_chunk=None,
+) -> RunsResult:
+    """Train any list of (level, seed) runs of one algorithm in one vmapped program.
+
+    Runs in `chunks` pieces; after each, saves a checkpoint (if `checkpoint_dir`)
+    and calls `on_chunk(steps_done_per_run, steps_total_per_run)`. Resumes from
+    a checkpoint of the same config and runs.
+    """
+    from rewardrisk import checkpoint
+
+    trainer = Trainer(config)
+    run_seeds = np.asarray(run_seeds, np.int64)
+    if run_seeds.size == 0:
+        raise RewardRiskError("seeds must not be empty")
+    if trainer.algo.risk_param:
+        check_levels(trainer.algo, np.unique(np.asarray(run_levels, float)))
+        run_levels = np.asarray(run_levels, float)
+    else:
+        run_levels = np.zeros(len(run_seeds))
+    if len(run_levels) != len(run_seeds):
+        raise RewardRiskError(f"{len(run_levels)} levels for {len(run_seeds)} seeds; give one level per run")
+    levels_arr = jnp.asarray(run_levels, jnp.float32)
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(run_seeds))
+    n_runs, total = len(run_seeds), trainer.n_iterations
     chunk = _chunk_length(total, chunks)
     run_chunk = jax.jit(jax.vmap(lambda s, lv: trainer.run(s, lv, chunk)))
 
     state, done, history = None, 0, []
     if checkpoint_dir is not None:
-        resumed = checkpoint.load_training(checkpoint_dir, config, levels, seeds)
+        resumed = checkpoint.load_training(checkpoint_dir, config, run_levels, run_seeds)
         if resumed is not None:
             template = jax.vmap(trainer.init)(keys)
             state, done, history = checkpoint.restore_state(template, resumed)
@@ -299,16 +352,17 @@ def train(
     with _progress(progress, f"{config.algo} on {config.env}", total * trainer.batch_size, n_runs) as bar:
         bar.advance(done * trainer.batch_size)
         while done < total:
-            state, metrics = run_chunk(state, run_levels)
+            state, metrics = run_chunk(state, levels_arr)
             history.append(jax.tree.map(np.asarray, metrics))
             done += chunk
             bar.advance(chunk * trainer.batch_size)
             if checkpoint_dir is not None:
-                checkpoint.save_training(checkpoint_dir, config, levels, seeds, state, done, history)
+                checkpoint.save_training(checkpoint_dir, config, run_levels, run_seeds, state, done, history)
+            if on_chunk is not None:
+                on_chunk(done * trainer.batch_size, total * trainer.batch_size)
     wall = time.perf_counter() - start
-    metrics = {k: np.concatenate([h[k] for h in history], axis=1).reshape(len(levels), len(seeds), -1)
-               for k in history[0]}  # fmt: skip
-    return TrainResult(config, levels, seeds, metrics, state, wall)
+    metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]}
+    return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
 
 
 class _progress:

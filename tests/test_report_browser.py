@@ -1,0 +1,41 @@
+"""The sweep report renders in headless Chromium (Debian's `chromium` package).
+
+Slow: it runs a tiny sweep and starts a browser. `make test-slow` runs it; it
+skips where /usr/bin/chromium is not installed (`apt-get install chromium`).
+"""
+
+import shutil
+import subprocess
+
+import pytest
+
+from rewardrisk.config import load_config
+from rewardrisk.report import write_report
+from rewardrisk.sweep import sweep
+
+from test_sweep import TINY
+
+pytestmark = pytest.mark.slow
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+def test_report_renders_in_headless_chromium(tmp_path):
+    config_path = tmp_path / "tiny.toml"
+    config_path.write_text(TINY)
+    out = tmp_path / "out"
+    sweep(load_config(config_path), out, progress=False, echo=lambda _: None)
+    page = write_report(out)
+    shot = tmp_path / "report.png"
+    profile = tmp_path / "profile"
+    common = [CHROMIUM, *FLAGS, f"--user-data-dir={profile}"]
+    subprocess.run([*common, f"--screenshot={shot}", "--window-size=1280,2400", page.as_uri()],
+                   check=True, capture_output=True, timeout=120)  # fmt: skip
+    png = shot.read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000  # a page with figures, not a blank one
+    dom = subprocess.run([*common, "--dump-dom", page.as_uri()], check=True, capture_output=True, text=True,
+                         timeout=120).stdout  # fmt: skip
+    assert "Trained objective next to the optimum" in dom and dom.count("<img") == 4
+    assert "rcvar-ppo/alpha=0.5/seed=1" in dom
