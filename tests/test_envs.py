@@ -128,5 +128,5 @@ def test_gymnasium_registration_and_checker(name):
 
 
 def test_unknown_env_lists_valid_ones():
-    with pytest.raises(RewardRiskError, match="valid: bandit, noisy-point-reacher, point-reacher"):
+    with pytest.raises(RewardRiskError, match="valid: bandit, bridge, garden, noisy-point-reacher, point-reacher"):
         envs.make("hopper-v9")

@@ -294,3 +294,10 @@ def test_sweep_cli_refuses_another_sweeps_directory(tiny_sweep, tmp_path, capsys
     assert main(["sweep", str(other), "--out", str(out), "--no-progress"]) == 2
     assert "holds another sweep ('tiny'" in capsys.readouterr().err
     assert json.loads((out / "sweep.json").read_text())["config"]["seeds"] == [0, 1]
+
+
+def test_parallel_jobs_give_the_same_index(tiny_sweep, tmp_path):
+    reference_out, _ = tiny_sweep
+    index = sweep(load_config(write_config(tmp_path)), tmp_path / "par", jobs=2, progress=False, echo=lambda _: None)
+    assert index.status.eq("done").all()
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "par" / "index.csv"), pd.read_csv(reference_out / "index.csv"))

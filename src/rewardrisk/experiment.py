@@ -96,8 +96,25 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
             action = float(np.clip(policy.mode(policy.distribution(params, obs))[0], -1, 1))
             row["mean_action"] = abs(action)
             row["exact_objective"] = float(closed_form_objective(action, algo.objective, level))
+        if isinstance(env, envs.GridWorld):  # tabular: the trained policy evaluated exactly, and classified
+            row.update(_grid_evaluation(env, policy, jax.tree.map(lambda x: x[i], policy_params), objective))
         rows.append(row)
     return rows
+
+
+def _grid_evaluation(env, policy, params, objective) -> dict:
+    from rewardrisk import tabular
+
+    table = tabular.policy_table(env, policy, params, deterministic=True)
+    r, w = tabular.occupancy_distribution(env.P, env.R, env.start, table, env.gamma, env.horizon)
+    with jax.enable_x64(True):
+        exact = float(objective.value(np.asarray(r), np.asarray(w)))
+    kind = tabular.classify(env, table)
+    stochastic = tabular.classify(env, tabular.policy_table(env, policy, params, deterministic=False))
+    return {"exact_objective": exact, "behaviour": kind["behaviour"], "nearest_policy": kind["nearest"],
+            "tv_distance": kind["tv_distance"],
+            "goal_rate": kind["goal_rate"], "bad_rate": kind["bad_rate"],
+            "stochastic_behaviour": stochastic["behaviour"], "stochastic_bad_rate": stochastic["bad_rate"]}  # fmt: skip
 
 
 def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seeds: Sequence[int], out_dir,

@@ -100,6 +100,7 @@ def learning_curves(store: ResultsStore, metric: str = "objective"):
             if opt is not None:
                 ax.axhline(opt["value"], color=color, ls="--", lw=0.8)
         _axes(ax, algo, "env steps", f"{metric} (training batch)")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     fig.suptitle(f"learning curves: mean and std over seeds; dashed: optimum ({store.root.name})", fontsize=10)
     return fig
 
@@ -175,7 +176,9 @@ def fixed_policies(env_name: str):
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), layout="constrained")
     import jax
 
-    with jax.enable_x64(True):
+    from rewardrisk.errors import quiet_coherence
+
+    with jax.enable_x64(True), quiet_coherence():  # lam > 1/2 is the point of this figure
         for ax, (param, grid, measure, title) in zip(axes, sweeps):
             for name, (r, w) in atoms.items():
                 values = [float(measure(np.asarray(r), np.asarray(w), float(v))) for v in grid]

@@ -62,6 +62,8 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
         columns = ["algo", "risk_param", "level", "seeds", "trained", "trained_std", "optimum", "gap"]
         if table["mean_action"].notna().any():
             columns += ["mean_action", "optimal_action"]
+        if "behaviours" in table:
+            columns += ["optimal_action", "behaviours", "bad_rate"]
         parts += ["<h2>Trained objective next to the optimum</h2>",
                   f"<p>trained: the deterministic policy's objective (exact where the environment has a closed "
                   f"form), mean over seeds; gap = optimum &minus; trained; green: gap &le; {tolerance:g}.</p>",
@@ -71,7 +73,8 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
         title = path.stem.replace("-", " ")
         parts.append(f"<h2>{html.escape(title)}</h2><img alt='{html.escape(title)}' src='data:image/png;base64,{data}'>")
     run_cols = [c for c in ("run", "status", "objective", "optimum", "gap", "J", "rmad", "volatility", "rcvar_alpha",
-                            "rcvar", "stochastic_objective", "mean_action") if index[c].notna().any()]  # fmt: skip
+                            "rcvar", "stochastic_objective", "mean_action", "behaviour", "bad_rate", "goal_rate")
+                if index[c].notna().any()]  # fmt: skip
     parts += ["<h2>Every run</h2>", _table(index, run_cols)]
     page = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>rewardrisk: {html.escape(meta['name'])}"
             f"</title><style>{STYLE}</style></head><body>{''.join(parts)}</body></html>")  # fmt: skip

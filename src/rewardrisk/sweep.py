@@ -36,7 +36,7 @@ from rewardrisk.errors import RewardRiskError, quiet_coherence
 SWEEP_FILE = "sweep.json"
 INDEX_COLUMNS = ["run", "algo", "risk_param", "level", "seed", "status", "objective", "optimum", "gap", "J", "rmad",
                  "volatility", "rcvar_alpha", "rcvar", "stochastic_objective", "return_mean", "mean_action",
-                 "optimal_action"]  # fmt: skip
+                 "optimal_action", "behaviour", "bad_rate", "goal_rate"]  # fmt: skip
 STORE_ENTRIES = (SWEEP_FILE, "index.csv", "index.parquet", "optimum", "groups", "runs", "figures", "report.html")
 
 
@@ -123,11 +123,11 @@ class ResultsStore:
 
     def runs(self) -> list[Run]:
         """Every run the stored sweep asks for, in config order."""
+        from rewardrisk.algos import get_algorithm
+
         meta = self.config()["config"]
         out = []
         for a in meta["algorithms"]:
-            from rewardrisk.algos import get_algorithm
-
             risk = get_algorithm(a["algo"]).risk_param
             for lv in a["levels"] or [None]:
                 out.extend(Run(a["algo"], risk, lv, int(s)) for s in meta["seeds"])
@@ -186,6 +186,9 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
                       trained_std=("objective", "std"), optimum=("optimum", "first"),
                       mean_action=("mean_action", "mean"), optimal_action=("optimal_action", "first")).reset_index()  # fmt: skip
     out["gap"] = out["optimum"] - out["trained"]
+    if done["behaviour"].notna().any():  # grid-worlds: what the seeds learned
+        out["behaviours"] = grouped["behaviour"].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items())).values
+        out["bad_rate"] = grouped["bad_rate"].mean().values
     return out
 
 
@@ -214,6 +217,8 @@ def write_optimum(store: ResultsStore, config: ExperimentConfig, group: Algorith
 
 def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: bool = False) -> dict:
     """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint)."""
+    import jax
+
     from rewardrisk.experiment import evaluate_runs, runs_frame, write_parquet
     from rewardrisk.train import train_runs
 
@@ -236,8 +241,6 @@ def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: 
         with quiet_coherence():
             rows = evaluate_runs(group.config, params, levels, seeds, episodes=ev.episodes, alphas=ev.alphas,
                                  histogram_samples=ev.histogram_samples, n_bootstrap=ev.bootstrap)  # fmt: skip
-        import jax
-
         for i in pending:
             run, folder = runs[i], store.run_dir(runs[i])
             store.write_json(folder.relative_to(store.root) / "config.json",

@@ -1,5 +1,8 @@
 """Environments: JAX functional envs (SPEC 5), also registered with gymnasium.
 
+bandit, point-reacher, noisy-point-reacher (continuous actions); garden, bridge
+(tabular grid-worlds with discrete actions, `envs.grid`).
+
 `make(name)` returns a functional env; `ENVS` lists the names.
 """
 
@@ -7,10 +10,11 @@ from __future__ import annotations
 
 from rewardrisk.envs.bandit import Bandit
 from rewardrisk.envs.base import Box, Discrete, EnvState, FunctionalEnv
+from rewardrisk.envs.grid import Bridge, Garden, GridWorld
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
 from rewardrisk.errors import RewardRiskError
 
-ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher)}
+ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garden, Bridge)}
 ALIASES = {"mab": "bandit"}
 
 
@@ -21,4 +25,4 @@ def make(name: str) -> FunctionalEnv:
     return ENVS[key]()
 
 
-__all__ = ["ENVS", "make", "Box", "Discrete", "EnvState", "FunctionalEnv"]
+__all__ = ["ENVS", "make", "Box", "Discrete", "EnvState", "FunctionalEnv", "GridWorld"]

@@ -1,7 +1,7 @@
 """gymnasium adapter: the very same JAX dynamics behind the gymnasium.Env API.
 
-`import rewardrisk` registers `rewardrisk/Bandit-v0`, `rewardrisk/PointReacher-v0`
-and `rewardrisk/NoisyPointReacher-v0`, so peers (SB3, ...) run our dynamics.
+`import rewardrisk` registers `rewardrisk/Bandit-v0`, `rewardrisk/PointReacher-v0`,
+`rewardrisk/NoisyPointReacher-v0`, `rewardrisk/Garden-v0` and `rewardrisk/Bridge-v0`, so peers (SB3, ...) run our dynamics.
 
 Reaching the horizon is reported as `terminated`, not `truncated`: the task is
 finite-horizon with the time remaining in the observation, so nothing follows
@@ -22,6 +22,8 @@ GYM_IDS = {
     "bandit": "rewardrisk/Bandit-v0",
     "point-reacher": "rewardrisk/PointReacher-v0",
     "noisy-point-reacher": "rewardrisk/NoisyPointReacher-v0",
+    "garden": "rewardrisk/Garden-v0",
+    "bridge": "rewardrisk/Bridge-v0",
 }
 
 
@@ -39,24 +41,38 @@ class GymnasiumEnv(gymnasium.Env):
             self.action_space = spaces.Discrete(space.n)
         low, high = self.env.observation_bounds
         self.observation_space = spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
-        self._jit_reset = jax.jit(self.env.reset)
-        self._jit_step = jax.jit(self.env.step)
-        self._state = None
+        self._jit_reset = jax.jit(self._reset_fn)
+        self._jit_step = jax.jit(self._step_fn)
+        self._state = self._rng = None
 
-    def _key(self):
-        return jax.random.PRNGKey(int(self.np_random.integers(2**31 - 1)))
+    # One compiled call per step: the JAX key travels with the state (no key built per step).
+    def _reset_fn(self, key):
+        key, k_reset = jax.random.split(key)
+        obs, state = self.env.reset(k_reset)
+        return key, obs, state
+
+    def _step_fn(self, key, state, action):
+        key, k_step = jax.random.split(key)
+        obs, state, reward, terminated, truncated, _ = self.env.step(k_step, state, action)
+        return key, obs, state, reward, terminated | truncated
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        obs, self._state = self._jit_reset(self._key())
+        if seed is not None or self._rng is None:
+            self._rng = jax.random.PRNGKey(int(self.np_random.integers(2**31 - 1)))
+        self._rng, obs, self._state = self._jit_reset(self._rng)
         return np.asarray(obs, np.float32), {}
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, np.float32 if isinstance(self.env.action_space, Box) else np.int32)
-        obs, self._state, reward, terminated, truncated, _ = self._jit_step(self._key(), self._state, action)
-        return np.asarray(obs, np.float32), float(reward), bool(terminated) or bool(truncated), False, {}
+        if isinstance(self.env.action_space, Box):
+            action = np.asarray(action, np.float32)
+        else:
+            action = np.int32(np.asarray(action).item())  # a Discrete action is one integer
+        self._rng, obs, self._state, reward, done = self._jit_step(self._rng, self._state, action)
+        obs, reward, done = jax.device_get((obs, reward, done))
+        return np.asarray(obs, np.float32), float(reward), bool(done), False, {}
 
 
 def register() -> None:
