@@ -184,7 +184,7 @@ def test_classification_of_the_fixed_policies_themselves():
     for env in (GARDEN, BRIDGE):
         for name, pi in env.fixed_policies().items():
             kind = classify(env, pi)
-            assert kind["behaviour"] == name and kind["tv_distance"] == pytest.approx(0.0, abs=1e-12)
+            assert kind["behaviour"] == name and kind["distance"] == pytest.approx(0.0, abs=1e-12)
     quit_ = classify(GARDEN, GARDEN.fixed_policies()["quit"])
     assert quit_["bad_rate"] > 0.97 and quit_["goal_rate"] < 1e-5
     slow = classify(GARDEN, GARDEN.fixed_policies()["go-slow"])

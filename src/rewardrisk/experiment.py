@@ -112,7 +112,7 @@ def _grid_evaluation(env, policy, params, objective) -> dict:
     kind = tabular.classify(env, table)
     stochastic = tabular.classify(env, tabular.policy_table(env, policy, params, deterministic=False))
     return {"exact_objective": exact, "behaviour": kind["behaviour"], "nearest_policy": kind["nearest"],
-            "tv_distance": kind["tv_distance"],
+            "signature_distance": kind["distance"],
             "goal_rate": kind["goal_rate"], "bad_rate": kind["bad_rate"],
             "stochastic_behaviour": stochastic["behaviour"], "stochastic_bad_rate": stochastic["bad_rate"]}  # fmt: skip
 

@@ -84,30 +84,42 @@ def policy_table(env, policy, params, deterministic: bool = True) -> np.ndarray:
 
 
 def outcome(env, policy_tab) -> dict:
-    """Where a policy ends: probabilities of the goal and of a -1 cell (grass/ravine) at the horizon,
-    and the discounted state occupancy."""
+    """Where a policy ends: probabilities of the goal and of a -1 cell (grass/ravine) at the horizon."""
     d = state_distributions(env.P, env.start, policy_tab, env.horizon)
     last = np.einsum("s,sa,sax->x", d[-1], policy_tab[-1] if np.ndim(policy_tab) == 3 else policy_tab, env.P)
     cells = [env.cell(s) for s in range(env.n_states)]
     bad = np.array([env.absorbing(c) and env.char(c) != "G" for c in cells])
     goal = np.array([env.char(c) == "G" for c in cells])
-    weights = env.gamma ** np.arange(env.horizon)
-    occupancy = (weights[:, None] * d).sum(0) / weights.sum()
-    return {"goal_rate": float(last[goal].sum()), "bad_rate": float(last[bad].sum()), "occupancy": occupancy}
+    return {"goal_rate": float(last[goal].sum()), "bad_rate": float(last[bad].sum())}
 
 
-def classify(env, policy_tab, max_distance: float = 0.5) -> dict:
-    """Which fixed policy a policy behaves like: the one whose discounted state occupancy is
-    nearest in total variation; when none is within `max_distance`, "stall" if it rarely
-    reaches the goal (< 5 %) and rarely ends in a -1 cell (< 50 %), else "other". With the
-    policy's fall/quit rate (`bad_rate`, in a -1 cell at the horizon) and goal rate."""
-    mine = outcome(env, policy_tab)
-    distances = {name: 0.5 * float(np.abs(outcome(env, pi)["occupancy"] - mine["occupancy"]).sum())
-                 for name, pi in env.fixed_policies().items()}  # fmt: skip
+def signature(env, policy_tab) -> dict:
+    """What a policy's behaviour looks like from outside: J, RMAD (exact), goal and -1 rates."""
+    from rewardrisk import measures as m
+
+    r, w = occupancy_distribution(env.P, env.R, env.start, policy_tab, env.gamma, env.horizon)
+    ends = outcome(env, policy_tab)
+    return {"J": float(m.expected_reward(r, w)), "rmad": float(m.rmad(r, w)), "goal_rate": ends["goal_rate"],
+            "bad_rate": ends["bad_rate"]}  # fmt: skip
+
+
+def classify(env, policy_tab, max_distance: float = 0.25) -> dict:
+    """Which fixed policy a policy behaves like.
+
+    "stall" when it rarely reaches the goal (< 5 %) and rarely ends in a -1 cell (< 50 %);
+    otherwise the fixed policy nearest in (J, RMAD, fall/quit rate), or "other" when none is
+    within `max_distance`. `bad_rate`: the probability of being in a -1 cell at the horizon.
+    """
+    mine = signature(env, policy_tab)
+    keys = ("J", "rmad", "bad_rate")
+    distances = {}
+    for name, pi in env.fixed_policies().items():
+        ref = signature(env, pi)
+        distances[name] = float(np.sqrt(sum((mine[k] - ref[k]) ** 2 for k in keys)))
     nearest = min(distances, key=distances.get)
-    if distances[nearest] <= max_distance:
-        behaviour = nearest
+    if mine["goal_rate"] < 0.05 and mine["bad_rate"] < 0.5:
+        behaviour = "stall"
     else:
-        behaviour = "stall" if mine["goal_rate"] < 0.05 and mine["bad_rate"] < 0.5 else "other"
-    return {"behaviour": behaviour, "nearest": nearest, "tv_distance": distances[nearest], "distances": distances,
+        behaviour = nearest if distances[nearest] <= max_distance else "other"
+    return {"behaviour": behaviour, "nearest": nearest, "distance": distances[nearest], "distances": distances,
             "goal_rate": mine["goal_rate"], "bad_rate": mine["bad_rate"]}  # fmt: skip
