@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-slow clean
+.PHONY: run test test-slow bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,12 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -n 2 -q -m slow
+
+# Benchmarks against SB3 / sb3-contrib (docs/benchmarks.md); installs the `bench` extra first.
+bench: $(STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,bench]'
+	cd benchmarks && ../$(PY) throughput.py --env bandit --out ../results/bench
+	cd benchmarks && ../$(PY) sample_efficiency.py --jobs 2 --out ../results/bench
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis
