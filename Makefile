@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[dev,bench]'
 	cd benchmarks && ../$(PY) throughput.py --env bandit --out ../results/bench
 	cd benchmarks && ../$(PY) sample_efficiency.py --jobs 2 --out ../results/bench
+	cd benchmarks && ../$(PY) rejax_peer.py
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis
