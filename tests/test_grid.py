@@ -16,8 +16,7 @@ from rewardrisk import measures as m
 from rewardrisk.cli import main
 from rewardrisk.errors import quiet_coherence
 from rewardrisk.evaluate import evaluate_episodes, rollout_episodes
-from rewardrisk.objectives import MeanRMAD, MeanVolatility, RCVaR
-from rewardrisk.optimum import exact_policy_atoms
+from rewardrisk.optimum import exact_policy_atoms, exact_policy_values
 from rewardrisk.tabular import classify, exact_measures, occupancy_distribution
 
 GARDEN, BRIDGE = envs.make("garden"), envs.make("bridge")
@@ -128,12 +127,9 @@ def test_monte_carlo_agrees_with_the_exact_evaluation(env_name):
 # --- SPEC 5's claims ------------------------------------------------------------------------------
 
 
-def values(env_name, make, grid):
-    atoms = exact_policy_atoms(env_name)
-    with jax.enable_x64(True), quiet_coherence():
-        levels = jnp.asarray(np.asarray(grid, np.float64))
-        return {k: np.asarray(jax.vmap(lambda v: make(v).value(jnp.asarray(r_), jnp.asarray(w)))(levels))
-                for k, (r_, w) in atoms.items()}  # fmt: skip
+def values(env_name, algo, grid):
+    names, table = exact_policy_values(env_name, algo, grid)
+    return dict(zip(names, table.T))
 
 
 @pytest.mark.parametrize("env_name, fast, safe, quit_, lam, alpha", [
@@ -141,19 +137,19 @@ def values(env_name, make, grid):
     ("bridge", "short-bridge", "long-bridge", "fall", 0.5, 0.6),
 ])  # fmt: skip
 def test_the_claims_of_spec_5(env_name, fast, safe, quit_, lam, alpha):
-    neutral = values(env_name, lambda v: MeanRMAD(lam=v), [0.0])
+    neutral = values(env_name, "rmad-ppo", [0.0])
     assert max(neutral, key=lambda k: neutral[k][0]) == fast  # risk-neutral optimum: fast / short
-    for make, level in ((lambda v: MeanRMAD(lam=v), lam), (lambda v: RCVaR(alpha=v), alpha)):
-        at = values(env_name, make, [level])
+    for algo, level in (("rmad-ppo", lam), ("rcvar-ppo", alpha)):
+        at = values(env_name, algo, [level])
         assert max(at, key=lambda k: at[k][0]) == safe  # the safe policy at the paper's levels
 
     lams = np.linspace(0, 0.5, 51)
-    v = values(env_name, lambda x: MeanRMAD(lam=x), lams)
+    v = values(env_name, "rmad-ppo", lams)
     best_other = np.maximum(v[fast], v[safe])
     assert np.all(v[quit_] < best_other - 0.5)  # never optimal for a coherent Mean-RMAD
 
     alphas = np.linspace(0.001, 1, 1000)
-    v = values(env_name, lambda x: RCVaR(alpha=x), alphas)
+    v = values(env_name, "rcvar-ppo", alphas)
     best_other = np.maximum(v[fast], v[safe])
     assert np.all(v[quit_] <= best_other + 1e-9)  # never better at any alpha ...
     tie = alphas[v[quit_] >= best_other - 1e-9]
@@ -162,22 +158,26 @@ def test_the_claims_of_spec_5(env_name, fast, safe, quit_, lam, alpha):
     assert np.all(v[quit_][alphas >= 0.05] < best_other[alphas >= 0.05] - 0.1)
 
     betas = np.linspace(0, 5, 101)
-    v = values(env_name, lambda x: MeanVolatility(beta=x), betas)
+    v = values(env_name, "trvo", betas)
     assert (v[quit_] > np.maximum(v[fast], v[safe])).any()  # Mean-Volatility prefers quitting at large beta
     big_lams = np.linspace(0.5, 4, 71)
-    v = values(env_name, lambda x: MeanRMAD(lam=x), big_lams)
+    v = values(env_name, "rmad-ppo", big_lams)
     won = big_lams[v[quit_] > np.maximum(v[fast], v[safe])]
     assert won.size and won.min() > 0.5  # and so does Mean-RMAD, once lam is large (incoherent)
 
 
-def test_exact_values_at_the_papers_levels():
-    """The numbers quoted in the issue note (4 decimals)."""
-    atoms = exact_policy_atoms("garden")
+@pytest.mark.parametrize("env_name, lam, quoted", [
+    ("garden", 0.55, {"go-fast": (1.0637, 0.4720, 0.1719), "go-slow": (0.8661, 0.5255, 0.4522),
+                      "quit": (-0.9661, -1.0025, -1.0000)}),
+    ("bridge", 0.5, {"short-bridge": (0.5084, -0.0450, -0.3516), "long-bridge": (0.3727, 0.0615, -0.0573),
+                     "fall": (-0.9925, -0.9999, -1.0000)}),
+])  # fmt: skip
+def test_exact_values_at_the_papers_levels(env_name, lam, quoted):
+    """The numbers quoted in docs/grids.md and the issue note: J, Mean-RMAD(lam), RCVaR(0.6), 4 decimals."""
     with quiet_coherence():
-        got = {k: round(exact_measures(r_, w, lam=0.55, alphas=(0.6,))["mean_rmad"], 4) for k, (r_, w) in atoms.items()}
-    assert got["go-slow"] > got["go-fast"] > got["quit"]
-    j = {k: exact_measures(r_, w)["J"] for k, (r_, w) in atoms.items()}
-    assert j["go-fast"] > j["go-slow"] > -1 and j["quit"] < -0.9
+        for name, (r_, w) in exact_policy_atoms(env_name).items():
+            ms = exact_measures(r_, w, lam=lam, alphas=(0.6,))
+            assert (ms["J"], ms["mean_rmad"], ms["rcvar"]["0.6"]) == pytest.approx(quoted[name], abs=5e-5), name
 
 
 def test_classification_of_the_fixed_policies_themselves():

@@ -4,28 +4,21 @@ and where each objective's best fixed policy changes. Prints markdown.
     .venv/bin/python experiments/acceptance/grid_exact_values.py
 """
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk.errors import quiet_coherence
-from rewardrisk.objectives import MeanRMAD, MeanVolatility, RCVaR
-from rewardrisk.optimum import exact_policy_atoms
+from rewardrisk.optimum import exact_policy_atoms, exact_policy_values
 from rewardrisk.tabular import exact_measures
 
 LEVELS = {"garden": {"lam": 0.55, "alpha": 0.6, "beta": 1.0}, "bridge": {"lam": 0.5, "alpha": 0.6, "beta": 1.0}}
-SWEEPS = {"lam": (MeanRMAD, "lam", np.round(np.arange(0, 4.0001, 0.01), 2)),
-          "alpha": (RCVaR, "alpha", np.round(np.arange(0.001, 1.0001, 0.001), 3)),
-          "beta": (MeanVolatility, "beta", np.round(np.arange(0, 5.0001, 0.01), 2))}  # fmt: skip
+SWEEPS = {"lam": ("rmad-ppo", np.round(np.arange(0, 4.0001, 0.01), 2)),
+          "alpha": ("rcvar-ppo", np.round(np.arange(0.001, 1.0001, 0.001), 3)),
+          "beta": ("trvo", np.round(np.arange(0, 5.0001, 0.01), 2))}  # fmt: skip
 
 
-def switches(atoms, make, name, grid):
-    with jax.enable_x64(True), quiet_coherence():
-        v = {k: np.asarray(jax.vmap(lambda x: make(**{name: x}).value(jnp.asarray(r), jnp.asarray(w)))(jnp.asarray(grid)))
-             for k, (r, w) in atoms.items()}  # fmt: skip
-    names = list(v)
-    values = np.stack([v[k] for k in names])
-    best = ["=".join(n for n, x in zip(names, col) if x >= col.max() - 1e-12) for col in values.T]
+def switches(env, algo, grid):
+    names, values = exact_policy_values(env, algo, grid)  # [L, P]
+    best = ["=".join(n for n, x in zip(names, row) if x >= row.max() - 1e-12) for row in values]
     return ", ".join(f"{grid[i]:g}: {best[i]}" for i in range(len(grid)) if i == 0 or best[i] != best[i - 1])
 
 
@@ -41,8 +34,8 @@ def main():
                 print(f"| {name} | {ms['J']:.4f} | {ms['rmad']:.4f} | {ms['volatility']:.4f} | {w[r == -1].sum():.4f} | "
                       f"{ms['mean_rmad']:.4f} | {ms['rcvar'][format(lv['alpha'], 'g')]:.4f} | {ms['mean_volatility']:.4f} |")
         print()
-        for key, (make, name, grid) in SWEEPS.items():
-            print(f"- best fixed policy as {name} grows: {switches(atoms, make, name, grid)}")
+        for name, (algo, grid) in SWEEPS.items():
+            print(f"- best fixed policy as {name} grows: {switches(env, algo, grid)}")
 
 
 if __name__ == "__main__":

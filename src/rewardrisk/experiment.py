@@ -69,6 +69,9 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
     samples = jax.jit(jax.vmap(lambda p, k: occupancy_samples(env, policy_actor(policy, p, True), k,
                                                               histogram_samples, trainer.gamma, as_numpy=False)))(
         policy_params, keys)  # fmt: skip
+    if env.name == "bandit":  # one constant observation: each run's mean action, exactly scored below
+        obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
+        bandit_actions = np.asarray(jax.vmap(lambda p: policy.mode(policy.distribution(p, obs))[0])(policy_params))
     rows = []
     for i in range(n_runs):
         level = float(run_levels[i])
@@ -91,9 +94,7 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
                "histogram": {"edges": edges.tolist(), "density": density.tolist()},
                "measures": ev}  # fmt: skip
         if env.name == "bandit":
-            params = jax.tree.map(lambda x: x[i], policy_params)
-            obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
-            action = float(np.clip(policy.mode(policy.distribution(params, obs))[0], -1, 1))
+            action = float(np.clip(bandit_actions[i], -1, 1))
             row["mean_action"] = abs(action)
             row["exact_objective"] = float(closed_form_objective(action, algo.objective, level))
         if isinstance(env, envs.GridWorld):  # tabular: the trained policy evaluated exactly, and classified

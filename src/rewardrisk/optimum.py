@@ -76,13 +76,14 @@ def exact_policy_atoms(env_name: str) -> dict:
 
 
 def exact_policy_values(env_name, algo_name, levels) -> tuple[list[str], np.ndarray]:
-    """Exact objective of each named fixed policy at every level -> (names, [L, P])."""
+    """Exact objective of each named fixed policy at every level -> (names, [L, P]), vmapped over levels."""
     algo = get_algorithm(algo_name)
     atoms = exact_policy_atoms(env_name)
     with jax.enable_x64(True):
-        values = [[float(algo.make_objective(float(lv)).value(np.asarray(r), np.asarray(w))) for r, w in atoms.values()]
-                  for lv in (levels if algo.risk_param else [0.0])]  # fmt: skip
-    return list(atoms), np.asarray(values)
+        grid = jnp.asarray(np.asarray(levels if algo.risk_param else [0.0], np.float64))
+        values = [jax.vmap(lambda lv: algo.make_objective(lv).value(jnp.asarray(r), jnp.asarray(w)))(grid)
+                  for r, w in atoms.values()]  # fmt: skip
+    return list(atoms), np.asarray(values).T
 
 
 def fixed_policy_values(env_name, algo_name, levels, *, n_episodes=20_000, seed=0, gamma=None):

@@ -166,26 +166,19 @@ def histograms(store: ResultsStore):
 
 def fixed_policies(env_name: str):
     """Garden / Bridge: each fixed policy's exact Mean-RMAD vs lam, RCVaR vs alpha, Mean-Volatility vs beta."""
-    from rewardrisk import measures as m
-    from rewardrisk.optimum import exact_policy_atoms
+    from rewardrisk.optimum import exact_policy_values
 
-    atoms = exact_policy_atoms(env_name)
-    sweeps = (("lam", np.linspace(0, 4, 161), m.mean_rmad, "Mean-RMAD"),
-              ("alpha", np.linspace(0.005, 1, 200), m.rcvar, "RCVaR"),
-              ("beta", np.linspace(0, 5, 101), m.mean_volatility, "Mean-Volatility"))  # fmt: skip
+    sweeps = (("lam", np.linspace(0, 4, 161), "rmad-ppo", "Mean-RMAD"),
+              ("alpha", np.linspace(0.005, 1, 200), "rcvar-ppo", "RCVaR"),
+              ("beta", np.linspace(0, 5, 101), "trvo", "Mean-Volatility"))  # fmt: skip
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), layout="constrained")
-    import jax
-
-    from rewardrisk.errors import quiet_coherence
-
-    with jax.enable_x64(True), quiet_coherence():  # lam > 1/2 is the point of this figure
-        for ax, (param, grid, measure, title) in zip(axes, sweeps):
-            for name, (r, w) in atoms.items():
-                values = [float(measure(np.asarray(r), np.asarray(w), float(v))) for v in grid]
-                ax.plot(grid, values, label=name)
-            if param == "lam":
-                ax.axvline(0.5, color="k", ls=":", lw=1, label="lam = 1/2 (coherent below)")
-            _axes(ax, f"{title} of the fixed policies", param, title)
+    for ax, (param, grid, algo, title) in zip(axes, sweeps):
+        names, values = exact_policy_values(env_name, algo, grid)
+        for name, column in zip(names, values.T):
+            ax.plot(grid, column, label=name)
+        if param == "lam":
+            ax.axvline(0.5, color="k", ls=":", lw=1, label="lam = 1/2 (coherent below)")
+        _axes(ax, f"{title} of the fixed policies", param, title)
     fig.suptitle(f"{env_name}: exact evaluation of the fixed policies", fontsize=10)
     return fig
 

@@ -12,6 +12,8 @@ R[s, a, s'] (normalised), so every reward-based measure of SPEC 2 is exact:
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from rewardrisk.errors import RewardRiskError
@@ -103,6 +105,15 @@ def signature(env, policy_tab) -> dict:
             "bad_rate": ends["bad_rate"]}  # fmt: skip
 
 
+@functools.lru_cache(maxsize=None)
+def _fixed_signatures(env_name: str) -> dict:
+    """The fixed policies' signatures, once per env (classify compares every trained policy to them)."""
+    from rewardrisk import envs
+
+    env = envs.make(env_name)
+    return {name: signature(env, pi) for name, pi in env.fixed_policies().items()}
+
+
 def classify(env, policy_tab, max_distance: float = 0.25) -> dict:
     """Which fixed policy a policy behaves like.
 
@@ -112,10 +123,8 @@ def classify(env, policy_tab, max_distance: float = 0.25) -> dict:
     """
     mine = signature(env, policy_tab)
     keys = ("J", "rmad", "bad_rate")
-    distances = {}
-    for name, pi in env.fixed_policies().items():
-        ref = signature(env, pi)
-        distances[name] = float(np.sqrt(sum((mine[k] - ref[k]) ** 2 for k in keys)))
+    distances = {name: float(np.sqrt(sum((mine[k] - ref[k]) ** 2 for k in keys)))
+                 for name, ref in _fixed_signatures(env.name).items()}  # fmt: skip
     nearest = min(distances, key=distances.get)
     if mine["goal_rate"] < 0.05 and mine["bad_rate"] < 0.5:
         behaviour = "stall"
