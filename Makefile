@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-slow bench clean
+.PHONY: run test test-slow mutate bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,8 +18,17 @@ run: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -n 2 -q
 
+# The slow checks; the report's browser test needs Chromium (Debian's package), installed here if missing.
 test-slow: $(STAMP)
+	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null)
 	$(PY) -m pytest -n 2 -q -m slow
+
+# Mutation testing of the mathematics and RL modules (docs/mutation.md); about 40 minutes here.
+mutate: $(STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,mutate]'
+	rm -rf mutants && mkdir -p results
+	$(VENV)/bin/mutmut run --max-children 2 > results/mutmut-run.log 2>&1
+	$(PY) scripts/mutation_score.py
 
 # Benchmarks against SB3 / sb3-contrib (docs/benchmarks.md); installs the `bench` extra first.
 bench: $(STAMP)
@@ -29,4 +38,4 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) rejax_peer.py
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis
+	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis mutants

@@ -9,9 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rewardrisk import measures as m
 from rewardrisk.cli import main
-from rewardrisk.occupancy import episode_sample
 from rewardrisk.summary import PER_ALPHA, RETURN_MEASURES, REWARD_MEASURES
 
 
@@ -40,12 +38,28 @@ def test_json_has_every_measure_and_right_values(capsys, reward_csv):
         assert set(data[key]) == {"0.1", "0.5"}
     frame = pd.read_csv(reward_csv).sort_values(["episode", "step"])
     rewards = frame.reward.to_numpy().reshape(8, 5)
-    r, w = episode_sample(rewards, 0.9)
-    assert data["expected_reward"] == pytest.approx(float(m.expected_reward(r, w)), rel=1e-5)
-    assert data["rcvar"]["0.1"] == pytest.approx(float(m.rcvar(r, w, 0.1)), rel=1e-5)
-    g = m.discounted_returns(rewards, 0.9)
-    assert data["return_cvar"]["0.5"] == pytest.approx(float(m.return_cvar(g, 0.5)), rel=1e-5)
+    # numpy reference: occupancy weights 0.9^k, normalised over all 40 steps
+    w = np.tile(0.9 ** np.arange(5), 8)
+    w = w / w.sum()
+    r = rewards.reshape(-1)
+    mean = np.sum(w * r)
+    assert data["expected_reward"] == pytest.approx(mean, rel=1e-5)
+    assert data["rmad"] == pytest.approx(np.sum(w * np.abs(r - mean)), rel=1e-5)
+    assert data["volatility"] == pytest.approx(np.sum(w * (r - mean) ** 2), rel=1e-5)
+    assert data["rcvar"]["0.1"] == pytest.approx(lower_tail_mean(r, w, 0.1), rel=1e-5)
+    assert data["rcvar"]["0.5"] == pytest.approx(lower_tail_mean(r, w, 0.5), rel=1e-5)
+    returns = rewards @ (0.9 ** np.arange(5))
+    assert data["return_mean"] == pytest.approx(returns.mean(), rel=1e-5)
+    assert data["return_cvar"]["0.5"] == pytest.approx(lower_tail_mean(returns, np.full(8, 1 / 8), 0.5), rel=1e-5)
     assert data["parameters"]["episodes"] == 8 and data["parameters"]["steps"] == 40
+
+
+def lower_tail_mean(values, weights, alpha):
+    """CVaR of a weighted sample: the mean of its lowest alpha of probability mass."""
+    order = np.argsort(values)
+    v, w = values[order], weights[order] / weights.sum()
+    below = np.cumsum(w) - w
+    return float(np.sum(np.clip(alpha - below, 0.0, w) * v) / alpha)
 
 
 def test_table(capsys, reward_csv):

@@ -104,16 +104,22 @@ def test_exact_distribution_of_a_two_step_chain_by_hand():
     np.testing.assert_allclose(w, np.array([expected[k] for k in sorted(expected)]) / 1.5)
 
 
+@pytest.mark.parametrize("absorbing_termination", [False, True], ids=["held", "terminating"])
 @pytest.mark.parametrize("env_name", ["garden", "bridge"])
-def test_monte_carlo_agrees_with_the_exact_evaluation(env_name):
-    env = envs.make(env_name)
+def test_monte_carlo_agrees_with_the_exact_evaluation(env_name, absorbing_termination):
+    """Simulated episodes against the DP; with absorbing_termination the episodes end on
+    entering an absorbing cell and its reward is paid as the analytic tail instead."""
+    env = envs.make(env_name, absorbing_termination=absorbing_termination)
     alphas = (0.2, 0.6)
     for name, pi in env.fixed_policies().items():
         table = jnp.asarray(pi.argmax(-1))
         act = lambda key, obs: table[jnp.argmax(obs[:-1])]  # noqa: E731
-        rewards, lengths, _ = rollout_episodes(env, act, jax.random.PRNGKey(7), 5_000)
-        mc = evaluate_episodes(np.asarray(rewards), np.asarray(lengths), env.gamma, horizon=env.horizon,
-                               alphas=alphas, n_bootstrap=100, confidence=0.999)  # fmt: skip
+        episodes = rollout_episodes(env, act, jax.random.PRNGKey(7), 5_000)
+        lengths = np.asarray(episodes.lengths)
+        assert (lengths.min() < env.horizon) == absorbing_termination
+        tails = np.asarray(episodes.tail_reward) if absorbing_termination else None
+        mc = evaluate_episodes(np.asarray(episodes.rewards), lengths, env.gamma, horizon=env.horizon,
+                               absorbing_reward=tails, alphas=alphas, n_bootstrap=100, confidence=0.999)  # fmt: skip
         exact = exact_measures(*occupancy_distribution(env.P, env.R, env.start, pi, env.gamma, env.horizon),
                                alphas=alphas)  # fmt: skip
         checks = {"expected_reward": exact["J"], "rmad": exact["rmad"], "volatility": exact["volatility"],

@@ -1,7 +1,8 @@
 """The sweep report renders in headless Chromium (Debian's `chromium` package).
 
-Slow: it runs a tiny sweep and starts a browser. `make test-slow` runs it; it
-skips where /usr/bin/chromium is not installed (`apt-get install chromium`).
+Slow: it runs a tiny sweep and starts a browser. `make test-slow` installs
+Chromium when it is missing and runs it; without Chromium the test fails, it
+never skips.
 """
 
 import shutil
@@ -21,8 +22,9 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
 def test_report_renders_in_headless_chromium(tmp_path):
+    if CHROMIUM is None:
+        pytest.fail("chromium is not installed; `make test-slow` installs it (apt-get install chromium)")
     config_path = tmp_path / "tiny.toml"
     config_path.write_text(TINY)
     out = tmp_path / "out"

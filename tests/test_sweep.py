@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -17,6 +18,8 @@ from rewardrisk.cli import main
 from rewardrisk.config import bundled_names, load_config, parse_config
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.sweep import ResultsStore, sweep
+
+from test_learning import bandit_objective, bandit_optimum
 
 TINY = """
 name = "tiny"
@@ -165,8 +168,14 @@ def test_sweep_writes_every_run_and_an_index(tiny_sweep):
         assert len(store.metrics(run)) == 5  # 2000 steps / batch 400
         _, level, seed, _, _ = checkpoint.load_policy(folder / "policy.npz")
         assert (level, seed) == ((run.level, run.seed))
-    # the bandit is scored exactly against its closed-form optimum
-    assert index.optimum.notna().all() and (index.gap > -1e-9).all()
+    # the bandit is scored exactly: each run's objective is the closed form at its trained mean
+    # action, the optimum the best fixed action's (both recomputed here from the reward law)
+    for _, row in index.iterrows():
+        algo = "rmad" if row.algo.startswith("rmad") else "rcvar"
+        assert row.objective == pytest.approx(bandit_objective(row.mean_action, algo, row.level), abs=1e-6)
+        assert row.optimum == pytest.approx(bandit_optimum(algo, row.level)[1], abs=1e-6)
+        assert row.gap == pytest.approx(row.optimum - row.objective, abs=1e-12)
+        assert row.optimal_action == pytest.approx(bandit_optimum(algo, row.level)[0], abs=1e-4)
     assert index.loc[index.level == 0.0, "optimum"].eq(1.0).all()
 
 
@@ -250,8 +259,84 @@ def test_figures_are_drawn_from_a_sweep(tiny_sweep, capsys):
     for kind in ("learning-curves", "frontier", "rcvar-alpha", "histograms"):
         for fmt in ("png", "pdf"):
             path = out / "figures" / f"{kind}.{fmt}"
-            assert str(path) in written and path.stat().st_size > 5000
-    assert (out / "figures" / "frontier.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+            assert str(path) in written
+        assert (out / "figures" / f"{kind}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (out / "figures" / f"{kind}.pdf").read_bytes()[:5] == b"%PDF-"
+
+
+def _visible_axes(fig):
+    return [ax for ax in fig.axes if ax.get_visible()]
+
+
+def _labelled(ax):
+    return bool(ax.get_xlabel()) and bool(ax.get_ylabel())
+
+
+def test_figures_show_what_the_sweep_holds(tiny_sweep):
+    """The tiny sweep: rmad-ppo at lam 0 and 0.4, rcvar-ppo at alpha 0.5, two seeds each."""
+    import matplotlib.pyplot as plt
+
+    from rewardrisk import plots
+
+    store = ResultsStore(tiny_sweep[0])
+    fig = plots.learning_curves(store)
+    axes = _visible_axes(fig)
+    assert [ax.get_title() for ax in axes] == ["rmad-ppo", "rcvar-ppo"] and all(map(_labelled, axes))
+    solid = [[ln for ln in ax.get_lines() if ln.get_linestyle() == "-"] for ax in axes]
+    assert [len(s) for s in solid] == [2, 1]  # one mean curve per level
+    assert [ln.get_label() for ln in solid[0]] == ["lam=0", "lam=0.4"]
+    assert all(len(ln.get_xdata()) == 5 for s in solid for ln in s)  # 5 iterations of 400 steps
+    dashed = [ln for ln in axes[0].get_lines() if ln.get_linestyle() == "--"]
+    assert sorted(ln.get_ydata()[0] for ln in dashed) == pytest.approx(
+        sorted(bandit_optimum("rmad", lam)[1] for lam in (0.0, 0.4)), abs=1e-6)  # the optima, dashed
+    plt.close(fig)
+
+    fig = plots.frontier(store)
+    axes = _visible_axes(fig)
+    assert len(axes) == 2 and all(map(_labelled, axes))
+    points = {c.get_label(): len(c.get_offsets()) for c in axes[0].collections}
+    assert points == {"rmad-ppo": 4, "rcvar-ppo": 2}  # every trained run is a point
+    assert len(axes[0].get_lines()[0].get_xdata()) == 101  # the fixed-action family a = 0, 0.01, ..., 1
+    plt.close(fig)
+
+    fig = plots.rcvar_alpha(store)
+    (ax,) = _visible_axes(fig)
+    assert ax.get_title() == "rcvar-ppo" and _labelled(ax)
+    assert [ln.get_label() for ln in ax.get_lines()] == ["alpha=0.5", "best fixed policy"]
+    plt.close(fig)
+
+    fig = plots.histograms(store)
+    axes = _visible_axes(fig)
+    assert [ax.get_title() for ax in axes] == ["rmad-ppo lam=0", "rmad-ppo lam=0.4", "rcvar-ppo alpha=0.5"]
+    plt.close(fig)
+
+
+@pytest.mark.parametrize("env_name, policies", [("bridge", ["short-bridge", "long-bridge", "fall"]),
+                                                ("garden", ["go-fast", "go-slow", "quit"])])  # fmt: skip
+def test_grid_figures_show_every_fixed_policy(env_name, policies):
+    import matplotlib.pyplot as plt
+
+    from rewardrisk import envs, plots
+
+    fig = plots.fixed_policies(env_name)
+    axes = _visible_axes(fig)
+    assert [ax.get_title() for ax in axes] == ["Mean-RMAD of the fixed policies", "RCVaR of the fixed policies",
+                                               "Mean-Volatility of the fixed policies"]  # fmt: skip
+    assert all(map(_labelled, axes))
+    for ax in axes:
+        assert [ln.get_label() for ln in ax.get_lines()][:3] == policies
+    plt.close(fig)
+    fig = plots.layout(env_name)
+    (ax,) = _visible_axes(fig)
+    env = envs.make(env_name)
+    routes = ax.get_lines()
+    assert [ln.get_label() for ln in routes] == policies
+    for line in routes:  # each route starts at the start cell and moves one cell or two at a time
+        start = np.array([line.get_xdata()[0], line.get_ydata()[0]])
+        offset = start - np.array(env.start_cell[::-1])
+        assert np.allclose(offset, offset[0]) and abs(offset[0]) <= 0.12 + 1e-9
+    assert len(ax.texts) == env.n_states  # every cell is labelled with its character
+    plt.close(fig)
 
 
 def test_report_is_self_contained(tiny_sweep, capsys):
@@ -301,3 +386,51 @@ def test_parallel_jobs_give_the_same_index(tiny_sweep, tmp_path):
     index = sweep(load_config(write_config(tmp_path)), tmp_path / "par", jobs=2, progress=False, echo=lambda _: None)
     assert index.status.eq("done").all()
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "par" / "index.csv"), pd.read_csv(reference_out / "index.csv"))
+
+
+ONE_RUN = """
+name = "one"
+env = "bandit"
+seeds = [3]
+total_steps = 4000
+[train]
+batch_size = 400
+[evaluation]
+episodes = 100
+histogram_samples = 1000
+optimum_episodes = 500
+bootstrap = 10
+[algorithms.rcvar-ppo]
+alpha = [0.5]
+[profiles.quick]
+total_steps = 2000
+"""
+
+
+def test_force_replaces_another_sweep(tiny_sweep, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(tiny_sweep[0], out)
+    (out / "notes.txt").write_text("the user's own file")
+    config = load_config(write_config(tmp_path, ONE_RUN, "one.toml"))
+    index = sweep(config, out, force=True, progress=False, echo=lambda _: None)
+    assert index.run.tolist() == ["rcvar-ppo/alpha=0.5/seed=3"] and index.status.eq("done").all()
+    assert not (out / "runs" / "rmad-ppo").exists() and not (out / "groups" / "rmad-ppo").exists()
+    assert json.loads((out / "sweep.json").read_text())["fingerprint"] == config.fingerprint()
+    assert (out / "notes.txt").read_text() == "the user's own file"  # only the store's own entries go
+    assert len(ResultsStore(out).metrics(ResultsStore(out).runs()[0])) == 10  # 4000 / 400 iterations
+
+
+def test_reproduce_a_users_toml_end_to_end(tmp_path, capsys):
+    path = write_config(tmp_path, ONE_RUN, "one.toml")
+    out = tmp_path / "rep"
+    assert main(["reproduce", str(path), "--quick", "--out", str(out), "--no-progress"]) == 0
+    stdout = capsys.readouterr().out
+    assert f"report: {out / 'report.html'}" in stdout and "one (quick)" in stdout
+    assert "rcvar-ppo" in stdout and "0.5" in stdout
+    page = (out / "report.html").read_text()
+    assert "rcvar-ppo/alpha=0.5/seed=3" in page and page.count("data:image/png;base64,") == 4
+    assert len(ResultsStore(out).metrics(ResultsStore(out).runs()[0])) == 5  # the quick profile's 2000 steps
+    assert {p.name for p in (out / "figures").glob("*.png")} == {"learning-curves.png", "frontier.png",
+                                                                  "rcvar-alpha.png", "histograms.png"}

@@ -11,11 +11,12 @@ import pytest
 
 from rewardrisk import checkpoint, envs
 from rewardrisk.cli import main
-from rewardrisk.envs.base import Box, FunctionalEnv
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluate import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
-from rewardrisk.optimum import bandit_exact, optimum
+from rewardrisk.optimum import optimum
 from rewardrisk.train import Trainer, paper_config, train
+
+from test_rl_by_hand import Clock
 
 
 def bandit_mean_actions(result):
@@ -23,27 +24,6 @@ def bandit_mean_actions(result):
     obs = trainer.env.observe(trainer.env.reset(jax.random.PRNGKey(0))[1])
     mode = jax.vmap(lambda p: trainer.policy.mode(trainer.policy.distribution(p, obs))[0])(result.state.policy_params)
     return np.abs(np.asarray(mode))
-
-
-@pytest.mark.parametrize("algo, level", [("rmad-ppo", 0.58), ("rmad-trpo", 0.58), ("rcvar-trpo", 0.44), ("rcvar-ppo", 0.44)])
-def test_short_training_moves_toward_the_optimum(algo, level):
-    """From the initial mean action 0.8 (SPEC 6 bias), 40k steps must close most of the gap."""
-    config = paper_config("bandit", algo, total_steps=40_000)
-    result = train(config, [level], seeds=[0], progress=False)
-    target = bandit_exact(config_objective(algo), level)["exact_action"]
-    a = bandit_mean_actions(result)[0]
-    assert abs(a - target) < 0.5 * abs(0.8 - target), (a, target)
-
-
-def config_objective(algo):
-    from rewardrisk.algos import get_algorithm
-
-    return get_algorithm(algo).objective
-
-
-def test_risk_neutral_ppo_goes_to_zero_action():
-    result = train(paper_config("bandit", "ppo", total_steps=40_000), None, seeds=[0], progress=False)
-    assert bandit_mean_actions(result)[0] < 0.3
 
 
 def test_determinism_and_vmapped_grid_matches_single_runs():
@@ -59,37 +39,53 @@ def test_determinism_and_vmapped_grid_matches_single_runs():
 
 
 def test_metrics_are_consistent():
-    result = train(paper_config("noisy-point-reacher", "rcvar-trpo", total_steps=6000, batch_size=2000), [0.5],
+    """rmad-trpo on the Noisy Point Reacher: the objective metric (the measure's own sum form)
+    equals J - lam RMAD from the separately computed J and RMAD; the KL stays within max_kl."""
+    result = train(paper_config("noisy-point-reacher", "rmad-trpo", total_steps=6000, batch_size=2000), [0.3],
                    seeds=[0], progress=False)  # fmt: skip
     mt = {k: v[0, 0] for k, v in result.metrics.items()}
     np.testing.assert_array_equal(mt["env_steps"], [2000, 4000, 6000])
+    np.testing.assert_allclose(mt["objective"], mt["J"] - 0.3 * mt["rmad"], rtol=1e-5, atol=1e-6)
     assert np.all(mt["rcvar"] <= mt["J"] + 1e-6) and np.all(mt["rmad"] >= 0)
-    np.testing.assert_allclose(mt["objective"], mt["rcvar"], rtol=1e-5)
-    assert np.all(mt["kl"] <= 0.005 * (1 + 1e-4))
-    assert np.all(np.isfinite(mt["episode_return"]))
+    np.testing.assert_allclose(mt["alpha"], 0.1)  # the metric alpha of non-RCVaR algorithms
+    assert np.all(mt["kl"] <= 0.005 * (1 + 1e-4)) and np.all(mt["kl"] > 0)
+    # every episode is whole in a batch of 200 envs x 10 steps: the mean discounted return of
+    # 200 episodes equals J times the normaliser sum_k 0.9^k
+    np.testing.assert_allclose(mt["episode_return"], mt["J"] * (1 - 0.9**10) / (1 - 0.9), rtol=1e-4)
 
 
-def test_absorbing_env_trains_and_bootstraps_the_tail():
-    """A tiny env whose episodes may terminate into an absorbing reward runs the
-    tail path of SPEC 1 end to end (weights and tail bootstrap)."""
-    result = train(paper_config("point-reacher", "rmad-ppo", total_steps=400, batch_size=200),
-                   [0.3], seeds=[0], progress=False)  # fmt: skip
-    assert np.all(np.isfinite(result.metrics["objective"]))
-    trainer = Trainer(paper_config("point-reacher", "rmad-ppo", batch_size=200))
-    trainer.env = _Absorbing()
-    state = trainer.init(jax.random.PRNGKey(0))
-    _, metrics = jax.jit(lambda s: trainer.iteration(s, 0.3))(state)
-    assert np.isfinite(float(metrics["objective"]))
+def test_bandit_metrics_by_hand():
+    """One-step episodes: the episode return is the reward, so its batch mean is J; the policy's
+    log-std is held at -2, so its entropy is -2 + log(2 pi e) / 2 in every iteration; the critic
+    learns the reward's mean, so after the first iteration its loss is the reward's variance
+    (the volatility, as every weight is equal) plus a small error."""
+    result = train(paper_config("bandit", "ppo", total_steps=8000), None, seeds=[0], progress=False)
+    mt = {k: v[0, 0] for k, v in result.metrics.items()}
+    np.testing.assert_allclose(mt["episode_return"], mt["J"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(mt["entropy"], -2.0 + 0.5 * np.log(2 * np.pi * np.e), rtol=1e-6)
+    np.testing.assert_allclose(mt["value_loss"][1:], mt["volatility"][1:], rtol=0.1)
+    assert mt["value_loss"][0] > 1.5 * mt["volatility"][0]  # the untrained critic is off
 
 
-class _Absorbing(envs.PointReacher):
-    """Point Reacher that terminates (absorbing, reward -1) once |s| > 6."""
+def test_rcvar_offset_shifts_the_advantages_by_rho_alone():
+    """On the bandit (one step, no bootstrap) R~ without the rho offset is R~ - rho, and with the
+    same critic the advantages differ by exactly rho: after PPO's and TRPO's normalisation the
+    policy sees the same advantages, so the offset changes nothing but the critic's targets."""
+    from rewardrisk.rollout import rollout
 
-    absorbing_reward = -1.0
-
-    def _step(self, key, s, action, params):
-        s_next, reward, _ = super()._step(key, s, action, params)
-        return s_next, reward, jnp.abs(s_next) > 6.0
+    with_offset = Trainer(paper_config("bandit", "rcvar-ppo", batch_size=400))
+    without = Trainer(paper_config("bandit", "rcvar-ppo", batch_size=400, offset=False))
+    state = with_offset.init(jax.random.PRNGKey(0))
+    trans, _, last = rollout(with_offset.env, with_offset.policy, state.policy_params, state.critic_params, state.env,
+                             jax.random.PRNGKey(1), with_offset.n_steps, with_offset.gamma)  # fmt: skip
+    r, w, tails = with_offset.weighted_sample(trans)
+    a_on, _, stats = with_offset.advantages(with_offset.objective(0.3, 0), trans, last, r, w, tails)
+    a_off, _, _ = without.advantages(without.objective(0.3, 0), trans, last, r, w, tails)
+    rho = float(stats["rho"])
+    assert abs(rho) > 0.05  # the 0.3-quantile of rewards around 1 - 0.8: far from 0, so the offset shows
+    np.testing.assert_allclose(np.asarray(a_on - a_off), rho, rtol=1e-5)
+    normalise = lambda a: (a - a.mean()) / a.std()  # noqa: E731
+    np.testing.assert_allclose(normalise(np.asarray(a_on)), normalise(np.asarray(a_off)), rtol=1e-4, atol=1e-4)
 
 
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, monkeypatch):
@@ -131,7 +127,7 @@ def test_policy_checkpoint_roundtrip(tmp_path):
 def test_evaluation_and_bootstrap_interval_cover_the_truth():
     env = envs.make("bandit")
     act = lambda key, obs: jnp.array([0.4])  # noqa: E731  (reward mean 0.6)
-    rewards, lengths, terminated = rollout_episodes(env, act, jax.random.PRNGKey(0), 4000)
+    rewards, lengths, terminated, _ = rollout_episodes(env, act, jax.random.PRNGKey(0), 4000)
     assert rewards.shape == (4000, 1) and np.all(np.asarray(lengths) == 1) and not np.any(terminated)
     ev = evaluate_episodes(np.asarray(rewards), np.asarray(lengths), 0.99, horizon=1, n_bootstrap=300)
     lo, hi = ev["ci"]["expected_reward"]
@@ -148,24 +144,8 @@ def test_deterministic_actor_uses_the_mean():
     np.testing.assert_allclose(act(jax.random.PRNGKey(1), obs), [0.8], atol=0.05)  # SPEC 6 mean bias
 
 
-class _Clock(FunctionalEnv):
-    """Reward = in-episode time index k: its occupancy distribution is known."""
-
-    name, horizon, gamma = "clock", 6, 0.7
-    action_space, observation_size, observation_bounds = Box(-1.0, 1.0, (1,)), 2, ((0, 0), (1, 1))
-
-    def _reset(self, key, params):
-        return jnp.zeros(())
-
-    def _step(self, key, inner, action, params):
-        return inner + 1.0, inner, jnp.bool_(False)
-
-    def _observe(self, inner, params):
-        return inner[None]
-
-
 def test_occupancy_sampler_visits_steps_as_gamma_to_the_k():
-    env = _Clock()
+    env = Clock()
     samples = occupancy_samples(env, lambda k, o: jnp.zeros(1), jax.random.PRNGKey(0), 200_000, env.gamma)
     p = env.gamma ** np.arange(6)
     p /= p.sum()
@@ -232,11 +212,36 @@ def test_cli_bad_input(capsys, tmp_path, monkeypatch, args, message):
     assert not (tmp_path / "x").exists()  # nothing half-written
 
 
-def test_alpha_curriculum_and_no_offset_reach_training():
-    from rewardrisk.objectives import alpha_curriculum
+def test_cli_train_curriculum_no_offset_and_n_envs_reach_training(capsys, tmp_path):
+    """alpha_k = 0.5^(k / tau) (1 - alpha) + alpha with tau 2 and alpha 0.2, by hand; the batch of
+    400 runs on 4 envs of 100 steps; the transformed reward has no rho offset."""
+    code, out, err = run(capsys, "train", "--env", "bandit", "--algo", "rcvar-trpo", "--alpha", "0.2", "--steps",
+                         "2000", "--curriculum-tau", "2", "--no-offset", "--n-envs", "4", "--out", str(tmp_path),
+                         "--json", "--no-progress", "--eval-episodes", "100")  # fmt: skip
+    assert code == 0, err
+    frame = pd.read_parquet(tmp_path / "metrics.parquet")
+    by_hand = [1.0, 0.5**0.5 * 0.8 + 0.2, 0.6, 0.5**1.5 * 0.8 + 0.2, 0.4]
+    np.testing.assert_allclose(frame.alpha.to_numpy(), by_hand, rtol=1e-6)
+    config = json.loads((tmp_path / "evaluation.json").read_text())["config"]
+    assert (config["offset"], config["n_envs"], config["curriculum_tau"]) == (False, 4, 2.0)
+    leaves, meta = checkpoint.load_arrays(tmp_path / "training.npz")
+    trainer = Trainer(checkpoint_config(meta))
+    assert trainer.n_envs == 4 and trainer.n_steps == 100
+    obs_leaves = [x for x in leaves if x.shape == (1, 4, 2)]  # [runs, envs, observation]
+    assert obs_leaves, [x.shape for x in leaves]
 
-    config = paper_config("bandit", "rcvar-trpo", total_steps=2000, curriculum_tau=2.0, offset=False)
-    result = train(config, [0.2], seeds=[0], progress=False)
-    alphas = result.metrics["alpha"][0, 0]
-    np.testing.assert_allclose(alphas, alpha_curriculum(np.arange(5), 0.2, 2.0), rtol=1e-6)
-    assert np.all(np.isfinite(result.metrics["objective"]))
+
+def checkpoint_config(meta):
+    from rewardrisk.train import TrainConfig
+
+    return TrainConfig.from_dict(meta["config"])
+
+
+def test_checkpoint_whose_arrays_do_not_fit_its_config_is_refused(tmp_path):
+    config = paper_config("bandit", "ppo")
+    policy = Trainer(config).policy
+    params = policy.init(jax.random.PRNGKey(0), 2)
+    params["log_std"] = jnp.zeros(3)  # the bandit's action has one dimension, not three
+    checkpoint.save_policy(tmp_path / "p.npz", config, 0.0, 0, params)
+    with pytest.raises(RewardRiskError, match="p.npz: its arrays do not match this configuration"):
+        checkpoint.load_policy(tmp_path / "p.npz")

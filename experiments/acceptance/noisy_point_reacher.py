@@ -36,7 +36,7 @@ def trained_values(result, episodes):
 
     def value(params, level):
         act = policy_actor(trainer.policy, params, deterministic=True)
-        rewards, lengths, _ = rollout_episodes(trainer.env, act, key, episodes)
+        rewards, lengths, *_ = rollout_episodes(trainer.env, act, key, episodes)
         r, w = episode_sample(rewards, trainer.gamma, lengths=lengths)
         return trainer.algo.make_objective(level).value(r, w)
 

@@ -116,7 +116,7 @@ def load_policy(path):
 
     leaves, meta = load_arrays(path)
     config = TrainConfig.from_dict(meta["config"])
-    env = envs.make(config.env)
+    env = envs.make(config.env, **config.env_kwargs)
     policy = make_policy(env, config)
     template = policy.init(jax.random.PRNGKey(0), env.observation_size)
     return config, meta["level"], meta["seed"], policy, restore_tree(template, leaves, str(path))

@@ -237,16 +237,21 @@ def report(results_dir, tolerance):
 @click.option("--quick", is_flag=True, help="The config's quick profile: a reduced budget.")
 @_sweep_options
 def reproduce(name, quick, out_dir, jobs, force, no_progress):
-    """Sweep + evaluation + optimum + figures + report for a bundled experiment NAME."""
-    from rewardrisk.config import bundled_names
+    """Sweep + evaluation + optimum + figures + report for NAME: a bundled experiment or a .toml file."""
+    from rewardrisk.config import resolve
     from rewardrisk.report import write_report
 
-    if name not in bundled_names():
-        raise RewardRiskError(f"unknown experiment {name!r}; bundled: {', '.join(bundled_names())}")
+    resolve(name)  # an unknown name lists the bundled experiments
     out_dir, index = _run_sweep(name, "quick" if quick else None, out_dir, jobs, force, no_progress)
     path = write_report(out_dir)
-    _print_summary(index, f"{name}{' (quick)' if quick else ''}: trained deterministic policies vs the optimum")
+    _print_summary(index, f"{_experiment_title(name)}{' (quick)' if quick else ''}: trained deterministic policies vs the optimum")
     click.echo(f"report: {path}")
+
+
+def _experiment_title(name: str) -> str:
+    from pathlib import Path
+
+    return Path(name).stem if name.endswith(".toml") else name
 
 
 def _print_summary(index, title: str) -> None:

@@ -195,7 +195,10 @@ def _train_config(env, algo, total_steps, overrides: dict, where: str) -> TrainC
     _known(overrides, TRAIN_KEYS, f"key in train (algorithms.{where})")
     fields = {}
     for key, value in overrides.items():
-        if key in NESTED:
+        if key == "env_kwargs":
+            _table(value, "train.env_kwargs")
+            fields[key] = value
+        elif key in NESTED:
             _table(value, f"train.{key}")
             _known(value, NESTED[key], f"key in train.{key}")
             defaults = {"ppo": PPOConfig, "trpo": TRPOConfig}[key]()

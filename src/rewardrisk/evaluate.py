@@ -8,7 +8,7 @@ A policy here is any function `act(key, obs) -> action` for one observation;
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -30,25 +30,43 @@ def policy_actor(policy, params, deterministic: bool = True) -> Actor:
     return act
 
 
-def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None):
-    """n_episodes complete episodes in parallel -> (rewards [N, T], lengths [N], terminated [N]).
+class Episodes(NamedTuple):
+    """Complete episodes: rewards [N, T] (0 after an episode's end), lengths [N],
+    terminated [N], and tail_reward [N], paid per step after an absorbing termination."""
 
-    Rewards after an episode's end are 0 (its length says where it ended).
-    """
+    rewards: jax.Array
+    lengths: jax.Array
+    terminated: jax.Array
+    tail_reward: jax.Array
+
+
+
+def episodes_sample(env, episodes: Episodes, gamma):
+    """The occupancy-weighted reward sample (r, w) of episodes of `env`, absorbing tails included."""
+    return episode_sample(episodes.rewards, gamma, lengths=episodes.lengths, horizon=env.horizon,
+                          absorbing_reward=episodes.tail_reward if env.absorbing_termination else None)  # fmt: skip
+
+
+def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None) -> Episodes:
+    """n_episodes complete episodes in parallel (see `Episodes`)."""
     k_reset, k_run = jax.random.split(key)
     carry = reset_envs(env, k_reset, n_episodes, env_params)
     alive = jnp.ones(n_episodes, bool)
 
     def one_step(state, key):
-        carry, alive = state
+        carry, alive, tail_reward = state
         k_act, k_env = jax.random.split(key)
         action = jax.vmap(act)(jax.random.split(k_act, n_episodes), carry.obs)
-        carry, reward, terminated, truncated, _, _ = step_envs(env, k_env, carry, action, 1.0, env_params)
-        out = (jnp.where(alive, reward, 0.0), alive, alive & terminated)
-        return (carry, alive & ~(terminated | truncated)), out
+        carry, reward, terminated, truncated, _, _, tail = step_envs(env, k_env, carry, action, 1.0, env_params)
+        ends_here = alive & terminated
+        out = (jnp.where(alive, reward, 0.0), alive, ends_here)
+        tail_reward = jnp.where(ends_here, tail, tail_reward)
+        return (carry, alive & ~(terminated | truncated), tail_reward), out
 
-    _, (rewards, alive_steps, terminated) = jax.lax.scan(one_step, (carry, alive), jax.random.split(k_run, env.horizon))
-    return rewards.T, alive_steps.sum(0), terminated.any(0)
+    init = (carry, alive, jnp.zeros(n_episodes, jnp.float32))
+    (_, _, tail_reward), (rewards, alive_steps, terminated) = jax.lax.scan(one_step, init,
+                                                                           jax.random.split(k_run, env.horizon))
+    return Episodes(rewards.T, alive_steps.sum(0), terminated.any(0), tail_reward)
 
 
 def evaluate_episodes(
@@ -79,6 +97,8 @@ def bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, obje
     n = rewards.shape[0]
     idx = np.random.default_rng(seed).integers(0, n, size=(n_bootstrap, n))
     lengths = np.full(n, rewards.shape[1]) if lengths is None else np.asarray(lengths)
+    if absorbing_reward is not None and np.ndim(absorbing_reward) > 0:  # one tail reward per episode
+        absorbing_reward = jnp.asarray(np.asarray(absorbing_reward)[idx])
     rs, ws = episode_sample(jnp.asarray(rewards[idx]), gamma, lengths=jnp.asarray(lengths[idx]), horizon=horizon,
                             absorbing_reward=absorbing_reward)  # fmt: skip
     g = episode_returns(jnp.asarray(rewards[idx]), gamma, jnp.asarray(lengths[idx]), horizon, absorbing_reward)

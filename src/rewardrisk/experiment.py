@@ -22,8 +22,7 @@ import pandas as pd
 from rewardrisk import checkpoint, envs
 from rewardrisk.envs.bandit import closed_form_objective
 from rewardrisk.errors import quiet_coherence
-from rewardrisk.evaluate import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
-from rewardrisk.occupancy import episode_sample
+from rewardrisk.evaluate import episodes_sample, evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
 from rewardrisk.summary import format_alpha
 from rewardrisk.train import Trainer, paper_config, train
 
@@ -64,8 +63,9 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
     def run(params, key, deterministic):
         return rollout_episodes(env, policy_actor(policy, params, deterministic), key, episodes)
 
-    rewards, lengths, _ = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
-    sto_rewards, sto_lengths, _ = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
+    det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
+    sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
+    tails = env.absorbing_termination
     samples = jax.jit(jax.vmap(lambda p, k: occupancy_samples(env, policy_actor(policy, p, True), k,
                                                               histogram_samples, trainer.gamma, as_numpy=False)))(
         policy_params, keys)  # fmt: skip
@@ -78,18 +78,17 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
         objective = algo.make_objective(level)
         alpha = float(getattr(objective, "alpha", config.metric_alpha))
         grid = sorted({float(a) for a in alphas} | {alpha})
-        ev = evaluate_episodes(np.asarray(rewards[i]), np.asarray(lengths[i]), trainer.gamma, horizon=env.horizon,
-                               absorbing_reward=env.absorbing_reward, objective=objective, alphas=grid,
-                               n_bootstrap=n_bootstrap)  # fmt: skip
+        ev = evaluate_episodes(np.asarray(det.rewards[i]), np.asarray(det.lengths[i]), trainer.gamma,
+                               horizon=env.horizon, absorbing_reward=np.asarray(det.tail_reward[i]) if tails else None,
+                               objective=objective, alphas=grid, n_bootstrap=n_bootstrap)  # fmt: skip
         sample = np.asarray(samples[i])
         density, edges = np.histogram(sample, bins=HISTOGRAM_BINS, density=True)
         row = {"level": level if algo.risk_param else None, "seed": int(run_seeds[i]),
                "objective": ev["objective"], "objective_ci": ev["ci"]["objective"],
                "J": ev["expected_reward"], "rmad": ev["rmad"], "volatility": ev["volatility"],
                "rcvar_alpha": alpha, "rcvar": ev["rcvar"][format_alpha(alpha)], "return_mean": ev["return_mean"],
-               "stochastic_objective": float(objective.value(*episode_sample(
-                   sto_rewards[i], trainer.gamma, lengths=sto_lengths[i], horizon=env.horizon,
-                   absorbing_reward=env.absorbing_reward))),
+               "stochastic_objective": float(objective.value(*episodes_sample(
+                   env, jax.tree.map(lambda x: x[i], sto), trainer.gamma))),
                "rcvar_curve": {format_alpha(a): ev["rcvar"][format_alpha(a)] for a in grid},
                "histogram": {"edges": edges.tolist(), "density": density.tolist()},
                "measures": ev}  # fmt: skip

@@ -22,8 +22,7 @@ from rewardrisk import envs
 from rewardrisk.algos import get_algorithm
 from rewardrisk.envs.bandit import closed_form_objective
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.evaluate import rollout_episodes
-from rewardrisk.occupancy import episode_sample
+from rewardrisk.evaluate import episodes_sample, rollout_episodes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,8 +95,7 @@ def fixed_policy_values(env_name, algo_name, levels, *, n_episodes=20_000, seed=
     levels = jnp.asarray(levels if algo.risk_param else [0.0], jnp.float32)
 
     def values_of(p):
-        rewards, lengths, _ = rollout_episodes(env, fam.actor(p), key, n_episodes)
-        r, w = episode_sample(rewards, gamma, lengths=lengths)
+        r, w = episodes_sample(env, rollout_episodes(env, fam.actor(p), key, n_episodes), gamma)
         return jax.vmap(lambda lv: algo.make_objective(lv).value(r, w))(levels)
 
     per_policy = jax.lax.map(values_of, jnp.asarray(fam.grid, jnp.float32))  # [P, L]
@@ -156,8 +154,7 @@ def family_measures(env_name, alphas, *, n_episodes=20_000, seed=0, gamma=None) 
     alphas = jnp.asarray(alphas, jnp.float32)
 
     def measures_of(p):
-        rewards, lengths, _ = rollout_episodes(env, fam.actor(p), key, n_episodes)
-        r, w = episode_sample(rewards, gamma, lengths=lengths)
+        r, w = episodes_sample(env, rollout_episodes(env, fam.actor(p), key, n_episodes), gamma)
         rcvar = jax.vmap(lambda a: m.rcvar(r, w, a))(alphas)
         return m.expected_reward(r, w), m.rmad(r, w), m.volatility(r, w), rcvar
 

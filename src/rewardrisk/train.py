@@ -53,6 +53,7 @@ class TrainConfig:
     offset: bool = True  # RCVaR: R~ = rho - (r - rho)_- / alpha (False: without rho)
     curriculum_tau: float | None = None  # RCVaR alpha curriculum (SPEC 3)
     metric_alpha: float = 0.1  # RCVaR reported in the metrics of non-RCVaR algorithms
+    env_kwargs: dict = dataclasses.field(default_factory=dict)  # keyword arguments of envs.make
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)
@@ -123,7 +124,7 @@ class Trainer:
     def __init__(self, config: TrainConfig):
         validate_config(config)
         self.config = config
-        self.env = envs_.make(config.env)
+        self.env = envs_.make(config.env, **config.env_kwargs)
         self.algo: Algorithm = get_algorithm(config.algo)
         self.policy = make_policy(self.env, config)
         self.gamma = self.env.gamma if config.gamma is None else config.gamma
@@ -148,13 +149,18 @@ class Trainer:
         return self.algo.make_objective(level, iteration, self.config.curriculum_tau, self.config.offset)
 
     def weighted_sample(self, trans):
-        """The batch's rewards and occupancy weights, absorbing tails included (SPEC 1)."""
+        """The batch's rewards and occupancy weights, absorbing tails included (SPEC 1).
+
+        With absorbing termination, each step that terminated its episode at time k
+        is followed by T - k - 1 unsimulated tail steps paying `trans.tail_reward`:
+        one pseudo-sample per step (weight 0 unless it terminated) after the steps.
+        """
         r, k = trans.reward.reshape(-1), trans.time.reshape(-1)
-        if self.env.absorbing_reward is None:
+        if not self.env.absorbing_termination:
             return r, occupancy_weights(k, self.gamma), None
         tail_length = jnp.where(trans.terminated, self.env.horizon - trans.time - 1, 0)
         w = occupancy_weights(k, self.gamma, absorbing_tail=tail_length.reshape(-1))
-        return jnp.concatenate([r, jnp.full_like(r, self.env.absorbing_reward)]), w, tail_length
+        return jnp.concatenate([r, trans.tail_reward.reshape(-1)]), w, tail_length
 
     def advantages(self, objective, trans, last_value, r, w, tail_length):
         stats = objective.stats(r, w)
@@ -162,8 +168,8 @@ class Trainer:
         if tail_length is None:
             tails = jnp.zeros_like(channels)
         else:
-            r_abs = jnp.full_like(trans.reward, self.env.absorbing_reward)
-            tails = tail_value(self.algo.channel_rewards(objective, r_abs, stats), self.gamma, tail_length[..., None])
+            tail_rewards = self.algo.channel_rewards(objective, trans.tail_reward, stats)
+            tails = tail_value(tail_rewards, self.gamma, tail_length[..., None])
         adv, targets = gae(channels, trans.value, last_value, trans.terminated, trans.truncated, tails,
                            self.gamma, self.config.gae_lambda)
         return adv, targets, stats
@@ -222,8 +228,10 @@ def default_n_envs(batch_size: int, horizon: int) -> int:
     return math.gcd(batch_size, 16) or 1
 
 
+# Below: validation and the driving loop (files, progress), outside the mutation run (docs/mutation.md).
+# pragma: no mutate block
 def validate_config(config: TrainConfig) -> None:
-    envs_.make(config.env)
+    envs_.make(config.env, **config.env_kwargs)
     get_algorithm(config.algo)
     for name in ("total_steps", "batch_size"):
         if getattr(config, name) < 1:

@@ -18,11 +18,15 @@ ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garde
 ALIASES = {"mab": "bandit"}
 
 
-def make(name: str) -> FunctionalEnv:
+def make(name: str, **kwargs) -> FunctionalEnv:
+    """The env called `name` (or an alias), built with its keyword arguments."""
     key = ALIASES.get(name, name)
     if key not in ENVS:
         raise RewardRiskError(f"unknown environment {name!r}; valid: {', '.join(sorted(ENVS))}")
-    return ENVS[key]()
+    try:
+        return ENVS[key](**kwargs)
+    except TypeError as err:
+        raise RewardRiskError(f"environment {key!r} does not take {sorted(kwargs)}: {err}") from None
 
 
 __all__ = ["ENVS", "make", "Box", "Discrete", "EnvState", "FunctionalEnv", "GridWorld"]

@@ -7,7 +7,9 @@
 parameterisation, and everything vmaps over keys and params. Episodes have a
 fixed horizon T; `truncated` is True exactly at the horizon (SPEC 1: nothing is
 bootstrapped there). An env with absorbing termination declares
-`absorbing_reward` (SPEC 1); `None` means a terminated episode pays nothing more.
+`absorbing_reward` (SPEC 1), or overrides `absorbing_termination` and
+`tail_reward` when the reward paid after termination depends on the terminal
+state; otherwise a terminated episode pays nothing more.
 Observations end with the "time remaining" feature (T - k) / T.
 """
 
@@ -50,6 +52,15 @@ class FunctionalEnv:
     gamma: float
     absorbing_reward: float | None = None
     default_params: Any = None
+
+    @property
+    def absorbing_termination(self) -> bool:
+        """Whether a terminated episode is followed by an absorbing tail until the horizon (SPEC 1)."""
+        return self.absorbing_reward is not None
+
+    def tail_reward(self, state: EnvState, params=None):
+        """The reward paid at every step after an absorbing termination that ended in `state`."""
+        return jnp.asarray(0.0 if self.absorbing_reward is None else self.absorbing_reward, jnp.float32)
 
     def reset(self, key, params=None):
         params = self.default_params if params is None else params

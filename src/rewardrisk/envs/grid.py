@@ -9,7 +9,11 @@ the three other directions, uniformly. Entering or staying in an absorbing
 cell pays that cell's reward; any other step pays
 `progress * (D_prev - D) + 0.2`, D the Manhattan distance to the goal.
 Absorbing cells hold the agent until the horizon (no early termination), so
-the occupancy measure of SPEC 1 needs no tail.
+the occupancy measure of SPEC 1 needs no tail. With
+`absorbing_termination=True` the episode ends instead on entering an absorbing
+cell, and the cell's reward is paid as the analytic tail until the horizon: the
+same occupancy distribution of the reward, with the tail counted exactly
+rather than simulated.
 
 Everything is a table: P[s, a, s'] and R[s, a, s'], built once in numpy. The
 JAX env samples s' from P; `rewardrisk.tabular` evaluates any fixed policy
@@ -62,11 +66,14 @@ BRIDGE = (
 )
 
 
+@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class GridParams:
     transition: jax.Array  # [S, A, S'] probabilities
     reward: jax.Array  # [S, A, S']
     start: jax.Array  # [S] initial distribution
+    absorbing: jax.Array  # [S] bool: the cell holds the agent until the horizon
+    cell_reward: jax.Array  # [S] reward per step spent in an absorbing cell (0 elsewhere)
 
 
 class GridWorld(FunctionalEnv):
@@ -77,7 +84,8 @@ class GridWorld(FunctionalEnv):
     progress: float
     observation_bounds = None  # set per instance
 
-    def __init__(self):
+    def __init__(self, absorbing_termination: bool = False):
+        self._absorbing_termination = bool(absorbing_termination)
         self.grid = np.array([list(row) for row in self.layout])
         self.shape = self.grid.shape
         self.n_states = self.grid.size
@@ -91,8 +99,20 @@ class GridWorld(FunctionalEnv):
         start = np.zeros(self.n_states)
         start[self.cell_index(self.start_cell)] = 1.0
         self.P, self.R, self.start = P, R, start
+        cells = [self.cell(s) for s in range(self.n_states)]
+        absorbing = np.array([self.absorbing(c) for c in cells])
+        cell_reward = np.array([ABSORBING.get(self.char(c), 0.0) for c in cells])
         self.default_params = GridParams(jnp.asarray(P, jnp.float32), jnp.asarray(R, jnp.float32),
-                                         jnp.asarray(start, jnp.float32))  # fmt: skip
+                                         jnp.asarray(start, jnp.float32), jnp.asarray(absorbing),
+                                         jnp.asarray(cell_reward, jnp.float32))  # fmt: skip
+
+    @property
+    def absorbing_termination(self) -> bool:
+        return self._absorbing_termination
+
+    def tail_reward(self, state, params=None):
+        params = self.default_params if params is None else params
+        return params.cell_reward[state.inner]
 
     # --- layout ----------------------------------------------------------------------------
     def _find(self, char):
@@ -159,7 +179,8 @@ class GridWorld(FunctionalEnv):
     def _step(self, key, inner, action, params):
         probs = params.transition[inner, action]
         nxt = jax.random.choice(key, self.n_states, p=probs).astype(jnp.int32)
-        return nxt, params.reward[inner, action, nxt], jnp.bool_(False)
+        terminated = params.absorbing[nxt] if self._absorbing_termination else jnp.bool_(False)
+        return nxt, params.reward[inner, action, nxt], terminated
 
     def _observe(self, inner, params):
         return jax.nn.one_hot(inner, self.n_states)

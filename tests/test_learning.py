@@ -1,0 +1,95 @@
+"""What the algorithms learn, end to end, with fixed seeds and stated tolerances.
+
+Bandit: every risk algorithm, two seeds each, ends within 0.02 of the exact optimum
+of its objective (closed form of the trained mean action against the best fixed
+action). Bridge: risk-neutral PPO takes the short bridge, RCVaR-PPO the long one
+(exact evaluation of the greedy policy). The optima are computed here from the
+bandit's reward law, not by the library.
+"""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+from scipy import stats
+
+from rewardrisk.tabular import classify, occupancy_distribution, policy_table
+from rewardrisk.train import Trainer, paper_config, train
+
+
+def bandit_objective(action, algo, level):
+    """Exact objective of the fixed action a: the reward is Normal(x, sigma^2), x = 1 - |a|,
+    sigma = sqrt(2) (x^2 + 1e-5)."""
+    x = 1.0 - np.abs(np.clip(action, -1, 1))
+    sigma = math.sqrt(2.0) * (x**2 + 1e-5)
+    if algo.startswith("rmad"):
+        return x - level * sigma * math.sqrt(2 / math.pi)  # E|Z - mu| = sigma sqrt(2 / pi)
+    if algo.startswith("rcvar"):
+        return x - sigma * stats.norm.pdf(stats.norm.ppf(level)) / level
+    return x - level * sigma**2  # Mean-Volatility
+
+
+def bandit_optimum(algo, level):
+    grid = np.linspace(0, 1, 100_001)
+    values = np.array([bandit_objective(a, algo, level) for a in grid])
+    return grid[values.argmax()], values.max()
+
+
+def trained_mean_actions(result):
+    trainer = Trainer(result.config)
+    obs = trainer.env.observe(trainer.env.reset(jax.random.PRNGKey(0))[1])
+    mode = jax.vmap(lambda p: trainer.policy.mode(trainer.policy.distribution(p, obs))[0])(result.state.policy_params)
+    return np.abs(np.asarray(mode)).reshape(len(result.levels), len(result.seeds))
+
+
+@pytest.mark.parametrize("algo, level", [("rmad-ppo", 0.58), ("rmad-trpo", 0.73), ("rcvar-ppo", 0.44),
+                                         ("rcvar-trpo", 0.62), ("trvo", 0.6), ("mvpi-ppo", 2.0)])  # fmt: skip
+def test_bandit_algorithms_reach_the_exact_optimum(algo, level):
+    """From the initial mean action 0.8, 40k steps (a tenth of the paper's budget), two seeds."""
+    result = train(paper_config("bandit", algo, total_steps=40_000), [level], seeds=[0, 1], progress=False)
+    best_action, best_value = bandit_optimum(algo, level)
+    assert 0.15 < best_action < 0.75  # an interior optimum, away from the start 0.8
+    for a in trained_mean_actions(result)[0]:
+        gap = best_value - bandit_objective(a, algo, level)
+        assert gap < 0.02, (algo, level, a, best_action, gap)
+
+
+def test_risk_neutral_ppo_and_trpo_go_to_the_zero_action():
+    for algo in ("ppo", "trpo"):
+        result = train(paper_config("bandit", algo, total_steps=40_000), None, seeds=[0, 1], progress=False)
+        assert np.all(trained_mean_actions(result) < 0.15), algo
+
+
+def test_more_risk_aversion_means_a_safer_bandit_action():
+    """rmad-ppo at lam 0, 0.58, 1.2 and 10 in one vmapped program: the mean action rises with lam."""
+    result = train(paper_config("bandit", "rmad-ppo", total_steps=40_000), [0.0, 0.58, 1.2, 10.0], seeds=[0],
+                   progress=False)  # fmt: skip
+    actions = trained_mean_actions(result)[:, 0]
+    assert np.all(np.diff(actions) > 0.05), actions
+
+
+def greedy_behaviour(result, i):
+    trainer = Trainer(result.config)
+    env = trainer.env
+    params = jax.tree.map(lambda x: x[i], result.state.policy_params)
+    table = policy_table(env, trainer.policy, params, deterministic=True)
+    r, w = occupancy_distribution(env.P, env.R, env.start, table, env.gamma, env.horizon)
+    return classify(env, table), r, w
+
+
+def test_bridge_ppo_takes_the_short_bridge_and_rcvar_ppo_the_long_one():
+    """The categorical policy in the loop. Risk-neutral, the short bridge is worth more
+    (J 0.51 vs 0.37); at alpha 0.6 the long one is (RCVaR -0.06 vs -0.35)."""
+    from rewardrisk import measures as m
+
+    neutral = train(paper_config("bridge", "ppo", total_steps=100_000), None, seeds=[0, 1], progress=False)
+    for i in range(2):
+        kind, r, w = greedy_behaviour(neutral, i)
+        assert kind["behaviour"] == "short-bridge", kind
+        assert float(m.expected_reward(r, w)) > 0.45
+    averse = train(paper_config("bridge", "rcvar-ppo", total_steps=150_000), [0.6], seeds=[0, 1], progress=False)
+    for i in range(2):
+        kind, r, w = greedy_behaviour(averse, i)
+        assert kind["behaviour"] == "long-bridge", kind
+        assert float(m.rcvar(r, w, 0.6)) > -0.1

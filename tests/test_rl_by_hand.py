@@ -1,0 +1,415 @@
+"""The RL layer pinned by value: PPO's loss and first update, TRPO's line search
+and critic fit, minibatches, the discounted episode return and the absorbing
+tail in training. Every expectation is computed here by hand (or by a few lines
+of numpy), never by the code under test.
+
+The policies below are one-parameter (or one-table) doubles whose log-probabilities,
+entropies and KLs have closed forms, so each number can be checked on paper; the
+optimisers under test are the library's own.
+"""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rewardrisk import envs
+from rewardrisk.algos.minibatches import minibatch_epochs
+from rewardrisk.algos.ppo import Batch, PPOConfig, make_optimizer, ppo_loss, ppo_update
+from rewardrisk.algos.trpo import TRPOConfig, fit_critic, make_critic_optimizer, trpo_policy_step
+from rewardrisk.envs.base import Box, FunctionalEnv
+from rewardrisk.rollout import reset_envs, rollout
+from rewardrisk.train import Trainer, paper_config
+
+pytestmark = pytest.mark.usefixtures("x64")
+
+LOG_2PI = math.log(2 * math.pi)
+
+
+@dataclasses.dataclass(frozen=True)
+class TablePolicy:
+    """Sample i (its observation is the index i) has log-probability params["log_prob"][i];
+    its entropy is exp(log_prob), so the entropy bonus has a hand-computable value too."""
+
+    def distribution(self, params, obs):
+        return params["log_prob"][obs[:, 0].astype(jnp.int32)]
+
+    def log_prob(self, dist, action):
+        return dist
+
+    def entropy(self, dist):
+        return jnp.exp(dist)
+
+
+def constant_critic(value, obs_size=1, n_channels=1):
+    """Critic MLP with zero weights: it outputs `value` for every observation."""
+    sizes = (obs_size, 64, 64, n_channels)
+    layers = [{"w": jnp.zeros((a, b)), "b": jnp.zeros(b)} for a, b in zip(sizes[:-1], sizes[1:])]
+    layers[-1]["b"] = jnp.full(n_channels, float(value))
+    return layers
+
+
+# Four samples, old log-probabilities 0, new ratios 1.5, 1.5, 0.5, 0.9, advantages 1, -1, 2, -2.
+RATIOS = np.array([1.5, 1.5, 0.5, 0.9])
+ADVANTAGES = np.array([1.0, -1.0, 2.0, -2.0])
+TARGETS = np.array([1.0, 0.0, 0.5, 2.0])
+
+
+def hand_batch():
+    n = len(RATIOS)
+    adv = jnp.asarray(ADVANTAGES)
+    return Batch(obs=jnp.arange(n, dtype=jnp.float64)[:, None], action=jnp.zeros(n), log_prob=jnp.zeros(n),
+                 advantage=adv, advantages=adv[:, None], targets=jnp.asarray(TARGETS)[:, None])  # fmt: skip
+
+
+def hand_params(ratios=RATIOS, value=0.5):
+    return {"policy": {"log_prob": jnp.log(jnp.asarray(ratios))}, "critic": constant_critic(value)}
+
+
+def test_ppo_loss_by_hand_clipped_and_unclipped():
+    """Normalised advantages are A / sqrt(2.5) (mean 0, population std sqrt(2.5)). With clip 0.2:
+    sample 0 (A > 0, ratio 1.5) takes the clipped 1.2 A; sample 1 (A < 0, ratio 1.5) the unclipped
+    1.5 A; sample 2 (A > 0, ratio 0.5) the unclipped 0.5 A; sample 3 is inside the clip range."""
+    cfg = PPOConfig(clip=0.2, vf_coef=0.5, ent_coef=0.1)
+    loss, info = ppo_loss(hand_params(), TablePolicy(), hand_batch(), cfg)
+    a = 1.0 / math.sqrt(2.5)
+    policy_loss = -(1.2 * 1 * a + 1.5 * -1 * a + 0.5 * 2 * a + 0.9 * -2 * a) / 4  # = 0.275 a
+    value_loss = ((0.5 - 1.0) ** 2 + (0.5 - 0.0) ** 2 + 0.0**2 + (0.5 - 2.0) ** 2) / 4  # = 0.6875
+    entropy = (1.5 + 1.5 + 0.5 + 0.9) / 4
+    approx_kl = sum((r - 1) - math.log(r) for r in RATIOS) / 4
+    np.testing.assert_allclose(float(info["policy_loss"]), policy_loss, rtol=1e-7)
+    np.testing.assert_allclose(float(info["value_loss"]), value_loss, rtol=1e-12)
+    np.testing.assert_allclose(float(info["entropy"]), entropy, rtol=1e-12)
+    np.testing.assert_allclose(float(info["kl"]), approx_kl, rtol=1e-12)
+    np.testing.assert_allclose(float(loss), policy_loss + 0.5 * value_loss - 0.1 * entropy, rtol=1e-7)
+
+
+def test_ppo_loss_clip_range_and_no_clip_when_ratios_are_one():
+    """At ratio 1 every branch agrees and the loss is -mean(normalised A) = 0; a wider
+    clip (0.6) leaves sample 0 unclipped, so its full ratio 1.5 counts."""
+    _, info = ppo_loss(hand_params(ratios=np.ones(4)), TablePolicy(), hand_batch(), PPOConfig())
+    np.testing.assert_allclose(float(info["policy_loss"]), 0.0, atol=1e-12)
+    _, info = ppo_loss(hand_params(), TablePolicy(), hand_batch(), PPOConfig(clip=0.6))
+    a = 1.0 / math.sqrt(2.5)
+    np.testing.assert_allclose(float(info["policy_loss"]), -(1.5 - 1.5 + 1.0 - 1.8) * a / 4, rtol=1e-7)
+
+
+def test_ppo_update_first_adam_step_follows_the_clipped_gradient():
+    """One epoch, one minibatch of all four samples. Adam's first step moves every parameter
+    by -lr * sign(gradient) (up to eps); the clipped sample 0 has zero gradient and stays.
+    The critic's output bias has gradient 0.5 * 2 * mean(0.5 - targets) = -0.375 < 0, so it rises."""
+    lr = 0.01
+    cfg = PPOConfig(learning_rate=lr, n_epochs=1, minibatch_size=4, ent_coef=0.0)
+    optimizer = make_optimizer(cfg, n_updates=1, batch_size=4)
+    params = hand_params()
+    new, _, info = ppo_update(params, optimizer.init(params), optimizer, TablePolicy(), hand_batch(),
+                              jax.random.PRNGKey(0), cfg)  # fmt: skip
+    step = np.asarray(new["policy"]["log_prob"] - params["policy"]["log_prob"])
+    # d loss / d log_prob_i = -ratio_i a_i / 4 on the unclipped samples 1, 2, 3
+    np.testing.assert_allclose(step, [0.0, -lr, lr, -lr], rtol=1e-3, atol=1e-12)
+    np.testing.assert_allclose(float(new["critic"][-1]["b"][0] - 0.5), lr, rtol=1e-3)
+    np.testing.assert_array_equal(np.asarray(new["critic"][0]["w"]), 0.0)  # zero hidden units: no gradient
+    assert set(info) == {"policy_loss", "value_loss", "entropy", "kl"}
+
+
+def test_ppo_update_learning_rate_decays_linearly_to_zero():
+    """Two updates of one minibatch: the first step is taken at lr, the second at lr / 2."""
+    lr = 0.01
+    cfg = PPOConfig(learning_rate=lr, n_epochs=1, minibatch_size=4)
+    optimizer = make_optimizer(cfg, n_updates=2, batch_size=4)
+    params = hand_params()
+    state = optimizer.init(params)
+    first, state, _ = ppo_update(params, state, optimizer, TablePolicy(), hand_batch(), jax.random.PRNGKey(0), cfg)
+    second, _, _ = ppo_update(first, state, optimizer, TablePolicy(), hand_batch(), jax.random.PRNGKey(1), cfg)
+    # sample 2's gradient keeps its sign (A > 0, ratio 0.5 e^lr stays below 0.8): Adam's second
+    # step with a steady sign is again -lr_t * sign(g), now with lr_t = lr / 2
+    step1 = float(first["policy"]["log_prob"][2] - params["policy"]["log_prob"][2])
+    step2 = float(second["policy"]["log_prob"][2] - first["policy"]["log_prob"][2])
+    np.testing.assert_allclose([step1, step2], [lr, lr / 2], rtol=2e-2)
+
+
+def test_ppo_advantage_normalisation_makes_the_update_invariant_to_scale_and_shift():
+    cfg = PPOConfig(learning_rate=0.01, n_epochs=2, minibatch_size=2)
+    optimizer = make_optimizer(cfg, n_updates=1, batch_size=4)
+    params = hand_params()
+    batch = hand_batch()
+    moved = batch._replace(advantage=10.0 * batch.advantage + 3.0)
+
+    def policy_after(b):
+        new, _, _ = ppo_update(params, optimizer.init(params), optimizer, TablePolicy(), b, jax.random.PRNGKey(3), cfg)
+        return np.asarray(new["policy"]["log_prob"])
+
+    np.testing.assert_allclose(policy_after(moved), policy_after(batch), rtol=1e-6, atol=1e-9)
+
+
+# --- TRPO ----------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class LogStdPolicy:
+    """pi(a) = Normal(0, exp(s)^2) with one parameter s. KL(s0 || s1) = s1 - s0 + e^{2(s0-s1)}/2 - 1/2,
+    whose second derivative at s1 = s0 is 2: the Fisher matrix is [[2]]."""
+
+    def distribution(self, params, obs):
+        return jnp.broadcast_to(params["s"], obs.shape[:1])
+
+    def log_prob(self, s, a):
+        return -0.5 * (a * jnp.exp(-s)) ** 2 - s - 0.5 * LOG_2PI
+
+    def entropy(self, s):
+        return s + 0.5 * (LOG_2PI + 1.0)
+
+    def kl(self, s0, s1):
+        return s1 - s0 + jnp.exp(2 * (s0 - s1)) / 2 - 0.5
+
+
+def log_std_case():
+    """Actions near the mean are good (+1), far ones bad (-1): a narrower policy improves."""
+    actions = np.array([-2.0, -0.3, 0.1, 0.5, 1.7, -0.8, 2.5, 0.05])
+    adv = np.where(np.abs(actions) < 1.0, 1.0, -1.0)
+    n = len(actions)
+    batch = Batch(obs=jnp.zeros((n, 1)), action=jnp.asarray(actions),
+                  log_prob=jnp.asarray(-0.5 * actions**2 - 0.5 * LOG_2PI), advantage=jnp.asarray(adv),
+                  advantages=jnp.asarray(adv)[:, None], targets=jnp.zeros((n, 1)))  # fmt: skip
+    return actions, adv, batch
+
+
+def numpy_surrogate(s, actions, adv):
+    ratio = np.exp(-0.5 * actions**2 * (np.exp(-2 * s) - 1) - s)
+    return np.mean(ratio * adv)
+
+
+def test_line_search_backtracks_when_the_full_step_exceeds_max_kl():
+    """In one dimension conjugate gradient solves (F + damping) x = g exactly, so the full
+    step is -sqrt(2 max_kl / 2.1) (s must shrink). KL grows faster than quadratically as s
+    falls, so with max_kl 0.5 the full step's KL is 0.80 and the line search must back off."""
+    actions, adv, batch = log_std_case()
+    cfg = TRPOConfig(max_kl=0.5, cg_iters=3, cg_damping=0.1, line_search_steps=10, line_search_shrink=0.8)
+    a = (adv - adv.mean()) / adv.std()
+    g = np.mean(a * (actions**2 - 1))  # d/ds mean(ratio a) at s = 0
+    assert g < 0
+    full = np.sign(g) * math.sqrt(2 * cfg.max_kl / 2.1)
+    kl = lambda d: d + math.exp(-2 * d) / 2 - 0.5  # noqa: E731
+    fractions = 0.8 ** np.arange(10)
+    old = numpy_surrogate(0.0, actions, adv)
+    ok = [kl(f * full) <= cfg.max_kl and numpy_surrogate(f * full, actions, adv) > old for f in fractions]
+    assert kl(full) > cfg.max_kl and numpy_surrogate(full, actions, adv) > old  # the KL test alone rejects it
+    first = ok.index(True)
+    assert first == 1
+    surrogate = lambda ratio, advs: jnp.mean(ratio * advs[..., 0])  # noqa: E731
+    new, info = trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg, surrogate)
+    np.testing.assert_allclose(float(new["s"]), fractions[first] * full, rtol=1e-6)
+    np.testing.assert_allclose(float(info["step_fraction"]), 0.8, rtol=1e-12)
+    assert float(info["step_accepted"]) == 1.0
+    np.testing.assert_allclose(float(info["kl"]), kl(fractions[first] * full), rtol=1e-6)
+    np.testing.assert_allclose(float(info["policy_loss"]), -numpy_surrogate(fractions[first] * full, actions, adv),
+                               rtol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(float(info["entropy"]), 0.5 * (LOG_2PI + 1.0), rtol=1e-12)  # of the old policy
+
+
+def test_line_search_takes_the_full_step_when_it_is_allowed():
+    """Damping 0.5 shortens the full step to -sqrt(2 max_kl / 2.5), whose KL (0.0086) is allowed."""
+    actions, adv, batch = log_std_case()
+    cfg = TRPOConfig(max_kl=0.01, cg_damping=0.5)
+    new, info = trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg,
+                                 lambda ratio, advs: jnp.mean(ratio * advs[..., 0]))  # fmt: skip
+    np.testing.assert_allclose(float(new["s"]), -math.sqrt(2 * 0.01 / 2.5), rtol=1e-6)
+    assert float(info["step_fraction"]) == 1.0
+
+
+def test_line_search_rejects_when_every_candidate_is_worse():
+    """The direction comes from the advantages, but the line-search objective is their negative
+    (as RMAD-TRPO's own L can disagree with its direction): no candidate improves, theta stays."""
+    _, _, batch = log_std_case()
+    worse = lambda ratio, advs: -jnp.mean(ratio * advs[..., 0])  # noqa: E731
+    new, info = trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros(())}, batch, TRPOConfig(max_kl=0.5), worse)
+    assert float(new["s"]) == 0.0
+    assert float(info["step_accepted"]) == 0.0 and float(info["step_fraction"]) == 0.0 and float(info["kl"]) == 0.0
+    np.testing.assert_allclose(float(info["policy_loss"]), -float(worse(jnp.ones(8), batch.advantages)))
+
+
+def test_fit_critic_first_adam_step_and_loss_by_hand():
+    """One epoch of one minibatch: the returned loss is mean((0.5 - targets)^2) = 0.6875 (before
+    the step), and the output bias moves up by the learning rate (its gradient is negative)."""
+    cfg = TRPOConfig(vf_iters=1, vf_lr=0.02, minibatch_size=4)
+    optimizer = make_critic_optimizer(cfg)
+    params = constant_critic(0.5)
+    obs, targets = jnp.arange(4.0)[:, None], jnp.asarray(TARGETS)[:, None]
+    new, _, loss = fit_critic(params, optimizer.init(params), optimizer, obs, targets, jax.random.PRNGKey(0), cfg)
+    np.testing.assert_allclose(float(loss), 0.6875, rtol=1e-12)
+    np.testing.assert_allclose(float(new[-1]["b"][0]), 0.5 + 0.02, rtol=1e-4)
+
+
+def test_fit_critic_converges_to_the_targets_mean_on_a_constant_input():
+    cfg = TRPOConfig(vf_iters=300, vf_lr=0.05, minibatch_size=4)
+    optimizer = make_critic_optimizer(cfg)
+    params = constant_critic(0.0)
+    obs, targets = jnp.zeros((4, 1)), jnp.asarray(TARGETS)[:, None]
+    new, _, _ = fit_critic(params, optimizer.init(params), optimizer, obs, targets, jax.random.PRNGKey(0), cfg)
+    np.testing.assert_allclose(float(new[-1]["b"][0]), TARGETS.mean(), atol=1e-3)
+
+
+def test_minibatch_epochs_visit_each_sample_once_per_epoch():
+    def step(carry, idx):
+        return carry, idx
+
+    _, order = minibatch_epochs(step, 0, jax.random.PRNGKey(0), n=12, size=4, n_epochs=3)
+    order = np.asarray(order)
+    assert order.shape == (3, 3, 4)
+    for epoch in order:
+        assert sorted(epoch.reshape(-1).tolist()) == list(range(12))
+    assert not np.array_equal(order[0], order[1])  # reshuffled every epoch
+    _, order = minibatch_epochs(step, 0, jax.random.PRNGKey(0), n=10, size=4, n_epochs=2)
+    assert np.asarray(order).shape == (2, 2, 4)  # 10 // 4 minibatches, two samples left out per epoch
+
+
+# --- rollouts: the discounted episode return ------------------------------------------------
+
+
+class Clock(FunctionalEnv):
+    """Reward = the in-episode time index k, horizon 6."""
+
+    name, horizon, gamma = "clock", 6, 0.7
+    action_space, observation_size, observation_bounds = Box(-1.0, 1.0, (1,)), 2, ((0, 0), (1, 1))
+
+    def _reset(self, key, params):
+        return jnp.zeros(())
+
+    def _step(self, key, inner, action, params):
+        return inner + 1.0, inner, jnp.bool_(False)
+
+    def _observe(self, inner, params):
+        return inner[None]
+
+
+class StoppingClock(Clock):
+    """Terminates (absorbing, reward 10 a step) after the step at k = 2."""
+
+    absorbing_reward = 10.0
+
+    def _step(self, key, inner, action, params):
+        return inner + 1.0, inner, inner >= 2.0
+
+
+def run_rollout(env, n_steps, gamma):
+    trainer = Trainer(paper_config("bandit", "ppo"))
+    pi = trainer.policy.init(jax.random.PRNGKey(0), 2)
+    vf = constant_critic(0.0, obs_size=2)
+    carry = reset_envs(env, jax.random.PRNGKey(1), 2)
+    trans, _, _ = rollout(env, trainer.policy, pi, vf, carry, jax.random.PRNGKey(2), n_steps, gamma)
+    return trans
+
+
+def test_episode_return_is_discounted_by_hand():
+    trans = run_rollout(Clock(), 12, 0.7)
+    by_hand = 0.7 * 1 + 0.49 * 2 + 0.343 * 3 + 0.2401 * 4 + 0.16807 * 5  # sum_k 0.7^k k
+    ends = np.asarray(trans.episode_return[:, 0])
+    np.testing.assert_allclose(ends[[5, 11]], by_hand, rtol=1e-6)
+    assert np.all(ends[[0, 1, 2, 3, 4, 6, 7, 8, 9, 10]] == 0.0)
+    np.testing.assert_array_equal(np.asarray(trans.time[:, 0]), [0, 1, 2, 3, 4, 5] * 2)
+    np.testing.assert_array_equal(np.asarray(trans.truncated[:, 0]), [False] * 5 + [True] + [False] * 5 + [True])
+
+
+def test_episode_return_counts_the_absorbing_tail():
+    """Rewards 0, 1, 2 then termination at k = 2; the tail pays 10 at k = 3, 4, 5."""
+    trans = run_rollout(StoppingClock(), 3, 0.5)
+    by_hand = 0.5 * 1 + 0.25 * 2 + 10 * (0.125 + 0.0625 + 0.03125)
+    np.testing.assert_allclose(float(trans.episode_return[2, 0]), by_hand, rtol=1e-6)
+    assert bool(trans.terminated[2, 0]) and float(trans.tail_reward[2, 0]) == 10.0
+
+
+# --- the absorbing tail in training, on a bundled env ------------------------------------
+
+
+def bridge_trainer(algo="rmad-ppo"):
+    return Trainer(paper_config("bridge", algo, batch_size=14, n_envs=2,
+                                env_kwargs={"absorbing_termination": True}))  # fmt: skip
+
+
+def bridge_transitions(trainer):
+    """Two envs, 7 steps. Env 0 falls into the ravine at k = 0 (reward -1), then walks 6 steps
+    of an episode cut by the rollout; env 1 runs one whole episode of 0.7 a step to the horizon."""
+    n_steps, n_envs = 7, 2
+    reward = np.zeros((n_steps, n_envs))
+    reward[:, 0] = [-1.0, 0.2, 0.2, 0.2, 0.2, 0.2, 0.2]
+    reward[:, 1] = 0.7
+    time = np.zeros((n_steps, n_envs), np.int32)
+    time[:, 0] = [0, 0, 1, 2, 3, 4, 5]
+    time[:, 1] = np.arange(7)
+    terminated = np.zeros((n_steps, n_envs), bool)
+    terminated[0, 0] = True
+    truncated = np.zeros((n_steps, n_envs), bool)
+    truncated[6, 1] = True
+    tail_reward = np.zeros((n_steps, n_envs))
+    tail_reward[0, 0] = -1.0
+    obs = jnp.zeros((n_steps, n_envs, trainer.env.observation_size))
+    from rewardrisk.rollout import Transition
+
+    return Transition(obs=obs, action=jnp.zeros((n_steps, n_envs), jnp.int32), log_prob=jnp.zeros((n_steps, n_envs)),
+                      reward=jnp.asarray(reward), time=jnp.asarray(time), terminated=jnp.asarray(terminated),
+                      truncated=jnp.asarray(truncated), value=jnp.zeros((n_steps, n_envs, 1)),
+                      episode_return=jnp.zeros((n_steps, n_envs)), tail_reward=jnp.asarray(tail_reward))  # fmt: skip
+
+
+def test_absorbing_tail_length_and_weights_in_training_by_hand():
+    """Bridge with absorbing termination, gamma 0.86, horizon 7: the fall at k = 0 is followed by
+    T - k - 1 = 6 tail steps paying -1, one pseudo-sample of weight sum_{j=1}^{6} 0.86^j."""
+    trainer = bridge_trainer()
+    assert trainer.env.absorbing_termination and trainer.gamma == 0.86
+    r, w, tail_length = trainer.weighted_sample(bridge_transitions(trainer))
+    np.testing.assert_array_equal(np.asarray(tail_length[:, 0]), [6, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(np.asarray(tail_length[:, 1]), 0)
+    g = 0.86
+    steps = np.array([[1, 1], [1, g], [g, g**2], [g**2, g**3], [g**3, g**4], [g**4, g**5], [g**5, g**6]])
+    tail = sum(g**j for j in range(1, 7))
+    total = steps.sum() + tail
+    np.testing.assert_allclose(np.asarray(w[:14]), steps.reshape(-1) / total, rtol=1e-6)
+    np.testing.assert_allclose(float(w[14]), tail / total, rtol=1e-6)  # env 0's fall at step 0
+    np.testing.assert_allclose(np.asarray(w[15:]), 0.0)
+    np.testing.assert_allclose(float(r[14]), -1.0)
+    expected_j = (np.sum(steps * np.asarray(bridge_transitions(trainer).reward)) - tail) / total
+    np.testing.assert_allclose(float(jnp.sum(r * w)), expected_j, rtol=1e-6)
+
+
+def test_absorbing_tail_value_bootstraps_the_terminating_step():
+    """Risk-neutral, zero critic, lambda 1: the falling step's advantage is its reward plus
+    gamma times the tail's value -1 (1 - 0.86^6) / (1 - 0.86); the horizon bootstraps nothing."""
+    trainer = bridge_trainer("ppo")
+    trainer = Trainer(trainer.config.replace(gae_lambda=1.0))
+    trans = bridge_transitions(trainer)
+    r, w, tail_length = trainer.weighted_sample(trans)
+    objective = trainer.objective(0.0, 0)
+    adv, targets, _ = trainer.advantages(objective, trans, jnp.zeros((2, 1)), r, w, tail_length)
+    g = 0.86
+    tail_value = -1.0 * (1 - g**6) / (1 - g)
+    np.testing.assert_allclose(float(adv[0, 0, 0]), -1.0 + g * tail_value, rtol=1e-6)
+    returns_env1 = [sum(0.7 * g**j for j in range(7 - t)) for t in range(7)]
+    np.testing.assert_allclose(np.asarray(adv[:, 1, 0]), returns_env1, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(targets), np.asarray(adv))  # zero critic
+
+
+def test_training_batches_of_the_terminating_bridge_match_the_exact_occupancy():
+    """A training batch's weighted sample (simulated steps plus analytic tails) of the terminating
+    Bridge has the J and RMAD that dynamic programming gives the same policy on the ordinary
+    Bridge (the one that holds the agent in the ravine). The fourth rollout of long-running envs
+    is taken, as in training: the first one, all episodes started together, is not yet stationary."""
+    from rewardrisk import measures as m
+    from rewardrisk.tabular import occupancy_distribution, policy_table
+
+    config = paper_config("bridge", "ppo", batch_size=28_000, env_kwargs={"absorbing_termination": True})
+    trainer = Trainer(config)
+    state = trainer.init(jax.random.PRNGKey(0))
+    carry = state.env
+    for i in range(4):
+        trans, carry, _ = rollout(trainer.env, trainer.policy, state.policy_params, state.critic_params, carry,
+                                  jax.random.PRNGKey(1 + i), trainer.n_steps, trainer.gamma)  # fmt: skip
+    assert float(trans.terminated.mean()) > 0.02  # the untrained policy falls often
+    r, w, _ = trainer.weighted_sample(trans)
+    held = envs.make("bridge")
+    table = policy_table(held, trainer.policy, state.policy_params, deterministic=False)
+    r_exact, w_exact = occupancy_distribution(held.P, held.R, held.start, table, held.gamma, held.horizon)
+    np.testing.assert_allclose(float(m.expected_reward(r, w)), float(m.expected_reward(r_exact, w_exact)), atol=0.015)
+    np.testing.assert_allclose(float(m.rmad(r, w)), float(m.rmad(r_exact, w_exact)), atol=0.015)
