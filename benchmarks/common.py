@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rewardrisk.train import PAPER_LEVELS, Trainer, paper_config
+from rewardrisk.training import PAPER_LEVELS, Trainer, paper_config
 
 
 def machine() -> str:
@@ -85,7 +85,7 @@ def sb3(algo: str, env_id: str, total_steps: int, repeats: int = 3, seed: int = 
 
 
 def sb3_kwargs(algo: str, env: str) -> dict:
-    """SPEC 6 hyper-parameters in SB3's terms (2x64 tanh, batch, epochs, minibatch 64)."""
+    """docs/math.md §6 hyper-parameters in SB3's terms (2x64 tanh, batch, epochs, minibatch 64)."""
     import torch
 
     batch = paper_config(env, "ppo").batch_size

@@ -1,4 +1,4 @@
-"""Where the time of a vmapped bandit training goes (issue 5's profile).
+"""Where the time of a vmapped bandit training goes.
 
     .venv/bin/python benchmarks/phases.py [--runs 25] [--iterations 20]
 
@@ -18,7 +18,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from rewardrisk.train import Trainer, paper_config
+from rewardrisk.training import Trainer, paper_config
 
 
 def ms_per_iteration(runs: int, iterations: int, **ppo) -> float:

@@ -1,13 +1,13 @@
-"""Ours against rejax (a pure-JAX PPO) on the bandit, side by side (issue 5).
+"""Ours against rejax (a pure-JAX PPO) on the bandit, side by side.
 
     cd benchmarks && ../.venv/bin/python rejax_peer.py [--steps 100000]
 
 rejax trains gymnax environments, so `GymnaxBandit` wraps our functional env in
-gymnax's API (same dynamics, same JAX code). Settings as SPEC 6 where rejax
+gymnax's API (same dynamics, same JAX code). Settings as docs/math.md §6 where rejax
 allows: batch 400 (400 envs x 1 step), 10 epochs, Adam 3e-4, clip 0.2, GAE 0.95,
 grad-norm 0.5, no entropy bonus, 2x64 tanh; its minibatches must divide the
 batch, so 5 minibatches of 80 (ours: 6 of 64, the remainder dropped). rejax
-learns its log-std (ours is fixed at -2 for the bandit, as SPEC 6 says).
+learns its log-std (ours is fixed at -2 for the bandit, as docs/math.md §6 says).
 Both timed after compiling, median of 3: one run, and 25 seeds vmapped.
 """
 

@@ -1,4 +1,4 @@
-"""Sample efficiency on the bandit, and the wall time of the whole paper sweep (issue 5).
+"""Sample efficiency on the bandit, and the wall time of the whole paper sweep.
 
     .venv/bin/python benchmarks/sample_efficiency.py [--steps 500000] [--jobs 2] [--out results/bench]
 
@@ -6,7 +6,7 @@ Trains the paper's bandit sweep (rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo,
 trvo; 5 levels x 5 seeds each as one vmapped program per algorithm, `--jobs`
 algorithms at a time in separate processes). Every `--every` env steps it
 scores each run's deterministic policy exactly (closed-form objective of its
-mean action, SPEC 6) and reports, per algorithm and level, the env steps until
+mean action, docs/math.md §6) and reports, per algorithm and level, the env steps until
 the mean over seeds first comes within 0.02 of the optimum (and whether it
 stays there). Prints the whole sweep's wall time (compile included).
 """
@@ -28,10 +28,9 @@ def curve(algo: str, steps: int, every: int, seeds: int) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from rewardrisk.envs.bandit import closed_form_objective
     from rewardrisk.errors import quiet_coherence
-    from rewardrisk.optimum import bandit_exact
-    from rewardrisk.train import PAPER_LEVELS, Trainer, paper_config
+    from rewardrisk.evaluation.optimum import exact_optimum
+    from rewardrisk.training import PAPER_LEVELS, Trainer, paper_config
 
     t0 = time.perf_counter()
     trainer = Trainer(paper_config("bandit", algo, total_steps=steps))
@@ -44,13 +43,14 @@ def curve(algo: str, steps: int, every: int, seeds: int) -> dict:
     obs = trainer.env.observe(trainer.env.reset(jax.random.PRNGKey(0))[1])
     mean_action = jax.jit(jax.vmap(lambda p: trainer.policy.mode(trainer.policy.distribution(p, obs))[0]))
     with quiet_coherence():
-        optimum = [bandit_exact(trainer.algo.objective, lv)["exact_value"] for lv in levels]
+        optimum = [exact_optimum("bandit", algo, lv)["exact_value"] for lv in levels]
+        objectives = [trainer.algo.make_objective(lv) for lv in levels]
     done, history = 0, []
     while done < trainer.n_iterations:
         state, _ = program(state, run_levels)
         done += per_chunk
         actions = np.asarray(mean_action(state.policy_params)).reshape(len(levels), seeds)
-        values = np.stack([closed_form_objective(actions[i], trainer.algo.objective, lv) for i, lv in enumerate(levels)])
+        values = np.stack([trainer.env.closed_form(actions[i], objectives[i]) for i in range(len(levels))])
         history.append({"steps": done * trainer.batch_size, "mean": values.mean(1).tolist()})
     return {"algo": algo, "levels": levels, "optimum": optimum, "history": history, "seconds": time.perf_counter() - t0}
 

@@ -1,4 +1,4 @@
-"""Throughput, risk overhead and scaling, ours against SB3 side by side (issue 5).
+"""Throughput, risk overhead and scaling, ours against SB3 side by side.
 
     .venv/bin/python benchmarks/throughput.py [--env bandit] [--quick] [--out results/bench]
 

@@ -1,17 +1,17 @@
-"""GAE with SPEC 1's bootstraps, TRPO's pieces, and the RMAD-TRPO channels, by hand."""
+"""GAE with docs/math.md §1's bootstraps, TRPO's pieces, and the RMAD-TRPO channels, by hand."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rewardrisk import objectives as o
-from rewardrisk.advantages import gae, tail_value
-from rewardrisk.algos import ALGORITHMS, get_algorithm
-from rewardrisk.algos.ppo import Batch
-from rewardrisk.algos.trpo import TRPOConfig, conjugate_gradient, trpo_policy_step
+from rewardrisk.risk import objectives as o
+from rewardrisk.rl.advantages import gae, tail_value
+from rewardrisk.rl.algorithms import ALGORITHMS, get_algorithm
+from rewardrisk.rl.ppo import Batch
+from rewardrisk.rl.trpo import TRPOConfig, conjugate_gradient, trpo_policy_step
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.policies import CategoricalPolicy, GaussianPolicy
+from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -107,15 +107,21 @@ def test_line_search_rejects_when_nothing_improves():
 def test_rmad_trpo_channels_direction_and_line_search_by_hand():
     algo = get_algorithm("rmad-trpo")
     assert algo.n_channels == 2 and algo.optimiser == "trpo"
-    obj = o.MeanRMAD(0.5)
-    r = jnp.array([1.0, 3.0])
+    obj = algo.make_objective(0.5)
+    assert obj.two_channels and obj.n_channels == 2
+    r = jnp.array([1.0, 4.0])
     stats = {"J": jnp.asarray(2.0), "psi": jnp.asarray(0.2)}
-    np.testing.assert_allclose(algo.channel_rewards(obj, r, stats), [[1.0, 0.5], [3.0, 2.5]])
+    # r - lam |r - J| = 1 - 0.5 * 1 and 4 - 0.5 * 2
+    np.testing.assert_allclose(obj.channel_rewards(r, stats), [[1.0, 0.5], [4.0, 3.0]])
     adv = jnp.array([[1.0, 2.0], [3.0, -1.0]])  # columns: A (of r), A^lam (of r - lam |r - J|)
-    np.testing.assert_allclose(algo.direction_advantage(obj, adv, stats), [2.0 + 0.1 * 1.0, -1.0 + 0.1 * 3.0])
+    np.testing.assert_allclose(obj.direction_advantage(adv, stats), [2.0 + 0.1 * 1.0, -1.0 + 0.1 * 3.0])
     ratio = jnp.array([1.1, 0.9])
     # mean(ratio A^lam) - lam |mean(ratio A)| = (2.2 - 0.9) / 2 - 0.5 (1.1 + 2.7) / 2
-    np.testing.assert_allclose(algo.surrogate(obj, ratio, adv), 0.65 - 0.95)
+    np.testing.assert_allclose(obj.surrogate(ratio, adv), 0.65 - 0.95)
+    # and with mean(ratio A) < 0 the absolute value matters: A = -1, -3
+    flipped = adv.at[:, 0].multiply(-1.0)
+    np.testing.assert_allclose(obj.surrogate(ratio, flipped), 0.65 - 0.95)
+    assert get_algorithm("rmad-ppo").n_channels == 1
 
 
 def test_single_channel_algorithms_use_the_transformed_reward():
@@ -125,10 +131,57 @@ def test_single_channel_algorithms_use_the_transformed_reward():
         algo = ALGORITHMS[name]
         obj = algo.make_objective(0.4)
         stats = obj.stats(r, w)
-        np.testing.assert_allclose(algo.channel_rewards(obj, r, stats)[..., 0], obj.transform(r, stats))
+        np.testing.assert_allclose(obj.channel_rewards(r, stats)[..., 0], obj.transform(r, stats))
+        adv = jnp.array([[1.0, 9.0], [-2.0, 9.0], [0.5, 9.0]])  # a second column the one-channel path ignores
+        np.testing.assert_allclose(obj.direction_advantage(adv, stats), [1.0, -2.0, 0.5])
+        ratio = jnp.array([1.2, 0.5, 2.0])
+        np.testing.assert_allclose(obj.surrogate(ratio, adv), (1.2 - 1.0 + 1.0) / 3)
     assert ALGORITHMS["rcvar-trpo"].make_objective(0.3, offset=False).offset is False
     curriculum = ALGORITHMS["rcvar-ppo"].make_objective(0.2, iteration=8, curriculum_tau=8.0)
-    np.testing.assert_allclose(curriculum.alpha, 0.6)
+    np.testing.assert_allclose(curriculum.alpha, 0.6)  # 0.5 (1 - 0.2) + 0.2
+    assert float(ALGORITHMS["rcvar-ppo"].make_objective(0.2, iteration=8).alpha) == 0.2  # no curriculum
+
+
+def test_the_algorithm_table_is_every_objective_times_every_optimiser():
+    from rewardrisk.risk.objectives import OBJECTIVES
+    from rewardrisk.rl import OPTIMISERS
+
+    assert len(ALGORITHMS) == len(OBJECTIVES) * len(OPTIMISERS)
+    assert list(ALGORITHMS)[:8] == ["ppo", "trpo", "rmad-ppo", "rmad-trpo", "rcvar-ppo", "rcvar-trpo", "trvo",
+                                    "mvpi-ppo"]  # fmt: skip
+    semi = ALGORITHMS["mean-sqrt-semi-volatility-trpo"]
+    assert (semi.optimiser, semi.risk_param, type(semi.make_objective(0.3)).__name__) == (
+        "trpo", "beta", "MeanSqrtSemiVolatility")
+    assert ALGORITHMS["trvo"].objective_name == "mean_volatility"
+
+
+def test_custom_algorithm_takes_any_level_and_objective():
+    from rewardrisk.rl import custom_algorithm
+
+    algo = custom_algorithm("ppo", lambda level: o.Custom(lambda r, w, c: jnp.sum(w * r) - c, (level,)))
+    assert algo.name == "custom-ppo" and algo.risk_param == "level"
+    np.testing.assert_allclose(algo.check_levels([-3.0, 7.0]), [-3.0, 7.0])
+    obj = algo.make_objective(2.0)
+    np.testing.assert_allclose(obj.value(jnp.array([1.0, 3.0]), jnp.ones(2)), 0.0)
+    with pytest.raises(RewardRiskError, match="unknown optimiser 'sgd'"):
+        custom_algorithm("sgd", lambda level: o.Neutral())
+
+
+def test_trainer_objective_follows_the_curriculum_scale():
+    """The Bridge preset scales tau with the target: tau = 10 (1 - alpha)."""
+    from rewardrisk.training import Trainer, paper_config
+
+    trainer = Trainer(paper_config("bridge", "rcvar-ppo"))
+    assert trainer.config.curriculum_scale == 10.0 and trainer.config.curriculum_tau is None
+    for alpha, k in ((0.6, 4), (0.2, 8), (0.9, 1)):
+        tau = 10 * (1 - alpha)
+        expected = 0.5 ** (k / tau) * (1 - alpha) + alpha
+        np.testing.assert_allclose(float(trainer.objective(alpha, k).alpha), expected, rtol=1e-6)
+    np.testing.assert_allclose(float(trainer.objective(1.0, 3).alpha), 1.0)  # target 1: no curriculum
+    fixed = Trainer(paper_config("bridge", "rcvar-ppo", curriculum_tau=2.0))
+    np.testing.assert_allclose(float(fixed.objective(0.2, 2).alpha), 0.5 * 0.8 + 0.2, rtol=1e-6)
+    mad = Trainer(paper_config("bridge", "rmad-ppo"))
+    np.testing.assert_allclose(float(mad.objective(0.3, 5).lam), 0.3)
 
 
 def test_unknown_algorithm_lists_valid_ones():

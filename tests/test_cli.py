@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from rewardrisk.cli import main
-from rewardrisk.summary import PER_ALPHA, RETURN_MEASURES, REWARD_MEASURES
+from rewardrisk.risk.summary import PER_ALPHA, RETURN_MEASURES, REWARD_MEASURES
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Coherence axioms (SPEC 2) as hypothesis properties, and counter-examples.
+"""Coherence axioms (docs/math.md §2) as hypothesis properties, and counter-examples.
 
 Random variables live on a fixed finite probability space: a weight vector w
 (drawn once per example) and reward vectors Z, Z' over the same atoms.
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import find, given
 from hypothesis import strategies as st
 
-from rewardrisk import measures as m
+from rewardrisk.risk import measures as m
 
 N = 6  # one atom count keeps the number of compiled shapes small
 TOL = 1e-9

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import rewardrisk.summary
+import rewardrisk.risk.summary
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -28,7 +28,7 @@ def test_readme_examples_print_what_they_show():
     assert "```python" not in text  # no unchecked Python examples
 
 
-@pytest.mark.parametrize("module", [rewardrisk.summary])
+@pytest.mark.parametrize("module", [rewardrisk.risk.summary])
 def test_doctests(module):
     result = doctest.testmod(module)
     assert result.attempted > 0 and result.failed == 0

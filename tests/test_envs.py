@@ -1,4 +1,4 @@
-"""Environment dynamics and reward moments (SPEC 5), fixed seeds, stated tolerances."""
+"""Environment dynamics and reward moments (docs/math.md §5), fixed seeds, stated tolerances."""
 
 import gymnasium
 import jax
@@ -49,20 +49,23 @@ def test_bandit_one_step_episodes_and_constant_observation():
 
 
 def test_bandit_closed_form_against_samples():
-    from rewardrisk import measures as m
+    from rewardrisk.risk import measures as m
 
     rng = np.random.default_rng(0)
     a = 0.3
     x, sigma = 0.7, np.sqrt(2) * (0.49 + 1e-5)
     z = x + sigma * rng.standard_normal(2_000_000)
     w = np.ones_like(z)
-    for objective, level, sample_value in [
-        ("mean_rmad", 0.7, m.mean_rmad(z, w, 0.7)),
-        ("rcvar", 0.2, m.rcvar(z, w, 0.2)),
-        ("mean_volatility", 2.0, m.mean_volatility(z, w, 2.0)),
-        ("neutral", 0.0, m.expected_reward(z, w)),
-    ]:
-        assert abs(closed_form_objective(a, objective, level) - float(sample_value)) < 5e-3
+    from rewardrisk.errors import quiet_coherence
+    from rewardrisk.risk import objectives as o
+
+    with quiet_coherence():
+        cases = [(o.MeanRMAD(0.7), m.mean_rmad(z, w, 0.7)), (o.RCVaR(0.2), m.rcvar(z, w, 0.2)),
+                 (o.MeanVolatility(2.0), m.mean_volatility(z, w, 2.0)), (o.Neutral(), m.expected_reward(z, w)),
+                 (o.MeanSqrtVolatility(0.8), m.mean_sqrt_volatility(z, w, 0.8)),
+                 (o.MeanSqrtSemiVolatility(0.8), m.mean_sqrt_semi_volatility(z, w, 0.8))]  # fmt: skip
+    for objective, sample_value in cases:
+        assert abs(closed_form_objective(a, objective) - float(sample_value)) < 5e-3, objective
 
 
 @pytest.mark.parametrize("s0, action", [(5.0, -1.0), (-5.05, 2.0), (3.0, -0.4), (9.5, 1.8)])

@@ -1,5 +1,5 @@
-"""Garden and Bridge (SPEC 5, issue 6): hand-counted transitions, the exact
-evaluation against Monte Carlo, and SPEC 5's claims about the fixed policies."""
+"""Garden and Bridge (docs/math.md §5): hand-counted transitions, the exact
+evaluation against Monte Carlo, and docs/math.md §5's claims about the fixed policies."""
 
 import json
 
@@ -12,12 +12,12 @@ from gymnasium.utils.env_checker import check_env
 
 import rewardrisk  # noqa: F401  (gymnasium registration)
 from rewardrisk import envs
-from rewardrisk import measures as m
+from rewardrisk.risk import measures as m
 from rewardrisk.cli import main
 from rewardrisk.errors import quiet_coherence
-from rewardrisk.evaluate import evaluate_episodes, rollout_episodes
-from rewardrisk.optimum import exact_policy_atoms, exact_policy_values
-from rewardrisk.tabular import classify, exact_measures, occupancy_distribution
+from rewardrisk.evaluation.episodes import evaluate_episodes, rollout_episodes
+from rewardrisk.evaluation.optimum import exact_policy_atoms, exact_policy_values
+from rewardrisk.evaluation.tabular import classify, exact_measures, occupancy_distribution
 
 GARDEN, BRIDGE = envs.make("garden"), envs.make("bridge")
 
@@ -130,7 +130,7 @@ def test_monte_carlo_agrees_with_the_exact_evaluation(env_name, absorbing_termin
             assert lo - slack <= value <= hi + slack, (env_name, name, key, value, (lo, hi))
 
 
-# --- SPEC 5's claims ------------------------------------------------------------------------------
+# --- docs/math.md §5's claims ------------------------------------------------------------------------------
 
 
 def values(env_name, algo, grid):
@@ -179,7 +179,7 @@ def test_the_claims_of_spec_5(env_name, fast, safe, quit_, lam, alpha):
                      "fall": (-0.9925, -0.9999, -1.0000)}),
 ])  # fmt: skip
 def test_exact_values_at_the_papers_levels(env_name, lam, quoted):
-    """The numbers quoted in docs/grids.md and the issue note: J, Mean-RMAD(lam), RCVaR(0.6), 4 decimals."""
+    """The numbers quoted in docs/grids.md: J, Mean-RMAD(lam), RCVaR(0.6), 4 decimals."""
     with quiet_coherence():
         for name, (r_, w) in exact_policy_atoms(env_name).items():
             ms = exact_measures(r_, w, lam=lam, alphas=(0.6,))

@@ -1,13 +1,13 @@
-"""Every relation of SPEC 2 on random batches of complete, equal-length episodes."""
+"""Every relation of docs/math.md §2 on random batches of complete, equal-length episodes."""
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rewardrisk import measures as m
-from rewardrisk.occupancy import episode_sample
-from rewardrisk.summary import episode_returns
+from rewardrisk.risk import measures as m
+from rewardrisk.risk.occupancy import episode_sample
+from rewardrisk.risk.summary import episode_returns
 
 pytestmark = pytest.mark.usefixtures("x64")
 

@@ -10,12 +10,13 @@ bandit's reward law, not by the library.
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats
 
-from rewardrisk.tabular import classify, occupancy_distribution, policy_table
-from rewardrisk.train import Trainer, paper_config, train
+from rewardrisk.evaluation.tabular import classify, occupancy_distribution, policy_table
+from rewardrisk.training import Trainer, paper_config, train
 
 
 def bandit_objective(action, algo, level):
@@ -73,7 +74,7 @@ def greedy_behaviour(result, i):
     trainer = Trainer(result.config)
     env = trainer.env
     params = jax.tree.map(lambda x: x[i], result.state.policy_params)
-    table = policy_table(env, trainer.policy, params, deterministic=True)
+    table = policy_table(env.tabular_model(), trainer.policy, params, deterministic=True)
     r, w = occupancy_distribution(env.P, env.R, env.start, table, env.gamma, env.horizon)
     return classify(env, table), r, w
 
@@ -81,7 +82,7 @@ def greedy_behaviour(result, i):
 def test_bridge_ppo_takes_the_short_bridge_and_rcvar_ppo_the_long_one():
     """The categorical policy in the loop. Risk-neutral, the short bridge is worth more
     (J 0.51 vs 0.37); at alpha 0.6 the long one is (RCVaR -0.06 vs -0.35)."""
-    from rewardrisk import measures as m
+    from rewardrisk.risk import measures as m
 
     neutral = train(paper_config("bridge", "ppo", total_steps=100_000), None, seeds=[0, 1], progress=False)
     for i in range(2):
@@ -93,3 +94,31 @@ def test_bridge_ppo_takes_the_short_bridge_and_rcvar_ppo_the_long_one():
         kind, r, w = greedy_behaviour(averse, i)
         assert kind["behaviour"] == "long-bridge", kind
         assert float(m.rcvar(r, w, 0.6)) > -0.1
+
+
+def mean_semi_deviation(r, w, c):
+    """A user's measure, J - c sqrt(E[((r - J)_-)^2]), with every expectation a sum over w."""
+    J = jnp.sum(w * r, axis=-1, keepdims=True)
+    return J[..., 0] - c * jnp.sqrt(jnp.sum(w * jnp.maximum(J - r, 0.0) ** 2, axis=-1))
+
+
+def test_a_custom_objective_trains_like_its_closed_form():
+    """The user's measure gets R~ by autodiff; the library's Mean-sqrt-Semi-Volatility has the same
+    measure in closed form. Trained with the same seeds they agree step by step, and both reach
+    the exact optimum of J - sigma / sqrt(2) within 0.01."""
+    from rewardrisk.envs import Bandit
+    from rewardrisk.evaluation.optimum import closed_form_optimum
+    from rewardrisk.risk import objectives as o
+    from rewardrisk.rl import custom_algorithm
+
+    config = paper_config("bandit", "ppo", total_steps=40_000)
+    algo = custom_algorithm("ppo", lambda c: o.Custom(mean_semi_deviation, (c,)))
+    custom = train(config, [1.0], seeds=[0], progress=False, algorithm=algo)
+    library = train(config.replace(algo="mean-sqrt-semi-volatility-ppo"), [1.0], seeds=[0], progress=False)
+    np.testing.assert_allclose(custom.metrics["objective"], library.metrics["objective"], rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(trained_mean_actions(custom), trained_mean_actions(library), atol=1e-3)
+    env, target = Bandit(), o.MeanSqrtSemiVolatility(1.0)
+    best = closed_form_optimum(env, target)
+    assert 0.45 < best["exact_action"] < 0.55
+    gap = best["exact_value"] - float(env.closed_form(trained_mean_actions(custom)[0, 0], target))
+    assert 0 <= gap < 0.01, gap

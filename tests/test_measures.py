@@ -1,4 +1,4 @@
-"""Exact vectors worked by hand (SPEC 1-2), batching, vmap and jit."""
+"""Exact vectors worked by hand (docs/math.md §1-§2), batching, vmap and jit."""
 
 import math
 import warnings
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rewardrisk import measures as m
+from rewardrisk.risk import measures as m
 from rewardrisk.errors import CoherenceWarning, RewardRiskError
 
 pytestmark = pytest.mark.usefixtures("x64")

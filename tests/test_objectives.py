@@ -1,12 +1,12 @@
-"""Transformed rewards (SPEC 3): closed form = autodiff = finite differences."""
+"""Transformed rewards (docs/math.md §3): closed form = autodiff = finite differences."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rewardrisk import measures as m
-from rewardrisk import objectives as o
+from rewardrisk.risk import measures as m
+from rewardrisk.risk import objectives as o
 from rewardrisk.errors import RewardRiskError
 
 pytestmark = pytest.mark.usefixtures("x64")

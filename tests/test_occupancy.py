@@ -1,13 +1,13 @@
-"""Occupancy weights and the absorbing tail (SPEC 1)."""
+"""Occupancy weights and the absorbing tail (docs/math.md §1)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rewardrisk import measures as m
+from rewardrisk.risk import measures as m
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.occupancy import discount_sum, episode_sample, long_format_sample, occupancy_weights, pad_episodes
+from rewardrisk.risk.occupancy import discount_sum, episode_sample, long_format_sample, occupancy_weights, pad_episodes
 
 pytestmark = pytest.mark.usefixtures("x64")
 

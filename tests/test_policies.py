@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rewardrisk.policies import CategoricalPolicy, GaussianPolicy, critic, init_critic, orthogonal
+from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy, critic, init_critic, orthogonal
 
 
 @pytest.mark.parametrize("shape", [(2, 64), (64, 64), (64, 1), (64, 8)])
@@ -30,7 +30,7 @@ def test_orthogonal_is_haar_not_biased():
 def test_vmapped_init_does_not_deadlock():
     """Several LAPACK QR calls in one vmapped init hung XLA:CPU on 2 cores."""
     code = (
-        "import jax; from rewardrisk.train import Trainer, paper_config;"
+        "import jax; from rewardrisk.training import Trainer, paper_config;"
         "t = Trainer(paper_config('noisy-point-reacher', 'trpo'));"
         "jax.block_until_ready(jax.jit(jax.vmap(t.init))(jax.random.split(jax.random.PRNGKey(0), 4))); print('ok')"
     )

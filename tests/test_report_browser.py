@@ -10,9 +10,9 @@ import subprocess
 
 import pytest
 
-from rewardrisk.config import load_config
-from rewardrisk.report import write_report
-from rewardrisk.sweep import sweep
+from rewardrisk.experiments.config import load_config
+from rewardrisk.experiments.report import write_report
+from rewardrisk.experiments.sweep import sweep
 
 from test_sweep import TINY
 

@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 
 from rewardrisk import envs
-from rewardrisk.algos.minibatches import minibatch_epochs
-from rewardrisk.algos.ppo import Batch, PPOConfig, make_optimizer, ppo_loss, ppo_update
-from rewardrisk.algos.trpo import TRPOConfig, fit_critic, make_critic_optimizer, trpo_policy_step
+from rewardrisk.rl.minibatches import minibatch_epochs
+from rewardrisk.rl.ppo import Batch, PPOConfig, make_optimizer, ppo_loss, ppo_update
+from rewardrisk.rl.trpo import TRPOConfig, fit_critic, make_critic_optimizer, trpo_policy_step
 from rewardrisk.envs.base import Box, FunctionalEnv
-from rewardrisk.rollout import reset_envs, rollout
-from rewardrisk.train import Trainer, paper_config
+from rewardrisk.rl.rollout import reset_envs, rollout
+from rewardrisk.training import Trainer, paper_config
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -346,7 +346,7 @@ def bridge_transitions(trainer):
     tail_reward = np.zeros((n_steps, n_envs))
     tail_reward[0, 0] = -1.0
     obs = jnp.zeros((n_steps, n_envs, trainer.env.observation_size))
-    from rewardrisk.rollout import Transition
+    from rewardrisk.rl.rollout import Transition
 
     return Transition(obs=obs, action=jnp.zeros((n_steps, n_envs), jnp.int32), log_prob=jnp.zeros((n_steps, n_envs)),
                       reward=jnp.asarray(reward), time=jnp.asarray(time), terminated=jnp.asarray(terminated),
@@ -396,8 +396,8 @@ def test_training_batches_of_the_terminating_bridge_match_the_exact_occupancy():
     Bridge has the J and RMAD that dynamic programming gives the same policy on the ordinary
     Bridge (the one that holds the agent in the ravine). The fourth rollout of long-running envs
     is taken, as in training: the first one, all episodes started together, is not yet stationary."""
-    from rewardrisk import measures as m
-    from rewardrisk.tabular import occupancy_distribution, policy_table
+    from rewardrisk.risk import measures as m
+    from rewardrisk.evaluation.tabular import occupancy_distribution, policy_table
 
     config = paper_config("bridge", "ppo", batch_size=28_000, env_kwargs={"absorbing_termination": True})
     trainer = Trainer(config)
@@ -409,7 +409,7 @@ def test_training_batches_of_the_terminating_bridge_match_the_exact_occupancy():
     assert float(trans.terminated.mean()) > 0.02  # the untrained policy falls often
     r, w, _ = trainer.weighted_sample(trans)
     held = envs.make("bridge")
-    table = policy_table(held, trainer.policy, state.policy_params, deterministic=False)
+    table = policy_table(held.tabular_model(), trainer.policy, state.policy_params, deterministic=False)
     r_exact, w_exact = occupancy_distribution(held.P, held.R, held.start, table, held.gamma, held.horizon)
     np.testing.assert_allclose(float(m.expected_reward(r, w)), float(m.expected_reward(r_exact, w_exact)), atol=0.015)
     np.testing.assert_allclose(float(m.rmad(r, w)), float(m.rmad(r_exact, w_exact)), atol=0.015)

@@ -13,11 +13,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rewardrisk import checkpoint
+from rewardrisk import io
+from rewardrisk.training import checkpoint
 from rewardrisk.cli import main
-from rewardrisk.config import bundled_names, load_config, parse_config
+from rewardrisk.experiments.config import bundled_names, load_config, parse_config
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.sweep import ResultsStore, sweep
+from rewardrisk.experiments.store import ResultsStore
+from rewardrisk.experiments.sweep import sweep
 
 from test_learning import bandit_objective, bandit_optimum
 
@@ -139,14 +141,14 @@ def test_malformed_toml_names_file_and_line(tmp_path):
 
 def test_an_interrupted_write_leaves_the_old_file_and_no_temp_file(tmp_path):
     target = tmp_path / "index.csv"
-    checkpoint.atomic_write_text(target, "old")
+    io.atomic_write_text(target, "old")
 
     def half_then_crash(f):
         f.write(b"half")
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        checkpoint.atomic_write_bytes(target, half_then_crash)
+        io.atomic_write_bytes(target, half_then_crash)
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["index.csv"]
 
@@ -276,7 +278,7 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
     """The tiny sweep: rmad-ppo at lam 0 and 0.4, rcvar-ppo at alpha 0.5, two seeds each."""
     import matplotlib.pyplot as plt
 
-    from rewardrisk import plots
+    from rewardrisk.experiments import plots
 
     store = ResultsStore(tiny_sweep[0])
     fig = plots.learning_curves(store)
@@ -316,7 +318,8 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
 def test_grid_figures_show_every_fixed_policy(env_name, policies):
     import matplotlib.pyplot as plt
 
-    from rewardrisk import envs, plots
+    from rewardrisk import envs
+    from rewardrisk.experiments import plots
 
     fig = plots.fixed_policies(env_name)
     axes = _visible_axes(fig)

@@ -9,12 +9,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rewardrisk import checkpoint, envs
+from rewardrisk import envs
+from rewardrisk.training import checkpoint
 from rewardrisk.cli import main
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.evaluate import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
-from rewardrisk.optimum import optimum
-from rewardrisk.train import Trainer, paper_config, train
+from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
+from rewardrisk.evaluation.optimum import optimum
+from rewardrisk.training import Trainer, paper_config, train
 
 from test_rl_by_hand import Clock
 
@@ -71,7 +72,7 @@ def test_rcvar_offset_shifts_the_advantages_by_rho_alone():
     """On the bandit (one step, no bootstrap) R~ without the rho offset is R~ - rho, and with the
     same critic the advantages differ by exactly rho: after PPO's and TRPO's normalisation the
     policy sees the same advantages, so the offset changes nothing but the critic's targets."""
-    from rewardrisk.rollout import rollout
+    from rewardrisk.rl.rollout import rollout
 
     with_offset = Trainer(paper_config("bandit", "rcvar-ppo", batch_size=400))
     without = Trainer(paper_config("bandit", "rcvar-ppo", batch_size=400, offset=False))
@@ -141,7 +142,7 @@ def test_deterministic_actor_uses_the_mean():
     act = policy_actor(trainer.policy, params, deterministic=True)
     obs = jnp.array([1.0, 1.0])
     np.testing.assert_allclose(act(jax.random.PRNGKey(1), obs), act(jax.random.PRNGKey(2), obs))
-    np.testing.assert_allclose(act(jax.random.PRNGKey(1), obs), [0.8], atol=0.05)  # SPEC 6 mean bias
+    np.testing.assert_allclose(act(jax.random.PRNGKey(1), obs), [0.8], atol=0.05)  # docs/math.md §6 mean bias
 
 
 def test_occupancy_sampler_visits_steps_as_gamma_to_the_k():
@@ -232,7 +233,7 @@ def test_cli_train_curriculum_no_offset_and_n_envs_reach_training(capsys, tmp_pa
 
 
 def checkpoint_config(meta):
-    from rewardrisk.train import TrainConfig
+    from rewardrisk.training import TrainConfig
 
     return TrainConfig.from_dict(meta["config"])
 
@@ -245,3 +246,16 @@ def test_checkpoint_whose_arrays_do_not_fit_its_config_is_refused(tmp_path):
     checkpoint.save_policy(tmp_path / "p.npz", config, 0.0, 0, params)
     with pytest.raises(RewardRiskError, match="p.npz: its arrays do not match this configuration"):
         checkpoint.load_policy(tmp_path / "p.npz")
+
+
+def test_cli_train_json_stdout_is_one_document_and_progress_goes_to_stderr(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "rewardrisk.cli", "train", "--env", "bandit", "--algo", "rcvar-ppo",
+                           "--alpha", "0.5", "--steps", "800", "--out", str(tmp_path), "--json", "--eval-episodes",
+                           "50"], capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = json.loads(proc.stdout)  # nothing but the JSON document
+    assert [r["level"] for r in rows] == [0.5]
+    assert "steps" in proc.stderr  # the progress bar

@@ -1,7 +1,7 @@
-"""Acceptance run (issue 3): the paper's bandit sweep against the exact optimum.
+"""Acceptance run: the paper's bandit sweep against the exact optimum.
 
 For rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo and trvo at the paper's levels
-and budget (SPEC 6: 500k steps, batch 400, 5 seeds), trains all 25 runs of an
+and budget (docs/math.md §6: 500k steps, batch 400, 5 seeds), trains all 25 runs of an
 algorithm as one vmapped program, then scores each trained *deterministic*
 policy (its mean action a) exactly with the closed-form objective of the
 bandit. Reports per level the gap optimum - mean over seeds, and the distance
@@ -18,11 +18,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rewardrisk.algos import get_algorithm
-from rewardrisk.checkpoint import atomic_write_text
-from rewardrisk.envs.bandit import closed_form_objective
-from rewardrisk.optimum import bandit_exact
-from rewardrisk.train import PAPER_LEVELS, Trainer, paper_config, train
+from rewardrisk.rl.algorithms import get_algorithm
+from rewardrisk.io import atomic_write_text
+from rewardrisk import envs
+from rewardrisk.evaluation.optimum import exact_optimum
+from rewardrisk.training import PAPER_LEVELS, Trainer, paper_config, train
 
 ALGOS = ["rmad-ppo", "rmad-trpo", "rcvar-ppo", "rcvar-trpo", "trvo"]
 
@@ -51,8 +51,8 @@ def main():
         timings[name] = time.perf_counter() - t0
         actions = mean_actions(result)
         for i, level in enumerate(levels):
-            exact = bandit_exact(algo.objective, level)
-            values = closed_form_objective(actions[i], algo.objective, level)
+            exact = exact_optimum("bandit", name, level)
+            values = envs.make("bandit").closed_form(actions[i], algo.make_objective(level))
             rows.append({"algo": name, "level": level, "optimum": exact["exact_value"],
                          "optimal_action": exact["exact_action"], "trained_mean": float(values.mean()),
                          "trained_min": float(values.min()), "gap": exact["exact_value"] - float(values.mean()),

@@ -1,6 +1,6 @@
 """The bandit's optimum for the *stochastic* policy that training optimises.
 
-Training uses a Gaussian policy with fixed std e^-2 (SPEC 6), whose own action
+Training uses a Gaussian policy with fixed std e^-2 (docs/math.md §6), whose own action
 noise changes the reward distribution. This evaluates, by Monte Carlo with
 common random numbers, the objective of Normal(mu, e^-4) actions for mu on a
 grid, and prints the best mu per level next to the deterministic optimum a*.
@@ -12,10 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rewardrisk.algos import get_algorithm
+from rewardrisk.rl.algorithms import get_algorithm
 from rewardrisk.envs.bandit import reward_moments
-from rewardrisk.optimum import bandit_exact
-from rewardrisk.train import PAPER_LEVELS
+from rewardrisk.evaluation.optimum import exact_optimum
+from rewardrisk.training import PAPER_LEVELS
 
 N, STD = 400_000, float(np.exp(-2.0))
 mus = jnp.linspace(0.0, 1.0, 201)
@@ -38,5 +38,5 @@ for name in ["rmad-ppo", "rcvar-ppo", "trvo"]:
     algo = get_algorithm(name)
     for level in PAPER_LEVELS["bandit"][algo.risk_param]:
         values = objective_values(name, level)
-        print(f"{name:10s} {level:7g} {bandit_exact(algo.objective, level)['exact_action']:9.3f} "
+        print(f"{name:10s} {level:7g} {exact_optimum('bandit', name, level)['exact_action']:9.3f} "
               f"{float(mus[int(np.argmax(values))]):12.3f}", flush=True)

@@ -1,4 +1,4 @@
-"""Exact values of the Garden and Bridge fixed policies at the paper's risk levels (issue 6),
+"""Exact values of the Garden and Bridge fixed policies at the paper's risk levels,
 and where each objective's best fixed policy changes. Prints markdown.
 
     .venv/bin/python experiments/acceptance/grid_exact_values.py
@@ -7,8 +7,8 @@ and where each objective's best fixed policy changes. Prints markdown.
 import numpy as np
 
 from rewardrisk.errors import quiet_coherence
-from rewardrisk.optimum import exact_policy_atoms, exact_policy_values
-from rewardrisk.tabular import exact_measures
+from rewardrisk.evaluation.optimum import exact_policy_atoms, exact_policy_values
+from rewardrisk.evaluation.tabular import exact_measures
 
 LEVELS = {"garden": {"lam": 0.55, "alpha": 0.6, "beta": 1.0}, "bridge": {"lam": 0.5, "alpha": 0.6, "beta": 1.0}}
 SWEEPS = {"lam": ("rmad-ppo", np.round(np.arange(0, 4.0001, 0.01), 2)),

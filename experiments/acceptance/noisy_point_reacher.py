@@ -1,6 +1,6 @@
-"""Acceptance run (issue 3): Noisy Point Reacher at the paper's budget and levels.
+"""Acceptance run: Noisy Point Reacher at the paper's budget and levels.
 
-Trains rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo and trvo (SPEC 6: 2M steps,
+Trains rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo and trvo (docs/math.md §6: 2M steps,
 batch 2000, 5 seeds, one vmapped program per algorithm), evaluates every
 trained deterministic policy on the same validation episodes (common random
 numbers) as the brute-force fixed-speed family, and reports per level
@@ -17,12 +17,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rewardrisk.algos import get_algorithm
-from rewardrisk.checkpoint import atomic_write_text
-from rewardrisk.evaluate import policy_actor, rollout_episodes
-from rewardrisk.occupancy import episode_sample
-from rewardrisk.optimum import family, fixed_policy_values
-from rewardrisk.train import PAPER_LEVELS, Trainer, paper_config, train
+from rewardrisk.rl.algorithms import get_algorithm
+from rewardrisk.io import atomic_write_text
+from rewardrisk.evaluation.episodes import policy_actor, rollout_episodes
+from rewardrisk.risk.occupancy import episode_sample
+from rewardrisk.evaluation.optimum import family, fixed_policy_values
+from rewardrisk.training import PAPER_LEVELS, Trainer, paper_config, train
 
 ENV = "noisy-point-reacher"
 ALGOS = ["rmad-trpo", "rcvar-ppo", "rcvar-trpo", "rmad-ppo", "trvo"]  # most telling first: each is saved as it ends

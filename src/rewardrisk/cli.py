@@ -42,15 +42,15 @@ def cli():
 @click.option("--theta", type=float, default=1.0, show_default=True, help="Entropic risk aversion, > 0.")
 @click.option("--horizon", type=int, default=None, help="Task horizon T; shorter episodes terminated. [default: longest episode]")
 @click.option("--absorbing-reward", type=float, default=None,
-              help="Reward paid after termination until the horizon (SPEC 1 absorbing tail).")
+              help="Reward paid after termination until the horizon (docs/math.md §1 absorbing tail).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
 def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_reward, as_json):
     """Every reward- and return-based risk measure of FILE.
 
     FILE is CSV or Parquet in long format with columns episode, step, reward.
     """
-    from rewardrisk.reward_files import read_reward_file
-    from rewardrisk.summary import DEFAULT_ALPHAS, measure_episodes
+    from rewardrisk.risk.reward_files import read_reward_file
+    from rewardrisk.risk.summary import DEFAULT_ALPHAS, measure_episodes
 
     if example == (file is not None):
         raise RewardRiskError("give either FILE or --example")
@@ -74,7 +74,7 @@ def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_r
 
 def _risk_levels(algo_name: str, lam, alpha, beta):
     """The one risk parameter the algorithm takes, from --lam/--alpha/--beta."""
-    from rewardrisk.algos import get_algorithm
+    from rewardrisk.rl import get_algorithm
 
     algo = get_algorithm(algo_name)
     given = {name: list(v) for name, v in (("lam", lam), ("alpha", alpha), ("beta", beta)) if v}
@@ -85,8 +85,9 @@ def _risk_levels(algo_name: str, lam, alpha, beta):
     return algo, given.get(algo.risk_param) if algo.risk_param else None
 
 
-_ENV_HELP = "Environment: bandit, point-reacher, noisy-point-reacher."
-_ALGO_HELP = "Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo."
+_ENV_HELP = "Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge."
+_ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "
+              "objective x optimiser, e.g. mean-sqrt-semi-volatility-ppo.")
 
 
 @cli.command()
@@ -94,16 +95,17 @@ _ALGO_HELP = "Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, 
 @click.option("--algo", "algo_name", required=True, help=_ALGO_HELP)
 @click.option("--lam", type=float, multiple=True, help="Mean-RMAD level(s) (rmad-*); several make one vmapped sweep.")
 @click.option("--alpha", type=float, multiple=True, help="RCVaR level(s) in (0, 1] (rcvar-*).")
-@click.option("--beta", type=float, multiple=True, help="Mean-Volatility level(s) (trvo, mvpi-ppo).")
-@click.option("--steps", type=int, default=None, help="Env steps per run. [default: the paper's budget, SPEC 6]")
+@click.option("--beta", type=float, multiple=True, help="Mean-Volatility level(s) (trvo, mvpi-ppo, mean-sqrt-*).")
+@click.option("--steps", type=int, default=None, help="Env steps per run. [default: the paper's budget, docs/math.md §6]")
 @click.option("--seeds", type=int, default=1, show_default=True, help="Seeds 0..K-1 per risk level.")
 @click.option("--batch-size", type=int, default=None, help="Steps per iteration. [default: the paper's]")
 @click.option("--n-envs", type=int, default=None, help="Parallel envs per run. [default: batch / horizon]")
 @click.option("--no-offset", is_flag=True, help="RCVaR: transformed reward without the rho offset.")
-@click.option("--curriculum-tau", type=float, default=None, help="RCVaR alpha curriculum time constant (SPEC 3).")
+@click.option("--curriculum-tau", type=float, default=None,
+              help="RCVaR alpha curriculum half-life, fixed. [default: the env's scale x (1 - alpha), docs/math.md §3.3]")
 @click.option("--eval-episodes", type=int, default=2000, show_default=True, help="Validation episodes per policy.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Output directory.")
-@click.option("--json", "as_json", is_flag=True, help="Print the evaluation as JSON.")
+@click.option("--json", "as_json", is_flag=True, help="Print the evaluation as one JSON document (progress: stderr).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_envs, no_offset, curriculum_tau,
           eval_episodes, out_dir, as_json, no_progress):
@@ -113,9 +115,9 @@ def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_env
     evaluation.json, policies/*.npz (checkpoints), training.npz (resume state).
     """
     from rewardrisk import envs
-    from rewardrisk.experiment import train_and_evaluate
+    from rewardrisk.experiments.runs import train_and_evaluate
 
-    envs.make(env_name)
+    env_name = envs.canonical(env_name)
     algo, levels = _risk_levels(algo_name, lam, alpha, beta)
     if seeds < 1:
         raise RewardRiskError(f"--seeds must be >= 1, got {seeds}")
@@ -142,22 +144,21 @@ def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_env
 @click.option("--episodes", type=int, default=20_000, show_default=True, help="Monte Carlo episodes per fixed policy.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def optimum(env_name, algo_name, lam, alpha, beta, episodes, as_json):
-    """The best fixed policy per risk level (brute force, SPEC 6)."""
+    """The best fixed policy per risk level (brute force, docs/math.md §6)."""
     from rewardrisk import envs
-    from rewardrisk.optimum import optimum as brute_force
+    from rewardrisk.evaluation.optimum import optimum as brute_force
 
-    from rewardrisk.train import check_levels
-
-    envs.make(env_name)
+    env_name = envs.canonical(env_name)
     algo, levels = _risk_levels(algo_name, lam, alpha, beta)
-    check_levels(algo, levels)
+    algo.check_levels(levels)
     if episodes < 1:
         raise RewardRiskError(f"--episodes must be >= 1, got {episodes}")
     result = brute_force(env_name, algo.name, levels, n_episodes=episodes)
     if as_json:
         click.echo(json.dumps({k: v for k, v in result.items() if k != "values"} | {"values": result["values"]}))
     else:
-        _print_rows(result["optimum"], algo.risk_param, f"optimum of {algo.objective} on {env_name} over fixed policies")
+        _print_rows(result["optimum"], algo.risk_param,
+                    f"optimum of {algo.objective_name} on {env_name} over fixed policies")  # fmt: skip
 
 
 def _default_out(config) -> str:
@@ -165,8 +166,8 @@ def _default_out(config) -> str:
 
 
 def _run_sweep(config_name, profile, out_dir, jobs, force, no_progress):
-    from rewardrisk.config import load_config
-    from rewardrisk.sweep import sweep as run_sweep
+    from rewardrisk.experiments.config import load_config
+    from rewardrisk.experiments.sweep import sweep as run_sweep
 
     config = load_config(config_name, profile)
     if jobs < 1:
@@ -216,7 +217,7 @@ def sweep(config_name, profile, out_dir, jobs, force, no_progress):
 @click.argument("results_dir", type=click.Path(file_okay=False))
 def plot(kind, results_dir):
     """Draw figures of a sweep into RESULTS_DIR/figures (PNG and PDF)."""
-    from rewardrisk.plots import plot as draw
+    from rewardrisk.experiments.plots import plot as draw
 
     for path in draw(kind, results_dir):
         click.echo(str(path))
@@ -227,7 +228,7 @@ def plot(kind, results_dir):
 @click.option("--tolerance", type=float, default=0.02, show_default=True, help="Gap counted as reaching the optimum.")
 def report(results_dir, tolerance):
     """Write RESULTS_DIR/report.html: a self-contained page of tables and figures."""
-    from rewardrisk.report import write_report
+    from rewardrisk.experiments.report import write_report
 
     click.echo(str(write_report(results_dir, tolerance)))
 
@@ -238,8 +239,8 @@ def report(results_dir, tolerance):
 @_sweep_options
 def reproduce(name, quick, out_dir, jobs, force, no_progress):
     """Sweep + evaluation + optimum + figures + report for NAME: a bundled experiment or a .toml file."""
-    from rewardrisk.config import resolve
-    from rewardrisk.report import write_report
+    from rewardrisk.experiments.config import resolve
+    from rewardrisk.experiments.report import write_report
 
     resolve(name)  # an unknown name lists the bundled experiments
     out_dir, index = _run_sweep(name, "quick" if quick else None, out_dir, jobs, force, no_progress)
@@ -258,7 +259,7 @@ def _print_summary(index, title: str) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from rewardrisk.sweep import summary
+    from rewardrisk.experiments.store import summary
 
     table = Table(title=title, title_justify="left")
     frame = summary(index)
@@ -288,7 +289,7 @@ def _print_table(out: dict, info: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from rewardrisk.summary import REWARD_MEASURES, RETURN_MEASURES
+    from rewardrisk.risk.summary import REWARD_MEASURES, RETURN_MEASURES
 
     console = Console()
     console.print(f"[bold]{info['file']}[/]: {info['episodes']} episodes, {info['steps']} steps, "

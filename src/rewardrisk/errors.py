@@ -64,7 +64,7 @@ def check_gamma(gamma, name: str = "gamma"):
 
 
 def check_lam(lam, name: str = "lam"):
-    """lam >= 0; warns above 1/2, where Mean-RMAD stops being coherent (SPEC 2)."""
+    """lam >= 0; warns above 1/2, where Mean-RMAD stops being coherent (docs/math.md §2)."""
     check_nonnegative(lam, name)
     v = _concrete(lam)
     if v is not None and np.any(v > 0.5):

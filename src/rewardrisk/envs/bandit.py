@@ -1,4 +1,4 @@
-"""Continuous bandit ("mab"), SPEC 5: higher mean means higher risk.
+"""Continuous bandit ("mab"), docs/math.md §5: higher mean means higher risk.
 
 Action a in [-1, 1]; reward ~ Normal(1 - |a|, variance 2 ((1 - |a|)^2 + 1e-5)^2);
 one-step episodes with a constant observation.
@@ -7,13 +7,16 @@ one-step episodes with a constant observation.
 from __future__ import annotations
 
 import dataclasses
+import math
+from statistics import NormalDist
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats
 
-from rewardrisk.envs.base import Box, FunctionalEnv
+from rewardrisk.envs.base import Box, FunctionalEnv, PolicyFamily
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.risk import objectives as o
 
 
 @jax.tree_util.register_dataclass
@@ -48,22 +51,40 @@ class Bandit(FunctionalEnv):
     def _observe(self, inner, params):
         return jnp.ones(1)
 
+    evaluation_columns = ("mean_action", "optimal_action")
+    has_closed_form = True
 
-def closed_form_objective(action, objective: str, level: float, noise_floor: float = 1e-5) -> np.ndarray:
-    """Exact objective of the fixed action a (SPEC 6): the reward is Normal(mu, sigma^2).
+    def policy_family(self):
+        return PolicyFamily("action", np.round(np.arange(0, 101) * 0.01, 2), fixed_action)
 
-    objective: "neutral", "mean_rmad" (lam), "rcvar" (alpha), "mean_volatility" (beta).
-    """
+    def closed_form(self, action, objective):
+        return closed_form_objective(action, objective, self.default_params.noise_floor)
+
+
+def fixed_action(a):
+    return lambda key, obs: jnp.full((1,), a)
+
+
+def closed_form_objective(action, objective: o.Objective, noise_floor: float = 1e-5) -> np.ndarray:
+    """Exact objective of the fixed action a (docs/math.md §6): the reward is Normal(x, sigma^2),
+    x = 1 - |a|, sigma = sqrt(2) (x^2 + noise_floor). Risk levels must be concrete numbers."""
     x = 1.0 - np.abs(np.clip(np.asarray(action, float), -1, 1))
     sigma = np.sqrt(2.0) * (x**2 + noise_floor)
-    if objective == "neutral":
+    level = {k: float(v) for k, v in objective.params.items()}
+    if isinstance(objective, o.Neutral):
         return x
-    if objective == "mean_rmad":  # E|Z - mu| = sigma sqrt(2/pi)
-        return x - level * sigma * np.sqrt(2.0 / np.pi)
-    if objective == "rcvar":  # CVaR of a normal: mu - sigma phi(z_alpha) / alpha
-        if level >= 1.0:
+    if isinstance(objective, o.MeanRMAD):  # E|Z - mu| = sigma sqrt(2/pi)
+        return x - level["lam"] * sigma * np.sqrt(2.0 / np.pi)
+    if isinstance(objective, o.RCVaR):  # CVaR of a normal: mu - sigma phi(z_alpha) / alpha
+        alpha = level["alpha"]
+        if alpha >= 1.0:
             return x
-        return x - sigma * stats.norm.pdf(stats.norm.ppf(level)) / level
-    if objective == "mean_volatility":
-        return x - level * sigma**2
-    raise ValueError(f"no closed form for objective {objective!r}")
+        z = NormalDist().inv_cdf(alpha)
+        return x - sigma * math.exp(-0.5 * z * z) / math.sqrt(2 * math.pi) / alpha
+    if isinstance(objective, o.MeanVolatility):
+        return x - level["beta"] * sigma**2
+    if isinstance(objective, o.MeanSqrtVolatility):
+        return x - level["beta"] * sigma
+    if isinstance(objective, o.MeanSqrtSemiVolatility):  # E[((Z - mu)_-)^2] = sigma^2 / 2
+        return x - level["beta"] * sigma / np.sqrt(2.0)
+    raise RewardRiskError(f"the bandit has no closed form for the objective {objective.name!r}")

@@ -1,25 +1,33 @@
-"""The functional environment API (gymnax-style), shared by every JAX-native env.
+"""The functional environment API (gymnax-style), shared by every JAX-native env,
+and the capabilities an env may offer to evaluation (docs/math.md §5-§6).
 
     obs, state = env.reset(key, params)
     obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
 `params` is a frozen pytree dataclass, so one compiled rollout serves every
 parameterisation, and everything vmaps over keys and params. Episodes have a
-fixed horizon T; `truncated` is True exactly at the horizon (SPEC 1: nothing is
-bootstrapped there). An env with absorbing termination declares
-`absorbing_reward` (SPEC 1), or overrides `absorbing_termination` and
+fixed horizon T; `truncated` is True exactly at the horizon (docs/math.md §1.2:
+nothing is bootstrapped there). An env with absorbing termination declares
+`absorbing_reward` (docs/math.md §1.2), or overrides `absorbing_termination` and
 `tail_reward` when the reward paid after termination depends on the terminal
 state; otherwise a terminated episode pays nothing more.
 Observations end with the "time remaining" feature (T - k) / T.
+
+Capabilities (each None / False / empty unless an env has it):
+  - `policy_family()`: a one-parameter family of fixed policies, brute-forced for the optimum;
+  - `tabular_model()`: an exact model (P, R, start, named fixed policies), evaluated by DP;
+  - `closed_form(action, objective)`: the exact objective of a fixed action;
+  - `evaluation_columns`: what its evaluations add to a sweep's index.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class EnvState(NamedTuple):
@@ -41,6 +49,32 @@ class Discrete:
     n: int
 
 
+@dataclasses.dataclass(frozen=True)
+class PolicyFamily:
+    """Fixed policies indexed by one parameter: `actor(p)` is `act(key, obs) -> action`."""
+
+    param_name: str
+    grid: np.ndarray
+    actor: Callable[[Any], Callable]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TabularModel:
+    """A finite MDP, exactly: transitions P[s, a, s'], rewards R[s, a, s'], the initial
+    distribution, the observation of each (t, s), named fixed policies pi[s, a], and the
+    states that count as a bad end (grass, ravine) and as the goal."""
+
+    P: np.ndarray
+    R: np.ndarray
+    start: np.ndarray
+    gamma: float
+    horizon: int
+    observations: np.ndarray  # [T, S, observation]
+    policies: dict[str, np.ndarray]
+    bad: np.ndarray  # [S] bool
+    goal: np.ndarray  # [S] bool
+
+
 class FunctionalEnv:
     """Subclasses implement `_reset(key, params) -> inner`, `_step(...)`, `_observe(inner, params)`."""
 
@@ -55,12 +89,25 @@ class FunctionalEnv:
 
     @property
     def absorbing_termination(self) -> bool:
-        """Whether a terminated episode is followed by an absorbing tail until the horizon (SPEC 1)."""
+        """Whether a terminated episode is followed by an absorbing tail until the horizon (docs/math.md §1)."""
         return self.absorbing_reward is not None
 
     def tail_reward(self, state: EnvState, params=None):
         """The reward paid at every step after an absorbing termination that ended in `state`."""
         return jnp.asarray(0.0 if self.absorbing_reward is None else self.absorbing_reward, jnp.float32)
+
+    # Capabilities (see the module docstring) ---------------------------------------------
+    evaluation_columns: tuple[str, ...] = ()
+    has_closed_form: bool = False
+
+    def policy_family(self) -> PolicyFamily | None:
+        return None
+
+    def tabular_model(self) -> TabularModel | None:
+        return None
+
+    def closed_form(self, action, objective) -> np.ndarray:
+        raise NotImplementedError(f"{self.name} has no closed-form objective")
 
     def reset(self, key, params=None):
         params = self.default_params if params is None else params

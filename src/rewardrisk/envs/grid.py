@@ -1,4 +1,4 @@
-"""Garden and Bridge grid-worlds (SPEC 5): tabular MDPs drawn in ASCII.
+"""Garden and Bridge grid-worlds (docs/math.md §5): tabular MDPs drawn in ASCII.
 
 Legend: `S` start, `G` goal (absorbing, 2.5 per step), `#` grass / `~` ravine
 (absorbing, -1 per step: the lowest reward), `.` ground, `=` short bridge
@@ -9,14 +9,14 @@ the three other directions, uniformly. Entering or staying in an absorbing
 cell pays that cell's reward; any other step pays
 `progress * (D_prev - D) + 0.2`, D the Manhattan distance to the goal.
 Absorbing cells hold the agent until the horizon (no early termination), so
-the occupancy measure of SPEC 1 needs no tail. With
+the occupancy measure (docs/math.md §1) needs no tail. With
 `absorbing_termination=True` the episode ends instead on entering an absorbing
 cell, and the cell's reward is paid as the analytic tail until the horizon: the
 same occupancy distribution of the reward, with the tail counted exactly
 rather than simulated.
 
 Everything is a table: P[s, a, s'] and R[s, a, s'], built once in numpy. The
-JAX env samples s' from P; `rewardrisk.tabular` evaluates any fixed policy
+JAX env samples s' from P; `rewardrisk.evaluation.tabular` evaluates any fixed policy
 exactly from the same tables.
 """
 
@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rewardrisk.envs.base import Discrete, FunctionalEnv
+from rewardrisk.envs.base import Discrete, FunctionalEnv, TabularModel
 
 DIRECTIONS = {"up": (-1, 0), "right": (0, 1), "down": (1, 0), "left": (0, -1)}
 ABSORBING = {"G": 2.5, "#": -1.0, "~": -1.0}
@@ -133,7 +133,8 @@ class GridWorld(FunctionalEnv):
     def distance(self, rc) -> int:
         return abs(rc[0] - self.goal[0]) + abs(rc[1] - self.goal[1])
 
-    def intended_probability(self, rc, direction) -> float:
+    def intended_probability(self, rc, direction, speed) -> float:
+        """Probability that a move of `speed` from cell `rc` goes the intended `direction`."""
         raise NotImplementedError
 
     def move(self, rc, direction, speed):
@@ -219,6 +220,37 @@ class GridWorld(FunctionalEnv):
 
     def fixed_policies(self) -> dict[str, np.ndarray]:
         raise NotImplementedError
+
+    # --- capabilities ------------------------------------------------------------------------------
+    evaluation_columns = ("optimal_action", "behaviour", "bad_rate", "goal_rate")  # optimal: the best fixed policy
+
+    def tabular_model(self) -> TabularModel:
+        if getattr(self, "_model", None) is None:
+            T, S = self.horizon, self.n_states
+            cells = np.eye(S, dtype=np.float32)
+            remaining = ((T - np.arange(T)) / T).astype(np.float32)
+            observations = np.concatenate([np.repeat(cells[None], T, 0), np.broadcast_to(remaining[:, None, None],
+                                                                                       (T, S, 1))], -1)  # fmt: skip
+            chars = [self.char(self.cell(s)) for s in range(S)]
+            self._model = TabularModel(self.P, self.R, self.start, self.gamma, self.horizon, observations,
+                                       self.fixed_policies(), np.array([c in ABSORBING and c != "G" for c in chars]),
+                                       np.array([c == "G" for c in chars]))  # fmt: skip
+        return self._model
+
+    def routes(self) -> dict[str, list[tuple[int, int]]]:
+        """Each fixed policy's intended route from the start: the cells it visits, no slips."""
+        out = {}
+        for name, policy in self.fixed_policies().items():
+            s, cells = self.cell_index(self.start_cell), []
+            for _ in range(self.horizon):
+                rc = self.cell(s)
+                cells.append(rc)
+                if self.absorbing(rc):
+                    break
+                direction, speed = self.actions[int(np.argmax(policy[s]))]
+                s = self.cell_index(self.move(rc, direction, speed))
+            out[name] = cells
+        return out
 
     def render(self) -> str:
         return "\n".join("".join(row) for row in self.grid)

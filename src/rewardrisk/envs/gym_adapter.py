@@ -1,11 +1,13 @@
 """gymnasium adapter: the very same JAX dynamics behind the gymnasium.Env API.
 
-`import rewardrisk` registers `rewardrisk/Bandit-v0`, `rewardrisk/PointReacher-v0`,
-`rewardrisk/NoisyPointReacher-v0`, `rewardrisk/Garden-v0` and `rewardrisk/Bridge-v0`, so peers (SB3, ...) run our dynamics.
+`import rewardrisk.envs` registers `rewardrisk/Bandit-v0`, `rewardrisk/PointReacher-v0`,
+`rewardrisk/NoisyPointReacher-v0`, `rewardrisk/Garden-v0` and `rewardrisk/Bridge-v0`, so
+peers (SB3, ...) run our dynamics; `gymnasium.make("rewardrisk.envs:rewardrisk/Bandit-v0")`
+does the import itself. (gymnasium 1.x loads no plugin entry points.)
 
 Reaching the horizon is reported as `terminated`, not `truncated`: the task is
 finite-horizon with the time remaining in the observation, so nothing follows
-the horizon (SPEC 1), and peers that bootstrap on truncation (SB3) would
+the horizon (docs/math.md §1.2), and peers that bootstrap on truncation (SB3) would
 otherwise see a different task.
 """
 
@@ -16,7 +18,8 @@ import jax
 import numpy as np
 from gymnasium import spaces
 
-from rewardrisk.envs import ENVS, Box, make
+from rewardrisk.envs.base import Box
+from rewardrisk.envs.registry import ENVS, make
 
 GYM_IDS = {
     "bandit": "rewardrisk/Bandit-v0",

@@ -1,4 +1,4 @@
-"""Point Reacher and Noisy Point Reacher, SPEC 5.
+"""Point Reacher and Noisy Point Reacher, docs/math.md §5.
 
 Position s in [-10, 10], action a in [-2, 2], horizon 10, gamma 0.9, s_0 uniform
 on [-5.1, -5] U [5, 5.1].
@@ -13,8 +13,9 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from rewardrisk.envs.base import Box, FunctionalEnv
+from rewardrisk.envs.base import Box, FunctionalEnv, PolicyFamily
 
 
 @jax.tree_util.register_dataclass
@@ -57,6 +58,14 @@ class PointReacher(FunctionalEnv):
 
     def _observe(self, s, params):
         return s[None]
+
+    def policy_family(self):
+        """Move towards 0 at a fixed speed v, or by the remaining distance when it is shorter."""
+        return PolicyFamily("speed", np.round(np.arange(0, 201) * 0.01, 2), towards_zero)
+
+
+def towards_zero(v):
+    return lambda key, obs: jnp.atleast_1d(-jnp.sign(obs[0]) * jnp.minimum(v, jnp.abs(obs[0])))
 
 
 class NoisyPointReacher(PointReacher):

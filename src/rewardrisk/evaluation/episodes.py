@@ -1,0 +1,143 @@
+"""Evaluating a policy (docs/math.md §6): every measure on validation episodes, with
+bootstrap confidence intervals, and the occupancy sampler of docs/math.md §5.
+
+A policy here is any function `act(key, obs) -> action` for one observation;
+`policy_actor(policy, params, deterministic)` makes one from a trained policy
+(deterministic = its mean action / most likely action).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rewardrisk.risk import measures as m
+from rewardrisk.risk.occupancy import episode_sample
+from rewardrisk.rl.rollout import reset_envs, step_envs
+from rewardrisk.risk.summary import DEFAULT_ALPHAS, episode_returns, format_alpha, measure_episodes
+
+Actor = Callable[[jax.Array, jax.Array], jax.Array]
+
+
+def policy_actor(policy, params, deterministic: bool = True) -> Actor:
+    def act(key, obs):
+        dist = policy.distribution(params, obs)
+        return policy.mode(dist) if deterministic else policy.sample(key, dist)
+
+    return act
+
+
+class Episodes(NamedTuple):
+    """Complete episodes: rewards [N, T] (0 after an episode's end), lengths [N],
+    terminated [N], and tail_reward [N], paid per step after an absorbing termination."""
+
+    rewards: jax.Array
+    lengths: jax.Array
+    terminated: jax.Array
+    tail_reward: jax.Array
+
+
+
+def episodes_sample(env, episodes: Episodes, gamma):
+    """The occupancy-weighted reward sample (r, w) of episodes of `env`, absorbing tails included."""
+    return episode_sample(episodes.rewards, gamma, lengths=episodes.lengths, horizon=env.horizon,
+                          absorbing_reward=episodes.tail_reward if env.absorbing_termination else None)  # fmt: skip
+
+
+def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None) -> Episodes:
+    """n_episodes complete episodes in parallel (see `Episodes`)."""
+    k_reset, k_run = jax.random.split(key)
+    carry = reset_envs(env, k_reset, n_episodes, env_params)
+    alive = jnp.ones(n_episodes, bool)
+
+    def one_step(state, key):
+        carry, alive, tail_reward = state
+        k_act, k_env = jax.random.split(key)
+        action = jax.vmap(act)(jax.random.split(k_act, n_episodes), carry.obs)
+        carry, reward, terminated, truncated, _, _, tail = step_envs(env, k_env, carry, action, 1.0, env_params)
+        ends_here = alive & terminated
+        out = (jnp.where(alive, reward, 0.0), alive, ends_here)
+        tail_reward = jnp.where(ends_here, tail, tail_reward)
+        return (carry, alive & ~(terminated | truncated), tail_reward), out
+
+    init = (carry, alive, jnp.zeros(n_episodes, jnp.float32))
+    (_, _, tail_reward), (rewards, alive_steps, terminated) = jax.lax.scan(one_step, init,
+                                                                           jax.random.split(k_run, env.horizon))
+    return Episodes(rewards.T, alive_steps.sum(0), terminated.any(0), tail_reward)
+
+
+def evaluate_episodes(
+    rewards, lengths, gamma, *, horizon, absorbing_reward=None, objective=None,
+    alphas: Sequence[float] = DEFAULT_ALPHAS, lam=0.5, beta=1.0, n_bootstrap: int = 200, seed: int = 0,
+    confidence: float = 0.95,
+) -> dict:  # fmt: skip
+    """Every measure of docs/math.md §2 on evaluation episodes, plus bootstrap intervals.
+
+    Bootstrap: resample episodes with replacement `n_bootstrap` times; the
+    interval of each reward-based measure (and of `objective`, if given) is the
+    percentile interval at `confidence`.
+    """
+    rewards = np.asarray(rewards, float)
+    out = measure_episodes(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward,
+                           alphas=alphas, lam=lam, beta=beta)  # fmt: skip
+    r, w = episode_sample(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward)
+    if objective is not None:
+        out["objective"] = float(objective.value(r, w))
+    if n_bootstrap:
+        out["ci"] = bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas,
+                                        n_bootstrap, seed, confidence)  # fmt: skip
+    return out
+
+
+def bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas, n_bootstrap, seed,
+                        confidence):  # fmt: skip
+    n = rewards.shape[0]
+    idx = np.random.default_rng(seed).integers(0, n, size=(n_bootstrap, n))
+    lengths = np.full(n, rewards.shape[1]) if lengths is None else np.asarray(lengths)
+    if absorbing_reward is not None and np.ndim(absorbing_reward) > 0:  # one tail reward per episode
+        absorbing_reward = jnp.asarray(np.asarray(absorbing_reward)[idx])
+    rs, ws = episode_sample(jnp.asarray(rewards[idx]), gamma, lengths=jnp.asarray(lengths[idx]), horizon=horizon,
+                            absorbing_reward=absorbing_reward)  # fmt: skip
+    g = episode_returns(jnp.asarray(rewards[idx]), gamma, jnp.asarray(lengths[idx]), horizon, absorbing_reward)
+    draws = {
+        "expected_reward": m.expected_reward(rs, ws),
+        "rmad": m.rmad(rs, ws),
+        "volatility": m.volatility(rs, ws),
+        "return_mean": m.return_mean(g),
+    }
+    for a in alphas:
+        draws[f"rcvar@{format_alpha(a)}"] = m.rcvar(rs, ws, a)
+    if objective is not None:
+        draws["objective"] = jax.vmap(objective.value)(rs, ws)
+    lo, hi = 100 * (1 - confidence) / 2, 100 * (1 + confidence) / 2
+    return {k: [float(np.percentile(v, lo)), float(np.percentile(v, hi))] for k, v in draws.items()}
+
+
+def occupancy_samples(env, act: Actor, key, n_samples: int, gamma: float, n_envs: int = 256, env_params=None,
+                      as_numpy: bool = True):
+    """Rewards of steps distributed as the discounted occupancy measure (docs/math.md §5).
+
+    Each env restarts from the initial distribution with probability 1 - gamma
+    after every step (and at the horizon), so a visited step's in-episode time
+    is k with probability proportional to gamma^k, k < T. The first T steps of
+    each env are a burn-in and are not returned.
+    """
+    n_steps = -(-n_samples // n_envs) + env.horizon
+    k_reset, k_run = jax.random.split(key)
+    carry = reset_envs(env, k_reset, n_envs, env_params)
+
+    def one_step(carry, key):
+        k_act, k_env, k_restart, k_fresh = jax.random.split(key, 4)
+        action = jax.vmap(act)(jax.random.split(k_act, n_envs), carry.obs)
+        carry, reward, *_ = step_envs(env, k_env, carry, action, 1.0, env_params)
+        restart = jax.random.bernoulli(k_restart, 1.0 - gamma, (n_envs,))
+        fresh = reset_envs(env, k_fresh, n_envs, env_params)
+        pick = lambda a, b: jnp.where(restart.reshape(restart.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
+        return jax.tree.map(pick, fresh, carry), reward
+
+    _, rewards = jax.lax.scan(one_step, carry, jax.random.split(k_run, n_steps))
+    out = rewards[env.horizon :].reshape(-1)[:n_samples]
+    return np.asarray(out) if as_numpy else out

@@ -1,0 +1,45 @@
+"""Exact scores of trained policies, wherever the environment can give them (docs/math.md §6).
+
+- `closed_form`: an env whose observation never changes (the bandit) scores the
+  deterministic policy's one action in closed form;
+- `tabular_model`: the greedy policy's table is evaluated by dynamic programming
+  and its behaviour classified against the named fixed policies.
+Other envs return nothing here; their runs are scored on validation episodes.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from rewardrisk.evaluation import tabular
+
+
+def exact_evaluations(env, policy, policy_params, objectives) -> list[dict]:
+    """One dict per run (leaves of `policy_params` stacked [n_runs, ...]), empty where nothing is exact."""
+    n_runs = len(objectives)
+    rows = [{} for _ in range(n_runs)]
+    if env.has_closed_form:
+        obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
+        actions = np.asarray(jax.vmap(lambda p: policy.mode(policy.distribution(p, obs))[0])(policy_params))
+        for row, action, objective in zip(rows, actions, objectives):
+            action = float(np.clip(action, env.action_space.low, env.action_space.high))
+            row["mean_action"] = abs(action)
+            row["exact_objective"] = float(env.closed_form(action, objective))
+    model = env.tabular_model()
+    if model is not None:
+        for i, (row, objective) in enumerate(zip(rows, objectives)):
+            row.update(tabular_evaluation(env, model, policy, jax.tree.map(lambda x: x[i], policy_params), objective))
+    return rows
+
+
+def tabular_evaluation(env, model, policy, params, objective) -> dict:
+    table = tabular.policy_table(model, policy, params, deterministic=True)
+    r, w = tabular.model_distribution(model, table)
+    with jax.enable_x64(True):
+        exact = float(objective.value(np.asarray(r), np.asarray(w)))
+    kind = tabular.classify(env, table)
+    stochastic = tabular.classify(env, tabular.policy_table(model, policy, params, deterministic=False))
+    return {"exact_objective": exact, "behaviour": kind["behaviour"], "nearest_policy": kind["nearest"],
+            "signature_distance": kind["distance"], "goal_rate": kind["goal_rate"], "bad_rate": kind["bad_rate"],
+            "stochastic_behaviour": stochastic["behaviour"], "stochastic_bad_rate": stochastic["bad_rate"]}  # fmt: skip

@@ -1,0 +1,266 @@
+"""Experiment configs: TOML files naming an environment, algorithms with their
+risk levels, seeds, budget, hyper-parameter overrides and evaluation settings.
+
+    name = "bandit"
+    env = "bandit"
+    seeds = 5                      # seeds 0..4, or a list [0, 3, 7]
+    total_steps = 500_000
+    [train]                        # TrainConfig overrides (the paper's defaults otherwise, docs/math.md §6)
+    batch_size = 400
+    [train.ppo]                    # PPOConfig / [train.trpo] TRPOConfig fields
+    n_epochs = 10
+    [evaluation]
+    episodes = 2000
+    alphas = [0.1, 0.5, 1.0]
+    [algorithms.rmad-ppo]
+    lam = [0.0, 0.58]              # the algorithm's risk parameter: lam, alpha or beta
+    [algorithms.rcvar-ppo]
+    alpha = [0.75, 0.1]
+    train = { curriculum_tau = 10.0 }   # per-algorithm overrides
+    [profiles.quick]               # `--profile quick`: merged over the above
+    total_steps = 100_000
+    seeds = 2
+
+`load_config(path_or_name, profile)` parses, merges the profile, validates
+every key (unknown ones list the valid choices) and returns an
+`ExperimentConfig`; errors are `RewardRiskError`s naming the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+from rewardrisk import envs
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.rl import ALGORITHMS, get_algorithm
+from rewardrisk.rl.ppo import PPOConfig
+from rewardrisk.rl.trpo import TRPOConfig
+from rewardrisk.training import TrainConfig, paper_config, validate_config
+
+TOP_KEYS = ("name", "description", "env", "seeds", "total_steps", "train", "evaluation", "algorithms", "profiles")
+EVALUATION_KEYS = ("episodes", "alphas", "histogram_samples", "optimum_episodes", "bootstrap")
+ALGO_KEYS = ("lam", "alpha", "beta", "train")
+TRAIN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "total_steps"))
+NESTED = {"ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
+          "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig))}  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    episodes: int = 2000
+    alphas: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+    histogram_samples: int = 20_000
+    optimum_episodes: int = 20_000
+    bootstrap: int = 200
+
+
+@dataclasses.dataclass(frozen=True)
+class AlgorithmRuns:
+    algo: str
+    levels: tuple[float, ...]  # () for risk-neutral algorithms
+    config: TrainConfig
+
+    @property
+    def risk_param(self):
+        return get_algorithm(self.algo).risk_param
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    name: str
+    env: str
+    seeds: tuple[int, ...]
+    algorithms: tuple[AlgorithmRuns, ...]
+    evaluation: Evaluation
+    description: str = ""
+    profile: str | None = None
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "env": self.env, "seeds": list(self.seeds), "profile": self.profile,
+                "description": self.description, "evaluation": dataclasses.asdict(self.evaluation),
+                "algorithms": [{"algo": a.algo, "levels": list(a.levels), "config": a.config.to_dict()}
+                               for a in self.algorithms]}  # fmt: skip
+
+    def fingerprint(self) -> str:
+        """Identifies the sweep: everything that changes its results (not name or text)."""
+        data = {k: v for k, v in self.to_dict().items() if k not in ("description", "profile", "name")}
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def bundled_dir() -> Path:
+    return Path(str(resources.files("rewardrisk") / "experiments" / "configs"))
+
+
+def bundled_names() -> list[str]:
+    return sorted(p.stem for p in bundled_dir().glob("*.toml"))
+
+
+def resolve(path_or_name: str | Path) -> Path:
+    """A path to a TOML file, or the name of a bundled config."""
+    path = Path(path_or_name)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise RewardRiskError(f"{path}: no such config file")
+        return path
+    bundled = bundled_dir() / f"{path_or_name}.toml"
+    if bundled.is_file():
+        return bundled
+    raise RewardRiskError(f"unknown experiment {str(path_or_name)!r}; bundled: {', '.join(bundled_names())} "
+                          "(or give a path to a .toml file)")  # fmt: skip
+
+
+def load_config(path_or_name: str | Path, profile: str | None = None) -> ExperimentConfig:
+    path = resolve(path_or_name)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise RewardRiskError(f"{path}: malformed TOML: {err}") from None
+    except UnicodeDecodeError:
+        raise RewardRiskError(f"{path}: not a text file") from None
+    try:
+        return parse_config(raw, profile, source=str(path))
+    except RewardRiskError as err:
+        raise RewardRiskError(f"{path}: {err}") from None
+
+
+def parse_config(raw: dict, profile: str | None = None, source: str = "") -> ExperimentConfig:
+    _known(raw, TOP_KEYS, "top-level key")
+    profiles = raw.get("profiles", {})
+    _table(profiles, "profiles")
+    if profile is not None:
+        if profile not in profiles:
+            valid = ", ".join(profiles) or "none defined"
+            raise RewardRiskError(f"unknown profile {profile!r}; valid: {valid}")
+        _table(profiles[profile], f"profiles.{profile}")
+        _known(profiles[profile], tuple(k for k in TOP_KEYS if k != "profiles"), f"key in profiles.{profile}")
+        raw = _merge({k: v for k, v in raw.items() if k != "profiles"}, profiles[profile])
+    for key in ("env", "algorithms"):
+        if key not in raw:
+            raise RewardRiskError(f"missing required key {key!r}")
+    env = envs.canonical(_string(raw["env"], "env"))  # unknown names list the valid ones
+    seeds = _seeds(raw.get("seeds", 1))
+    base_train = raw.get("train", {})
+    _table(base_train, "train")
+    algorithms = raw["algorithms"]
+    _table(algorithms, "algorithms")
+    if not algorithms:
+        raise RewardRiskError("[algorithms] is empty; name at least one of: " + ", ".join(ALGORITHMS))
+    runs = []
+    for name, spec in algorithms.items():
+        if name not in ALGORITHMS:
+            raise RewardRiskError(f"unknown algorithm {name!r} in [algorithms]; valid: {', '.join(ALGORITHMS)}")
+        _table(spec, f"algorithms.{name}")
+        _known(spec, ALGO_KEYS, f"key in algorithms.{name}")
+        algo = get_algorithm(name)
+        given = [k for k in ("lam", "alpha", "beta") if k in spec]
+        if any(k != algo.risk_param for k in given):
+            wrong = next(k for k in given if k != algo.risk_param)
+            expected = f"takes {algo.risk_param}" if algo.risk_param else "is risk-neutral and takes no risk level"
+            raise RewardRiskError(f"algorithms.{name}: {name} {expected}, not {wrong}")
+        levels = spec.get(algo.risk_param, []) if algo.risk_param else []
+        levels = [levels] if isinstance(levels, (int, float)) else levels
+        if not isinstance(levels, list) or not all(isinstance(v, (int, float)) for v in levels):
+            raise RewardRiskError(f"algorithms.{name}.{algo.risk_param} must be a number or a list of numbers")
+        try:
+            checked = tuple(float(v) for v in algo.check_levels(levels)) if algo.risk_param else ()
+        except RewardRiskError as err:
+            raise RewardRiskError(f"algorithms.{name}: {err}") from None
+        overrides = _merge(base_train, spec.get("train", {}))
+        runs.append(AlgorithmRuns(name, checked, _train_config(env, name, raw.get("total_steps"), overrides, name)))
+    evaluation = raw.get("evaluation", {})
+    _table(evaluation, "evaluation")
+    _known(evaluation, EVALUATION_KEYS, "key in [evaluation]")
+    ev = Evaluation(**{k: tuple(float(a) for a in v) if k == "alphas" else v for k, v in evaluation.items()})
+    for key in ("episodes", "histogram_samples", "optimum_episodes"):
+        if not isinstance(getattr(ev, key), int) or getattr(ev, key) < 1:
+            raise RewardRiskError(f"evaluation.{key} must be an integer >= 1, got {getattr(ev, key)!r}")
+    if not isinstance(ev.bootstrap, int) or ev.bootstrap < 0:
+        raise RewardRiskError(f"evaluation.bootstrap must be an integer >= 0, got {ev.bootstrap!r}")
+    if not ev.alphas or any(not 0 < a <= 1 for a in ev.alphas):
+        raise RewardRiskError(f"evaluation.alphas must be values in (0, 1], got {list(ev.alphas)}")
+    return ExperimentConfig(name=_string(raw.get("name", Path(source).stem or env), "name"), env=env, seeds=seeds,
+                            algorithms=tuple(runs), evaluation=ev, description=str(raw.get("description", "")),
+                            profile=profile, source=source)  # fmt: skip
+
+
+def _train_config(env, algo, total_steps, overrides: dict, where: str) -> TrainConfig:
+    _known(overrides, TRAIN_KEYS, f"key in train (algorithms.{where})")
+    fields = {}
+    for key, value in overrides.items():
+        if key == "env_kwargs":
+            _table(value, "train.env_kwargs")
+            fields[key] = value
+        elif key in NESTED:
+            _table(value, f"train.{key}")
+            _known(value, NESTED[key], f"key in train.{key}")
+            defaults = {"ppo": PPOConfig, "trpo": TRPOConfig}[key]()
+            for sub, v in value.items():
+                _check_type(f"train.{key}.{sub}", v, getattr(defaults, sub))
+        else:
+            _check_type(f"train.{key}", value, getattr(TrainConfig, key))
+            fields[key] = value
+    config = paper_config(env, algo, **fields)
+    for key in NESTED:
+        if key in overrides:
+            config = config.replace(**{key: dataclasses.replace(getattr(config, key), **overrides[key])})
+    if total_steps is not None:
+        if not isinstance(total_steps, int):
+            raise RewardRiskError(f"total_steps must be an integer, got {total_steps!r}")
+        config = config.replace(total_steps=total_steps)
+    validate_config(config)
+    return config
+
+
+def _check_type(where: str, value, default) -> None:
+    """Config values must have the type of the field's default (ints pass for floats)."""
+    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    ok = (isinstance(value, bool) if isinstance(default, bool)
+          else is_number and isinstance(value, int) if isinstance(default, int)
+          else is_number)  # fmt: skip
+    if not ok:
+        kind = "true or false" if isinstance(default, bool) else "an integer" if isinstance(default, int) else "a number"
+        raise RewardRiskError(f"{where} must be {kind}, got {value!r}")
+
+
+def _seeds(value) -> tuple[int, ...]:
+    if isinstance(value, bool) or not isinstance(value, (int, list)):
+        raise RewardRiskError(f"seeds must be a count >= 1 or a list of integers, got {value!r}")
+    if isinstance(value, int):
+        if value < 1:
+            raise RewardRiskError(f"seeds must be >= 1, got {value}")
+        return tuple(range(value))
+    if not value or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in value):
+        raise RewardRiskError(f"seeds must be a non-empty list of integers >= 0, got {value!r}")
+    if len(set(value)) != len(value):
+        raise RewardRiskError(f"seeds must not repeat, got {value!r}")
+    return tuple(value)
+
+
+def _known(table: dict, valid, what: str) -> None:
+    for key in table:
+        if key not in valid:
+            raise RewardRiskError(f"unknown {what} {key!r}; valid: {', '.join(valid)}")
+
+
+def _table(value, where: str) -> None:
+    if not isinstance(value, dict):
+        raise RewardRiskError(f"{where} must be a table, got {value!r}")
+
+
+def _string(value, where: str) -> str:
+    if not isinstance(value, str):
+        raise RewardRiskError(f"{where} must be a string, got {value!r}")
+    return value
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out

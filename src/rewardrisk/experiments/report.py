@@ -1,0 +1,86 @@
+"""A self-contained static HTML report of a sweep: no external resources (the
+figures are inlined as base64 PNG), so the file can be mailed or archived.
+
+Per algorithm and risk level it shows the trained objective (mean and std over
+seeds) next to the optimum and the gap, then the figures, then every run.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+from pathlib import Path
+
+from rewardrisk.experiments.plots import KINDS, plot
+from rewardrisk.experiments.store import ResultsStore, summary
+from rewardrisk.io import atomic_write_text
+
+STYLE = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; }
+table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
+th { background: #f0f0f0; } td.text { text-align: left; }
+.good { background: #e3f4e3; } .miss { background: #fbe9e7; }
+img { max-width: 100%; border: 1px solid #eee; margin: 0.5em 0; }
+.meta { color: #666; font-size: 0.9em; }
+"""
+
+
+def _fmt(value, digits=4) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "&ndash;"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return html.escape(str(value))
+
+
+def _table(frame, columns, classes=None) -> str:
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
+    rows = []
+    for i, (_, row) in enumerate(frame.iterrows()):
+        cls = f' class="{classes[i]}"' if classes and classes[i] else ""
+        cells = "".join(f'<td{" class=text" if isinstance(row[c], str) else ""}>{_fmt(row[c])}</td>' for c in columns)
+        rows.append(f"<tr{cls}>{cells}</tr>")
+    return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
+
+
+def write_report(results_dir, tolerance: float = 0.02) -> Path:
+    """Draw every figure, then write RESULTS/report.html; returns its path."""
+    store = ResultsStore(results_dir)
+    meta = store.config()
+    index = store.index()
+    figures = [p for p in plot("all", store.root) if p.suffix == ".png"]
+    table = summary(index)
+    parts = [f"<h1>rewardrisk sweep: {html.escape(meta['name'])}</h1>",
+             f"<p class=meta>environment <b>{html.escape(meta['config']['env'])}</b>, profile "
+             f"{html.escape(str(meta['profile']))}, seeds {meta['config']['seeds']}, "
+             f"{(index.status == 'done').sum()} of {len(index)} runs finished, fingerprint {meta['fingerprint']}; "
+             f"config {html.escape(meta['source'])}</p>"]  # fmt: skip
+    if len(table):
+        classes = ["" if math.isnan(g) else "good" if g <= tolerance else "miss" for g in table["gap"]]
+        columns = ["algo", "risk_param", "level", "seeds", "trained", "trained_std", "optimum", "gap"]
+        if "mean_action" in table and table["mean_action"].notna().any():
+            columns += ["mean_action", "optimal_action"]
+        if "behaviours" in table:
+            columns += ["optimal_action", "behaviours", "bad_rate"]
+        parts += ["<h2>Trained objective next to the optimum</h2>",
+                  f"<p>trained: the deterministic policy's objective (exact where the environment has a closed "
+                  f"form), mean over seeds; gap = optimum &minus; trained; green: gap &le; {tolerance:g}.</p>",
+                  _table(table, columns, classes)]  # fmt: skip
+    for path in figures:
+        data = base64.b64encode(path.read_bytes()).decode()
+        title = path.stem.replace("-", " ")
+        parts.append(f"<h2>{html.escape(title)}</h2><img alt='{html.escape(title)}' src='data:image/png;base64,{data}'>")
+    run_cols = [c for c in ("run", "status", "objective", "optimum", "gap", "J", "rmad", "volatility", "rcvar_alpha",
+                            "rcvar", "stochastic_objective", "mean_action", "behaviour", "bad_rate", "goal_rate")
+                if c in index and index[c].notna().any()]  # fmt: skip
+    parts += ["<h2>Every run</h2>", _table(index, run_cols)]
+    page = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>rewardrisk: {html.escape(meta['name'])}"
+            f"</title><style>{STYLE}</style></head><body>{''.join(parts)}</body></html>")  # fmt: skip
+    path = store.root / "report.html"
+    atomic_write_text(path, page)
+    return path
+
+
+__all__ = ["write_report", "KINDS"]

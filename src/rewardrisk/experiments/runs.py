@@ -1,0 +1,115 @@
+"""Train runs, evaluate each trained policy, write files (docs/math.md §6).
+
+`rewardrisk train --out DIR` writes (all atomically):
+  metrics.parquet   per (level, seed, iteration) training metrics
+  evaluation.json   per (level, seed) the deterministic policy's evaluation
+  policies/*.npz    one checkpoint per (level, seed), loadable by checkpoint.load_policy
+  training.npz      the whole runner state, to resume an interrupted training
+Sweeps (`rewardrisk.experiments.sweep`) reuse `evaluate_runs` and `runs_frame` per run.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Sequence
+
+import jax
+import numpy as np
+import pandas as pd
+
+from rewardrisk.errors import quiet_coherence
+from rewardrisk.evaluation.episodes import (episodes_sample, evaluate_episodes, occupancy_samples, policy_actor,
+                                            rollout_episodes)  # fmt: skip
+from rewardrisk.evaluation.exact import exact_evaluations
+from rewardrisk.io import atomic_write_text, write_parquet
+from rewardrisk.risk.summary import format_alpha
+from rewardrisk.training import Trainer, checkpoint, paper_config, train
+
+EVAL_ALPHAS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+HISTOGRAM_BINS = 40
+
+
+def runs_frame(metrics: dict[str, np.ndarray], run_levels, run_seeds) -> pd.DataFrame:
+    """Long format of [n_runs, iterations] metrics: one row per (level, seed, iteration)."""
+    n_runs, n_iter = metrics["J"].shape
+    frame = pd.DataFrame({k: np.asarray(v).reshape(-1) for k, v in metrics.items()})
+    frame.insert(0, "iteration", np.tile(np.arange(n_iter), n_runs))
+    frame.insert(0, "seed", np.repeat(np.asarray(run_seeds, np.int64), n_iter))
+    frame.insert(0, "level", np.repeat(np.asarray(run_levels, float), n_iter))
+    return frame
+
+
+def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int = 2000,
+                  alphas: Sequence[float] = EVAL_ALPHAS, histogram_samples: int = 20_000, seed: int = 12345,
+                  n_bootstrap: int = 200) -> list[dict]:  # fmt: skip
+    """Every run's trained policy (leaves of `policy_params` stacked [n_runs, ...]).
+
+    The deterministic policy (mean / most likely action) gets every measure of
+    docs/math.md §2 with bootstrap intervals, RCVaR on `alphas`, and a histogram of
+    occupancy-sampled rewards (§5); the stochastic one its objective; and wherever
+    the env allows, an exact score (`evaluation.exact`).
+    """
+    trainer = Trainer(config)
+    env, algo, policy = trainer.env, trainer.algo, trainer.policy
+    n_runs = len(run_seeds)
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
+
+    def run(params, key, deterministic):
+        return rollout_episodes(env, policy_actor(policy, params, deterministic), key, episodes)
+
+    det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
+    sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
+    tails = env.absorbing_termination
+    samples = jax.jit(jax.vmap(lambda p, k: occupancy_samples(env, policy_actor(policy, p, True), k,
+                                                              histogram_samples, trainer.gamma, as_numpy=False)))(
+        policy_params, keys)  # fmt: skip
+    objectives = [algo.make_objective(float(level)) for level in run_levels]
+    exact = exact_evaluations(env, policy, policy_params, objectives)
+    rows = []
+    for i in range(n_runs):
+        level = float(run_levels[i])
+        objective = objectives[i]
+        alpha = float(getattr(objective, "alpha", config.metric_alpha))
+        grid = sorted({float(a) for a in alphas} | {alpha})
+        ev = evaluate_episodes(np.asarray(det.rewards[i]), np.asarray(det.lengths[i]), trainer.gamma,
+                               horizon=env.horizon, absorbing_reward=np.asarray(det.tail_reward[i]) if tails else None,
+                               objective=objective, alphas=grid, n_bootstrap=n_bootstrap)  # fmt: skip
+        sample = np.asarray(samples[i])
+        density, edges = np.histogram(sample, bins=HISTOGRAM_BINS, density=True)
+        row = {"level": level if algo.risk_param else None, "seed": int(run_seeds[i]),
+               "objective": ev["objective"], "objective_ci": ev["ci"]["objective"],
+               "J": ev["expected_reward"], "rmad": ev["rmad"], "volatility": ev["volatility"],
+               "rcvar_alpha": alpha, "rcvar": ev["rcvar"][format_alpha(alpha)], "return_mean": ev["return_mean"],
+               "stochastic_objective": float(objective.value(*episodes_sample(
+                   env, jax.tree.map(lambda x: x[i], sto), trainer.gamma))),
+               "rcvar_curve": {format_alpha(a): ev["rcvar"][format_alpha(a)] for a in grid},
+               "histogram": {"edges": edges.tolist(), "density": density.tolist()},
+               "measures": ev}  # fmt: skip
+        row.update(exact[i])
+        rows.append(row)
+    return rows
+
+
+def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seeds: Sequence[int], out_dir,
+                       *, overrides: dict | None = None, eval_episodes: int = 2000, progress: bool = True) -> list[dict]:  # fmt: skip
+    out = Path(out_dir)
+    config = paper_config(env, algo, **(overrides or {}))
+    result = train(config, levels, list(seeds), progress=progress, checkpoint_dir=out)
+    run_levels = np.repeat(result.levels, len(result.seeds))
+    run_seeds = np.tile(result.seeds, len(result.levels))
+    flat_metrics = {k: v.reshape(len(run_seeds), -1) for k, v in result.metrics.items()}
+    write_parquet(out / "metrics.parquet", runs_frame(flat_metrics, run_levels, run_seeds))
+    for i, level in enumerate(result.levels):
+        for j, seed in enumerate(result.seeds):
+            name = f"{algo}_level{level:g}_seed{seed}.npz"
+            checkpoint.save_policy(out / "policies" / name, config, float(level), int(seed), result.policy_params(i, j))
+    with quiet_coherence():  # train warned about these levels
+        rows = evaluate_runs(config, result.state.policy_params, run_levels, run_seeds, episodes=eval_episodes)
+    for row in rows:  # the CLI's JSON stays short: curves and histograms are in the sweep's files
+        for key in ("rcvar_curve", "histogram", "measures"):
+            row.pop(key)
+    atomic_write_text(out / "evaluation.json", json.dumps(
+        {"config": config.to_dict(), "levels": result.levels.tolist(), "seeds": result.seeds.tolist(),
+         "train_seconds": result.wall_time, "runs": rows}, indent=2))  # fmt: skip
+    return rows

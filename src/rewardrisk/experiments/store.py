@@ -1,0 +1,189 @@
+"""The results store of a sweep: every file under its output directory, and the index.
+
+    sweep.json                  the resolved config and its fingerprint
+    index.csv, index.parquet    one row per run: status, evaluation, optimum, gap
+    optimum/family.json         measures of every fixed policy (the frontier)
+    optimum/<algo>.json         the best fixed policy per risk level
+    groups/<algo>/training.npz  the group's checkpoint, saved after every chunk
+    runs/<algo>/<param>=<level>/seed=<seed>/
+        config.json metrics.parquet policy.npz evaluation.json
+Every file is written atomically (temp file, then rename); a run is finished
+when its evaluation.json exists (written last).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import pandas as pd
+
+from rewardrisk import envs
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
+from rewardrisk.io import atomic_write_text, write_parquet
+from rewardrisk.rl import get_algorithm
+
+SWEEP_FILE = "sweep.json"
+INDEX_COLUMNS = ["run", "algo", "risk_param", "level", "seed", "status", "objective", "optimum", "gap", "J", "rmad",
+                 "volatility", "rcvar_alpha", "rcvar", "stochastic_objective", "return_mean"]  # fmt: skip
+# ... then the columns the env's evaluations add (`evaluation_columns`: the bandit's mean action, a grid's behaviour)
+STORE_ENTRIES = (SWEEP_FILE, "index.csv", "index.parquet", "optimum", "groups", "runs", "figures", "report.html")
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    algo: str
+    risk_param: str | None
+    level: float | None
+    seed: int
+
+    @property
+    def id(self) -> str:
+        level = f"{self.risk_param}={self.level:g}/" if self.risk_param else ""
+        return f"{self.algo}/{level}seed={self.seed}"
+
+
+def group_runs(group: AlgorithmRuns, seeds) -> list[Run]:
+    levels = group.levels or (None,)
+    return [Run(group.algo, group.risk_param, lv, int(s)) for lv in levels for s in seeds]
+
+
+class ResultsStore:
+    """The files of one sweep under `root` (see the module docstring)."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+
+    def run_dir(self, run: Run) -> Path:
+        return self.root / "runs" / run.id
+
+    def group_dir(self, algo: str) -> Path:
+        return self.root / "groups" / algo
+
+    def is_done(self, run: Run) -> bool:
+        return (self.run_dir(run) / "evaluation.json").is_file()
+
+    def read_json(self, relative: str | Path):
+        path = self.root / relative
+        return json.loads(path.read_text()) if path.is_file() else None
+
+    def write_json(self, relative: str | Path, data) -> None:
+        atomic_write_text(self.root / relative, json.dumps(data, indent=2))
+
+    def open(self, config: ExperimentConfig, force: bool = False) -> None:
+        """Claim `root` for this sweep: refuse another sweep's directory unless `force`."""
+        meta = self.read_json(SWEEP_FILE) if (self.root / SWEEP_FILE).is_file() else None
+        if force:
+            self.clear()
+        elif meta is not None and meta.get("fingerprint") != config.fingerprint():
+            raise RewardRiskError(f"{self.root} holds another sweep ({meta.get('name')!r}, "
+                                  f"profile {meta.get('profile')!r}); use another --out, or --force to replace it")  # fmt: skip
+        elif meta is None and self.root.is_dir() and any(self.root.iterdir()):
+            raise RewardRiskError(f"{self.root} is not empty and holds no sweep; use another --out, "
+                                  "or --force to use it anyway")  # fmt: skip
+        if meta is None or force:
+            self.write_json(SWEEP_FILE, {"name": config.name, "profile": config.profile, "source": config.source,
+                                         "fingerprint": config.fingerprint(), "config": config.to_dict()})  # fmt: skip
+
+    def clear(self) -> None:
+        for name in STORE_ENTRIES:
+            path = self.root / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+
+    def config(self) -> dict:
+        meta = self.read_json(SWEEP_FILE)
+        if meta is None:
+            raise RewardRiskError(f"{self.root}: no sweep here (no {SWEEP_FILE}); run `rewardrisk sweep` first")
+        return meta
+
+    def evaluation(self, run: Run) -> dict | None:
+        return self.read_json(Path("runs") / run.id / "evaluation.json")
+
+    def metrics(self, run: Run) -> pd.DataFrame:
+        return pd.read_parquet(self.run_dir(run) / "metrics.parquet")
+
+    def optimum(self, algo: str) -> dict | None:
+        return self.read_json(Path("optimum") / f"{algo}.json")
+
+    def family(self) -> dict | None:
+        return self.read_json(Path("optimum") / "family.json")
+
+    def runs(self) -> list[Run]:
+        """Every run the stored sweep asks for, in config order."""
+        meta = self.config()["config"]
+        out = []
+        for a in meta["algorithms"]:
+            risk = get_algorithm(a["algo"]).risk_param
+            for lv in a["levels"] or [None]:
+                out.extend(Run(a["algo"], risk, lv, int(s)) for s in meta["seeds"])
+        return out
+
+    def columns(self) -> list[str]:
+        return INDEX_COLUMNS + list(envs.make(self.config()["config"]["env"]).evaluation_columns)
+
+    def index(self) -> pd.DataFrame:
+        """One row per run, finished or pending (what index.csv holds)."""
+        rows, optima, columns = [], {}, self.columns()
+        for run in self.runs():
+            ev = self.evaluation(run)
+            if run.algo not in optima:
+                optima[run.algo] = optimum_by_level(self.optimum(run.algo))
+            best = optima[run.algo].get(run.level if run.level is not None else 0.0)
+            row = {"run": run.id, "algo": run.algo, "risk_param": run.risk_param, "level": run.level,
+                   "seed": run.seed, "status": "done" if ev else "pending"}  # fmt: skip
+            if ev:
+                trained = ev.get("exact_objective", ev["objective"])
+                row.update({k: ev.get(k) for k in columns if k in ev and k not in ("level", "seed")})
+                row["objective"] = trained
+                if best is not None:
+                    row["optimum"] = best["value"]
+                    row["gap"] = best["value"] - trained
+                    if "optimal_action" in columns:
+                        row["optimal_action"] = best.get("action")
+            rows.append(row)
+        return pd.DataFrame(rows, columns=columns)
+
+    def write_index(self) -> pd.DataFrame:
+        frame = self.index()
+        atomic_write_text(self.root / "index.csv", frame.to_csv(index=False))
+        write_parquet(self.root / "index.parquet", frame)
+        return frame
+
+
+def optimum_by_level(stored: dict | None) -> dict:
+    """level -> {"value", "action"?} from an optimum/<algo>.json (exact value where there is one)."""
+    if not stored:
+        return {}
+    out = {}
+    for row in stored["optimum"]:
+        level = 0.0 if row["level"] is None else float(row["level"])
+        if "exact_value" in row:
+            out[level] = {"value": row["exact_value"], "action": row["exact_action"]}
+        else:
+            out[level] = {"value": row["value"], "action": row.get(stored["param"])}
+    return out
+
+
+def summary(frame: pd.DataFrame) -> pd.DataFrame:
+    """Per algorithm and risk level: trained objective (mean, std over seeds), optimum, gap."""
+    done = frame[frame.status == "done"].copy()
+    done["level"] = done["level"].fillna(0.0)
+    grouped = done.groupby(["algo", "level"], sort=False)
+    extra = {}  # the env's own columns: the bandit's trained and optimal action, a grid's best fixed policy
+    if "mean_action" in frame:
+        extra["mean_action"] = ("mean_action", "mean")
+    if "optimal_action" in frame:
+        extra["optimal_action"] = ("optimal_action", "first")
+    out = grouped.agg(risk_param=("risk_param", "first"), seeds=("seed", "count"), trained=("objective", "mean"),
+                      trained_std=("objective", "std"), optimum=("optimum", "first"), **extra).reset_index()  # fmt: skip
+    out["gap"] = out["optimum"] - out["trained"]
+    if "behaviour" in frame and done["behaviour"].notna().any():  # grid-worlds: what the seeds learned
+        out["behaviours"] = grouped["behaviour"].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items())).values
+        out["bad_rate"] = grouped["bad_rate"].mean().values
+    return out

@@ -1,0 +1,171 @@
+"""Sweeps: every (algorithm, risk level, seed) of an experiment config, into a
+results store (`experiments.store`) that loses nothing.
+
+Each algorithm's runs (its levels x seeds) are one *group*, trained as one
+vmapped program (`training.train_runs`); groups can run in parallel processes
+(`jobs`). Started again, a sweep keeps finished runs, resumes an unfinished
+group from its checkpoint, and refuses a directory that holds another sweep
+unless `force` (which starts afresh).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue as queue_
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from rewardrisk.errors import RewardRiskError, quiet_coherence
+from rewardrisk.evaluation.optimum import family_measures, has_optimum, optimum
+from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
+from rewardrisk.experiments.runs import evaluate_runs, runs_frame
+from rewardrisk.experiments.store import ResultsStore, group_runs
+from rewardrisk.io import write_parquet
+from rewardrisk.training import checkpoint, train_runs
+
+
+def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
+    if has_optimum(config.env) and store.family() is None:
+        ev = config.evaluation
+        store.write_json("optimum/family.json", family_measures(config.env, ev.alphas, n_episodes=ev.optimum_episodes))
+
+
+def write_optimum(store: ResultsStore, config: ExperimentConfig, group: AlgorithmRuns) -> None:
+    if not has_optimum(config.env) or store.optimum(group.algo) is not None:
+        return
+    levels = list(group.levels) or [0.0]
+    with quiet_coherence():
+        result = optimum(config.env, group.algo, levels, n_episodes=config.evaluation.optimum_episodes)
+    result.pop("values")
+    store.write_json(Path("optimum") / f"{group.algo}.json", result)
+
+
+def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: bool = False) -> dict:
+    """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint)."""
+    store = ResultsStore(root)
+    group = next(g for g in config.algorithms if g.algo == algo)
+    runs = group_runs(group, config.seeds)
+    pending = [i for i, r in enumerate(runs) if not store.is_done(r)]
+    started = time.perf_counter()
+    if pending:
+        levels = np.array([r.level if r.level is not None else 0.0 for r in runs])
+        seeds = np.array([r.seed for r in runs])
+        on_chunk = (lambda done, total: report(algo, done, total, len(runs))) if report else None
+        with quiet_coherence():  # the config's levels were checked (and warned about) on loading
+            result = train_runs(group.config, levels if group.levels else [], seeds, progress=progress,
+                                checkpoint_dir=store.group_dir(algo), on_chunk=on_chunk)  # fmt: skip
+        if report:
+            report(algo, 1, 1, len(runs), phase="evaluating")
+        ev = config.evaluation
+        params = result.state.policy_params
+        with quiet_coherence():
+            rows = evaluate_runs(group.config, params, levels, seeds, episodes=ev.episodes, alphas=ev.alphas,
+                                 histogram_samples=ev.histogram_samples, n_bootstrap=ev.bootstrap)  # fmt: skip
+        for i in pending:
+            run, folder = runs[i], store.run_dir(runs[i])
+            store.write_json(folder.relative_to(store.root) / "config.json",
+                             {"run": run.id, "algo": run.algo, "risk_param": run.risk_param, "level": run.level,
+                              "seed": run.seed, "train": group.config.to_dict(),
+                              "group_train_seconds": result.wall_time, "group_runs": len(runs)})  # fmt: skip
+            one = {k: v[i : i + 1] for k, v in result.metrics.items()}
+            write_parquet(folder / "metrics.parquet", runs_frame(one, levels[i : i + 1], seeds[i : i + 1]))
+            checkpoint.save_policy(folder / "policy.npz", group.config, float(levels[i]), run.seed,
+                                   jax.tree.map(lambda x: x[i], params))  # fmt: skip
+            store.write_json(folder.relative_to(store.root) / "evaluation.json", rows[i])
+    if report:
+        report(algo, 1, 1, len(runs), phase="optimum")
+    write_optimum(store, config, group)
+    if report:
+        report(algo, 1, 1, len(runs), phase="done")
+    return {"algo": algo, "trained": len(pending), "kept": len(runs) - len(pending),
+            "seconds": time.perf_counter() - started}  # fmt: skip
+
+
+def sweep(config: ExperimentConfig, out_dir, *, jobs: int = 1, force: bool = False, progress: bool = True,
+          echo=print) -> pd.DataFrame:  # fmt: skip
+    """Run (or resume) every run of `config` into `out_dir`; returns the index."""
+    if jobs < 1:
+        raise RewardRiskError(f"--jobs must be >= 1, got {jobs}")
+    store = ResultsStore(out_dir)
+    store.open(config, force=force)
+    all_runs = [r for g in config.algorithms for r in group_runs(g, config.seeds)]
+    finished = sum(store.is_done(r) for r in all_runs)
+    if finished:
+        echo(f"resuming {out_dir}: {finished} of {len(all_runs)} runs finished and kept")
+    write_family(store, config)
+    store.write_index()
+    algos = [g.algo for g in config.algorithms]
+    with _GroupProgress(progress, config, algos) as bar:
+        if jobs == 1 or len(algos) == 1:
+            for algo in algos:
+                run_group(store.root, config, algo, report=bar.update)
+                store.write_index()
+        else:
+            _run_parallel(store, config, algos, jobs, bar)
+    return store.write_index()
+
+
+def _run_parallel(store, config, algos, jobs, bar) -> None:
+    ctx = mp.get_context("spawn")  # JAX does not survive fork
+    with ctx.Manager() as manager:
+        messages = manager.Queue()
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            pending = {pool.submit(_worker, str(store.root), config, algo, messages) for algo in algos}
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                while True:
+                    try:
+                        bar.update(*messages.get_nowait())
+                    except queue_.Empty:
+                        break
+                for future in done:
+                    future.result()  # re-raise a worker's error here
+                    store.write_index()
+
+
+def _worker(root, config, algo, messages):
+    def report(algo, done, total, n_runs, phase="training"):
+        messages.put((algo, done, total, n_runs, phase))
+
+    return run_group(root, config, algo, report=report)
+
+
+class _GroupProgress:
+    """A rich display with one bar per group: steps per run, env-steps/s over its runs, ETA."""
+
+    def __init__(self, enabled: bool, config: ExperimentConfig, algos):
+        self.enabled, self.algos = enabled, algos
+        self.total = {g.algo: g.config.total_steps for g in config.algorithms}
+
+    def __enter__(self):
+        if self.enabled:
+            self._bar = Progress(TextColumn("[bold]{task.description:12s}"), BarColumn(),
+                                 TextColumn("{task.fields[phase]:10s}"), TextColumn("{task.fields[rate]}"),
+                                 TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                                 console=Console(stderr=True))  # fmt: skip
+            self._bar.start()
+            self._tasks = {a: self._bar.add_task(a, total=self.total[a], phase="waiting", rate="") for a in self.algos}
+            self._start: dict[str, tuple[float, int]] = {}
+        return self
+
+    def update(self, algo, done, total, n_runs, phase="training"):
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        t0, done0 = self._start.setdefault(algo, (now, done))
+        fields = {"phase": phase}
+        if phase == "training" and now > t0 and done > done0:
+            fields["rate"] = f"{(done - done0) * n_runs / (now - t0):,.0f} env-steps/s"
+        self._bar.update(self._tasks[algo], total=total, completed=done, **fields)
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self._bar.stop()
+        return False

@@ -1,0 +1,289 @@
+"""Risk measures of per-step rewards and of episode returns (docs/math.md §2).
+
+Every reward-based measure takes a weighted sample (r, w): r and w of shape
+[..., n] (the last axis is the sample), w >= 0 and not necessarily normalised.
+Risk parameters (lam, alpha, beta, theta) broadcast against the leading
+dimensions, so every function jit-compiles and vmaps over samples and over risk
+parameters alike.
+
+Each measure is written once, as a sum over an unnormalised measure w
+("expectations as sums"); the public function normalises w first. That raw form
+is kept as `measure.raw`: its gradient with respect to w is the transformed
+per-step reward of docs/math.md §3 (see `rewardrisk.risk.objectives`).
+
+Return-based measures take episode returns G [..., N] with uniform weight over
+episodes (population moments, not ddof=1: the docs/math.md §2 inequalities are exact
+for those).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from rewardrisk.errors import check_alpha, check_lam, check_nonnegative, check_positive, check_semi_beta
+from rewardrisk.risk.occupancy import (  # re-exported: docs/math.md §1 lives beside the measures
+    episode_sample,
+    long_format_sample,
+    normalise,
+    occupancy_weights,
+)
+
+__all__ = [
+    "occupancy_weights",
+    "episode_sample",
+    "long_format_sample",
+    "normalise",
+    "expected_reward",
+    "rmad",
+    "mean_rmad",
+    "mean_sign_deviation",
+    "volatility",
+    "mean_volatility",
+    "rvar",
+    "rcvar",
+    "semi_rmad",
+    "semi_volatility",
+    "mean_sqrt_volatility",
+    "mean_sqrt_semi_volatility",
+    "entropic",
+    "discounted_returns",
+    "return_mean",
+    "return_mad",
+    "return_mean_mad",
+    "return_variance",
+    "return_mean_variance",
+    "return_var",
+    "return_cvar",
+    "return_semi_variance",
+    "return_std",
+]
+
+
+def negative_part(x):
+    """(x)_- = max(-x, 0), the negative part (>= 0)."""
+    return jnp.maximum(-x, 0.0)
+
+
+_neg = negative_part
+
+
+def _as_float(x):
+    x = jnp.asarray(x)
+    return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.result_type(float))
+
+
+def as_sample(r, w):
+    """(r, w) as float arrays of one shape: w broadcast against r."""
+    r = _as_float(r)
+    return r, jnp.broadcast_to(jnp.asarray(w, r.dtype), r.shape)
+
+
+def weighted_measure(raw):
+    """Public measure from its raw sum form: normalise w along the last axis.
+
+    The raw form stays reachable as `.raw` for autodiff with respect to w.
+    """
+
+    @functools.wraps(raw)
+    def measure(r, w, *params):
+        r, w = as_sample(r, w)
+        return raw(r, normalise(w), *params)
+
+    measure.raw = raw
+    return measure
+
+
+# --- raw sum forms: expectations are sum_i w_i f(r_i) over the given w -----------------
+
+
+def _sum(w, x):
+    return jnp.sum(w * x, axis=-1)
+
+
+def _expected_reward(r, w):
+    return _sum(w, r)
+
+
+def _rmad(r, w):
+    return _sum(w, jnp.abs(r - _expected_reward(r, w)[..., None]))
+
+
+def _mean_sign_deviation(r, w):
+    return _sum(w, jnp.sign(r - _expected_reward(r, w)[..., None]))
+
+
+def _volatility(r, w):
+    return _sum(w, (r - _expected_reward(r, w)[..., None]) ** 2)
+
+
+def _semi_rmad(r, w):
+    return _sum(w, _neg(r - _expected_reward(r, w)[..., None]))
+
+
+def _semi_volatility(r, w):
+    return _sum(w, _neg(r - _expected_reward(r, w)[..., None]) ** 2)
+
+
+def _rvar(r, w, alpha):
+    """Lower alpha-quantile: smallest r_i with sum_{r_j <= r_i} w_j >= alpha.
+
+    Piecewise constant in w (zero gradient), so the statistic is held fixed
+    under autodiff as the envelope theorem requires (docs/math.md §3).
+    """
+    w = jax.lax.stop_gradient(w)
+    order = jnp.argsort(r, axis=-1)
+    r_sorted = jnp.take_along_axis(r, order, axis=-1)
+    cum = jnp.cumsum(jnp.take_along_axis(w, order, axis=-1), axis=-1)
+    cum = cum / cum[..., -1:]
+    # A few ulps of slack so that alpha = 0.3 on ten weights of 0.1 picks the
+    # third value despite rounding in the cumulative sum.
+    slack = 16 * jnp.finfo(cum.dtype).eps
+    reached = cum >= jnp.asarray(alpha, cum.dtype)[..., None] - slack
+    first = jnp.argmax(reached, axis=-1)
+    return jnp.take_along_axis(r_sorted, first[..., None], axis=-1)[..., 0]
+
+
+def _rcvar(r, w, alpha):
+    """rho * sum w - (1/alpha) sum w (r - rho)_-, rho = RVaR_alpha (docs/math.md §2)."""
+    rho = jax.lax.stop_gradient(_rvar(r, w, alpha))
+    alpha = jnp.asarray(alpha, r.dtype)
+    return rho * jnp.sum(w, axis=-1) - _sum(w, _neg(r - rho[..., None])) / alpha
+
+
+def _mean_rmad(r, w, lam):
+    return _expected_reward(r, w) - lam * _rmad(r, w)
+
+
+def _mean_volatility(r, w, beta):
+    return _expected_reward(r, w) - beta * _volatility(r, w)
+
+
+def _mean_sqrt_volatility(r, w, beta):
+    return _expected_reward(r, w) - beta * jnp.sqrt(_volatility(r, w))
+
+
+def _mean_sqrt_semi_volatility(r, w, beta):
+    return _expected_reward(r, w) - beta * jnp.sqrt(_semi_volatility(r, w))
+
+
+def _entropic(r, w, theta):
+    theta = jnp.asarray(theta, r.dtype)
+    x = -theta[..., None] * r
+    # Stable log sum w e^x by hand: logsumexp(b=w) masks zero weights, and with
+    # them the gradient along a zero-weight atom that objectives.Custom needs.
+    top = jax.lax.stop_gradient(jnp.max(x, axis=-1, keepdims=True))
+    lse = jnp.log(jnp.sum(w * jnp.exp(x - top), axis=-1)) + top[..., 0]
+    return -lse / theta
+
+
+# --- public reward-based measures (docs/math.md §2 table) ---------------------------------------
+
+expected_reward = weighted_measure(_expected_reward)
+expected_reward.__doc__ = "Normalised expected reward J = sum w r."
+rmad = weighted_measure(_rmad)
+rmad.__doc__ = "Reward mean absolute deviation omega = sum w |r - J|."
+mean_sign_deviation = weighted_measure(_mean_sign_deviation)
+mean_sign_deviation.__doc__ = "Mean sign deviation psi = sum w sign(r - J)."
+volatility = weighted_measure(_volatility)
+volatility.__doc__ = "Reward volatility nu^2 = sum w (r - J)^2."
+semi_rmad = weighted_measure(_semi_rmad)
+semi_rmad.__doc__ = "Semi-RMAD omega_- = sum w (r - J)_- (identically omega / 2)."
+semi_volatility = weighted_measure(_semi_volatility)
+semi_volatility.__doc__ = "Semi-volatility nu_-^2 = sum w ((r - J)_-)^2."
+
+
+def _checked(public, check):
+    """Wrap a parametrised measure with a check of its (concrete) parameter."""
+
+    @functools.wraps(public)
+    def measure(r, w, param):
+        check(param)
+        return public(r, w, param)
+
+    measure.raw = public.raw
+    return measure
+
+
+def _doc(fn, text):
+    fn.__doc__ = text
+    return fn
+
+
+rvar = _checked(weighted_measure(_rvar), check_alpha)
+_doc(rvar, "RVaR_alpha rho: lower alpha-quantile of the weighted rewards, alpha in (0, 1].")
+rcvar = _checked(weighted_measure(_rcvar), check_alpha)
+_doc(rcvar, "RCVaR_alpha = rho - (1/alpha) sum w (r - rho)_-, rho = RVaR_alpha; alpha in (0, 1].")
+mean_rmad = _checked(weighted_measure(_mean_rmad), check_lam)
+_doc(mean_rmad, "Mean-RMAD(lam) = J - lam * omega; coherent iff 0 <= lam <= 1/2 (warns above).")
+mean_volatility = _checked(weighted_measure(_mean_volatility), lambda b: check_nonnegative(b, "beta"))
+_doc(mean_volatility, "Mean-Volatility(beta) = J - beta nu^2 (not coherent).")
+mean_sqrt_volatility = _checked(weighted_measure(_mean_sqrt_volatility), lambda b: check_nonnegative(b, "beta"))
+_doc(mean_sqrt_volatility, "Mean-sqrt-Volatility(beta) = J - beta nu.")
+mean_sqrt_semi_volatility = _checked(weighted_measure(_mean_sqrt_semi_volatility), check_semi_beta)
+_doc(mean_sqrt_semi_volatility, "Mean-sqrt-Semi-Volatility(beta) = J - beta nu_-; coherent for beta in [0, 1].")
+entropic = _checked(weighted_measure(_entropic), lambda t: check_positive(t, "theta"))
+_doc(entropic, "Entropic risk -(1/theta) log sum w exp(-theta r), theta > 0.")
+
+
+# --- return-based measures (docs/math.md §2, last paragraph) ------------------------------------
+
+
+def discounted_returns(rewards, gamma):
+    """G = sum_k gamma^k r_k over the last (time) axis: [..., T] -> [...]."""
+    rewards = _as_float(rewards)
+    gamma = jnp.asarray(gamma, rewards.dtype)
+    k = jnp.arange(rewards.shape[-1])
+    return jnp.sum(rewards * gamma[..., None] ** k, axis=-1)
+
+
+def _uniform(returns):
+    returns = _as_float(returns)
+    return returns, jnp.ones_like(returns)
+
+
+def return_mean(returns):
+    """Expected return J_G over episodes [..., N]."""
+    return expected_reward(*_uniform(returns))
+
+
+def return_mad(returns):
+    """Mean absolute deviation of returns, mean |G - J_G|."""
+    return rmad(*_uniform(returns))
+
+
+def return_mean_mad(returns, lam):
+    """Mean-MAD of returns, J_G - lam MAD(G)."""
+    return mean_rmad(*_uniform(returns), lam)
+
+
+def return_variance(returns):
+    """Population variance of returns, Var(G)."""
+    return volatility(*_uniform(returns))
+
+
+def return_mean_variance(returns, beta):
+    """Mean-variance of returns, J_G - beta Var(G)."""
+    return mean_volatility(*_uniform(returns), beta)
+
+
+def return_var(returns, alpha):
+    """Value at risk of returns: lower alpha-quantile of G."""
+    return rvar(*_uniform(returns), alpha)
+
+
+def return_cvar(returns, alpha):
+    """Conditional value at risk of returns, CVaR_alpha(G)."""
+    return rcvar(*_uniform(returns), alpha)
+
+
+def return_semi_variance(returns):
+    """Semi-variance of returns, mean ((G - J_G)_-)^2."""
+    return semi_volatility(*_uniform(returns))
+
+
+def return_std(returns):
+    """Standard deviation of returns (population)."""
+    return jnp.sqrt(return_variance(returns))

@@ -1,0 +1,116 @@
+"""Algorithms as objective x optimiser (docs/math.md §4).
+
+An `Algorithm` names an objective (built at each risk level, which may be a
+traced array) and an optimiser. The optimiser sees only the objective's
+advantage channels, direction and surrogate (`risk.objectives.Objective`), so
+every objective trains with either optimiser:
+
+    ALGORITHMS["rmad-trpo"]                      # the paper's names ...
+    ALGORITHMS["mean-sqrt-semi-volatility-ppo"]  # ... and every other objective x optimiser
+    custom_algorithm("ppo", lambda level: Custom(my_measure, (level,)))   # a user's own
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import numpy as np
+
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.risk import objectives as o
+from rewardrisk.rl.ppo import PPO
+from rewardrisk.rl.trpo import TRPO
+
+OPTIMISERS = {"ppo": PPO, "trpo": TRPO}
+
+
+@dataclasses.dataclass(frozen=True)
+class Algorithm:
+    name: str
+    optimiser: str  # key of OPTIMISERS
+    objective: Callable[..., o.Objective]  # an Objective class, or level -> Objective
+    risk_param: str | None  # the objective's field that takes the risk level (None: risk-neutral)
+    options: tuple[tuple[str, Any], ...] = ()  # static objective fields, e.g. two channels
+
+    @property
+    def objective_name(self) -> str:
+        return getattr(self.objective, "name", "custom")
+
+    def make_objective(self, level=None, *, iteration=0, curriculum_tau=None, offset: bool = True) -> o.Objective:
+        """The objective at risk level `level` (traced or not) in iteration `iteration`.
+
+        RCVaR: the curriculum (docs/math.md §3.3) when `curriculum_tau` is given,
+        and the offset form unless `offset` is False.
+        """
+        if not isinstance(self.objective, type):  # a user's level -> Objective
+            return self.objective(level)
+        kwargs = dict(self.options)
+        if self.risk_param == "alpha":
+            kwargs["offset"] = offset
+            if curriculum_tau is not None:
+                level = o.alpha_curriculum(iteration, level, curriculum_tau)
+        if self.risk_param:
+            kwargs[self.risk_param] = level
+        return self.objective(**kwargs)
+
+    @property
+    def n_channels(self) -> int:
+        return self.make_objective(TEMPLATE_LEVEL.get(self.risk_param, 0.5)).n_channels
+
+    def check_levels(self, levels) -> np.ndarray:
+        """The risk levels this algorithm is run at, checked; refuses what it does not take."""
+        if self.risk_param is None:
+            if levels is not None and len(levels) > 0:
+                raise RewardRiskError(f"algorithm {self.name} is risk-neutral and takes no risk parameter")
+            return np.zeros(1)
+        if levels is None or len(levels) == 0:
+            raise RewardRiskError(f"algorithm {self.name} needs --{self.risk_param} (one or more values)")
+        levels = np.asarray(levels, float)
+        if isinstance(self.objective, type):
+            self.make_objective(levels)  # the objective's own checks: range errors, coherence warnings
+        return levels
+
+
+TEMPLATE_LEVEL = {"lam": 0.5, "alpha": 0.5, "beta": 0.5}
+
+# The paper's names for objective x optimiser; every other pair is named "<objective>-<optimiser>".
+PAPER_NAMES = {
+    ("neutral", "ppo"): "ppo",
+    ("neutral", "trpo"): "trpo",
+    ("mean_rmad", "ppo"): "rmad-ppo",
+    ("mean_rmad", "trpo"): "rmad-trpo",
+    ("rcvar", "ppo"): "rcvar-ppo",
+    ("rcvar", "trpo"): "rcvar-trpo",
+    ("mean_volatility", "trpo"): "trvo",
+    ("mean_volatility", "ppo"): "mvpi-ppo",
+}
+TWO_CHANNELS = {"rmad-trpo"}  # docs/math.md §4.1
+
+
+def _table() -> dict[str, Algorithm]:
+    table = {}
+    for objective_name, cls in o.OBJECTIVES.items():
+        for optimiser in OPTIMISERS:
+            name = PAPER_NAMES.get((objective_name, optimiser), f"{objective_name.replace('_', '-')}-{optimiser}")
+            options = (("two_channels", True),) if name in TWO_CHANNELS else ()
+            table[name] = Algorithm(name, optimiser, cls, cls.risk_param, options)
+    paper_first = [n for n in PAPER_NAMES.values()] + [n for n in table if n not in PAPER_NAMES.values()]
+    return {n: table[n] for n in paper_first}
+
+
+ALGORITHMS = _table()
+
+
+def get_algorithm(name: str) -> Algorithm:
+    if name not in ALGORITHMS:
+        raise RewardRiskError(f"unknown algorithm {name!r}; valid: {', '.join(ALGORITHMS)}")
+    return ALGORITHMS[name]
+
+
+def custom_algorithm(optimiser: str, objective: Callable[[Any], o.Objective], name: str = "custom") -> Algorithm:
+    """An algorithm for a user's objective: `objective(level)` builds it at each risk level
+    (levels are then any numbers; the objective checks its own)."""
+    if optimiser not in OPTIMISERS:
+        raise RewardRiskError(f"unknown optimiser {optimiser!r}; valid: {', '.join(OPTIMISERS)}")
+    return Algorithm(f"{name}-{optimiser}", optimiser, objective, "level")

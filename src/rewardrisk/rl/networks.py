@@ -1,0 +1,139 @@
+"""Policies and critic (docs/math.md §4): 2x64 tanh MLPs as plain pytrees of arrays.
+
+- Diagonal Gaussian for continuous actions: mean from the MLP (its output bias
+  initialised to `mean_bias`), log-std a parameter, trainable or held fixed.
+- Categorical ("Boltzmann") for discrete actions: logits from the MLP.
+- Critic: a separate 2x64 tanh MLP with one output per advantage channel.
+Orthogonal initialisation (gain sqrt 2 hidden, 0.01 policy head, 1 value head).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+HIDDEN = (64, 64)
+
+
+def orthogonal(key, shape, gain=1.0):
+    """A Haar-random matrix with orthonormal rows or columns, times `gain`.
+
+    Householder QR in plain jnp rather than `jax.nn.initializers.orthogonal`:
+    that one calls LAPACK, and several such calls in one vmapped program
+    deadlock XLA's CPU runtime on small machines (seen on 2 cores).
+    """
+    n_in, n_out = shape
+    rows, cols = max(n_in, n_out), min(n_in, n_out)
+    a = jax.random.normal(key, (rows, cols), jnp.float32)
+    index = jnp.arange(rows)
+
+    def reflect(k, carry):
+        r, q = carry
+        x = jnp.where(index >= k, r[:, k], 0.0)
+        alpha = -jnp.where(x[k] >= 0, 1.0, -1.0) * jnp.linalg.norm(x)
+        v = x - alpha * (index == k)
+        v = v / jnp.maximum(jnp.linalg.norm(v), 1e-30)
+        return r - 2.0 * jnp.outer(v, v @ r), q - 2.0 * jnp.outer(q @ v, v)
+
+    r, q = jax.lax.fori_loop(0, cols, reflect, (a, jnp.eye(rows, dtype=jnp.float32)))
+    q = q[:, :cols] * jnp.sign(jnp.diagonal(r))  # unique QR with R's diagonal > 0: Q is Haar
+    return gain * (q if n_in >= n_out else q.T)
+
+
+def init_mlp(key, sizes, out_gain):
+    layers = []
+    keys = jax.random.split(key, len(sizes) - 1)
+    for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:])):
+        gain = out_gain if i == len(sizes) - 2 else math.sqrt(2.0)
+        w = orthogonal(k, (n_in, n_out), gain)
+        layers.append({"w": w, "b": jnp.zeros(n_out, jnp.float32)})
+    return layers
+
+
+def mlp(layers, x):
+    for layer in layers[:-1]:
+        x = jnp.tanh(x @ layer["w"] + layer["b"])
+    return x @ layers[-1]["w"] + layers[-1]["b"]
+
+
+@dataclasses.dataclass(frozen=True)
+class GaussianPolicy:
+    """pi(a|s) = Normal(mlp(s), exp(log_std)^2), diagonal."""
+
+    action_dim: int
+    log_std_init: float = 0.0
+    trainable_std: bool = True
+    mean_bias: float = 0.0
+    discrete: bool = False
+
+    def init(self, key, obs_size):
+        layers = init_mlp(key, (obs_size, *HIDDEN, self.action_dim), 0.01)
+        layers[-1]["b"] = jnp.full(self.action_dim, self.mean_bias, jnp.float32)
+        return {"mlp": layers, "log_std": jnp.full(self.action_dim, self.log_std_init, jnp.float32)}
+
+    def distribution(self, params, obs):
+        """(mean, log_std) broadcast to the batch."""
+        mean = mlp(params["mlp"], obs)
+        log_std = params["log_std"] if self.trainable_std else jax.lax.stop_gradient(params["log_std"])
+        return mean, jnp.broadcast_to(log_std, mean.shape)
+
+    def sample(self, key, dist):
+        mean, log_std = dist
+        return mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+
+    def mode(self, dist):
+        return dist[0]
+
+    def log_prob(self, dist, action):
+        mean, log_std = dist
+        z = (action - mean) * jnp.exp(-log_std)
+        return jnp.sum(-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi), axis=-1)
+
+    def entropy(self, dist):
+        return jnp.sum(dist[1] + 0.5 * math.log(2 * math.pi * math.e), axis=-1)
+
+    def kl(self, old, new):
+        """KL(old || new) per state."""
+        (m0, s0), (m1, s1) = old, new
+        return jnp.sum(s1 - s0 + (jnp.exp(2 * s0) + (m0 - m1) ** 2) / (2 * jnp.exp(2 * s1)) - 0.5, axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class CategoricalPolicy:
+    """pi(a|s) = softmax(mlp(s))."""
+
+    n_actions: int
+    discrete: bool = True
+
+    def init(self, key, obs_size):
+        return {"mlp": init_mlp(key, (obs_size, *HIDDEN, self.n_actions), 0.01)}
+
+    def distribution(self, params, obs):
+        return jax.nn.log_softmax(mlp(params["mlp"], obs))
+
+    def sample(self, key, logits):
+        return jax.random.categorical(key, logits)
+
+    def mode(self, logits):
+        return jnp.argmax(logits, axis=-1)
+
+    def log_prob(self, logits, action):
+        return jnp.take_along_axis(logits, action[..., None].astype(jnp.int32), axis=-1)[..., 0]
+
+    def entropy(self, logits):
+        return -jnp.sum(jnp.exp(logits) * logits, axis=-1)
+
+    def kl(self, old, new):
+        return jnp.sum(jnp.exp(old) * (old - new), axis=-1)
+
+
+def init_critic(key, obs_size, n_channels):
+    return init_mlp(key, (obs_size, *HIDDEN, n_channels), 1.0)
+
+
+def critic(params, obs):
+    """[..., n_channels] value estimates."""
+    return mlp(params, obs)

@@ -1,0 +1,92 @@
+"""PPO (docs/math.md §4): clipped surrogate, epochs of shuffled minibatches.
+
+Defaults: clip 0.2, value coefficient 0.5, Adam 3e-4 decaying linearly to 0,
+10 epochs, minibatch 64, per-minibatch advantage normalisation, global
+gradient-norm clip 0.5. Minibatches are fixed-size (see `minibatches`).
+
+As an optimiser (the interface TRPO shares):
+    opt = PPO(PPOConfig(), policy, n_updates, batch_size)
+    state = opt.init(policy_params, critic_params)
+    policy_params, critic_params, state, info = opt.update(state, policy_params, critic_params, batch, key, objective)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from rewardrisk.rl.minibatches import Batch, minibatch_epochs
+from rewardrisk.rl.networks import critic
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    learning_rate: float = 3e-4
+    n_epochs: int = 10
+    minibatch_size: int = 64
+    clip: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    max_grad_norm: float = 0.5
+
+
+def make_optimizer(cfg: PPOConfig, n_updates: int, batch_size: int):
+    n_minibatches = max(batch_size // cfg.minibatch_size, 1)
+    schedule = optax.linear_schedule(cfg.learning_rate, 0.0, n_updates * cfg.n_epochs * n_minibatches)
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(schedule, eps=1e-5))
+
+
+def ppo_loss(params, policy, batch: Batch, cfg: PPOConfig):
+    dist = policy.distribution(params["policy"], batch.obs)
+    log_prob = policy.log_prob(dist, batch.action)
+    ratio = jnp.exp(log_prob - batch.log_prob)
+    adv = (batch.advantage - batch.advantage.mean()) / (batch.advantage.std() + 1e-8)
+    policy_loss = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv))
+    value_loss = jnp.mean(jnp.sum((critic(params["critic"], batch.obs) - batch.targets) ** 2, axis=-1))
+    entropy = jnp.mean(policy.entropy(dist))
+    loss = policy_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
+    approx_kl = jnp.mean((ratio - 1) - (log_prob - batch.log_prob))
+    return loss, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy, "kl": approx_kl}
+
+
+def ppo_update(params, opt_state, optimizer, policy, batch: Batch, key, cfg: PPOConfig):
+    """cfg.n_epochs epochs over shuffled minibatches; returns (params, opt_state, info)."""
+    grad_fn = jax.grad(ppo_loss, has_aux=True)
+
+    def minibatch_step(carry, idx):
+        params, opt_state = carry
+        mb = jax.tree.map(lambda x: x[idx], batch)
+        grads, info = grad_fn(params, policy, mb, cfg)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), info
+
+    n = batch.log_prob.shape[0]
+    (params, opt_state), info = minibatch_epochs(minibatch_step, (params, opt_state), key, n, cfg.minibatch_size,
+                                                 cfg.n_epochs)  # fmt: skip
+    return params, opt_state, jax.tree.map(jnp.mean, info)
+
+
+@dataclasses.dataclass(frozen=True)
+class PPO:
+    """PPO as an optimiser: one Adam over the policy and the critic."""
+
+    config: PPOConfig
+    policy: Any
+    n_updates: int
+    batch_size: int
+
+    def _adam(self):
+        return make_optimizer(self.config, self.n_updates, self.batch_size)
+
+    def init(self, policy_params, critic_params):
+        return self._adam().init({"policy": policy_params, "critic": critic_params})
+
+    def update(self, state, policy_params, critic_params, batch: Batch, key, objective):
+        """PPO needs only the batch's direction advantage; `objective` is the TRPO interface's."""
+        params = {"policy": policy_params, "critic": critic_params}
+        params, state, info = ppo_update(params, state, self._adam(), self.policy, batch, key, self.config)
+        return params["policy"], params["critic"], state, info

@@ -1,0 +1,145 @@
+"""TRPO (docs/math.md §4), read top to bottom.
+
+1. g = gradient of the surrogate mean(ratio * A_dir) (+ entropy bonus) at theta_old;
+2. x = F^{-1} g by conjugate gradient (15 iterations, damping 0.1), F the
+   Fisher matrix of the mean KL, applied as Fisher-vector products;
+3. full step sqrt(2 max_kl / x^T F x) x;
+4. backtracking line search over step fractions 0.8^i: accept the first
+   candidate whose line-search objective L improves on L(theta_old) and whose
+   mean KL <= max_kl, else keep theta_old;
+5. the critic by Adam (1e-3), vf_iters epochs of minibatches of 64.
+The direction's advantage and L come from the objective (RMAD-TRPO has its own).
+`TRPO` wraps the steps in the optimiser interface that PPO shares.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax.flatten_util import ravel_pytree
+
+from rewardrisk.rl.minibatches import Batch, minibatch_epochs
+from rewardrisk.rl.networks import critic
+
+
+@dataclasses.dataclass(frozen=True)
+class TRPOConfig:
+    max_kl: float = 0.01
+    cg_iters: int = 15
+    cg_damping: float = 0.1
+    line_search_steps: int = 10
+    line_search_shrink: float = 0.8
+    ent_coef: float = 0.0
+    vf_iters: int = 10
+    vf_lr: float = 1e-3
+    minibatch_size: int = 64
+
+
+def conjugate_gradient(matvec: Callable, b, iters: int):
+    """Solve A x = b for symmetric positive-definite A given as a matvec."""
+
+    def body(carry, _):
+        x, r, p, rr = carry
+        ap = matvec(p)
+        step = rr / (jnp.dot(p, ap) + 1e-12)
+        x, r = x + step * p, r - step * ap
+        rr_new = jnp.dot(r, r)
+        p = r + (rr_new / (rr + 1e-12)) * p
+        return (x, r, p, rr_new), None
+
+    x0 = jnp.zeros_like(b)
+    (x, *_), _ = jax.lax.scan(body, (x0, b, b, jnp.dot(b, b)), None, length=iters)
+    return x
+
+
+def make_critic_optimizer(cfg: TRPOConfig):
+    return optax.adam(cfg.vf_lr)
+
+
+def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_search_objective: Callable):
+    """Steps 1-4. line_search_objective(ratio, advantages [N, C]) -> scalar L."""
+    flat, unravel = ravel_pytree(policy_params)
+    old_dist = jax.lax.stop_gradient(policy.distribution(policy_params, batch.obs))
+    adv = (batch.advantage - batch.advantage.mean()) / (batch.advantage.std() + 1e-8)
+
+    def ratio_and_dist(theta):
+        dist = policy.distribution(unravel(theta), batch.obs)
+        return jnp.exp(policy.log_prob(dist, batch.action) - batch.log_prob), dist
+
+    def entropy_bonus(dist):
+        return cfg.ent_coef * jnp.mean(policy.entropy(dist))
+
+    def direction_surrogate(theta):
+        ratio, dist = ratio_and_dist(theta)
+        return jnp.mean(ratio * adv) + entropy_bonus(dist)
+
+    def mean_kl(theta):
+        return jnp.mean(policy.kl(old_dist, policy.distribution(unravel(theta), batch.obs)))
+
+    def fisher_vector(v):
+        return jax.jvp(jax.grad(mean_kl), (flat,), (v,))[1] + cfg.cg_damping * v
+
+    g = jax.grad(direction_surrogate)(flat)
+    x = conjugate_gradient(fisher_vector, g, cfg.cg_iters)
+    full_step = jnp.sqrt(2.0 * cfg.max_kl / (jnp.dot(x, fisher_vector(x)) + 1e-12)) * x
+
+    def objective_and_kl(theta):
+        ratio, dist = ratio_and_dist(theta)
+        return line_search_objective(ratio, batch.advantages) + entropy_bonus(dist), mean_kl(theta)
+
+    old_objective, _ = objective_and_kl(flat)
+    fractions = cfg.line_search_shrink ** jnp.arange(cfg.line_search_steps)
+    candidates = flat[None] + fractions[:, None] * full_step[None]
+    objectives, kls = jax.vmap(objective_and_kl)(candidates)
+    accept = (objectives > old_objective) & (kls <= cfg.max_kl)
+    first = jnp.argmax(accept)
+    accepted = accept[first]
+    new_flat = jnp.where(accepted, candidates[first], flat)
+    info = {
+        "kl": jnp.where(accepted, kls[first], 0.0),
+        "policy_loss": -jnp.where(accepted, objectives[first], old_objective),
+        "step_accepted": accepted.astype(jnp.float32),
+        "step_fraction": jnp.where(accepted, fractions[first], 0.0),
+        "entropy": jnp.mean(policy.entropy(old_dist)),
+    }
+    return unravel(new_flat), info
+
+
+def fit_critic(critic_params, opt_state, optimizer, obs, targets, key, cfg: TRPOConfig):
+    """Step 5: vf_iters epochs of Adam on the squared error, minibatches of 64."""
+    def loss(params, idx):
+        return jnp.mean(jnp.sum((critic(params, obs[idx]) - targets[idx]) ** 2, axis=-1))
+
+    def minibatch_step(carry, idx):
+        params, opt_state = carry
+        value, grads = jax.value_and_grad(loss)(params, idx)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), value
+
+    (critic_params, opt_state), losses = minibatch_epochs(minibatch_step, (critic_params, opt_state), key, obs.shape[0],
+                                                          cfg.minibatch_size, cfg.vf_iters)  # fmt: skip
+    return critic_params, opt_state, jnp.mean(losses)
+
+
+@dataclasses.dataclass(frozen=True)
+class TRPO:
+    """TRPO as an optimiser: a natural-gradient policy step, then Adam on the critic."""
+
+    config: TRPOConfig
+    policy: Any
+    n_updates: int = 0  # the PPO interface's; TRPO's step size comes from max_kl
+    batch_size: int = 0
+
+    def init(self, policy_params, critic_params):
+        return make_critic_optimizer(self.config).init(critic_params)
+
+    def update(self, state, policy_params, critic_params, batch: Batch, key, objective):
+        k_critic, _ = jax.random.split(key)
+        policy_params, info = trpo_policy_step(self.policy, policy_params, batch, self.config, objective.surrogate)
+        critic_params, state, value_loss = fit_critic(critic_params, state, make_critic_optimizer(self.config),
+                                                      batch.obs, batch.targets, k_critic, self.config)  # fmt: skip
+        return policy_params, critic_params, state, {**info, "value_loss": value_loss}

@@ -1,0 +1,73 @@
+"""Checkpoints as data (`rewardrisk.io` arrays files, written atomically): the
+training state between chunks, and trained policies. The structure comes back
+from a template built from the stored config, so nothing is unpickled.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from rewardrisk import envs
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.io import load_arrays, restore_tree, save_arrays
+from rewardrisk.training.config import TrainConfig
+from rewardrisk.training.trainer import make_policy
+
+TRAINING_FILE = "training.npz"
+
+
+# --- training state, between chunks --------------------------------------------------
+
+
+def save_training(directory, config, levels, seeds, state, iterations_done: int, history: list[dict],
+                  algorithm: str | None = None) -> None:  # fmt: skip
+    metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]} if history else {}
+    meta = {"config": config.to_dict(), "levels": np.asarray(levels).tolist(), "seeds": np.asarray(seeds).tolist(),
+            "iterations_done": iterations_done, "metric_names": sorted(metrics),
+            "algorithm": algorithm or config.algo}  # fmt: skip
+    save_arrays(Path(directory) / TRAINING_FILE, (state, [metrics[k] for k in sorted(metrics)]), meta)
+
+
+def load_training(directory, config, levels, seeds, algorithm: str | None = None):
+    """The saved training of exactly this config/levels/seeds (and algorithm), or None if there is none."""
+    path = Path(directory) / TRAINING_FILE
+    if not path.exists():
+        return None
+    leaves, meta = load_arrays(path)
+    same = (meta["config"] == json.loads(json.dumps(config.to_dict()))
+            and np.allclose(meta["levels"], levels) and meta["seeds"] == np.asarray(seeds).tolist()
+            and meta.get("algorithm", config.algo) == (algorithm or config.algo))  # fmt: skip
+    if not same:
+        raise RewardRiskError(f"{path}: a checkpoint of another training is there; use another directory")
+    return leaves, meta
+
+
+def restore_state(template_state, resumed):
+    leaves, meta = resumed
+    names = meta["metric_names"]
+    n_state = len(jax.tree.leaves(template_state))
+    state = restore_tree(template_state, leaves[:n_state])
+    metrics = dict(zip(names, leaves[n_state:]))
+    return state, meta["iterations_done"], [metrics] if metrics else []
+
+
+# --- a trained policy, for evaluation --------------------------------------------------
+
+
+def save_policy(path, config, level: float, seed: int, policy_params) -> None:
+    meta = {"config": config.to_dict(), "level": float(level), "seed": int(seed)}
+    save_arrays(path, policy_params, meta)
+
+
+def load_policy(path):
+    """-> (config, level, seed, policy, params)."""
+    leaves, meta = load_arrays(path)
+    config = TrainConfig.from_dict(meta["config"])
+    env = envs.make(config.env, **config.env_kwargs)
+    policy = make_policy(env, config)
+    template = policy.init(jax.random.PRNGKey(0), env.observation_size)
+    return config, meta["level"], meta["seed"], policy, restore_tree(template, leaves, str(path))

@@ -1,0 +1,41 @@
+"""The paper's hyper-parameters, budgets and risk levels per environment (docs/math.md §6)."""
+
+from __future__ import annotations
+
+from rewardrisk import envs
+from rewardrisk.rl.ppo import PPOConfig
+from rewardrisk.rl.trpo import TRPOConfig
+from rewardrisk.training.config import TrainConfig
+
+PAPER = {
+    "bandit": dict(total_steps=500_000, batch_size=400, log_std_init=-2.0, trainable_std=False, mean_bias=0.8,
+                   max_kl=0.01, trpo_ent=0.0, vf_iters=10, ppo_ent=0.0),
+    "noisy-point-reacher": dict(total_steps=2_000_000, batch_size=2000, gamma=0.9, log_std_init=-2.0,
+                                trainable_std=False, max_kl=0.005, trpo_ent=0.0, vf_iters=10, ppo_ent=0.0),
+    "point-reacher": dict(total_steps=2_000_000, batch_size=2000, gamma=0.9, log_std_init=-2.0,
+                          trainable_std=False, max_kl=0.005, trpo_ent=0.0, vf_iters=10, ppo_ent=0.0),
+    # RCVaR curriculum: tau = scale (1 - alpha), so each target alpha gets its own schedule (§3.3)
+    "bridge": dict(total_steps=300_000, batch_size=1000, gamma=0.86, max_kl=0.005, trpo_ent=0.01, vf_iters=10,
+                   ppo_ent=0.01, curriculum_scale=10.0),
+    "garden": dict(total_steps=400_000, batch_size=1000, gamma=0.92, max_kl=0.005, trpo_ent=0.01, vf_iters=10,
+                   ppo_ent=0.01, curriculum_scale=40.0),
+}  # fmt: skip
+
+PAPER_LEVELS = {
+    "bandit": {"lam": [0.0, 0.58, 0.73, 1.2, 10.0], "alpha": [0.9999, 0.75, 0.62, 0.44, 0.1],
+               "beta": [0.0, 0.25, 0.6, 2.0, 10.0]},
+    "noisy-point-reacher": {"lam": [0.0, 0.2, 0.26, 0.45, 1.5], "alpha": [0.9999, 0.95, 0.88, 0.78, 0.2],
+                            "beta": [0.0, 0.1, 0.2, 0.8, 2.0]},
+    # grid-worlds: one level each; beta is ours (the paper gives none): inside the safe policy's range
+    "bridge": {"lam": [0.5], "alpha": [0.6], "beta": [1.0]},
+    "garden": {"lam": [0.55], "alpha": [0.6], "beta": [1.0]},
+}  # fmt: skip
+
+
+def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
+    """TrainConfig with the paper's settings for `env`, then `overrides`."""
+    env = envs.canonical(env)
+    p = dict(PAPER.get(env, {}))
+    ppo = PPOConfig(ent_coef=p.pop("ppo_ent", 0.0))
+    trpo = TRPOConfig(max_kl=p.pop("max_kl", 0.01), ent_coef=p.pop("trpo_ent", 0.0), vf_iters=p.pop("vf_iters", 10))
+    return TrainConfig(env=env, algo=algo, ppo=ppo, trpo=trpo, **p).replace(**overrides)

@@ -1,0 +1,149 @@
+"""One training run as pure functions (PureJaxRL's `make_train`, split into named steps).
+
+    trainer = Trainer(config)                      # or Trainer(config, algorithm=custom_algorithm(...))
+    state = trainer.init(key)
+    state, metrics = trainer.iteration(state, level)
+        rollout -> occupancy weights -> objective statistics -> channel rewards
+        -> GAE (absorbing tail, horizon) -> optimiser update
+
+Everything jit-compiles and vmaps over keys and risk levels (`training.runner`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from rewardrisk import envs
+from rewardrisk.envs import Box
+from rewardrisk.risk import measures as m
+from rewardrisk.risk.occupancy import occupancy_weights
+from rewardrisk.rl import OPTIMISERS, Algorithm, get_algorithm
+from rewardrisk.rl.advantages import gae, tail_value
+from rewardrisk.rl.minibatches import Batch
+from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy, init_critic
+from rewardrisk.rl.rollout import EnvCarry, reset_envs, rollout
+from rewardrisk.training.config import TrainConfig, validate_config
+
+
+class RunnerState(NamedTuple):
+    policy_params: Any
+    critic_params: Any
+    opt_state: Any  # the optimiser's (PPO: Adam over policy and critic; TRPO: the critic's Adam)
+    env: EnvCarry
+    key: jax.Array
+    iteration: jax.Array
+
+
+def make_policy(env, config: TrainConfig):
+    if isinstance(env.action_space, Box):
+        return GaussianPolicy(env.action_space.shape[0], config.log_std_init, config.trainable_std, config.mean_bias)
+    return CategoricalPolicy(env.action_space.n)
+
+
+def default_n_envs(batch_size: int, horizon: int) -> int:
+    if horizon <= batch_size and batch_size % horizon == 0:
+        return batch_size // horizon
+    return math.gcd(batch_size, 16) or 1
+
+
+class Trainer:
+    """The pure functions of one training run; see the module docstring."""
+
+    def __init__(self, config: TrainConfig, algorithm: Algorithm | None = None):
+        validate_config(config)
+        self.config = config
+        self.env = envs.make(config.env, **config.env_kwargs)
+        self.algo: Algorithm = algorithm or get_algorithm(config.algo)
+        self.policy = make_policy(self.env, config)
+        self.gamma = self.env.gamma if config.gamma is None else config.gamma
+        self.n_envs = config.n_envs or default_n_envs(config.batch_size, self.env.horizon)
+        self.n_steps = config.batch_size // self.n_envs
+        self.batch_size = self.n_steps * self.n_envs
+        self.n_iterations = max(config.total_steps // self.batch_size, 1)
+        settings = getattr(config, self.algo.optimiser)  # config.ppo or config.trpo
+        self.optimiser = OPTIMISERS[self.algo.optimiser](settings, self.policy, self.n_iterations, self.batch_size)
+
+    def init(self, key) -> RunnerState:
+        k_pi, k_v, k_env, key = jax.random.split(key, 4)
+        pi = self.policy.init(k_pi, self.env.observation_size)
+        vf = init_critic(k_v, self.env.observation_size, self.algo.n_channels)
+        carry = reset_envs(self.env, k_env, self.n_envs)
+        return RunnerState(pi, vf, self.optimiser.init(pi, vf), carry, key, jnp.zeros((), jnp.int32))
+
+    def curriculum_tau(self, level):
+        """RCVaR's curriculum half-life at target alpha `level`: fixed, or scale (1 - alpha) (§3.3)."""
+        if self.config.curriculum_tau is not None:
+            return self.config.curriculum_tau
+        if self.config.curriculum_scale is not None:
+            return self.config.curriculum_scale * (1.0 - jnp.asarray(level))
+        return None
+
+    def objective(self, level, iteration):
+        return self.algo.make_objective(level, iteration=iteration, curriculum_tau=self.curriculum_tau(level),
+                                        offset=self.config.offset)  # fmt: skip
+
+    def weighted_sample(self, trans):
+        """The batch's rewards and occupancy weights, absorbing tails included (docs/math.md §1.2).
+
+        With absorbing termination, each step that terminated its episode at time k
+        is followed by T - k - 1 unsimulated tail steps paying `trans.tail_reward`:
+        one pseudo-sample per step (weight 0 unless it terminated) after the steps.
+        """
+        r, k = trans.reward.reshape(-1), trans.time.reshape(-1)
+        if not self.env.absorbing_termination:
+            return r, occupancy_weights(k, self.gamma), None
+        tail_length = jnp.where(trans.terminated, self.env.horizon - trans.time - 1, 0)
+        w = occupancy_weights(k, self.gamma, absorbing_tail=tail_length.reshape(-1))
+        return jnp.concatenate([r, trans.tail_reward.reshape(-1)]), w, tail_length
+
+    def advantages(self, objective, trans, last_value, r, w, tail_length):
+        stats = objective.stats(r, w)
+        channels = objective.channel_rewards(trans.reward, stats)
+        if tail_length is None:
+            tails = jnp.zeros_like(channels)
+        else:
+            tails = tail_value(objective.channel_rewards(trans.tail_reward, stats), self.gamma, tail_length[..., None])
+        adv, targets = gae(channels, trans.value, last_value, trans.terminated, trans.truncated, tails,
+                           self.gamma, self.config.gae_lambda)  # fmt: skip
+        return adv, targets, stats
+
+    def iteration(self, state: RunnerState, level):
+        key, k_roll, k_update = jax.random.split(state.key, 3)
+        objective = self.objective(level, state.iteration)
+        trans, env_carry, last_value = rollout(self.env, self.policy, state.policy_params, state.critic_params,
+                                               state.env, k_roll, self.n_steps, self.gamma)  # fmt: skip
+        r, w, tail_length = self.weighted_sample(trans)
+        adv, targets, stats = self.advantages(objective, trans, last_value, r, w, tail_length)
+        flat = lambda x: x.reshape((self.batch_size,) + x.shape[2:])  # noqa: E731
+        batch = Batch(obs=flat(trans.obs), action=flat(trans.action), log_prob=flat(trans.log_prob),
+                      advantage=flat(objective.direction_advantage(adv, stats)),
+                      advantages=flat(adv), targets=flat(targets))  # fmt: skip
+        pi, vf, opt_state, info = self.optimiser.update(state.opt_state, state.policy_params, state.critic_params,
+                                                        batch, k_update, objective)  # fmt: skip
+        new_state = RunnerState(pi, vf, opt_state, env_carry, key, state.iteration + 1)
+        return new_state, self.metrics(state, objective, trans, r, w, info)
+
+    def metrics(self, state, objective, trans, r, w, info):
+        alpha = getattr(objective, "alpha", self.config.metric_alpha)
+        n_done = jnp.sum(trans.terminated | trans.truncated)
+        return {
+            "env_steps": (state.iteration + 1) * self.batch_size,
+            "J": m.expected_reward(r, w),
+            "rmad": m.rmad(r, w),
+            "volatility": m.volatility(r, w),
+            "rcvar": m.rcvar(r, w, alpha),
+            "alpha": jnp.asarray(alpha, jnp.float32),
+            "objective": objective.value(r, w),
+            "episode_return": jnp.where(n_done > 0, jnp.sum(trans.episode_return) / jnp.maximum(n_done, 1), jnp.nan),
+            "kl": info["kl"],
+            "policy_loss": info["policy_loss"],
+            "value_loss": info["value_loss"],
+            "entropy": info["entropy"],
+        }
+
+    def run(self, state, level, n_iterations: int):
+        return jax.lax.scan(lambda s, _: self.iteration(s, level), state, None, length=n_iterations)

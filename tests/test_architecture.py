@@ -1,0 +1,149 @@
+"""The package's layers: imports run one way, with no cycle, and cheap modules stay cheap.
+
+Layers, bottom to top (a module may import its own layer and the ones below):
+
+    errors, io  <  risk  <  envs  <  rl  <  training  <  evaluation  <  experiments  <  cli
+
+Imports of rewardrisk modules sit at the top of a module; only `cli.py` imports a
+command's layer inside the command, so that `rewardrisk --help` and `measure`
+start without loading the training stack.
+"""
+
+import ast
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "src" / "rewardrisk"
+LAYERS = {"errors": 0, "io": 0, "risk": 1, "envs": 2, "rl": 3, "training": 4, "evaluation": 5, "experiments": 6,
+          "cli": 7, "__main__": 8, "__init__": 8}  # fmt: skip
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def layer(module: str) -> int:
+    parts = module.split(".")
+    return LAYERS[parts[1] if len(parts) > 1 else "__init__"]
+
+
+def imports(path: Path):
+    """(imported rewardrisk module, line, at module level?) for every import in the file."""
+    tree = ast.parse(path.read_text())
+    top = {id(node) for node in tree.body}
+    package = module_name(path) if path.name == "__init__.py" else module_name(path).rpartition(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else []))
+            # `from package import module` imports the module; `from module import name`, the module
+            names = [n for n in (f"{base}.{a.name}" for a in node.names) if _is_module(n)] or [base]
+        else:
+            continue
+        for name in names:
+            if name.startswith("rewardrisk") and _is_module(name):
+                yield name, node.lineno, id(node) in top
+
+
+def _is_module(name: str) -> bool:
+    path = PACKAGE.parent / Path(*name.split("."))
+    return path.with_suffix(".py").exists() or (path / "__init__.py").exists()
+
+
+def graph():
+    edges = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        edges[module_name(path)] = list(imports(path))
+    return edges
+
+
+def test_every_module_belongs_to_a_layer():
+    for module in graph():
+        assert layer(module) is not None, module
+    assert len([m for m in graph() if m.count(".") == 1]) <= 12, "the top level shows the layers, not modules"
+
+
+def test_imports_never_run_up_the_layers():
+    wrong = [f"{m} -> {target} (line {line})" for m, targets in graph().items() for target, line, _ in targets
+             if target != "rewardrisk" and layer(target) > layer(m)]  # fmt: skip
+    assert not wrong, "\n".join(wrong)
+
+
+def test_no_import_cycles():
+    edges = {m: {t for t, _, _ in targets if t in graph() and t != m} for m, targets in graph().items()}
+    # a package imports its own modules (re-exports); its modules importing the package back is the cycle to catch
+    state, path = {}, []
+
+    def visit(node):
+        state[node] = "open"
+        path.append(node)
+        for nxt in sorted(edges.get(node, ())):
+            if nxt.startswith(node + "."):
+                continue
+            if state.get(nxt) == "open":
+                raise AssertionError("import cycle: " + " -> ".join(path[path.index(nxt):] + [nxt]))
+            if nxt not in state:
+                visit(nxt)
+        path.pop()
+        state[node] = "done"
+
+    for module in sorted(edges):
+        if module not in state:
+            visit(module)
+
+
+def test_internal_imports_sit_at_the_top_of_modules():
+    inside = [f"{m}: {target} (line {line})" for m, targets in graph().items() if m != "rewardrisk.cli"
+              for target, line, at_top in targets if not at_top]  # fmt: skip
+    assert not inside, "\n".join(inside)
+
+
+@pytest.mark.parametrize("module, forbidden", [
+    ("rewardrisk.risk.measures", ("gymnasium", "scipy", "rewardrisk.envs", "optax")),
+    ("rewardrisk.risk", ("gymnasium", "rewardrisk.envs", "rewardrisk.rl")),
+    ("rewardrisk", ("gymnasium", "rewardrisk.envs", "matplotlib")),
+])  # fmt: skip
+def test_importing_the_measures_loads_no_environment(module, forbidden):
+    code = f"import sys, {module}; print(' '.join(sorted(sys.modules)))"
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert not [m for m in loaded if m.split(".")[0] in forbidden or any(m.startswith(f + ".") or m == f
+                                                                          for f in forbidden)]  # fmt: skip
+
+
+def test_every_cited_section_of_the_math_exists():
+    """Code, tests and docs cite `docs/math.md §n` (or §n.m); each section must be there."""
+    headings = set(re.findall(r"^#{2,3} (\d+(?:\.\d+)?)[. ]", (ROOT / "docs" / "math.md").read_text(), flags=re.M))
+    cited = {}
+    files = [*PACKAGE.rglob("*.py"), *(ROOT / "tests").glob("*.py"), *(ROOT / "docs").glob("*.md"), ROOT / "README.md",
+             *(ROOT / "benchmarks").glob("*.py"), *(ROOT / "experiments").rglob("*.py"), *(ROOT / "scripts").glob("*.py"),
+             *PACKAGE.rglob("*.toml")]  # fmt: skip
+    for path in files:
+        text = path.read_text()
+        for section in re.findall(r"math\.md §(\d+(?:\.\d+)?)", text) + (
+                re.findall(r"(?<![\w/])§(\d+(?:\.\d+)?)", text) if path.name == "math.md" else []):  # fmt: skip
+            cited.setdefault(section, path)
+    assert len(cited) >= 6
+    missing = {s: str(p.relative_to(ROOT)) for s, p in cited.items() if s not in headings}
+    assert not missing, missing
+
+
+def test_nothing_points_outside_the_repository():
+    """A clone has neither the notes beside the repository nor its tracker: nothing refers to them."""
+    files = [p for p in ROOT.rglob("*") if p.is_file() and p.suffix in (".py", ".md", ".toml", ".txt", ".cfg")
+             and not any(part in (".venv", "mutants", "results", ".git", ".pytest_cache", ".hypothesis", "build")
+                         or part.endswith(".egg-info") for part in p.relative_to(ROOT).parts)]  # fmt: skip
+    bad = []
+    for path in files:
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            if re.search(r"\.\./shared|SPEC\.md|\bSPEC \d|\bissue #?\d|\bissues? \d", line):
+                bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()[:80]}")
+    assert not bad, "\n".join(bad)
