@@ -65,7 +65,7 @@ def sb3(algo: str, env_id: str, total_steps: int, repeats: int = 3, seed: int = 
     import gymnasium
     import torch
 
-    import rewardrisk  # noqa: F401  (registers rewardrisk/... with gymnasium)
+    import rewardrisk.envs  # noqa: F401  (registers rewardrisk/... with gymnasium)
 
     torch.set_num_threads(threads)  # ours runs on one core: so does the peer, unless asked otherwise
     if algo == "ppo":

@@ -43,7 +43,7 @@ def main() -> int:
     mutmut("export-cicd-stats")
     stats = json.loads((ROOT / "mutants" / "mutmut-cicd-stats.json").read_text())
     status = {}
-    for line in mutmut("results").splitlines():
+    for line in mutmut("results", "--all", "true").splitlines():
         name, _, state = line.strip().rpartition(": ")
         if name:
             status[name] = state
@@ -53,9 +53,10 @@ def main() -> int:
     stale = sorted(n for n in equivalent if status.get(n) != "survived")
     killed = stats["killed"] + stats["timeout"]
     survived = stats["survived"] + stats["suspicious"] + stats["segfault"] - len(judged)
+    not_checked = sum(1 for s in status.values() if s == "not checked")
     print(f"mutants: {stats['total']}  killed: {stats['killed']}  timeout: {stats['timeout']}  "
           f"survived: {stats['survived']} ({len(judged)} judged equivalent)  suspicious: {stats['suspicious']}  "
-          f"no tests: {stats['no_tests']}  skipped: {stats['skipped']}")  # fmt: skip
+          f"no tests: {stats['no_tests']}  skipped: {stats['skipped']}  not checked: {not_checked}")  # fmt: skip
     print(f"mutation score: {killed} / {killed + survived} = {killed / max(killed + survived, 1):.1%}")
     for name in survivors:
         if name not in equivalent:

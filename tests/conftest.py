@@ -1,3 +1,5 @@
+import os
+
 import jax
 import pytest
 from hypothesis import HealthCheck, settings
@@ -10,6 +12,9 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile("rewardrisk")
+if "MUTANT_UNDER_TEST" in os.environ:  # `make mutate` runs each property test once a mutant: fewer examples
+    settings.register_profile("mutation", parent=settings.get_profile("rewardrisk"), max_examples=15)
+    settings.load_profile("mutation")
 
 
 @pytest.fixture

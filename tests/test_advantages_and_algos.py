@@ -163,7 +163,8 @@ def test_custom_algorithm_takes_any_level_and_objective():
     np.testing.assert_allclose(algo.check_levels([-3.0, 7.0]), [-3.0, 7.0])
     obj = algo.make_objective(2.0)
     np.testing.assert_allclose(obj.value(jnp.array([1.0, 3.0]), jnp.ones(2)), 0.0)
-    with pytest.raises(RewardRiskError, match="unknown optimiser 'sgd'"):
+    assert algo.optimiser == "ppo" and custom_algorithm("trpo", lambda level: o.Neutral()).optimiser == "trpo"
+    with pytest.raises(RewardRiskError, match="^unknown optimiser 'sgd'; valid: ppo, trpo$"):
         custom_algorithm("sgd", lambda level: o.Neutral())
 
 
@@ -180,8 +181,28 @@ def test_trainer_objective_follows_the_curriculum_scale():
     np.testing.assert_allclose(float(trainer.objective(1.0, 3).alpha), 1.0)  # target 1: no curriculum
     fixed = Trainer(paper_config("bridge", "rcvar-ppo", curriculum_tau=2.0))
     np.testing.assert_allclose(float(fixed.objective(0.2, 2).alpha), 0.5 * 0.8 + 0.2, rtol=1e-6)
+    short = Trainer(paper_config("bridge", "rcvar-ppo", curriculum_tau=0.5))  # a half-life under one iteration
+    np.testing.assert_allclose(float(short.objective(0.2, 1).alpha), 0.25 * 0.8 + 0.2, rtol=1e-6)
+    assert fixed.objective(0.2, 2).offset is True
+    assert Trainer(paper_config("bridge", "rcvar-ppo", offset=False)).objective(0.2, 2).offset is False
     mad = Trainer(paper_config("bridge", "rmad-ppo"))
     np.testing.assert_allclose(float(mad.objective(0.3, 5).lam), 0.3)
+
+
+def test_check_levels_refuses_what_an_algorithm_does_not_take():
+    np.testing.assert_array_equal(get_algorithm("ppo").check_levels(None), [0.0])
+    np.testing.assert_array_equal(get_algorithm("ppo").check_levels([]), [0.0])
+    with pytest.raises(RewardRiskError, match="^algorithm ppo is risk-neutral and takes no risk parameter$"):
+        get_algorithm("ppo").check_levels([0.5])
+    for empty in (None, []):
+        with pytest.raises(RewardRiskError, match=r"^algorithm rcvar-ppo needs --alpha \(one or more values\)$"):
+            get_algorithm("rcvar-ppo").check_levels(empty)
+    levels = get_algorithm("rcvar-ppo").check_levels([1, 0.5])
+    assert levels.dtype == np.float64 and levels.tolist() == [1.0, 0.5]
+    with pytest.raises(RewardRiskError, match=r"alpha must lie in \(0, 1\]"):
+        get_algorithm("rcvar-trpo").check_levels([0.5, 1.5])
+    with pytest.raises(RewardRiskError, match="beta must be >= 0"):
+        get_algorithm("mean-sqrt-volatility-ppo").check_levels([-1.0])
 
 
 def test_unknown_algorithm_lists_valid_ones():

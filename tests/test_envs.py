@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import rewardrisk  # noqa: F401  (registers the gymnasium ids)
+import rewardrisk.envs  # noqa: F401  (registers the gymnasium ids)
 from rewardrisk import envs
 from rewardrisk.envs.bandit import closed_form_objective
 from rewardrisk.envs.gym_adapter import GYM_IDS
@@ -133,3 +133,15 @@ def test_gymnasium_registration_and_checker(name):
 def test_unknown_env_lists_valid_ones():
     with pytest.raises(RewardRiskError, match="valid: bandit, bridge, garden, noisy-point-reacher, point-reacher"):
         envs.make("hopper-v9")
+
+
+def test_gymnasium_make_imports_the_envs_itself():
+    """A fresh interpreter: `import rewardrisk` registers nothing; the module prefix does it."""
+    import subprocess
+    import sys
+
+    code = ("import gymnasium, rewardrisk; assert 'rewardrisk/Bandit-v0' not in gymnasium.registry; "
+            "env = gymnasium.make('rewardrisk.envs:rewardrisk/Garden-v0'); print(env.reset(seed=0)[0].shape)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "(101,)"  # one-hot of 100 cells and the time remaining

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import rewardrisk  # noqa: F401  (gymnasium registration)
+import rewardrisk.envs  # noqa: F401  (gymnasium registration)
 from rewardrisk import envs
 from rewardrisk.risk import measures as m
 from rewardrisk.cli import main

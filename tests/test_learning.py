@@ -33,7 +33,7 @@ def bandit_objective(action, algo, level):
 
 def bandit_optimum(algo, level):
     grid = np.linspace(0, 1, 100_001)
-    values = np.array([bandit_objective(a, algo, level) for a in grid])
+    values = bandit_objective(grid, algo, level)  # vectorised over the actions
     return grid[values.argmax()], values.max()
 
 
@@ -56,12 +56,14 @@ def test_bandit_algorithms_reach_the_exact_optimum(algo, level):
         assert gap < 0.02, (algo, level, a, best_action, gap)
 
 
+@pytest.mark.slow  # the risk-neutral limit; the default suite keeps the risk-averse ones
 def test_risk_neutral_ppo_and_trpo_go_to_the_zero_action():
     for algo in ("ppo", "trpo"):
         result = train(paper_config("bandit", algo, total_steps=40_000), None, seeds=[0, 1], progress=False)
         assert np.all(trained_mean_actions(result) < 0.15), algo
 
 
+@pytest.mark.slow  # a monotone sweep of levels; each level's optimum is checked in the default suite
 def test_more_risk_aversion_means_a_safer_bandit_action():
     """rmad-ppo at lam 0, 0.58, 1.2 and 10 in one vmapped program: the mean action rises with lam."""
     result = train(paper_config("bandit", "rmad-ppo", total_steps=40_000), [0.0, 0.58, 1.2, 10.0], seeds=[0],

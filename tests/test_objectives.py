@@ -7,7 +7,7 @@ import pytest
 
 from rewardrisk.risk import measures as m
 from rewardrisk.risk import objectives as o
-from rewardrisk.errors import RewardRiskError
+from rewardrisk.errors import CoherenceWarning, RewardRiskError
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -141,6 +141,18 @@ def test_alpha_curriculum():
     assert np.all(np.diff(np.asarray(o.alpha_curriculum(ks, alpha_bar, tau))) < 0)
 
 
+def test_two_channels_on_a_rollout_shaped_batch():
+    """Training passes rewards as [T, E]: the channels stack last, [T, E, 2]."""
+    obj = o.MeanRMAD(0.5, two_channels=True)
+    r = jnp.array([[1.0, 4.0, 2.0], [0.0, 2.0, 3.0]])
+    stats = {"J": jnp.asarray(2.0), "psi": jnp.asarray(0.0)}
+    out = obj.channel_rewards(r, stats)
+    assert out.shape == (2, 3, 2)
+    np.testing.assert_allclose(out[..., 0], r)
+    np.testing.assert_allclose(out[..., 1], r - 0.5 * jnp.abs(r - 2.0))
+    assert o.MeanRMAD(0.5).channel_rewards(r, stats).shape == (2, 3, 1)
+
+
 def test_bad_parameters():
     with pytest.raises(RewardRiskError, match="alpha"):
         o.RCVaR(0.0)
@@ -148,5 +160,10 @@ def test_bad_parameters():
         o.MeanRMAD(-1.0)
     with pytest.raises(RewardRiskError, match="beta"):
         o.MeanVolatility(-1.0)
-    with pytest.raises(RewardRiskError, match="alpha_bar"):
+    for cls in (o.MeanSqrtVolatility, o.MeanSqrtSemiVolatility):
+        with pytest.raises(RewardRiskError, match=r"^beta must be >= 0, got -0.5$"):
+            cls(-0.5)
+    with pytest.warns(CoherenceWarning, match="beta=1.5 > 1"):
+        o.MeanSqrtSemiVolatility(1.5)
+    with pytest.raises(RewardRiskError, match=r"^alpha_bar must lie in \(0, 1\], got 1.5$"):
         o.alpha_curriculum(3, 1.5, 1.0)

@@ -88,3 +88,7 @@ def test_long_format_sample_equals_matrix_sample():
     np.testing.assert_allclose(w, w2, rtol=1e-14)
     # episode 1 pays -1 at step 2 with weight 0.25: J = (1 + 1 + 1.25 + 3 + 2 - 0.25) / 3.5
     np.testing.assert_allclose(m.expected_reward(r, w), (1 + 1 + 1.25 + 3 + 2 - 0.25) / 3.5, rtol=1e-12)
+    # horizon 4: episode 0 terminated too (after 3 steps, tail weight 0.125) and episode 1's tail is
+    # two steps (0.25 + 0.125): J = (1 + 1 + 1.25 - 0.125 + 3 + 2 - 0.375) / (1.75 + 0.125 + 1.5 + 0.375)
+    r, w = long_format_sample(episode, step, reward, 0.5, horizon=4, absorbing_reward=-1.0)
+    np.testing.assert_allclose(m.expected_reward(r, w), 7.75 / 3.75, rtol=1e-12)

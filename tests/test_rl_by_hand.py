@@ -97,6 +97,20 @@ def test_ppo_loss_clip_range_and_no_clip_when_ratios_are_one():
     np.testing.assert_allclose(float(info["policy_loss"]), -(1.5 - 1.5 + 1.0 - 1.8) * a / 4, rtol=1e-7)
 
 
+def test_ppo_loss_clips_below_and_uses_the_old_log_probabilities():
+    """Old log-probabilities -1 (the ratio is exp(new - old)); one sample with A < 0 and ratio 0.5
+    takes the lower clip 0.8: min(0.5 A, 0.8 A) = 0.8 A for A < 0."""
+    old = -1.0
+    batch = hand_batch()._replace(log_prob=jnp.full(4, old))
+    ratios = np.array([1.5, 0.5, 0.5, 0.9])
+    params = {"policy": {"log_prob": jnp.log(jnp.asarray(ratios)) + old}, "critic": constant_critic(0.5)}
+    _, info = ppo_loss(params, TablePolicy(), batch, PPOConfig(clip=0.2))
+    a = 1.0 / math.sqrt(2.5)
+    # A = 1, -1, 2, -2: clipped 1.2, lower-clipped 0.8 * -1, unclipped 0.5 * 2, inside 0.9 * -2
+    np.testing.assert_allclose(float(info["policy_loss"]), -(1.2 - 0.8 + 1.0 - 1.8) * a / 4, rtol=1e-7)
+    np.testing.assert_allclose(float(info["kl"]), sum((r - 1) - math.log(r) for r in ratios) / 4, rtol=1e-7)
+
+
 def test_ppo_update_first_adam_step_follows_the_clipped_gradient():
     """One epoch, one minibatch of all four samples. Adam's first step moves every parameter
     by -lr * sign(gradient) (up to eps); the clipped sample 0 has zero gradient and stays.
@@ -413,3 +427,33 @@ def test_training_batches_of_the_terminating_bridge_match_the_exact_occupancy():
     r_exact, w_exact = occupancy_distribution(held.P, held.R, held.start, table, held.gamma, held.horizon)
     np.testing.assert_allclose(float(m.expected_reward(r, w)), float(m.expected_reward(r_exact, w_exact)), atol=0.015)
     np.testing.assert_allclose(float(m.rmad(r, w)), float(m.rmad(r_exact, w_exact)), atol=0.015)
+
+
+def test_channel_rewards_use_the_batch_statistics_in_training():
+    """rmad-ppo on the same hand batch: the falling step's advantage is its R~ plus gamma times the
+    tail's value of R~(-1); R~(r) = r - lam |r - J| + lam psi r at the batch's J and psi."""
+    from rewardrisk.risk import measures as m
+
+    trainer = Trainer(bridge_trainer("rmad-ppo").config.replace(gae_lambda=1.0))
+    trans = bridge_transitions(trainer)
+    r, w, tail_length = trainer.weighted_sample(trans)
+    lam = 0.4
+    adv, _, stats = trainer.advantages(trainer.objective(lam, 0), trans, jnp.zeros((2, 1)), r, w, tail_length)
+    J, psi = float(m.expected_reward(r, w)), float(m.mean_sign_deviation(r, w))
+    np.testing.assert_allclose([float(stats["J"]), float(stats["psi"])], [J, psi], rtol=1e-6)
+    r_tilde = lambda x: x - lam * abs(x - J) + lam * psi * x  # noqa: E731
+    g = 0.86
+    expected = r_tilde(-1.0) + g * r_tilde(-1.0) * (1 - g**6) / (1 - g)
+    np.testing.assert_allclose(float(adv[0, 0, 0]), expected, rtol=1e-5)
+
+
+def test_advantages_without_absorbing_termination_bootstrap_nothing_at_the_horizon():
+    """The ordinary Bridge: no tail pseudo-samples, the horizon step's advantage is its reward."""
+    trainer = Trainer(paper_config("bridge", "ppo", batch_size=14, n_envs=2, gae_lambda=1.0))
+    assert not trainer.env.absorbing_termination
+    trans = bridge_transitions(trainer)._replace(terminated=jnp.zeros((7, 2), bool))
+    r, w, tail_length = trainer.weighted_sample(trans)
+    assert tail_length is None and r.shape == (14,) and w.shape == (14,)
+    adv, targets, _ = trainer.advantages(trainer.objective(0.0, 0), trans, jnp.full((2, 1), 5.0), r, w, None)
+    np.testing.assert_allclose(float(adv[6, 1, 0]), 0.7, rtol=1e-6)  # truncated: no bootstrap
+    np.testing.assert_allclose(float(adv[6, 0, 0]), 0.2 + 0.86 * 5.0, rtol=1e-6)  # cut by the rollout: the critic's 5

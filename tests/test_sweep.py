@@ -2,7 +2,6 @@
 figures, the report and the sweep/plot/report/reproduce CLI."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -437,3 +436,46 @@ def test_reproduce_a_users_toml_end_to_end(tmp_path, capsys):
     assert len(ResultsStore(out).metrics(ResultsStore(out).runs()[0])) == 5  # the quick profile's 2000 steps
     assert {p.name for p in (out / "figures").glob("*.png")} == {"learning-curves.png", "frontier.png",
                                                                   "rcvar-alpha.png", "histograms.png"}
+
+
+TINY_BRIDGE = """
+name = "tiny-bridge"
+env = "bridge"
+seeds = 1
+total_steps = 1000
+[train]
+batch_size = 1000
+[evaluation]
+episodes = 100
+histogram_samples = 1000
+bootstrap = 10
+[algorithms.ppo]
+[algorithms.rcvar-ppo]
+alpha = [0.6]
+"""
+
+
+def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
+    """Bridge: each run's objective is the exact value of its greedy policy, its behaviour is
+    classified, the optimum is the best named fixed policy, and the report and the grid figures
+    are drawn."""
+    from rewardrisk import envs
+    from rewardrisk.evaluation.optimum import exact_policy_values
+    from rewardrisk.experiments.report import write_report
+
+    out = tmp_path / "out"
+    index = sweep(load_config(write_config(tmp_path, TINY_BRIDGE, "bridge.toml")), out, progress=False,
+                  echo=lambda _: None)  # fmt: skip
+    assert index.status.eq("done").all() and len(index) == 2
+    assert set(index.columns) >= {"behaviour", "bad_rate", "goal_rate", "optimal_action"}
+    assert "mean_action" not in index.columns  # the bandit's column is the bandit's
+    fixed = set(envs.make("bridge").fixed_policies())
+    assert set(index.behaviour) <= fixed | {"stall", "other"}
+    names, values = exact_policy_values("bridge", "rcvar-ppo", [0.6])
+    row = index[index.algo == "rcvar-ppo"].iloc[0]
+    assert row.optimal_action == names[int(values[0].argmax())] == "long-bridge"
+    assert row.optimum == pytest.approx(float(values[0].max()), abs=1e-9)
+    assert row.gap == pytest.approx(row.optimum - row.objective, abs=1e-12)
+    assert 0.0 <= row.bad_rate <= 1.0 and 0.0 <= row.goal_rate <= 1.0
+    page = write_report(out).read_text()
+    assert "behaviours" in page and page.count("data:image/png;base64,") == 6  # 4 figures + fixed-policies + layout
