@@ -67,8 +67,8 @@ def graph():
 
 
 def test_every_module_belongs_to_a_layer():
-    for module in graph():
-        assert layer(module) is not None, module
+    unplaced = [m for m in graph() if (m.split(".")[1] if "." in m else "__init__") not in LAYERS]
+    assert not unplaced, unplaced
     assert len([m for m in graph() if m.count(".") == 1]) <= 12, "the top level shows the layers, not modules"
 
 
