@@ -19,7 +19,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "rewardrisk"
-LAYERS = {"errors": 0, "io": 0, "risk": 1, "envs": 2, "rl": 3, "training": 4, "evaluation": 5, "experiments": 6,
+LAYERS = {"errors": 0, "io": 0, "risk": 1, "envs": 2, "rl": 3, "training": 4, "evaluation": 5, "experiments": 6, "agent": 6,
           "cli": 7, "__main__": 8, "__init__": 8}  # fmt: skip
 
 
@@ -102,8 +102,12 @@ def test_no_import_cycles():
 
 
 def test_internal_imports_sit_at_the_top_of_modules():
-    inside = [f"{m}: {target} (line {line})" for m, targets in graph().items() if m != "rewardrisk.cli"
-              for target, line, at_top in targets if not at_top]  # fmt: skip
+    # the exceptions: the CLI imports each command's layer inside the command; the package's
+    # `__getattr__` imports `rewardrisk.Agent` (JAX, gymnasium) only when asked for
+    lazy = {"rewardrisk.cli": None, "rewardrisk": "rewardrisk.agent"}
+    inside = [f"{m}: {target} (line {line})" for m, targets in graph().items()
+              for target, line, at_top in targets
+              if not at_top and m not in lazy or (m in lazy and lazy[m] not in (None, target) and not at_top)]  # fmt: skip
     assert not inside, "\n".join(inside)
 
 

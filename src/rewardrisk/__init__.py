@@ -10,4 +10,13 @@ from rewardrisk.errors import CoherenceWarning, RewardRiskError
 from rewardrisk.risk import measures, objectives
 
 __version__ = "0.1.0"
-__all__ = ["measures", "objectives", "CoherenceWarning", "RewardRiskError", "__version__"]
+__all__ = ["Agent", "measures", "objectives", "CoherenceWarning", "RewardRiskError", "__version__"]
+
+
+def __getattr__(name):
+    # `rewardrisk.Agent` imports JAX, gymnasium and the training stack only when asked for
+    if name == "Agent":
+        from rewardrisk.agent import Agent
+
+        return Agent
+    raise AttributeError(f"module 'rewardrisk' has no attribute {name!r}")

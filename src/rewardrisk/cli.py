@@ -72,6 +72,16 @@ def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_r
 
 
 
+def _json_object(text: str, option: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise RewardRiskError(f"{option} must be a JSON object, e.g. '{{\"k\": 1}}': {err}") from None
+    if not isinstance(value, dict):
+        raise RewardRiskError(f"{option} must be a JSON object, got {type(value).__name__}")
+    return value
+
+
 def _risk_levels(algo_name: str, lam, alpha, beta):
     """The one risk parameter the algorithm takes, from --lam/--alpha/--beta."""
     from rewardrisk.rl import get_algorithm
@@ -85,7 +95,8 @@ def _risk_levels(algo_name: str, lam, alpha, beta):
     return algo, given.get(algo.risk_param) if algo.risk_param else None
 
 
-_ENV_HELP = "Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge."
+_ENV_HELP = ("Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge (JAX); hopper, walker, "
+             "hopper-mujoco, walker-mujoco (noisy robots); or gym:ID for any installed gymnasium id.")
 _ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "
               "objective x optimiser, e.g. mean-sqrt-semi-volatility-ppo.")
 
@@ -103,12 +114,16 @@ _ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo,
 @click.option("--no-offset", is_flag=True, help="RCVaR: transformed reward without the rho offset.")
 @click.option("--curriculum-tau", type=float, default=None,
               help="RCVaR alpha curriculum half-life, fixed. [default: the env's scale x (1 - alpha), docs/math.md §3.3]")
-@click.option("--eval-episodes", type=int, default=2000, show_default=True, help="Validation episodes per policy.")
+@click.option("--env-kwargs", default=None, help='Keyword arguments of the env as a JSON object, e.g. \'{"max_episode_steps": 100}\'.')
+@click.option("--normalize-obs", is_flag=True, help="gymnasium envs: running mean/std observation normalisation.")
+@click.option("--async-envs", is_flag=True, help="gymnasium envs: step each env in its own subprocess.")
+@click.option("--eval-episodes", type=int, default=None,
+              help="Validation episodes per policy. [default: 2000; 20 on gymnasium envs]")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--json", "as_json", is_flag=True, help="Print the evaluation as one JSON document (progress: stderr).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_envs, no_offset, curriculum_tau,
-          eval_episodes, out_dir, as_json, no_progress):
+          env_kwargs, normalize_obs, async_envs, eval_episodes, out_dir, as_json, no_progress):
     """Train ALGO on ENV at every risk level x seed, in one vmapped program.
 
     Writes to --out: metrics.parquet (per iteration, level and seed),
@@ -121,12 +136,20 @@ def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_env
     algo, levels = _risk_levels(algo_name, lam, alpha, beta)
     if seeds < 1:
         raise RewardRiskError(f"--seeds must be >= 1, got {seeds}")
+    host = envs.is_host(env_name)
+    eval_episodes = eval_episodes if eval_episodes is not None else (20 if host else 2000)
     if eval_episodes < 1:
         raise RewardRiskError(f"--eval-episodes must be >= 1, got {eval_episodes}")
     overrides = {k: v for k, v in dict(total_steps=steps, batch_size=batch_size, n_envs=n_envs,
                                          curriculum_tau=curriculum_tau).items() if v is not None}
     if no_offset:
         overrides["offset"] = False
+    if env_kwargs is not None:
+        overrides["env_kwargs"] = _json_object(env_kwargs, "--env-kwargs")
+    if normalize_obs:
+        overrides["normalize_obs"] = True
+    if async_envs:
+        overrides["vectorization"] = "async"
     rows = train_and_evaluate(env_name, algo.name, levels, range(seeds), out_dir, overrides=overrides,
                               eval_episodes=eval_episodes, progress=not no_progress)
     if as_json:

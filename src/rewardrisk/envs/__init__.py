@@ -1,7 +1,9 @@
 """Environments: JAX functional envs (docs/math.md §5), also registered with gymnasium.
 
 bandit, point-reacher, noisy-point-reacher (continuous actions); garden, bridge
-(tabular grid-worlds with discrete actions, `envs.grid`).
+(tabular grid-worlds with discrete actions, `envs.grid`); and on the host, any
+gymnasium env (`envs.host`: `gym:ID`, a user's env, the noisy robots hopper, walker,
+hopper-mujoco, walker-mujoco) with the wrappers of `envs.wrappers`.
 
 `make(name, **kwargs)` returns a functional env; `canonical(name)` resolves an
 alias; `ENVS` lists the names. Importing this package registers the gymnasium
@@ -16,9 +18,11 @@ from rewardrisk.envs.bandit import Bandit
 from rewardrisk.envs.base import Box, Discrete, EnvState, FunctionalEnv, PolicyFamily, TabularModel
 from rewardrisk.envs.grid import Bridge, Garden, GridWorld
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
-from rewardrisk.envs.registry import ALIASES, ENVS, canonical, make
+from rewardrisk.envs.host import ROBOTS, HostEnv
+from rewardrisk.envs.registry import ALIASES, ENVS, as_env, canonical, is_host, make
 
 gym_adapter.register()
 
-__all__ = ["ALIASES", "ENVS", "Bandit", "Box", "Bridge", "Discrete", "EnvState", "FunctionalEnv", "Garden",
-           "GridWorld", "NoisyPointReacher", "PointReacher", "PolicyFamily", "TabularModel", "canonical", "make"]
+__all__ = ["ALIASES", "ENVS", "ROBOTS", "Bandit", "Box", "Bridge", "Discrete", "EnvState", "FunctionalEnv", "Garden",
+           "GridWorld", "HostEnv", "NoisyPointReacher", "PointReacher", "PolicyFamily", "TabularModel", "as_env", "canonical",
+           "is_host", "make"]

@@ -1,10 +1,20 @@
-"""The built-in environments by name; aliases are resolved here and nowhere else."""
+"""The environments by name; aliases are resolved here and nowhere else.
+
+- the JAX-native envs (`ENVS`): bandit, point-reacher, noisy-point-reacher, garden, bridge;
+- the paper's noisy robots (`ROBOTS`, gymnasium envs on the host): hopper, walker
+  (PyBullet), hopper-mujoco, walker-mujoco;
+- any installed gymnasium id as `gym:ID`, e.g. `gym:Pendulum-v1`; keyword arguments go
+  to `gymnasium.make` (`max_episode_steps` sets the horizon).
+"""
 
 from __future__ import annotations
 
 from rewardrisk.envs.bandit import Bandit
 from rewardrisk.envs.base import FunctionalEnv
 from rewardrisk.envs.grid import Bridge, Garden
+import gymnasium
+
+from rewardrisk.envs.host import GYM_PREFIX, ROBOTS, USER_PREFIX, HostEnv, make_robot
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
 from rewardrisk.errors import RewardRiskError
 
@@ -12,18 +22,48 @@ ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garde
 ALIASES = {"mab": "bandit"}
 
 
+def is_host(name: str) -> bool:
+    """Whether env `name` runs on the host (gymnasium) rather than as a JAX env."""
+    return canonical(name) in ROBOTS or name.startswith(GYM_PREFIX)
+
+
 def canonical(name: str) -> str:
     """The registered name of env `name` (an alias resolved); unknown names list the valid ones."""
+    if name.startswith(GYM_PREFIX):
+        if len(name) == len(GYM_PREFIX):
+            raise RewardRiskError("environment 'gym:' needs an id, e.g. gym:Pendulum-v1")
+        return name
     key = ALIASES.get(name, name)
-    if key not in ENVS:
-        raise RewardRiskError(f"unknown environment {name!r}; valid: {', '.join(sorted(ENVS))}")
+    if key not in ENVS and key not in ROBOTS:
+        valid = ", ".join(sorted(ENVS) + sorted(ROBOTS))
+        raise RewardRiskError(f"unknown environment {name!r}; valid: {valid}, or gym:ID for any gymnasium id")
     return key
 
 
-def make(name: str, **kwargs) -> FunctionalEnv:
+def make(name: str, **kwargs) -> FunctionalEnv | HostEnv:
     """The env called `name` (or an alias), built with its keyword arguments."""
     key = canonical(name)
     try:
+        if key.startswith(GYM_PREFIX):
+            return HostEnv.from_id(key[len(GYM_PREFIX):], **kwargs)
+        if key in ROBOTS:
+            return make_robot(key, **kwargs)
         return ENVS[key](**kwargs)
     except TypeError as err:
         raise RewardRiskError(f"environment {key!r} does not take {sorted(kwargs)}: {err}") from None
+
+
+def as_env(env, *, horizon: int | None = None, gamma: float | None = None) -> FunctionalEnv | HostEnv:
+    """Any env a user may hand over: a name (`make`), a functional or host env (as it
+    is), a `gymnasium.Env` instance, or a constructor returning one (`horizon` for
+    an env without a time limit; `gamma` defaults to `HostEnv`'s)."""
+    if isinstance(env, str):
+        return make(env)
+    if isinstance(env, (FunctionalEnv, HostEnv)):
+        return env
+    extra = {"horizon": horizon} | ({"gamma": gamma} if gamma is not None else {})
+    if isinstance(env, gymnasium.Env):
+        return HostEnv.from_instance(env, **extra)
+    if callable(env):
+        return HostEnv(env, name=USER_PREFIX + getattr(env, "__name__", "env"), **extra)
+    raise RewardRiskError(f"env must be a name, a gymnasium.Env or a constructor of one, got {type(env).__name__}")

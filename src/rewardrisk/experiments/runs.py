@@ -19,8 +19,9 @@ import numpy as np
 import pandas as pd
 
 from rewardrisk.errors import quiet_coherence
-from rewardrisk.evaluation.episodes import (episodes_sample, evaluate_episodes, occupancy_samples, policy_actor,
-                                            rollout_episodes)  # fmt: skip
+from rewardrisk.evaluation.episodes import (Episodes, episodes_sample, evaluate_episodes, occupancy_samples,
+                                            policy_actor, rollout_episodes)  # fmt: skip
+from rewardrisk.evaluation.host import batch_actor, host_episodes, host_occupancy_samples
 from rewardrisk.evaluation.exact import exact_evaluations
 from rewardrisk.io import atomic_write_text, write_parquet
 from rewardrisk.risk.summary import format_alpha
@@ -42,30 +43,36 @@ def runs_frame(metrics: dict[str, np.ndarray], run_levels, run_seeds) -> pd.Data
 
 def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int = 2000,
                   alphas: Sequence[float] = EVAL_ALPHAS, histogram_samples: int = 20_000, seed: int = 12345,
-                  n_bootstrap: int = 200) -> list[dict]:  # fmt: skip
+                  n_bootstrap: int = 200, obs_norms=None, env=None) -> list[dict]:  # fmt: skip
     """Every run's trained policy (leaves of `policy_params` stacked [n_runs, ...]).
 
     The deterministic policy (mean / most likely action) gets every measure of
     docs/math.md §2 with bootstrap intervals, RCVaR on `alphas`, and a histogram of
     occupancy-sampled rewards (§5); the stochastic one its objective; and wherever
-    the env allows, an exact score (`evaluation.exact`).
+    the env allows, an exact score (`evaluation.exact`). Host (gymnasium) envs are
+    evaluated run by run on the host (`evaluation.host`), with each run's
+    observation statistics `obs_norms` (stacked like the parameters) if it has them.
     """
-    trainer = Trainer(config)
+    trainer = Trainer(config, env=env)
     env, algo, policy = trainer.env, trainer.algo, trainer.policy
     n_runs = len(run_seeds)
-    keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
+    if trainer.host:
+        det, sto, samples = _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogram_samples,
+                                           seed)  # fmt: skip
+    else:
+        keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
 
-    def run(params, key, deterministic):
-        return rollout_episodes(env, policy_actor(policy, params, deterministic), key, episodes)
+        def run(params, key, deterministic):
+            return rollout_episodes(env, policy_actor(policy, params, deterministic), key, episodes)
 
-    det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
-    sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
+        det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
+        sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
+        samples = jax.jit(jax.vmap(lambda p, k: occupancy_samples(env, policy_actor(policy, p, True), k,
+                                                                  histogram_samples, trainer.gamma, as_numpy=False)))(
+            policy_params, keys)  # fmt: skip
     tails = env.absorbing_termination
-    samples = jax.jit(jax.vmap(lambda p, k: occupancy_samples(env, policy_actor(policy, p, True), k,
-                                                              histogram_samples, trainer.gamma, as_numpy=False)))(
-        policy_params, keys)  # fmt: skip
     objectives = [algo.make_objective(float(level)) for level in run_levels]
-    exact = exact_evaluations(env, policy, policy_params, objectives)
+    exact = exact_evaluations(env, policy, policy_params, objectives) if not trainer.host else [{} for _ in objectives]
     rows = []
     for i in range(n_runs):
         level = float(run_levels[i])
@@ -87,8 +94,26 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
                "histogram": {"edges": edges.tolist(), "density": density.tolist()},
                "measures": ev}  # fmt: skip
         row.update(exact[i])
+        if trainer.host:
+            row["termination_rate"] = float(np.mean(np.asarray(det.terminated[i])))
+            row["episode_length"] = float(np.mean(np.asarray(det.lengths[i])))
         rows.append(row)
     return rows
+
+
+def _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogram_samples, seed):
+    """Each run's deterministic and stochastic episodes and occupancy samples on the host,
+    stacked like the vmapped JAX evaluation's [n_runs, ...]."""
+    det, sto, samples = [], [], []
+    for i in range(n_runs):
+        params = jax.tree.map(lambda x: x[i], policy_params)
+        norm = None if obs_norms is None else jax.tree.map(lambda x: np.asarray(x[i], np.float64), obs_norms)
+        act = lambda deterministic: batch_actor(trainer.policy, params, deterministic, norm)  # noqa: E731
+        det.append(host_episodes(trainer.env, act(True), episodes, seed + i))
+        sto.append(host_episodes(trainer.env, act(False), episodes, seed + n_runs + i))
+        samples.append(host_occupancy_samples(trainer.env, act(True), histogram_samples, trainer.gamma, seed + i))
+    stack = lambda eps: Episodes(*(np.stack(field) for field in zip(*eps)))  # noqa: E731
+    return stack(det), stack(sto), np.stack(samples)
 
 
 def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seeds: Sequence[int], out_dir,
@@ -100,12 +125,16 @@ def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seed
     run_seeds = np.tile(result.seeds, len(result.levels))
     flat_metrics = {k: v.reshape(len(run_seeds), -1) for k, v in result.metrics.items()}
     write_parquet(out / "metrics.parquet", runs_frame(flat_metrics, run_levels, run_seeds))
+    obs_norms = result.obs_norms()
     for i, level in enumerate(result.levels):
         for j, seed in enumerate(result.seeds):
             name = f"{algo}_level{level:g}_seed{seed}.npz"
-            checkpoint.save_policy(out / "policies" / name, config, float(level), int(seed), result.policy_params(i, j))
+            norm = None if obs_norms is None else jax.tree.map(lambda x: x[i * len(result.seeds) + j], obs_norms)
+            checkpoint.save_policy(out / "policies" / name, config, float(level), int(seed), result.policy_params(i, j),
+                                   norm)  # fmt: skip
     with quiet_coherence():  # train warned about these levels
-        rows = evaluate_runs(config, result.state.policy_params, run_levels, run_seeds, episodes=eval_episodes)
+        rows = evaluate_runs(config, result.state.policy_params, run_levels, run_seeds, episodes=eval_episodes,
+                             obs_norms=obs_norms)  # fmt: skip
     for row in rows:  # the CLI's JSON stays short: curves and histograms are in the sweep's files
         for key in ("rcvar_curve", "histogram", "measures"):
             row.pop(key)

@@ -3,7 +3,8 @@ results store (`experiments.store`) that loses nothing.
 
 Each algorithm's runs (its levels x seeds) are one *group*, trained as one
 vmapped program (`training.train_runs`); groups can run in parallel processes
-(`jobs`). Started again, a sweep keeps finished runs, resumes an unfinished
+(`jobs`). On a host (gymnasium) env each run is its own unit of work instead,
+and `jobs` processes train that many runs at once, each on its own envs. Started again, a sweep keeps finished runs, resumes an unfinished
 group from its checkpoint, and refuses a directory that holds another sweep
 unless `force` (which starts afresh).
 """
@@ -22,12 +23,14 @@ import pandas as pd
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError, quiet_coherence
 from rewardrisk.evaluation.optimum import family_measures, has_optimum, optimum
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
 from rewardrisk.experiments.runs import evaluate_runs, runs_frame
 from rewardrisk.experiments.store import ResultsStore, group_runs
 from rewardrisk.io import write_parquet
+from rewardrisk.rl.host_rollout import ObsNorm
 from rewardrisk.training import checkpoint, train_runs
 
 
@@ -47,11 +50,15 @@ def write_optimum(store: ResultsStore, config: ExperimentConfig, group: Algorith
     store.write_json(Path("optimum") / f"{group.algo}.json", result)
 
 
-def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: bool = False) -> dict:
-    """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint)."""
+def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: bool = False,
+              only: int | None = None) -> dict:  # fmt: skip
+    """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint),
+    or only its run number `only` (a host env's unit of work)."""
     store = ResultsStore(root)
     group = next(g for g in config.algorithms if g.algo == algo)
     runs = group_runs(group, config.seeds)
+    if only is not None:
+        runs = runs[only : only + 1]
     pending = [i for i, r in enumerate(runs) if not store.is_done(r)]
     started = time.perf_counter()
     if pending:
@@ -65,9 +72,11 @@ def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: 
             report(algo, 1, 1, len(runs), phase="evaluating")
         ev = config.evaluation
         params = result.state.policy_params
+        norms = result.state.env if isinstance(result.state.env, ObsNorm) else None
         with quiet_coherence():
             rows = evaluate_runs(group.config, params, levels, seeds, episodes=ev.episodes, alphas=ev.alphas,
-                                 histogram_samples=ev.histogram_samples, n_bootstrap=ev.bootstrap)  # fmt: skip
+                                 histogram_samples=ev.histogram_samples, n_bootstrap=ev.bootstrap,
+                                 obs_norms=norms)  # fmt: skip
         for i in pending:
             run, folder = runs[i], store.run_dir(runs[i])
             store.write_json(folder.relative_to(store.root) / "config.json",
@@ -77,7 +86,8 @@ def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: 
             one = {k: v[i : i + 1] for k, v in result.metrics.items()}
             write_parquet(folder / "metrics.parquet", runs_frame(one, levels[i : i + 1], seeds[i : i + 1]))
             checkpoint.save_policy(folder / "policy.npz", group.config, float(levels[i]), run.seed,
-                                   jax.tree.map(lambda x: x[i], params))  # fmt: skip
+                                   jax.tree.map(lambda x: x[i], params),
+                                   None if norms is None else jax.tree.map(lambda x: x[i], norms))  # fmt: skip
             store.write_json(folder.relative_to(store.root) / "evaluation.json", rows[i])
     if report:
         report(algo, 1, 1, len(runs), phase="optimum")
@@ -102,22 +112,32 @@ def sweep(config: ExperimentConfig, out_dir, *, jobs: int = 1, force: bool = Fal
     write_family(store, config)
     store.write_index()
     algos = [g.algo for g in config.algorithms]
+    units = work_units(config, store)
     with _GroupProgress(progress, config, algos) as bar:
-        if jobs == 1 or len(algos) == 1:
-            for algo in algos:
-                run_group(store.root, config, algo, report=bar.update)
+        if jobs == 1 or len(units) <= 1:
+            for algo, only in units:
+                run_group(store.root, config, algo, report=bar.update, only=only)
                 store.write_index()
         else:
-            _run_parallel(store, config, algos, jobs, bar)
+            _run_parallel(store, config, units, jobs, bar)
     return store.write_index()
 
 
-def _run_parallel(store, config, algos, jobs, bar) -> None:
+def work_units(config: ExperimentConfig, store: ResultsStore) -> list[tuple[str, int | None]]:
+    """What one process trains at a time: a JAX env's group (one vmapped program), or one
+    unfinished run of a host env (its own vector of envs)."""
+    if not envs.is_host(config.env):
+        return [(g.algo, None) for g in config.algorithms]
+    return [(g.algo, i) for g in config.algorithms for i, run in enumerate(group_runs(g, config.seeds))
+            if not store.is_done(run)]  # fmt: skip
+
+
+def _run_parallel(store, config, units, jobs, bar) -> None:
     ctx = mp.get_context("spawn")  # JAX does not survive fork
     with ctx.Manager() as manager:
         messages = manager.Queue()
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            pending = {pool.submit(_worker, str(store.root), config, algo, messages) for algo in algos}
+            pending = {pool.submit(_worker, str(store.root), config, algo, only, messages) for algo, only in units}
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 while True:
@@ -130,11 +150,11 @@ def _run_parallel(store, config, algos, jobs, bar) -> None:
                     store.write_index()
 
 
-def _worker(root, config, algo, messages):
+def _worker(root, config, algo, only, messages):
     def report(algo, done, total, n_runs, phase="training"):
         messages.put((algo, done, total, n_runs, phase))
 
-    return run_group(root, config, algo, report=report)
+    return run_group(root, config, algo, report=report, only=only)
 
 
 class _GroupProgress:

@@ -14,6 +14,7 @@ import numpy as np
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.io import load_arrays, restore_tree, save_arrays
+from rewardrisk.rl.host_rollout import ObsNorm, init_obs_norm
 from rewardrisk.training.config import TrainConfig
 from rewardrisk.training.trainer import make_policy
 
@@ -24,17 +25,17 @@ TRAINING_FILE = "training.npz"
 
 
 def save_training(directory, config, levels, seeds, state, iterations_done: int, history: list[dict],
-                  algorithm: str | None = None) -> None:  # fmt: skip
+                  algorithm: str | None = None, file: str = TRAINING_FILE) -> None:  # fmt: skip
     metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]} if history else {}
     meta = {"config": config.to_dict(), "levels": np.asarray(levels).tolist(), "seeds": np.asarray(seeds).tolist(),
             "iterations_done": iterations_done, "metric_names": sorted(metrics),
             "algorithm": algorithm or config.algo}  # fmt: skip
-    save_arrays(Path(directory) / TRAINING_FILE, (state, [metrics[k] for k in sorted(metrics)]), meta)
+    save_arrays(Path(directory) / file, (state, [metrics[k] for k in sorted(metrics)]), meta)
 
 
-def load_training(directory, config, levels, seeds, algorithm: str | None = None):
+def load_training(directory, config, levels, seeds, algorithm: str | None = None, file: str = TRAINING_FILE):
     """The saved training of exactly this config/levels/seeds (and algorithm), or None if there is none."""
-    path = Path(directory) / TRAINING_FILE
+    path = Path(directory) / file
     if not path.exists():
         return None
     leaves, meta = load_arrays(path)
@@ -58,16 +59,30 @@ def restore_state(template_state, resumed):
 # --- a trained policy, for evaluation --------------------------------------------------
 
 
-def save_policy(path, config, level: float, seed: int, policy_params) -> None:
-    meta = {"config": config.to_dict(), "level": float(level), "seed": int(seed)}
-    save_arrays(path, policy_params, meta)
+def save_policy(path, config, level: float, seed: int, policy_params, obs_norm=None) -> None:
+    """A trained policy; `obs_norm` (host envs) the observation statistics it was trained with."""
+    meta = {"config": config.to_dict(), "level": float(level), "seed": int(seed), "obs_norm": obs_norm is not None}
+    save_arrays(path, (policy_params, obs_norm) if obs_norm is not None else policy_params, meta)
 
 
-def load_policy(path):
-    """-> (config, level, seed, policy, params)."""
+def load_policy(path, env=None):
+    """-> (config, level, seed, policy, params); `env` stands in for a user's env that has no name.
+    A policy trained with observation normalisation: `load_policy_and_norm`."""
+    config, level, seed, policy, params, _ = load_policy_and_norm(path, env)
+    return config, level, seed, policy, params
+
+
+def load_policy_and_norm(path, env=None):
+    """-> (config, level, seed, policy, params, obs_norm or None)."""
     leaves, meta = load_arrays(path)
     config = TrainConfig.from_dict(meta["config"])
-    env = envs.make(config.env, **config.env_kwargs)
+    env = env if env is not None else envs.make(config.env, **config.env_kwargs)
     policy = make_policy(env, config)
     template = policy.init(jax.random.PRNGKey(0), env.observation_size)
-    return config, meta["level"], meta["seed"], policy, restore_tree(template, leaves, str(path))
+    if meta.get("obs_norm"):
+        template = (template, init_obs_norm(env.observation_size))
+    tree = restore_tree(template, leaves, str(path))
+    params, obs_norm = tree if meta.get("obs_norm") else (tree, None)
+    if obs_norm is not None:
+        obs_norm = ObsNorm(*(np.asarray(x, np.float64) for x in obs_norm))
+    return config, meta["level"], meta["seed"], policy, params, obs_norm

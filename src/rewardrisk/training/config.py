@@ -30,6 +30,8 @@ class TrainConfig:
     curriculum_scale: float | None = None  # ... or tau = scale (1 - alpha) per target alpha (the paper's)
     metric_alpha: float = 0.1  # RCVaR reported in the metrics of non-RCVaR algorithms
     env_kwargs: dict = dataclasses.field(default_factory=dict)  # keyword arguments of envs.make
+    normalize_obs: bool = False  # host envs: running mean/std observation normalisation
+    vectorization: str = "sync"  # host envs: "sync" (this process) or "async" (one subprocess per env)
 
     def replace(self, **changes) -> "TrainConfig":
         return dataclasses.replace(self, **changes)
@@ -45,8 +47,16 @@ class TrainConfig:
         return cls(**data)
 
 
-def validate_config(config: TrainConfig) -> None:
-    envs.make(config.env, **config.env_kwargs)
+VECTORIZATIONS = ("sync", "async")
+
+
+def validate_config(config: TrainConfig, env=None) -> None:
+    """Raises RewardRiskError naming the first bad field; `env` stands in for config.env when given."""
+    env = env if env is not None else envs.make(config.env, **config.env_kwargs)
+    if config.vectorization not in VECTORIZATIONS:
+        raise RewardRiskError(f"vectorization must be one of {', '.join(VECTORIZATIONS)}, got {config.vectorization!r}")
+    if config.normalize_obs and not getattr(env, "host", False):
+        raise RewardRiskError(f"normalize_obs applies to gymnasium envs; {config.env} is a JAX env with bounded observations")
     get_algorithm(config.algo)
     for name in ("total_steps", "batch_size"):
         if getattr(config, name) < 1:

@@ -19,7 +19,13 @@ PAPER = {
                    ppo_ent=0.01, curriculum_scale=10.0),
     "garden": dict(total_steps=400_000, batch_size=1000, gamma=0.92, max_kl=0.005, trpo_ent=0.01, vf_iters=10,
                    ppo_ent=0.01, curriculum_scale=40.0),
+    # noisy robots (host envs): gamma 0.999 and horizon 500 are the envs'; 16 / 8 envs give whole episodes
+    "hopper": dict(total_steps=12_000_000, batch_size=8000, log_std_init=0.0, trainable_std=True, max_kl=0.005,
+                   trpo_ent=0.0, vf_iters=10, ppo_ent=0.0, curriculum_scale=200.0),
+    "walker": dict(total_steps=48_000_000, batch_size=4000, log_std_init=-1.0, trainable_std=False, max_kl=0.01,
+                   trpo_ent=0.0, vf_iters=10, ppo_ent=0.0, curriculum_scale=200.0),
 }  # fmt: skip
+PAPER["hopper-mujoco"], PAPER["walker-mujoco"] = PAPER["hopper"], PAPER["walker"]
 
 PAPER_LEVELS = {
     "bandit": {"lam": [0.0, 0.58, 0.73, 1.2, 10.0], "alpha": [0.9999, 0.75, 0.62, 0.44, 0.1],
@@ -29,7 +35,11 @@ PAPER_LEVELS = {
     # grid-worlds: one level each; beta is ours (the paper gives none): inside the safe policy's range
     "bridge": {"lam": [0.5], "alpha": [0.6], "beta": [1.0]},
     "garden": {"lam": [0.55], "alpha": [0.6], "beta": [1.0]},
+    # robots: the paper's Hopper levels; Walker's and both betas are the comparison levels
+    "hopper": {"lam": [0.0, 0.37, 0.5], "alpha": [0.9999, 0.8, 0.6, 0.4, 0.2], "beta": [0.5]},
+    "walker": {"lam": [0.5], "alpha": [0.6], "beta": [0.5]},
 }  # fmt: skip
+PAPER_LEVELS["hopper-mujoco"], PAPER_LEVELS["walker-mujoco"] = PAPER_LEVELS["hopper"], PAPER_LEVELS["walker"]
 
 
 def paper_config(env: str, algo: str, **overrides) -> TrainConfig:

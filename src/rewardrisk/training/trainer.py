@@ -25,7 +25,8 @@ from rewardrisk.rl import OPTIMISERS, Algorithm, get_algorithm
 from rewardrisk.rl.advantages import gae, tail_value
 from rewardrisk.rl.minibatches import Batch
 from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy, init_critic
-from rewardrisk.rl.rollout import EnvCarry, reset_envs, rollout
+from rewardrisk.rl.host_rollout import init_obs_norm
+from rewardrisk.rl.rollout import reset_envs, rollout
 from rewardrisk.training.config import TrainConfig, validate_config
 
 
@@ -33,7 +34,7 @@ class RunnerState(NamedTuple):
     policy_params: Any
     critic_params: Any
     opt_state: Any  # the optimiser's (PPO: Adam over policy and critic; TRPO: the critic's Adam)
-    env: EnvCarry
+    env: Any  # JAX envs: their EnvCarry; host envs: the observation statistics (ObsNorm) or None
     key: jax.Array
     iteration: jax.Array
 
@@ -53,10 +54,12 @@ def default_n_envs(batch_size: int, horizon: int) -> int:
 class Trainer:
     """The pure functions of one training run; see the module docstring."""
 
-    def __init__(self, config: TrainConfig, algorithm: Algorithm | None = None):
-        validate_config(config)
+    def __init__(self, config: TrainConfig, algorithm: Algorithm | None = None, env=None):
+        env = envs.as_env(env) if env is not None else None  # a user's gymnasium env or constructor
+        validate_config(config, env)
         self.config = config
-        self.env = envs.make(config.env, **config.env_kwargs)
+        self.env = env if env is not None else envs.make(config.env, **config.env_kwargs)
+        self.host = getattr(self.env, "host", False)  # a gymnasium env: host rollouts (`training.host`)
         self.algo: Algorithm = algorithm or get_algorithm(config.algo)
         self.policy = make_policy(self.env, config)
         self.gamma = self.env.gamma if config.gamma is None else config.gamma
@@ -71,7 +74,10 @@ class Trainer:
         k_pi, k_v, k_env, key = jax.random.split(key, 4)
         pi = self.policy.init(k_pi, self.env.observation_size)
         vf = init_critic(k_v, self.env.observation_size, self.algo.n_channels)
-        carry = reset_envs(self.env, k_env, self.n_envs)
+        if self.host:  # the envs live on the host; the state keeps the observation statistics
+            carry = init_obs_norm(self.env.observation_size) if self.config.normalize_obs else None
+        else:
+            carry = reset_envs(self.env, k_env, self.n_envs)
         return RunnerState(pi, vf, self.optimiser.init(pi, vf), carry, key, jnp.zeros((), jnp.int32))
 
     def curriculum_tau(self, level):
@@ -100,7 +106,7 @@ class Trainer:
         w = occupancy_weights(k, self.gamma, absorbing_tail=tail_length.reshape(-1))
         return jnp.concatenate([r, trans.tail_reward.reshape(-1)]), w, tail_length
 
-    def advantages(self, objective, trans, last_value, r, w, tail_length):
+    def advantages(self, objective, trans, last_value, r, w, tail_length, cut=None, cut_value=None):
         stats = objective.stats(r, w)
         channels = objective.channel_rewards(trans.reward, stats)
         if tail_length is None:
@@ -108,23 +114,30 @@ class Trainer:
         else:
             tails = tail_value(objective.channel_rewards(trans.tail_reward, stats), self.gamma, tail_length[..., None])
         adv, targets = gae(channels, trans.value, last_value, trans.terminated, trans.truncated, tails,
-                           self.gamma, self.config.gae_lambda)  # fmt: skip
+                           self.gamma, self.config.gae_lambda, cut, cut_value)  # fmt: skip
         return adv, targets, stats
 
     def iteration(self, state: RunnerState, level):
+        """One rollout on the JAX envs, then `update`."""
         key, k_roll, k_update = jax.random.split(state.key, 3)
-        objective = self.objective(level, state.iteration)
         trans, env_carry, last_value = rollout(self.env, self.policy, state.policy_params, state.critic_params,
                                                state.env, k_roll, self.n_steps, self.gamma)  # fmt: skip
+        return self.update(state._replace(env=env_carry, key=key), trans, last_value, level, k_update)
+
+    def update(self, state: RunnerState, trans, last_value, level, key, cut=None, cut_value=None):
+        """Everything after the rollout, shared by both rollout paths: occupancy weights,
+        objective statistics, channel rewards, GAE, the optimiser's update.
+        `state.key` is already the next iteration's; `key` drives this update."""
+        objective = self.objective(level, state.iteration)
         r, w, tail_length = self.weighted_sample(trans)
-        adv, targets, stats = self.advantages(objective, trans, last_value, r, w, tail_length)
+        adv, targets, stats = self.advantages(objective, trans, last_value, r, w, tail_length, cut, cut_value)
         flat = lambda x: x.reshape((self.batch_size,) + x.shape[2:])  # noqa: E731
         batch = Batch(obs=flat(trans.obs), action=flat(trans.action), log_prob=flat(trans.log_prob),
                       advantage=flat(objective.direction_advantage(adv, stats)),
                       advantages=flat(adv), targets=flat(targets))  # fmt: skip
         pi, vf, opt_state, info = self.optimiser.update(state.opt_state, state.policy_params, state.critic_params,
-                                                        batch, k_update, objective)  # fmt: skip
-        new_state = RunnerState(pi, vf, opt_state, env_carry, key, state.iteration + 1)
+                                                        batch, key, objective)  # fmt: skip
+        new_state = RunnerState(pi, vf, opt_state, state.env, state.key, state.iteration + 1)
         return new_state, self.metrics(state, objective, trans, r, w, info)
 
     def metrics(self, state, objective, trans, r, w, info):
@@ -146,4 +159,15 @@ class Trainer:
         }
 
     def run(self, state, level, n_iterations: int):
+        """n_iterations of `iteration` in one `lax.scan` (JAX envs only)."""
         return jax.lax.scan(lambda s, _: self.iteration(s, level), state, None, length=n_iterations)
+
+
+def warm_start(state: RunnerState, init_params, n_runs: int | None = None) -> RunnerState:
+    """`state` with its policy and critic parameters (and observation statistics, if
+    given) replaced by `init_params`, broadcast to n_runs runs when n_runs is given."""
+    policy_params, critic_params, obs_norm = init_params
+    stack = (lambda x: jnp.broadcast_to(x, (n_runs,) + jnp.shape(x))) if n_runs is not None else (lambda x: x)  # noqa: E731
+    state = state._replace(policy_params=jax.tree.map(stack, policy_params),
+                           critic_params=jax.tree.map(stack, critic_params))  # fmt: skip
+    return state._replace(env=obs_norm) if obs_norm is not None else state

@@ -1,0 +1,197 @@
+"""`Agent`: one risk-averse agent in Stable-Baselines3's shape.
+
+    agent = rewardrisk.Agent("rmad-ppo", "gym:Pendulum-v1", lam=0.5, seed=0, batch_size=2000)
+    agent.learn(100_000, progress=True)
+    action, _ = agent.predict(obs, deterministic=True)
+    agent.save("pendulum.npz");  agent = rewardrisk.Agent.load("pendulum.npz")
+    agent.evaluate(episodes=20)        # every measure of docs/math.md §2
+
+`env` is a bundled env's name (the JAX envs train through the compiled path),
+`gym:ID`, a robot (`hopper`, ...), a `gymnasium.Env`, or a constructor returning
+one. Keyword hyper-parameters are `TrainConfig` fields (`batch_size`, `n_envs`,
+`gamma`, `log_std_init`, `normalize_obs`, ...) or fields of the algorithm's
+optimiser (`learning_rate`, `n_epochs`, `max_kl`, ...); the defaults are the
+paper's for a bundled env (docs/math.md §6). Calling `learn` again continues
+from the trained parameters with a fresh learning-rate schedule over the new
+steps. A checkpoint is data (arrays and JSON); an agent of a user's own env is
+loaded with `Agent.load(path, env=...)`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+import gymnasium
+import jax
+import numpy as np
+
+from rewardrisk import envs
+from rewardrisk.envs.base import Box
+from rewardrisk.envs.host import USER_PREFIX
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.evaluation.episodes import evaluate_episodes, policy_actor, rollout_episodes
+from rewardrisk.evaluation.host import batch_actor, host_episodes
+from rewardrisk.io import load_arrays, restore_tree, save_arrays
+from rewardrisk.rl import get_algorithm
+from rewardrisk.rl.host_rollout import ObsNorm, normalise_obs
+from rewardrisk.rl.ppo import PPOConfig
+from rewardrisk.rl.trpo import TRPOConfig
+from rewardrisk.training import TrainConfig, Trainer, paper_config, train_runs
+
+_TRAIN_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "total_steps"))
+_OPTIMISER_FIELDS = {"ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
+                     "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig))}  # fmt: skip
+AGENT_FORMAT = 1
+
+
+class Agent:
+    """See the module docstring."""
+
+    def __init__(self, algo: str, env, *, lam: float | None = None, alpha: float | None = None,
+                 beta: float | None = None, seed: int = 0, horizon: int | None = None, **hyperparameters):  # fmt: skip
+        self.algorithm = get_algorithm(algo)
+        self.level = self._level(lam, alpha, beta)
+        self.seed = int(seed)
+        if isinstance(env, str):
+            name, self._env = envs.canonical(env), None
+            base = paper_config(name, self.algorithm.name)
+        else:
+            self._env = envs.as_env(env, horizon=horizon)
+            name = self._env.name
+            base = TrainConfig(env=name, algo=self.algorithm.name)
+        self.config = self._configure(base, hyperparameters)
+        self.trainer = Trainer(self.config, env=self._env)  # validates everything before any training
+        self.env = self.trainer.env
+        self.policy = self.trainer.policy
+        state = self.trainer.init(jax.random.PRNGKey(self.seed))  # what learn() starts from
+        self.policy_params, self.critic_params = state.policy_params, state.critic_params
+        self.obs_norm: ObsNorm | None = state.env if self.trainer.host else None
+        self.num_timesteps = 0
+        self.metrics: dict[str, np.ndarray] | None = None
+        self._trained = False
+        self._rng = np.random.default_rng([self.seed, 11])
+        self._act = jax.jit(self._act_fn, static_argnums=3)
+
+    def _level(self, lam, alpha, beta):
+        given = {k: v for k, v in (("lam", lam), ("alpha", alpha), ("beta", beta)) if v is not None}
+        param = self.algorithm.risk_param
+        wrong = [k for k in given if k != param]
+        if wrong:
+            raise RewardRiskError(f"algorithm {self.algorithm.name} takes {param or 'no risk parameter'}, "
+                                  f"not {', '.join(wrong)}")  # fmt: skip
+        if param is None:
+            return None
+        if param not in given:
+            raise RewardRiskError(f"algorithm {self.algorithm.name} needs its risk level: {param}=...")
+        (level,) = self.algorithm.check_levels([given[param]])
+        return float(level)
+
+    def _configure(self, base: TrainConfig, hyperparameters: dict) -> TrainConfig:
+        optimiser = self.algorithm.optimiser
+        nested, top = {}, {}
+        for name, value in hyperparameters.items():
+            if name in _OPTIMISER_FIELDS[optimiser]:
+                nested[name] = value
+            elif name in _TRAIN_FIELDS:
+                top[name] = value
+            else:
+                valid = ", ".join(sorted(set(_TRAIN_FIELDS) - {"ppo", "trpo"} | set(_OPTIMISER_FIELDS[optimiser])))
+                raise RewardRiskError(f"unknown hyper-parameter {name!r} for {self.algorithm.name}; valid: {valid}")
+        if nested:
+            top[optimiser] = dataclasses.replace(getattr(base, optimiser), **nested)
+        return base.replace(**top)
+
+    # --- training -------------------------------------------------------------------------
+    def learn(self, total_steps: int, progress: bool = True) -> "Agent":
+        if total_steps < 1:
+            raise RewardRiskError(f"total_steps must be >= 1, got {total_steps}")
+        config = self.config.replace(total_steps=int(total_steps))
+        init = (self.policy_params, self.critic_params, self.obs_norm) if self._trained else None
+        result = train_runs(config, [self.level] if self.level is not None else [], [self.seed], progress=progress,
+                            env=self._env, init_params=init)  # fmt: skip
+        first = lambda tree: jax.tree.map(lambda x: np.asarray(x[0]), tree)  # noqa: E731
+        self.policy_params, self.critic_params = first(result.state.policy_params), first(result.state.critic_params)
+        if isinstance(result.state.env, ObsNorm):
+            self.obs_norm = ObsNorm(*(np.asarray(x[0], np.float64) for x in result.state.env))
+        metrics = {k: v[0] for k, v in result.metrics.items()}
+        if self.metrics is not None:
+            metrics = {k: np.concatenate([self.metrics[k], v]) for k, v in metrics.items()}
+        self.metrics = metrics
+        self.num_timesteps += int(result.metrics["env_steps"][0, -1])
+        self._trained = True
+        return self
+
+    # --- acting ---------------------------------------------------------------------------
+    def predict(self, observation, deterministic: bool = True):
+        """-> (action, None) for one observation or a batch [N, obs], as SB3's predict."""
+        obs = np.asarray(observation, np.float32)
+        single = obs.ndim == 1
+        if obs.shape[-1] != self.env.observation_size:
+            raise RewardRiskError(f"observation has size {obs.shape[-1]}, the env's is {self.env.observation_size}")
+        obs = normalise_obs(self.obs_norm, np.atleast_2d(obs))
+        key = jax.random.PRNGKey(int(self._rng.integers(2**31 - 1)))
+        action = np.asarray(self._act(self.policy_params, obs, key, deterministic))
+        if isinstance(self.env.action_space, Box):
+            action = np.clip(action, np.asarray(self.env.action_space.low), np.asarray(self.env.action_space.high))
+        return (action[0] if single else action), None
+
+    def _act_fn(self, params, obs, key, deterministic):
+        dist = self.policy.distribution(params, obs)
+        return self.policy.mode(dist) if deterministic else self.policy.sample(key, dist)
+
+    # --- evaluation -----------------------------------------------------------------------
+    def evaluate(self, episodes: int = 100, deterministic: bool = True, seed: int = 12345, alphas=None) -> dict:
+        """Every reward- and return-based measure (docs/math.md §2) on `episodes` episodes,
+        the agent's own objective among them (`objective`), with bootstrap intervals."""
+        if episodes < 1:
+            raise RewardRiskError(f"episodes must be >= 1, got {episodes}")
+        objective = self.algorithm.make_objective(self.level)
+        if self.trainer.host:
+            eps = host_episodes(self.env, batch_actor(self.policy, self.policy_params, deterministic, self.obs_norm),
+                                episodes, seed)  # fmt: skip
+        else:
+            eps = jax.device_get(rollout_episodes(self.env, policy_actor(self.policy, self.policy_params, deterministic),
+                                                  jax.random.PRNGKey(seed), episodes))  # fmt: skip
+        tail = np.asarray(eps.tail_reward) if self.env.absorbing_termination else None
+        kwargs = {"alphas": alphas} if alphas is not None else {}
+        out = evaluate_episodes(np.asarray(eps.rewards), np.asarray(eps.lengths), self.trainer.gamma,
+                                horizon=self.env.horizon, absorbing_reward=tail, objective=objective, **kwargs)  # fmt: skip
+        out["termination_rate"] = float(np.mean(np.asarray(eps.terminated)))
+        out["episodes"] = int(episodes)
+        return out
+
+    # --- files ----------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Parameters, critic and observation statistics (arrays) with the config (JSON), atomically."""
+        path = Path(path)
+        meta = {"format": AGENT_FORMAT, "algo": self.algorithm.name, "level": self.level, "seed": self.seed,
+                "config": self.config.to_dict(), "num_timesteps": self.num_timesteps,
+                "obs_norm": self.obs_norm is not None, "trained": self._trained,
+                "env_spec": getattr(self.env, "spec", None) if self.trainer.host else None,
+                "horizon": self.env.horizon}  # fmt: skip
+        save_arrays(path, (self.policy_params, self.critic_params, self.obs_norm), meta)
+        return path
+
+    @classmethod
+    def load(cls, path, env: gymnasium.Env | Callable | str | None = None) -> "Agent":
+        leaves, meta = load_arrays(path)
+        if meta.get("format") != AGENT_FORMAT:
+            raise RewardRiskError(f"{path}: not a rewardrisk Agent checkpoint (use checkpoint.load_policy for a policy file)")
+        config = TrainConfig.from_dict(meta["config"])
+        named = not config.env.startswith(USER_PREFIX)
+        if env is None and not named:
+            raise RewardRiskError(f"{path}: the agent was trained on a user's env ({config.env}); "
+                                  "pass it: Agent.load(path, env=...)")  # fmt: skip
+        hyper = {k: getattr(config, k) for k in _TRAIN_FIELDS if k not in ("ppo", "trpo")}
+        hyper.update(dataclasses.asdict(getattr(config, get_algorithm(meta["algo"]).optimiser)))
+        level_kw = {get_algorithm(meta["algo"]).risk_param: meta["level"]} if meta["level"] is not None else {}
+        agent = cls(meta["algo"], env if env is not None else config.env, seed=meta["seed"],
+                    horizon=meta["horizon"] if env is not None and not isinstance(env, str) else None,
+                    **level_kw, **hyper)  # fmt: skip
+        template = (agent.policy_params, agent.critic_params, agent.obs_norm)
+        agent.policy_params, agent.critic_params, norm = restore_tree(template, leaves, str(path))
+        agent.obs_norm = None if norm is None else ObsNorm(*(np.asarray(x, np.float64) for x in norm))
+        agent.num_timesteps, agent._trained = int(meta["num_timesteps"]), bool(meta["trained"])
+        return agent

@@ -1,0 +1,229 @@
+"""Host environments: any gymnasium env, trained through the same update as the JAX envs
+(docs/math.md §5.1).
+
+    env = HostEnv.from_id("Pendulum-v1")                # envs.make("gym:Pendulum-v1")
+    env = HostEnv(lambda: MyEnv(), name="my-env")       # a constructor
+    env = HostEnv.from_instance(my_env)                 # one instance (one env per run)
+    env = envs.make("hopper")                           # the paper's noisy PyBullet Hopper
+
+A HostEnv describes the task as the trainer sees it, like a functional env does:
+`action_space` (Box or Discrete), `observation_size` (the time-remaining feature
+included), `horizon`, `gamma`, `absorbing_termination`; and it builds the
+(vector of) wrapped gymnasium envs that the host rollout steps. The horizon is
+the env's time limit unless given; an env without one needs `horizon=`.
+Observations that are not a flat Box are flattened (a Discrete one one-hot).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import sys
+from typing import Callable
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+
+from rewardrisk.envs.base import Box, Discrete
+from rewardrisk.envs.wrappers import (AbsorbingTermination, ActionNoise, HopperReward, MujocoHopperReward,
+                                      RewardNoise, TimeRemaining)  # fmt: skip
+from rewardrisk.errors import RewardRiskError
+
+GYM_PREFIX = "gym:"
+USER_PREFIX = "user:"  # the name of a user's env given as an instance or a constructor
+DEFAULT_GAMMA = 0.99
+
+
+def _action_space(space, name) -> Box | Discrete:
+    if isinstance(space, spaces.Discrete):
+        if space.start != 0:
+            raise RewardRiskError(f"environment {name!r}: a Discrete action space must start at 0, got {space}")
+        return Discrete(int(space.n))
+    if isinstance(space, spaces.Box) and len(space.shape) == 1 and np.issubdtype(space.dtype, np.floating):
+        low, high = np.broadcast_to(space.low, space.shape), np.broadcast_to(space.high, space.shape)
+        return Box(tuple(float(x) for x in low), tuple(float(x) for x in high), tuple(space.shape))
+    raise RewardRiskError(f"environment {name!r}: unsupported action space {space}; "
+                          "supported: Box of one dimension (continuous), Discrete")  # fmt: skip
+
+
+def _flat_observations(env, name):
+    space = env.observation_space
+    if isinstance(space, spaces.Box) and len(space.shape) == 1:
+        return env
+    try:
+        spaces.flatdim(space)
+    except (NotImplementedError, ValueError, TypeError):
+        raise RewardRiskError(f"environment {name!r}: unsupported observation space {space}") from None
+    return gymnasium.wrappers.FlattenObservation(env)
+
+
+def _time_limit(env) -> int | None:
+    spec = getattr(env, "spec", None)
+    return None if spec is None or spec.max_episode_steps is None else int(spec.max_episode_steps)
+
+
+@dataclasses.dataclass(eq=False)
+class HostEnv:
+    """A gymnasium env as a task (see the module docstring)."""
+
+    make_raw: Callable[[], gymnasium.Env]
+    name: str
+    gamma: float = DEFAULT_GAMMA
+    horizon: int | None = None
+    single_instance: bool = False  # an instance was given: one env per run
+    spec: dict | None = None  # how to rebuild it (None for a user's constructor or instance)
+
+    host = True  # the trainer's switch: host rollouts instead of lax.scan
+    # capabilities (envs.base): none exact; evaluations report how often episodes terminate (a robot's
+    # falls) and how long they last
+    evaluation_columns = ("termination_rate", "episode_length")
+    has_closed_form = False
+
+    def policy_family(self):
+        return None
+
+    def tabular_model(self):
+        return None
+
+    def __post_init__(self):
+        probe = self._checked_raw()
+        limit = _time_limit(probe)
+        if self.horizon is None:
+            if limit is None:
+                raise RewardRiskError(f"environment {self.name!r} has no time limit; give its horizon (horizon=T)")
+            self.horizon = limit
+        elif self.horizon < 1:
+            raise RewardRiskError(f"horizon must be >= 1, got {self.horizon}")
+        elif limit is not None and self.horizon > limit:
+            raise RewardRiskError(f"environment {self.name!r}: horizon {self.horizon} exceeds its time limit {limit}")
+        self.action_space = _action_space(probe.action_space, self.name)
+        wrapped = self._wrap(probe)
+        self.observation_size = int(wrapped.observation_space.shape[0])
+        try:
+            self.absorbing_reward = float(wrapped.get_wrapper_attr("absorbing_reward"))
+        except AttributeError:
+            self.absorbing_reward = None
+        if not self.single_instance:
+            wrapped.close()
+        self._probe = wrapped if self.single_instance else None
+
+    # --- constructors ------------------------------------------------------------------
+    @classmethod
+    def from_id(cls, env_id: str, *, gamma: float = DEFAULT_GAMMA, horizon: int | None = None, **kwargs) -> "HostEnv":
+        _import_env_packages(env_id)
+        try:
+            gymnasium.spec(env_id)
+        except gymnasium.error.Error as err:
+            raise RewardRiskError(f"unknown gymnasium id {env_id!r}: {err}") from None
+        def make_raw():  # also in a subprocess of AsyncVectorEnv, where nothing is registered yet
+            _import_env_packages(env_id)
+            with quiet_stdout():
+                return gymnasium.make(env_id, **kwargs)
+
+        return cls(make_raw, name=GYM_PREFIX + env_id, gamma=gamma, horizon=horizon,
+                   spec={"id": env_id, "kwargs": kwargs})  # fmt: skip
+
+    @classmethod
+    def from_instance(cls, env: gymnasium.Env, *, name: str | None = None, gamma: float = DEFAULT_GAMMA,
+                      horizon: int | None = None) -> "HostEnv":  # fmt: skip
+        return cls(lambda: env, name=name or USER_PREFIX + _env_name(env), gamma=gamma, horizon=horizon, single_instance=True)
+
+    # --- what the trainer sees ---------------------------------------------------------
+    @property
+    def absorbing_termination(self) -> bool:
+        return self.absorbing_reward is not None
+
+    def make_env(self) -> gymnasium.Env:
+        """One wrapped env: flat observations, then the horizon and its time-remaining feature."""
+        if self.single_instance:
+            return self._probe
+        return self._wrap(self._checked_raw())
+
+    def vector_env(self, n_envs: int, asynchronous: bool = False):
+        if self.single_instance and n_envs != 1:
+            raise RewardRiskError(f"environment {self.name!r} was given as one instance: n_envs must be 1, "
+                                  "or pass a constructor")  # fmt: skip
+        fns = [self.make_env] * n_envs
+        mode = AutoresetMode.SAME_STEP
+        if asynchronous and not self.single_instance:
+            return AsyncVectorEnv(fns, autoreset_mode=mode, context="spawn")
+        return SyncVectorEnv(fns, autoreset_mode=mode)
+
+    def _checked_raw(self) -> gymnasium.Env:
+        try:
+            env = self.make_raw()
+        except gymnasium.error.Error as err:
+            raise RewardRiskError(f"environment {self.name!r}: {err}") from None
+        except TypeError as err:
+            raise RewardRiskError(f"environment {self.name!r} does not take these arguments: {err}") from None
+        if not isinstance(env, gymnasium.Env):
+            raise RewardRiskError(f"environment {self.name!r}: the constructor returned {type(env).__name__}, "
+                                  "not a gymnasium.Env")  # fmt: skip
+        return env
+
+    def _wrap(self, env):
+        return TimeRemaining(_flat_observations(env, self.name), self.horizon)
+
+
+def _env_name(env) -> str:
+    spec = getattr(env, "spec", None)
+    return spec.id if spec is not None else type(env.unwrapped).__name__
+
+
+def _import_env_packages(env_id: str) -> None:
+    """Ids of packages that register themselves on import (PyBullet's)."""
+    if "Bullet" in env_id:
+        with quiet_stdout():
+            import pybullet_envs_gymnasium  # noqa: F401
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """Sends what C code writes to file descriptor 1 to stderr for a while."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+# --- the paper's noisy robots (docs/math.md §5) -----------------------------------------
+
+ROBOT_HORIZON = 500
+ROBOT_GAMMA = 0.999
+ROBOTS = {
+    # name: (gymnasium id, reward re-weighting or None)
+    "hopper": ("HopperBulletEnv-v0", HopperReward),
+    "walker": ("Walker2DBulletEnv-v0", None),
+    "hopper-mujoco": ("Hopper-v5", MujocoHopperReward),
+    "walker-mujoco": ("Walker2d-v5", None),
+}
+
+
+def noisy_robot(raw: gymnasium.Env, reweight=None) -> gymnasium.Env:
+    """The paper's modifications, innermost first: Hopper's reward re-weighting, action
+    noise, reward noise, a fall (termination) absorbing with reward 0."""
+    env = reweight(raw) if reweight is not None else raw
+    return AbsorbingTermination(RewardNoise(ActionNoise(env)), reward=0.0)
+
+
+def make_robot(name: str, *, noise: bool = True, horizon: int = ROBOT_HORIZON, gamma: float = ROBOT_GAMMA) -> HostEnv:
+    env_id, reweight = ROBOTS[name]
+    _import_env_packages(env_id)
+
+    def make_raw():  # also in a subprocess of AsyncVectorEnv, where nothing is registered yet
+        _import_env_packages(env_id)
+        with quiet_stdout():  # PyBullet's C code prints to the process's stdout, which --json owns
+            raw = gymnasium.make(env_id, max_episode_steps=horizon)
+        if not noise:
+            return AbsorbingTermination(reweight(raw) if reweight else raw, reward=0.0)
+        return noisy_robot(raw, reweight)
+
+    return HostEnv(make_raw, name=name, gamma=gamma, horizon=horizon, spec={"robot": name, "noise": noise})

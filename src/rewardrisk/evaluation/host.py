@@ -1,0 +1,101 @@
+"""Evaluation on host (gymnasium) envs: complete episodes and occupancy samples, as
+`evaluation.episodes` gives them for the JAX envs.
+
+An actor here acts on a batch: `act(key, obs [E, obs]) -> actions [E, ...]`;
+`batch_actor(policy, params, deterministic, obs_norm)` makes one from a trained
+policy, normalising observations with the statistics it was trained with.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import jax
+import numpy as np
+
+from rewardrisk.envs.wrappers import OccupancySampler
+from rewardrisk.evaluation.episodes import Episodes
+from rewardrisk.rl.host_rollout import normalise_obs
+
+
+def batch_actor(policy, params, deterministic: bool = True, obs_norm=None):
+    @jax.jit
+    def act_normalised(key, obs):
+        dist = policy.distribution(params, obs)
+        return policy.mode(dist) if deterministic else policy.sample(key, dist)
+
+    return lambda key, obs: np.asarray(act_normalised(key, normalise_obs(obs_norm, obs)))
+
+
+def _env_action(env, action):
+    space = env.action_space
+    if hasattr(space, "n"):
+        return np.asarray(action).astype(np.int64)
+    return np.clip(action, np.asarray(space.low), np.asarray(space.high)).astype(np.float32)
+
+
+def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Episodes:
+    """n_episodes complete episodes: each of n_envs envs runs its share of them (no bias
+    towards short episodes), seeded from `seed`. Arrays are numpy."""
+    n_envs = 1 if env.single_instance else max(1, min(n_envs, n_episodes))
+    quota = np.full(n_envs, n_episodes // n_envs) + (np.arange(n_envs) < n_episodes % n_envs)
+    vec = env.vector_env(n_envs)
+    T = env.horizon
+    rewards, lengths = np.zeros((n_episodes, T)), np.zeros(n_episodes, np.int64)
+    terminated_out, tail = np.zeros(n_episodes, bool), np.zeros(n_episodes)
+    slot = np.cumsum(quota) - quota  # the next episode row of each env
+    finished = np.zeros(n_envs, np.int64)
+    current = np.zeros((n_envs, T))
+    time = np.zeros(n_envs, np.int64)
+    key = jax.random.PRNGKey(seed)
+    try:
+        obs, _ = vec.reset(seed=int(seed))
+        while (finished < quota).any():
+            key, k_act = jax.random.split(key)
+            obs, reward, terminated, truncated, _ = vec.step(_env_action(env, act(k_act, obs)))
+            current[np.arange(n_envs), np.minimum(time, T - 1)] = reward
+            time += 1
+            for e in np.flatnonzero(terminated | truncated):
+                if finished[e] < quota[e]:
+                    row = slot[e] + finished[e]
+                    rewards[row, : time[e]] = current[e, : time[e]]
+                    lengths[row], terminated_out[row] = time[e], bool(terminated[e])
+                    tail[row] = (env.absorbing_reward or 0.0) if terminated[e] else 0.0
+                    finished[e] += 1
+                current[e], time[e] = 0.0, 0
+    finally:
+        vec.close()
+    return Episodes(rewards, lengths, terminated_out, tail)
+
+
+def host_occupancy_samples(env, act, n_samples: int, gamma: float, seed: int, n_envs: int = 8) -> np.ndarray:
+    """Rewards of steps distributed as the discounted occupancy measure (docs/math.md §5),
+    through the `OccupancySampler` wrapper; an absorbing termination's tail is drawn
+    too (its steps pay the absorbing reward, each followed by a restart with
+    probability 1 - gamma). The first T steps of each env are a burn-in."""
+    n_envs = 1 if env.single_instance else n_envs
+    vec = gymnasium.vector.SyncVectorEnv([lambda: OccupancySampler(env.make_env(), gamma)] * n_envs,
+                                         autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)  # fmt: skip
+    rng = np.random.default_rng([seed, 7])
+    T, out = env.horizon, []
+    time = np.zeros(n_envs, np.int64)
+    key = jax.random.PRNGKey(seed)
+    burn_in = T * n_envs
+    try:
+        obs, _ = vec.reset(seed=int(seed))
+        steps = 0
+        while len(out) < n_samples:
+            key, k_act = jax.random.split(key)
+            obs, reward, terminated, truncated, _ = vec.step(_env_action(env, act(k_act, obs)))
+            steps += n_envs
+            keep = steps > burn_in
+            for e in range(n_envs):
+                if keep:
+                    out.append(float(reward[e]))
+                if terminated[e] and env.absorbing_termination and keep:
+                    remaining = T - time[e] - 1
+                    n_tail = min(remaining, int(rng.geometric(1.0 - gamma)) - 1)  # continued tail steps
+                    out.extend([env.absorbing_reward] * n_tail)
+            time = np.where(terminated | truncated, 0, time + 1)
+    finally:
+        vec.close()
+    return np.asarray(out[:n_samples])

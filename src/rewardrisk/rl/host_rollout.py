@@ -1,0 +1,178 @@
+"""Rollouts over gymnasium vector envs on the host, for the same update as `rollout`.
+
+The policy step (sample, log-probability, critic values) is one jit-compiled call
+per vector step; the envs step in this process (`SyncVectorEnv`) or in
+subprocesses (`AsyncVectorEnv`). A segment comes back as the very `Transition`
+the `lax.scan` rollout builds, so occupancy weights, advantages and the PPO/TRPO
+update are shared. Beyond it the host path reports *cuts*: an env's own
+truncation before the horizon, bootstrapped from the critic's value of the final
+observation (a truncation is not a termination, docs/math.md §5.1).
+
+Observation normalisation (optional): a running mean and variance of the raw
+observations (updated every step, as SB3's VecNormalize does), observations
+scaled to (obs - mean) / sqrt(var + 1e-8) and clipped to [-10, 10]. The
+statistics are part of the run's state and of its checkpoints.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rewardrisk.envs.base import Box
+from rewardrisk.rl.networks import critic
+from rewardrisk.rl.rollout import Transition
+
+OBS_CLIP = 10.0
+OBS_EPS = 1e-8
+
+
+class ObsNorm(NamedTuple):
+    """Running statistics of the raw observations (float64 on the host)."""
+
+    mean: np.ndarray
+    var: np.ndarray
+    count: np.ndarray  # scalar
+
+
+def init_obs_norm(size: int) -> ObsNorm:
+    return ObsNorm(np.zeros(size), np.ones(size), np.asarray(1e-4))
+
+
+def update_obs_norm(norm: ObsNorm, batch: np.ndarray) -> ObsNorm:
+    """Chan et al.'s parallel update of mean and variance with a batch [n, size]."""
+    batch = np.asarray(batch, np.float64)
+    n = batch.shape[0]
+    mean_b, var_b = batch.mean(0), batch.var(0)
+    total = norm.count + n
+    delta = mean_b - norm.mean
+    mean = norm.mean + delta * n / total
+    m2 = norm.var * norm.count + var_b * n + delta**2 * norm.count * n / total
+    return ObsNorm(mean, m2 / total, np.asarray(total))
+
+
+def normalise_obs(norm: ObsNorm | None, obs) -> np.ndarray:
+    if norm is None:
+        return np.asarray(obs, np.float32)
+    scaled = (np.asarray(obs, np.float64) - norm.mean) / np.sqrt(norm.var + OBS_EPS)
+    return np.clip(scaled, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _action_keys(key, n_steps: int):
+    """The k_act of each step, as `rollout` splits them: split(split(key, n)[i])[0]."""
+    return jax.vmap(lambda k: jax.random.split(k)[0])(jax.random.split(key, n_steps))
+
+
+class HostSegment(NamedTuple):
+    transitions: Transition  # [n_steps, E] each, as jnp arrays
+    last_value: jax.Array  # [E, C]
+    cut: jax.Array  # [n_steps, E] an env's own truncation before the horizon
+    cut_value: jax.Array  # [n_steps, E, C] critic value of the final observation there (0 elsewhere)
+
+
+class HostRollout:
+    """A vector of wrapped envs of one HostEnv, kept running between segments."""
+
+    def __init__(self, env, policy, n_envs: int, gamma: float, seed: int, *, asynchronous: bool = False,
+                 normalize_obs: bool = False, obs_norm: ObsNorm | None = None):  # fmt: skip
+        self.env, self.policy, self.n_envs, self.gamma = env, policy, n_envs, float(gamma)
+        self.vec = env.vector_env(n_envs, asynchronous)
+        self.norm = (obs_norm if obs_norm is not None else init_obs_norm(env.observation_size)) if normalize_obs else None
+        raw, _ = self.vec.reset(seed=int(seed))
+        self._raw = np.asarray(raw, np.float64)
+        self._observe_raw(self._raw)
+        self.time = np.zeros(n_envs, np.int64)
+        self.discounted_return = np.zeros(n_envs)
+        space = env.action_space
+        self._bounds = (np.asarray(space.low), np.asarray(space.high)) if isinstance(space, Box) else None
+        self._act = jax.jit(self._act_fn)
+        self._values = jax.jit(critic)
+
+    def _act_fn(self, policy_params, critic_params, obs, key):
+        """[E, action + 1 + C]: action, log-probability, values packed in one array (one transfer a step)."""
+        dist = self.policy.distribution(policy_params, obs)
+        action = self.policy.sample(key, dist)
+        flat = action.reshape(obs.shape[0], -1).astype(jnp.float32)
+        return jnp.concatenate([flat, self.policy.log_prob(dist, action)[:, None], critic(critic_params, obs)], axis=-1)
+
+    def _observe_raw(self, raw):
+        if self.norm is not None:
+            self.norm = update_obs_norm(self.norm, raw)
+
+    def observation(self) -> np.ndarray:
+        return normalise_obs(self.norm, self._raw)
+
+    def env_action(self, action: np.ndarray) -> np.ndarray:
+        if self._bounds is None:
+            return action.astype(np.int64)
+        return np.clip(action, *self._bounds).astype(np.float32)
+
+    def collect(self, policy_params, critic_params, key, n_steps: int) -> HostSegment:
+        """n_steps vector steps; keys split as `rollout` splits them (k_act of each step).
+
+        The loop only acts and steps; time indices, returns and tails follow in one
+        vectorised pass over the segment."""
+        E, T = self.n_envs, self.env.horizon
+        act_keys = np.asarray(_action_keys(key, n_steps))  # one call for the segment, not one a step
+        n_act = 1 if self._bounds is None else self.env.action_space.shape[0]
+        obs_l, packed_l, reward_l, term_l, trunc_l, time_l = [], [], [], [], [], []
+        cut_value = None
+        for i in range(n_steps):
+            obs = self.observation()
+            packed = np.asarray(self._act(policy_params, critic_params, obs, act_keys[i]))
+            action = packed[:, :n_act] if self._bounds is not None else packed[:, 0]
+            raw, reward, terminated, truncated, info = self.vec.step(self.env_action(action))
+            truncated = truncated & ~terminated
+            if truncated.any():
+                cut = truncated & (self.time + 1 < T)
+                if cut.any():  # an env's own truncation: bootstrap from the critic at its final observation
+                    final = np.stack([info["final_obs"][e] if cut[e] else raw[e] for e in range(E)])
+                    values = np.asarray(self._values(critic_params, normalise_obs(self.norm, final)))
+                    cut_value = np.zeros((n_steps,) + values.shape, np.float32) if cut_value is None else cut_value
+                    cut_value[i] = np.where(cut[:, None], values, 0.0)
+            obs_l.append(obs), packed_l.append(packed), reward_l.append(reward), term_l.append(terminated)
+            trunc_l.append(truncated), time_l.append(self.time)
+            self.time = np.where(terminated | truncated, 0, self.time + 1)
+            self._raw = raw
+            self._observe_raw(raw)
+        packed = np.stack(packed_l)
+        reward, terminated, truncated = np.stack(reward_l).astype(np.float64), np.stack(term_l), np.stack(trunc_l)
+        time = np.stack(time_l)
+        at_horizon = truncated & (time + 1 >= T)
+        cut = truncated & ~at_horizon
+        tail = np.where(terminated, self.env.absorbing_reward or 0.0, 0.0)
+        episode_return = self._episode_returns(reward, time, terminated | truncated, terminated, tail)
+        action = packed[..., :n_act] if self._bounds is not None else packed[..., 0].astype(np.int32)
+        trans = Transition(
+            obs=jnp.asarray(np.stack(obs_l)), action=jnp.asarray(action), log_prob=jnp.asarray(packed[..., n_act]),
+            reward=jnp.asarray(reward, jnp.float32), time=jnp.asarray(time, jnp.int32),
+            terminated=jnp.asarray(terminated), truncated=jnp.asarray(at_horizon),
+            value=jnp.asarray(packed[..., n_act + 1 :]), episode_return=jnp.asarray(episode_return, jnp.float32),
+            tail_reward=jnp.asarray(tail, jnp.float32))  # fmt: skip
+        last_value = self._values(critic_params, self.observation())
+        if cut_value is None:
+            cut_value = np.zeros(packed.shape[:2] + (packed.shape[-1] - n_act - 1,), np.float32)
+        return HostSegment(trans, last_value, jnp.asarray(cut), jnp.asarray(cut_value))
+
+    def _episode_returns(self, reward, time, done, terminated, tail):
+        """Each ending episode's discounted return (its absorbing tail included), else 0;
+        the running returns carry over to the next segment."""
+        gamma, T = self.gamma, self.env.horizon
+        out = np.zeros_like(reward)
+        ret = self.discounted_return
+        for i in range(reward.shape[0]):
+            ret = ret + gamma ** time[i] * reward[i]
+            if self.env.absorbing_termination:  # sum_{j=k+1}^{T-1} gamma^j of the tail
+                ret = ret + np.where(terminated[i], tail[i] * (gamma ** (time[i] + 1) - gamma**T) / (1 - gamma), 0.0)
+            out[i] = np.where(done[i], ret, 0.0)
+            ret = np.where(done[i], 0.0, ret)
+        self.discounted_return = ret
+        return out
+
+    def close(self):
+        self.vec.close()
