@@ -23,11 +23,14 @@ test-slow: $(STAMP)
 	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null)
 	$(PY) -m pytest -n 2 -q -m slow
 
-# Mutation testing of the mathematics and RL modules (docs/mutation.md); about 40 minutes here.
+# Mutation testing of the mathematics and RL modules (docs/mutation.md). XLA programs are cached on
+# disk across mutants, keyed by the program itself, so only programs a mutant changes compile again.
+MUTATE_CACHE := results/mutmut-jax-cache
 mutate: $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[dev,mutate]'
-	rm -rf mutants && mkdir -p results
-	$(VENV)/bin/mutmut run --max-children 2 > results/mutmut-run.log 2>&1
+	rm -rf mutants $(MUTATE_CACHE) && mkdir -p results
+	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/$(MUTATE_CACHE) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
+	  JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0 $(VENV)/bin/mutmut run --max-children 2 > results/mutmut-run.log 2>&1
 	$(PY) scripts/mutation_score.py
 
 # Benchmarks against SB3 / sb3-contrib (docs/benchmarks.md); installs the `bench` extra first.
