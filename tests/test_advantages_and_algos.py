@@ -36,6 +36,22 @@ def test_gae_by_hand():
     np.testing.assert_allclose(adv[:, 0, 0], [1 + 0.25 * -14.5, -14.5, -27.0, -11.0])
 
 
+def test_gae_cut_bootstraps_from_its_own_value_and_stops_the_trace():
+    """A host env's own truncation at step 1 (not the horizon): bootstrap from the final
+    observation's value 100, and the trace does not run back across the cut."""
+    rewards, values = col([1.0, 2.0, 3.0]), col([10.0, 20.0, 30.0])
+    no = jnp.zeros((3, 1), bool)
+    cut = jnp.array([[False], [True], [False]])
+    cut_values = col([0.0, 100.0, 0.0])
+    last = jnp.array([[40.0]])
+    # gamma 0.5, lambda 1: deltas 1 + 0.5 * 20 - 10 = 1, 2 + 0.5 * 100 - 20 = 32, 3 + 0.5 * 40 - 30 = -7
+    adv, targets = gae(rewards, values, last, no, no, jnp.zeros_like(rewards), 0.5, 1.0, cut, cut_values)
+    np.testing.assert_allclose(adv[:, 0, 0], [1 + 0.5 * 32, 32.0, -7.0])
+    np.testing.assert_allclose(targets[:, 0, 0], [27.0, 52.0, 23.0])
+    plain, _ = gae(rewards, values, last, no, no, jnp.zeros_like(rewards), 0.5, 1.0)
+    np.testing.assert_allclose(plain[:, 0, 0], [1 + 0.5 * (2 + 0.5 * 30 - 20 + 0.5 * -7), 2 + 0.5 * 30 - 20 + 0.5 * -7, -7])
+
+
 def test_gae_channels_and_envs_are_independent():
     rng = np.random.default_rng(0)
     shape = (6, 3, 2)
