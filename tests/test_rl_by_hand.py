@@ -457,3 +457,60 @@ def test_advantages_without_absorbing_termination_bootstrap_nothing_at_the_horiz
     adv, targets, _ = trainer.advantages(trainer.objective(0.0, 0), trans, jnp.full((2, 1), 5.0), r, w, None)
     np.testing.assert_allclose(float(adv[6, 1, 0]), 0.7, rtol=1e-6)  # truncated: no bootstrap
     np.testing.assert_allclose(float(adv[6, 0, 0]), 0.2 + 0.86 * 5.0, rtol=1e-6)  # cut by the rollout: the critic's 5
+
+
+# --- what a rollout records, and the networks' initialisation -------------------------------
+
+
+def test_rollout_records_what_the_policy_and_critic_saw_and_passes_env_params():
+    from rewardrisk.envs.bandit import BanditParams
+    from rewardrisk.rl.networks import GaussianPolicy, critic, init_critic
+
+    env = envs.make("bandit")
+    policy = GaussianPolicy(1, log_std_init=-0.5)
+    pi, vf = policy.init(jax.random.PRNGKey(0), 2), init_critic(jax.random.PRNGKey(1), 2, 2)
+    carry = reset_envs(env, jax.random.PRNGKey(2), 64)
+    trans, carry, last = rollout(env, policy, pi, vf, carry, jax.random.PRNGKey(3), 3, 0.9)
+    assert np.array_equal(np.asarray(trans.obs[0]), np.asarray(reset_envs(env, jax.random.PRNGKey(2), 64).obs))
+    dist = policy.distribution(pi, trans.obs)
+    np.testing.assert_allclose(trans.log_prob, policy.log_prob(dist, trans.action), rtol=1e-6)
+    np.testing.assert_allclose(trans.value, critic(vf, trans.obs), rtol=1e-6)
+    np.testing.assert_allclose(last, critic(vf, carry.obs), rtol=1e-6)
+    assert trans.value.shape == (3, 64, 2) and float(jnp.std(trans.action)) > 0.3  # sampled, not the mean
+    # env params reach every reset and step: at |a| = 1 the reward's std is sqrt(2) x the noise floor
+    saturated = GaussianPolicy(1, log_std_init=-20.0, mean_bias=5.0)
+    pi_sat = saturated.init(jax.random.PRNGKey(0), 2)
+    params = BanditParams(noise_floor=1.0)
+    carry = reset_envs(env, jax.random.PRNGKey(2), 256, params)
+    noisy, *_ = rollout(env, saturated, pi_sat, vf, carry, jax.random.PRNGKey(4), 2, 0.9, params)
+    quiet, *_ = rollout(env, saturated, pi_sat, vf, reset_envs(env, jax.random.PRNGKey(2), 256), jax.random.PRNGKey(4), 2,
+                        0.9)  # fmt: skip
+    assert float(jnp.std(noisy.reward)) == pytest.approx(math.sqrt(2.0), rel=0.15)  # 512 draws, fixed seed
+    assert float(jnp.std(quiet.reward)) < 1e-3
+
+
+def test_network_initialisation_layers_gains_and_biases():
+    from rewardrisk.rl.networks import HIDDEN, CategoricalPolicy, GaussianPolicy, init_critic, mlp
+
+    def gain(w):  # an orthogonal matrix times g has every singular value g
+        s = np.linalg.svd(np.asarray(w), compute_uv=False)
+        np.testing.assert_allclose(s, s[0], rtol=1e-4)
+        return float(s[0])
+
+    pi = GaussianPolicy(3, log_std_init=-1.5, mean_bias=0.25).init(jax.random.PRNGKey(0), 7)
+    layers = pi["mlp"]
+    assert [lay["w"].shape for lay in layers] == [(7, HIDDEN[0]), HIDDEN, (HIDDEN[1], 3)]
+    assert [gain(lay["w"]) for lay in layers] == pytest.approx([math.sqrt(2), math.sqrt(2), 0.01], rel=1e-4)
+    assert all(lay["b"].dtype == jnp.float32 and lay["w"].dtype == jnp.float32 for lay in layers)
+    assert np.all(np.asarray(layers[0]["b"]) == 0) and np.all(np.asarray(layers[1]["b"]) == 0)
+    np.testing.assert_array_equal(layers[2]["b"], [0.25] * 3)
+    assert pi["log_std"].dtype == jnp.float32 and np.all(np.asarray(pi["log_std"]) == -1.5)
+    cat = CategoricalPolicy(4).init(jax.random.PRNGKey(1), 5)["mlp"]
+    assert gain(cat[-1]["w"]) == pytest.approx(0.01, rel=1e-4) and cat[-1]["w"].shape == (HIDDEN[1], 4)
+    vf = init_critic(jax.random.PRNGKey(2), 5, 2)
+    assert gain(vf[-1]["w"]) == pytest.approx(1.0, rel=1e-4) and len(vf) == 3
+    # the forward pass: tanh hidden layers, a linear head (biases made non-zero, so their sign shows)
+    vf = [{"w": lay["w"], "b": lay["b"] + 0.1 * (i + 1)} for i, lay in enumerate(vf)]
+    x = jnp.ones((2, 5))
+    h = jnp.tanh(jnp.tanh(x @ vf[0]["w"] + vf[0]["b"]) @ vf[1]["w"] + vf[1]["b"])
+    np.testing.assert_allclose(mlp(vf, x), h @ vf[2]["w"] + vf[2]["b"], rtol=1e-5)
