@@ -123,10 +123,8 @@ def test_occupancy_sampler_restarts_with_probability_one_minus_gamma():
 
 
 def test_hopper_reward_is_reweighted_from_its_own_components():
-    raw = gymnasium.make("HopperBulletEnv-v0") if "HopperBulletEnv-v0" in gymnasium.registry else None
-    if raw is None:
-        envs.make("hopper")  # registers PyBullet's ids
-        raw = gymnasium.make("HopperBulletEnv-v0")
+    envs.make("hopper")  # registers PyBullet's ids
+    raw = gymnasium.make("HopperBulletEnv-v0")
     env = HopperReward(raw)
     env.reset(seed=0)
     rng = np.random.default_rng(0)

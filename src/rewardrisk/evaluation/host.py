@@ -14,7 +14,7 @@ import numpy as np
 
 from rewardrisk.envs.wrappers import OccupancySampler
 from rewardrisk.evaluation.episodes import Episodes
-from rewardrisk.rl.host_rollout import normalise_obs
+from rewardrisk.rl.host_rollout import env_action, normalise_obs
 
 
 def batch_actor(policy, params, deterministic: bool = True, obs_norm=None):
@@ -24,13 +24,6 @@ def batch_actor(policy, params, deterministic: bool = True, obs_norm=None):
         return policy.mode(dist) if deterministic else policy.sample(key, dist)
 
     return lambda key, obs: np.asarray(act_normalised(key, normalise_obs(obs_norm, obs)))
-
-
-def _env_action(env, action):
-    space = env.action_space
-    if hasattr(space, "n"):
-        return np.asarray(action).astype(np.int64)
-    return np.clip(action, np.asarray(space.low), np.asarray(space.high)).astype(np.float32)
 
 
 def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Episodes:
@@ -51,7 +44,7 @@ def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Epis
         obs, _ = vec.reset(seed=int(seed))
         while (finished < quota).any():
             key, k_act = jax.random.split(key)
-            obs, reward, terminated, truncated, _ = vec.step(_env_action(env, act(k_act, obs)))
+            obs, reward, terminated, truncated, _ = vec.step(env_action(env.action_space, act(k_act, obs)))
             current[np.arange(n_envs), np.minimum(time, T - 1)] = reward
             time += 1
             for e in np.flatnonzero(terminated | truncated):
@@ -85,7 +78,7 @@ def host_occupancy_samples(env, act, n_samples: int, gamma: float, seed: int, n_
         steps = 0
         while len(out) < n_samples:
             key, k_act = jax.random.split(key)
-            obs, reward, terminated, truncated, _ = vec.step(_env_action(env, act(k_act, obs)))
+            obs, reward, terminated, truncated, _ = vec.step(env_action(env.action_space, act(k_act, obs)))
             steps += n_envs
             keep = steps > burn_in
             for e in range(n_envs):

@@ -62,6 +62,13 @@ def normalise_obs(norm: ObsNorm | None, obs) -> np.ndarray:
     return np.clip(scaled, -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
 
+def env_action(action_space, action) -> np.ndarray:
+    """A policy's action as a gymnasium env takes it: clipped to a Box's bounds, or an integer."""
+    if not isinstance(action_space, Box):
+        return np.asarray(action).astype(np.int64)
+    return np.clip(action, np.asarray(action_space.low), np.asarray(action_space.high)).astype(np.float32)
+
+
 @functools.partial(jax.jit, static_argnums=1)
 def _action_keys(key, n_steps: int):
     """The k_act of each step, as `rollout` splits them: split(split(key, n)[i])[0]."""
@@ -89,7 +96,7 @@ class HostRollout:
         self.time = np.zeros(n_envs, np.int64)
         self.discounted_return = np.zeros(n_envs)
         space = env.action_space
-        self._bounds = (np.asarray(space.low), np.asarray(space.high)) if isinstance(space, Box) else None
+        self._continuous = isinstance(space, Box)
         self._act = jax.jit(self._act_fn)
         self._values = jax.jit(critic)
 
@@ -107,11 +114,6 @@ class HostRollout:
     def observation(self) -> np.ndarray:
         return normalise_obs(self.norm, self._raw)
 
-    def env_action(self, action: np.ndarray) -> np.ndarray:
-        if self._bounds is None:
-            return action.astype(np.int64)
-        return np.clip(action, *self._bounds).astype(np.float32)
-
     def collect(self, policy_params, critic_params, key, n_steps: int) -> HostSegment:
         """n_steps vector steps; keys split as `rollout` splits them (k_act of each step).
 
@@ -119,14 +121,14 @@ class HostRollout:
         vectorised pass over the segment."""
         E, T = self.n_envs, self.env.horizon
         act_keys = np.asarray(_action_keys(key, n_steps))  # one call for the segment, not one a step
-        n_act = 1 if self._bounds is None else self.env.action_space.shape[0]
+        n_act = 1 if not self._continuous else self.env.action_space.shape[0]
         obs_l, packed_l, reward_l, term_l, trunc_l, time_l = [], [], [], [], [], []
         cut_value = None
         for i in range(n_steps):
             obs = self.observation()
             packed = np.asarray(self._act(policy_params, critic_params, obs, act_keys[i]))
-            action = packed[:, :n_act] if self._bounds is not None else packed[:, 0]
-            raw, reward, terminated, truncated, info = self.vec.step(self.env_action(action))
+            action = packed[:, :n_act] if self._continuous else packed[:, 0]
+            raw, reward, terminated, truncated, info = self.vec.step(env_action(self.env.action_space, action))
             truncated = truncated & ~terminated
             if truncated.any():
                 cut = truncated & (self.time + 1 < T)
@@ -147,7 +149,7 @@ class HostRollout:
         cut = truncated & ~at_horizon
         tail = np.where(terminated, self.env.absorbing_reward or 0.0, 0.0)
         episode_return = self._episode_returns(reward, time, terminated | truncated, terminated, tail)
-        action = packed[..., :n_act] if self._bounds is not None else packed[..., 0].astype(np.int32)
+        action = packed[..., :n_act] if self._continuous else packed[..., 0].astype(np.int32)
         trans = Transition(
             obs=jnp.asarray(np.stack(obs_l)), action=jnp.asarray(action), log_prob=jnp.asarray(packed[..., n_act]),
             reward=jnp.asarray(reward, jnp.float32), time=jnp.asarray(time, jnp.int32),
