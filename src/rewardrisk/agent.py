@@ -31,7 +31,7 @@ from rewardrisk import envs
 from rewardrisk.envs.base import Box
 from rewardrisk.envs.host import USER_PREFIX
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.evaluation.episodes import evaluate_episodes, policy_actor, rollout_episodes
+from rewardrisk.evaluation.episodes import evaluate_episodes, evaluation_rollout, policy_actor
 from rewardrisk.evaluation.host import batch_actor, host_episodes
 from rewardrisk.io import load_arrays, restore_tree, save_arrays
 from rewardrisk.rl import get_algorithm
@@ -144,7 +144,8 @@ class Agent:
     # --- evaluation -----------------------------------------------------------------------
     def evaluate(self, episodes: int = 100, deterministic: bool = True, seed: int = 12345, alphas=None) -> dict:
         """Every reward- and return-based measure (docs/math.md §2) on `episodes` episodes,
-        the agent's own objective among them (`objective`), with bootstrap intervals."""
+        the agent's own objective among them (`objective`), with bootstrap intervals. An env may
+        fix the episodes: the trading task plays each validation day once."""
         if episodes < 1:
             raise RewardRiskError(f"episodes must be >= 1, got {episodes}")
         objective = self.algorithm.make_objective(self.level)
@@ -152,14 +153,14 @@ class Agent:
             eps = host_episodes(self.env, batch_actor(self.policy, self.policy_params, deterministic, self.obs_norm),
                                 episodes, seed)  # fmt: skip
         else:
-            eps = jax.device_get(rollout_episodes(self.env, policy_actor(self.policy, self.policy_params, deterministic),
-                                                  jax.random.PRNGKey(seed), episodes))  # fmt: skip
+            act = policy_actor(self.policy, self.policy_params, deterministic)
+            eps = jax.device_get(evaluation_rollout(self.env, act, jax.random.PRNGKey(seed), episodes))
         tail = np.asarray(eps.tail_reward) if self.env.absorbing_termination else None
         kwargs = {"alphas": alphas} if alphas is not None else {}
         out = evaluate_episodes(np.asarray(eps.rewards), np.asarray(eps.lengths), self.trainer.gamma,
                                 horizon=self.env.horizon, absorbing_reward=tail, objective=objective, **kwargs)  # fmt: skip
         out["termination_rate"] = float(np.mean(np.asarray(eps.terminated)))
-        out["episodes"] = int(episodes)
+        out["episodes"] = int(np.asarray(eps.lengths).shape[0])
         return out
 
     # --- files ----------------------------------------------------------------------------

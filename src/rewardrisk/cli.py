@@ -95,8 +95,9 @@ def _risk_levels(algo_name: str, lam, alpha, beta):
     return algo, given.get(algo.risk_param) if algo.risk_param else None
 
 
-_ENV_HELP = ("Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge (JAX); hopper, walker, "
-             "hopper-mujoco, walker-mujoco (noisy robots); or gym:ID for any installed gymnasium id.")
+_ENV_HELP = ("Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge (JAX); trading-spy, "
+             "trading-eurusd, or trading:PATH for a price file (real prices); hopper, walker, hopper-mujoco, "
+             "walker-mujoco (noisy robots); or gym:ID for any installed gymnasium id.")
 _ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "
               "objective x optimiser, e.g. mean-sqrt-semi-volatility-ppo.")
 
@@ -236,7 +237,7 @@ def sweep(config_name, profile, out_dir, jobs, force, no_progress):
 
 @cli.command()
 @click.argument("kind", type=click.Choice(["all", "learning-curves", "frontier", "rcvar-alpha", "histograms",
-                                         "fixed-policies", "layout"]))
+                                         "fixed-policies", "layout", "action-map"]))
 @click.argument("results_dir", type=click.Path(file_okay=False))
 def plot(kind, results_dir):
     """Draw figures of a sweep into RESULTS_DIR/figures (PNG and PDF)."""
@@ -286,13 +287,21 @@ def _print_summary(index, title: str) -> None:
 
     table = Table(title=title, title_justify="left")
     frame = summary(index)
-    for column in ("algo", "param", "level", "seeds", "trained", "std", "optimum", "gap"):
+    flat = "flat_share" in frame  # the trading task: the share of flat positions on the validation days
+    for column in ("algo", "param", "level", "seeds", "trained", "std", "optimum", "gap") + (("flat",) if flat else ()):
         table.add_column(column, justify="left" if column in ("algo", "param") else "right")
-    fmt = lambda v: "-" if v is None or v != v else f"{v:.4f}"  # noqa: E731
     for _, row in frame.iterrows():
-        table.add_row(row.algo, str(row.risk_param or "-"), f"{row.level:g}", str(row.seeds), fmt(row.trained),
-                      fmt(row.trained_std), fmt(row.optimum), fmt(row.gap))  # fmt: skip
+        table.add_row(row.algo, row.risk_param if isinstance(row.risk_param, str) else "-", f"{row.level:g}", str(row.seeds), _number(row.trained),
+                      _number(row.trained_std), _number(row.optimum), _number(row.gap),
+                      *((_number(row.flat_share),) if flat else ()))  # fmt: skip
     Console().print(table)
+
+
+def _number(v) -> str:
+    """4 decimals, or 3 significant digits for values too small for them (prices' differences)."""
+    if v is None or v != v:
+        return "-"
+    return f"{v:.4f}" if v == 0 or abs(v) >= 0.01 else f"{v:.3g}"
 
 
 def _print_rows(rows: list[dict], risk_param, title: str) -> None:

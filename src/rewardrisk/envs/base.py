@@ -17,7 +17,10 @@ Capabilities (each None / False / empty unless an env has it):
   - `policy_family()`: a one-parameter family of fixed policies, brute-forced for the optimum;
   - `tabular_model()`: an exact model (P, R, start, named fixed policies), evaluated by DP;
   - `closed_form(action, objective)`: the exact objective of a fixed action;
-  - `evaluation_columns`: what its evaluations add to a sweep's index.
+  - `evaluation_columns`: what its evaluations add to a sweep's index;
+  - `evaluation_params`, `evaluation_episode_count`, `evaluation_starts`: the episodes
+    it is evaluated on (by default fresh resets of the training distribution; the
+    trading task visits each of its validation days once).
 """
 
 from __future__ import annotations
@@ -108,6 +111,17 @@ class FunctionalEnv:
 
     def closed_form(self, action, objective) -> np.ndarray:
         raise NotImplementedError(f"{self.name} has no closed-form objective")
+
+    @property
+    def evaluation_params(self):
+        return self.default_params
+
+    def evaluation_episode_count(self, requested: int) -> int:
+        return requested
+
+    def evaluation_starts(self, key, n_episodes: int, params=None):
+        """(obs, state) of the first step of `n_episodes` evaluation episodes, stacked."""
+        return jax.vmap(lambda k: self.reset(k, params))(jax.random.split(key, n_episodes))
 
     def reset(self, key, params=None):
         params = self.default_params if params is None else params

@@ -3,6 +3,8 @@
 - the JAX-native envs (`ENVS`): bandit, point-reacher, noisy-point-reacher, garden, bridge;
 - the paper's noisy robots (`ROBOTS`, gymnasium envs on the host): hopper, walker
   (PyBullet), hopper-mujoco, walker-mujoco;
+- the trading task on real prices (`envs.trading`, JAX-native): trading-spy, trading-eurusd,
+  and `trading:PATH` for a user's price file (loader and env options as keyword arguments);
 - any installed gymnasium id as `gym:ID`, e.g. `gym:Pendulum-v1`; keyword arguments go
   to `gymnasium.make` (`max_episode_steps` sets the horizon).
 """
@@ -16,6 +18,7 @@ import gymnasium
 
 from rewardrisk.envs.host import GYM_PREFIX, ROBOTS, USER_PREFIX, HostEnv, make_robot
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
+from rewardrisk.envs.trading import PACKAGED as TRADING, TRADING_PREFIX, make_trading
 from rewardrisk.errors import RewardRiskError
 
 ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garden, Bridge)}
@@ -29,14 +32,17 @@ def is_host(name: str) -> bool:
 
 def canonical(name: str) -> str:
     """The registered name of env `name` (an alias resolved); unknown names list the valid ones."""
-    if name.startswith(GYM_PREFIX):
-        if len(name) == len(GYM_PREFIX):
-            raise RewardRiskError("environment 'gym:' needs an id, e.g. gym:Pendulum-v1")
-        return name
+    for prefix, example in ((GYM_PREFIX, "gym:Pendulum-v1"), (TRADING_PREFIX, "trading:prices.csv")):
+        if name.startswith(prefix):
+            if len(name) == len(prefix):
+                what = "a price file" if prefix == TRADING_PREFIX else "an id"
+                raise RewardRiskError(f"environment {prefix!r} needs {what}, e.g. {example}")
+            return name
     key = ALIASES.get(name, name)
-    if key not in ENVS and key not in ROBOTS:
-        valid = ", ".join(sorted(ENVS) + sorted(ROBOTS))
-        raise RewardRiskError(f"unknown environment {name!r}; valid: {valid}, or gym:ID for any gymnasium id")
+    if key not in ENVS and key not in ROBOTS and key not in TRADING:
+        valid = ", ".join(sorted(ENVS) + sorted(TRADING) + sorted(ROBOTS))
+        raise RewardRiskError(f"unknown environment {name!r}; valid: {valid}, trading:PATH for a price file, "
+                              "or gym:ID for any gymnasium id")  # fmt: skip
     return key
 
 
@@ -48,6 +54,8 @@ def make(name: str, **kwargs) -> FunctionalEnv | HostEnv:
             return HostEnv.from_id(key[len(GYM_PREFIX):], **kwargs)
         if key in ROBOTS:
             return make_robot(key, **kwargs)
+        if key in TRADING or key.startswith(TRADING_PREFIX):
+            return make_trading(key, **kwargs)
         return ENVS[key](**kwargs)
     except TypeError as err:
         raise RewardRiskError(f"environment {key!r} does not take {sorted(kwargs)}: {err}") from None

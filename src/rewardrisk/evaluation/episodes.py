@@ -16,7 +16,7 @@ import numpy as np
 
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import episode_sample
-from rewardrisk.rl.rollout import reset_envs, step_envs
+from rewardrisk.rl.rollout import EnvCarry, reset_envs, step_envs
 from rewardrisk.risk.summary import DEFAULT_ALPHAS, episode_returns, format_alpha, measure_episodes
 
 Actor = Callable[[jax.Array, jax.Array], jax.Array]
@@ -47,10 +47,14 @@ def episodes_sample(env, episodes: Episodes, gamma):
                           absorbing_reward=episodes.tail_reward if env.absorbing_termination else None)  # fmt: skip
 
 
-def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None) -> Episodes:
-    """n_episodes complete episodes in parallel (see `Episodes`)."""
+def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None, starts=None) -> Episodes:
+    """n_episodes complete episodes in parallel (see `Episodes`), from fresh resets or from
+    `starts` = (obs, state) stacked (an env's `evaluation_starts`)."""
     k_reset, k_run = jax.random.split(key)
-    carry = reset_envs(env, k_reset, n_episodes, env_params)
+    if starts is None:
+        carry = reset_envs(env, k_reset, n_episodes, env_params)
+    else:
+        carry = EnvCarry(state=starts[1], obs=starts[0], discounted_return=jnp.zeros(n_episodes, jnp.float32))
     alive = jnp.ones(n_episodes, bool)
 
     def one_step(state, key):
@@ -67,6 +71,15 @@ def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None) -> 
     (_, _, tail_reward), (rewards, alive_steps, terminated) = jax.lax.scan(one_step, init,
                                                                            jax.random.split(k_run, env.horizon))
     return Episodes(rewards.T, alive_steps.sum(0), terminated.any(0), tail_reward)
+
+
+def evaluation_rollout(env, act: Actor, key, requested: int) -> Episodes:
+    """The env's evaluation episodes (`FunctionalEnv.evaluation_params` and `evaluation_starts`;
+    `requested` fresh ones unless the env fixes their number, e.g. one per validation day)."""
+    n = env.evaluation_episode_count(requested)
+    k_reset, _ = jax.random.split(key)  # the key `rollout_episodes` would reset with
+    params = env.evaluation_params
+    return rollout_episodes(env, act, key, n, params, starts=env.evaluation_starts(k_reset, n, params))
 
 
 def evaluate_episodes(

@@ -23,8 +23,8 @@ from rewardrisk.risk import measures as m
 from rewardrisk.rl import get_algorithm
 
 
-def has_optimum(env_name: str) -> bool:
-    env = envs.make(env_name)
+def has_optimum(env_name: str, **env_kwargs) -> bool:
+    env = envs.make(env_name, **env_kwargs)
     return env.policy_family() is not None or env.tabular_model() is not None
 
 

@@ -11,6 +11,8 @@
     fixed-policies   (Garden, Bridge) each fixed policy's exact Mean-RMAD vs lam,
                      RCVaR vs alpha, Mean-Volatility vs beta
     layout           (Garden, Bridge) the grid and the fixed policies' routes
+    action-map       (trading) the position of each level's first seed on every validation
+                     day (rows) at every time of day (columns): short, flat or long
 Each is written as FIGURES/<kind>.png and .pdf, atomically.
 """
 
@@ -25,7 +27,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from matplotlib.colors import to_rgb  # noqa: E402
+from matplotlib.colors import ListedColormap, to_rgb  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 
 from rewardrisk import envs  # noqa: E402
 from rewardrisk.errors import RewardRiskError  # noqa: E402
@@ -209,22 +212,65 @@ def layout(env_name: str):
     return fig
 
 
+POSITION_COLOURS = (("short", "#d6604d"), ("flat", "#f0f0f0"), ("long", "#4393c3"))
+
+
+def action_map(store: ResultsStore):
+    """Validation days x time of day, coloured by the deterministic policy's position; one panel
+    per algorithm and risk level (its first seed), with the share of flat decisions."""
+    panels = []
+    for algo, runs in _by_algo(_finished(store)).items():
+        for level in _levels(runs):
+            run = next(r for r in runs if r.level == level)
+            panels.append((run, level, store.evaluation(run)))
+    if "action_map" not in panels[0][2]:
+        raise RewardRiskError(f"figure 'action-map' is for the trading task, not {store.config()['config']['env']}")
+    table = panels[0][2]["action_map"]
+    n_days, n_times = len(table["dates"]), len(table["times"])
+    fig, axes = _grid(len(panels), width=4.4, height=max(2.6, 0.07 * n_days + 1.2))
+    cmap = ListedColormap([c for _, c in POSITION_COLOURS])
+    cmap.set_bad("white")
+    for ax, (run, level, ev) in zip(axes, panels):
+        picture = np.full((n_days, n_times), np.nan)
+        for d, positions in enumerate(ev["action_map"]["positions"]):
+            picture[d, : len(positions)] = positions
+        ax.imshow(np.ma.masked_invalid(picture), cmap=cmap, vmin=-1.5, vmax=1.5, aspect="auto", interpolation="nearest")
+        ticks = np.linspace(0, n_times - 1, min(6, n_times)).round().astype(int)
+        ax.set_xticks(ticks, [table["times"][t] for t in ticks], fontsize=7)
+        rows = np.linspace(0, n_days - 1, min(8, n_days)).round().astype(int)
+        ax.set_yticks(rows, [table["dates"][d] for d in rows], fontsize=7)
+        ax.set_title(f"{run.algo} {_label(run, level)}: flat {ev['flat_share']:.0%}", fontsize=8)
+        ax.set_xlabel("time of day (decision)", fontsize=8)
+        ax.set_ylabel("validation day", fontsize=8)
+    fig.legend(handles=[Patch(facecolor=c, edgecolor="0.5", label=n) for n, c in POSITION_COLOURS], loc="outside lower center",
+               ncols=3, fontsize=8)  # fmt: skip
+    fig.suptitle(f"positions of the trained deterministic policies on the validation days ({store.root.name})",
+                 fontsize=10)  # fmt: skip
+    return fig
+
+
 DRAW = {"learning-curves": learning_curves, "frontier": frontier, "rcvar-alpha": rcvar_alpha, "histograms": histograms}
 GRID_DRAW = {"fixed-policies": fixed_policies, "layout": layout}
+TRADING_DRAW = {"action-map": action_map}
 
 
 def plot(kind: str, results_dir, out_dir=None) -> list[Path]:
     """Draw one figure kind (or "all") of the sweep in `results_dir`; returns the files written."""
-    if kind != "all" and kind not in DRAW and kind not in GRID_DRAW:
-        raise RewardRiskError(f"unknown figure {kind!r}; valid: all, {', '.join((*KINDS, *GRID_DRAW))}")
+    if kind != "all" and kind not in DRAW and kind not in GRID_DRAW and kind not in TRADING_DRAW:
+        raise RewardRiskError(f"unknown figure {kind!r}; valid: all, {', '.join((*KINDS, *GRID_DRAW, *TRADING_DRAW))}")
     store = ResultsStore(results_dir)
     env_name = store.config()["config"]["env"]
     directory = Path(out_dir) if out_dir else store.root / "figures"
-    grid = envs.make(env_name).tabular_model() is not None
+    env = store.make_env()
+    grid = env.tabular_model() is not None
+    trading = "flat_share" in env.evaluation_columns
     if kind in GRID_DRAW and not grid:
         raise RewardRiskError(f"figure {kind!r} is for the tabular grid-worlds (garden, bridge), not {env_name}")
+    if kind in TRADING_DRAW and not trading:
+        raise RewardRiskError(f"figure {kind!r} is for the trading task, not {env_name}")
+    names = KINDS + (tuple(GRID_DRAW) if grid else ()) + (tuple(TRADING_DRAW) if trading else ())
     paths = []
-    for name in (KINDS + (tuple(GRID_DRAW) if grid else ())) if kind == "all" else (kind,):
-        figure = GRID_DRAW[name](env_name) if name in GRID_DRAW else DRAW[name](store)
+    for name in names if kind == "all" else (kind,):
+        figure = GRID_DRAW[name](env_name) if name in GRID_DRAW else {**DRAW, **TRADING_DRAW}[name](store)
         paths += _save(figure, directory, name)
     return paths

@@ -19,10 +19,11 @@ import numpy as np
 import pandas as pd
 
 from rewardrisk.errors import quiet_coherence
-from rewardrisk.evaluation.episodes import (Episodes, episodes_sample, evaluate_episodes, occupancy_samples,
-                                            policy_actor, rollout_episodes)  # fmt: skip
+from rewardrisk.evaluation.episodes import (Episodes, episodes_sample, evaluate_episodes, evaluation_rollout,
+                                            occupancy_samples, policy_actor)  # fmt: skip
 from rewardrisk.evaluation.host import batch_actor, host_episodes, host_occupancy_samples
 from rewardrisk.evaluation.exact import exact_evaluations
+from rewardrisk.evaluation.trading import position_evaluations
 from rewardrisk.io import atomic_write_text, write_parquet
 from rewardrisk.risk.summary import format_alpha
 from rewardrisk.training import Trainer, checkpoint, paper_config, train
@@ -63,16 +64,19 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
         keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
 
         def run(params, key, deterministic):
-            return rollout_episodes(env, policy_actor(policy, params, deterministic), key, episodes)
+            return evaluation_rollout(env, policy_actor(policy, params, deterministic), key, episodes)
 
         det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
         sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
         samples = jax.jit(jax.vmap(lambda p, k: occupancy_samples(env, policy_actor(policy, p, True), k,
-                                                                  histogram_samples, trainer.gamma, as_numpy=False)))(
+                                                                  histogram_samples, trainer.gamma,
+                                                                  env_params=env.evaluation_params, as_numpy=False)))(
             policy_params, keys)  # fmt: skip
     tails = env.absorbing_termination
     objectives = [algo.make_objective(float(level)) for level in run_levels]
     exact = exact_evaluations(env, policy, policy_params, objectives) if not trainer.host else [{} for _ in objectives]
+    if not trainer.host:  # the trading task: where the policy holds positions on the validation days
+        exact = [e | p for e, p in zip(exact, position_evaluations(env, policy, policy_params))]
     rows = []
     for i in range(n_runs):
         level = float(run_levels[i])
@@ -136,8 +140,8 @@ def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seed
         rows = evaluate_runs(config, result.state.policy_params, run_levels, run_seeds, episodes=eval_episodes,
                              obs_norms=obs_norms)  # fmt: skip
     for row in rows:  # the CLI's JSON stays short: curves and histograms are in the sweep's files
-        for key in ("rcvar_curve", "histogram", "measures"):
-            row.pop(key)
+        for key in ("rcvar_curve", "histogram", "measures", "action_map"):
+            row.pop(key, None)
     atomic_write_text(out / "evaluation.json", json.dumps(
         {"config": config.to_dict(), "levels": result.levels.tolist(), "seeds": result.seeds.tolist(),
          "train_seconds": result.wall_time, "runs": rows}, indent=2))  # fmt: skip

@@ -124,8 +124,14 @@ class ResultsStore:
                 out.extend(Run(a["algo"], risk, lv, int(s)) for s in meta["seeds"])
         return out
 
+    def make_env(self):
+        """The sweep's environment, built with its keyword arguments (a user's price file, ...)."""
+        meta = self.config()["config"]
+        kwargs = meta["algorithms"][0]["config"].get("env_kwargs", {}) if meta["algorithms"] else {}
+        return envs.make(meta["env"], **kwargs)
+
     def columns(self) -> list[str]:
-        return INDEX_COLUMNS + list(envs.make(self.config()["config"]["env"]).evaluation_columns)
+        return INDEX_COLUMNS + list(self.make_env().evaluation_columns)
 
     def index(self) -> pd.DataFrame:
         """One row per run, finished or pending (what index.csv holds)."""
@@ -180,6 +186,9 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
         extra["mean_action"] = ("mean_action", "mean")
     if "optimal_action" in frame:
         extra["optimal_action"] = ("optimal_action", "first")
+    for column in ("flat_share", "trades_per_day"):  # the trading task
+        if column in frame:
+            extra[column] = (column, "mean")
     out = grouped.agg(risk_param=("risk_param", "first"), seeds=("seed", "count"), trained=("objective", "mean"),
                       trained_std=("objective", "std"), optimum=("optimum", "first"), **extra).reset_index()  # fmt: skip
     out["gap"] = out["optimum"] - out["trained"]

@@ -34,14 +34,18 @@ from rewardrisk.rl.host_rollout import ObsNorm
 from rewardrisk.training import checkpoint, train_runs
 
 
+def _env_kwargs(config: ExperimentConfig) -> dict:
+    return config.algorithms[0].config.env_kwargs if config.algorithms else {}
+
+
 def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
-    if has_optimum(config.env) and store.family() is None:
+    if has_optimum(config.env, **_env_kwargs(config)) and store.family() is None:
         ev = config.evaluation
         store.write_json("optimum/family.json", family_measures(config.env, ev.alphas, n_episodes=ev.optimum_episodes))
 
 
 def write_optimum(store: ResultsStore, config: ExperimentConfig, group: AlgorithmRuns) -> None:
-    if not has_optimum(config.env) or store.optimum(group.algo) is not None:
+    if not has_optimum(config.env, **group.config.env_kwargs) or store.optimum(group.algo) is not None:
         return
     levels = list(group.levels) or [0.0]
     with quiet_coherence():

@@ -24,6 +24,12 @@ PAPER = {
                    trpo_ent=0.0, vf_iters=10, ppo_ent=0.0, curriculum_scale=200.0),
     "walker": dict(total_steps=48_000_000, batch_size=4000, log_std_init=-1.0, trainable_std=False, max_kl=0.01,
                    trpo_ent=0.0, vf_iters=10, ppo_ent=0.0, curriculum_scale=200.0),
+    # trading on SPY minute bars: the paper's batch 9352 (8 envs x 1169 steps), gamma 0.999, categorical policy
+    "trading-spy": dict(total_steps=6_000_000, batch_size=9352, gamma=0.999, max_kl=0.005, trpo_ent=0.01,
+                        vf_iters=5, ppo_ent=0.0),
+    # hourly EUR/USD: 23 decisions a day, ~5k training steps in the whole year, so a smaller batch (ours)
+    "trading-eurusd": dict(total_steps=2_000_000, batch_size=2300, gamma=0.999, max_kl=0.005, trpo_ent=0.01,
+                           vf_iters=5, ppo_ent=0.0),
 }  # fmt: skip
 PAPER["hopper-mujoco"], PAPER["walker-mujoco"] = PAPER["hopper"], PAPER["walker"]
 
@@ -38,6 +44,9 @@ PAPER_LEVELS = {
     # robots: the paper's Hopper levels; Walker's and both betas are the comparison levels
     "hopper": {"lam": [0.0, 0.37, 0.5], "alpha": [0.9999, 0.8, 0.6, 0.4, 0.2], "beta": [0.5]},
     "walker": {"lam": [0.5], "alpha": [0.6], "beta": [0.5]},
+    # trading: the paper's comparison levels
+    "trading-spy": {"lam": [0.05], "alpha": [0.98], "beta": [250.0]},
+    "trading-eurusd": {"lam": [0.05], "alpha": [0.98], "beta": [250.0]},
 }  # fmt: skip
 PAPER_LEVELS["hopper-mujoco"], PAPER_LEVELS["walker-mujoco"] = PAPER_LEVELS["hopper"], PAPER_LEVELS["walker"]
 
@@ -45,7 +54,7 @@ PAPER_LEVELS["hopper-mujoco"], PAPER_LEVELS["walker-mujoco"] = PAPER_LEVELS["hop
 def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
     """TrainConfig with the paper's settings for `env`, then `overrides`."""
     env = envs.canonical(env)
-    p = dict(PAPER.get(env, {}))
+    p = dict(PAPER.get("trading-spy" if env.startswith("trading:") else env, {}))  # a user's prices: minute data
     ppo = PPOConfig(ent_coef=p.pop("ppo_ent", 0.0))
     trpo = TRPOConfig(max_kl=p.pop("max_kl", 0.01), ent_coef=p.pop("trpo_ent", 0.0), vf_iters=p.pop("vf_iters", 10))
     return TrainConfig(env=env, algo=algo, ppo=ppo, trpo=trpo, **p).replace(**overrides)
