@@ -22,3 +22,14 @@ def x64():
     """Exact comparisons in float64 for the duration of one test."""
     with jax.enable_x64(True):
         yield
+
+
+# Compiled programs are cached on disk for this test session only (a fresh directory per run,
+# shared by the xdist workers and the CLI subprocesses that tests start): every program still
+# compiles once per session, and identical ones are not compiled again.
+_SESSION = os.environ.get("PYTEST_XDIST_TESTRUNUID") or f"pid{os.getpid()}"
+_CACHE = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"rewardrisk-test-jax-cache-{_SESSION}")
+os.environ["REWARDRISK_CACHE_DIR"] = _CACHE
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

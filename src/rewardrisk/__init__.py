@@ -1,7 +1,7 @@
 """rewardrisk: risk-averse reinforcement learning with reward-based coherent risk measures.
 
 Layers, bottom to top (each imports only the ones below; README "Layout"):
-`errors`, `io` < `risk` (occupancy, measures, objectives) < `envs` < `rl`
+`errors`, `io`, `interrupts` < `risk` (occupancy, measures, objectives) < `envs` < `rl`
 (networks, rollouts, advantages, PPO, TRPO, algorithms) < `training` <
 `evaluation` < `experiments` < `cli`. The mathematics is in docs/math.md.
 """

@@ -27,14 +27,50 @@ def _alpha(ctx, param, values):
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="rewardrisk")
-def cli():
+@click.option("--no-cache", is_flag=True,
+              help="Compile afresh: bypass the on-disk cache of compiled programs (REWARDRISK_CACHE_DIR, "
+                   "default ~/.cache/rewardrisk/jax).")  # fmt: skip
+def cli(no_cache):
     """Risk-averse RL with reward-based coherent risk measures."""
+    if not no_cache:
+        _enable_compile_cache()
+
+
+def compile_cache_dir():
+    from pathlib import Path
+    import os
+
+    if os.environ.get("REWARDRISK_CACHE_DIR"):
+        return Path(os.environ["REWARDRISK_CACHE_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "rewardrisk" / "jax"
+
+
+def _enable_compile_cache() -> None:
+    """JAX's persistent compilation cache, keyed by the program, the compiler and its options: a
+    repeated command loads its compiled programs instead of compiling them again."""
+    import os
+
+    import jax
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # the user's own choice stands
+        return
+    directory = compile_cache_dir()
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return  # no cache then, not an error: it only saves time
+    if not os.access(directory, os.W_OK):
+        return
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 @cli.command()
-@click.argument("file", required=False, type=click.Path(dir_okay=False))
+@click.argument("file", required=False, type=click.Path(dir_okay=False, allow_dash=True))
 @click.option("--example", is_flag=True, help="Use the bundled example reward file instead of FILE.")
-@click.option("--gamma", type=float, required=True, help="Discount in (0, 1).")
+@click.option("--gamma", type=float, default=None, help="Discount in (0, 1). [required]")
 @click.option("--alpha", "alphas", type=float, multiple=True, callback=_alpha,
               help="Risk level(s) for RVaR/RCVaR, in (0, 1]; repeat for several. [default: 0.05 0.1 0.25 0.5 1]")
 @click.option("--lam", type=float, default=0.5, show_default=True, help="Mean-RMAD / Mean-MAD weight, >= 0 (coherent up to 1/2).")
@@ -47,9 +83,10 @@ def cli():
 def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_reward, as_json):
     """Every reward- and return-based risk measure of FILE.
 
-    FILE is CSV or Parquet in long format with columns episode, step, reward.
+    FILE is CSV or Parquet in long format with columns episode, step, reward;
+    - reads CSV from standard input.
     """
-    from rewardrisk.risk.reward_files import read_reward_file
+    from rewardrisk.risk.reward_files import read_reward_file, read_reward_stream
     from rewardrisk.risk.summary import DEFAULT_ALPHAS, measure_episodes
 
     if example == (file is not None):
@@ -57,7 +94,13 @@ def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_r
     if horizon is not None and horizon < 1:
         raise RewardRiskError(f"--horizon must be >= 1, got {horizon}")
     path = resources.files("rewardrisk") / "data" / "example_rewards.csv" if example else file
-    batch = read_reward_file(path, horizon=horizon)
+    if path == "-":
+        path = "<stdin>"
+        batch = read_reward_stream(click.get_text_stream("stdin"), path, horizon=horizon)
+    else:
+        batch = read_reward_file(path, horizon=horizon)  # a missing file is reported before a missing --gamma
+    if gamma is None:
+        raise RewardRiskError("missing option --gamma: the discount, in (0, 1)")
     alphas = alphas or DEFAULT_ALPHAS
     out = measure_episodes(batch.rewards, gamma, lengths=batch.lengths, horizon=horizon,
                            absorbing_reward=absorbing_reward, alphas=alphas, lam=lam, beta=beta, theta=theta)
@@ -123,12 +166,15 @@ _ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo,
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--json", "as_json", is_flag=True, help="Print the evaluation as one JSON document (progress: stderr).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
+@click.option("--force", is_flag=True, help="Start afresh: replace the training already in --out.")
 def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_envs, no_offset, curriculum_tau,
-          env_kwargs, normalize_obs, async_envs, eval_episodes, out_dir, as_json, no_progress):
+          env_kwargs, normalize_obs, async_envs, eval_episodes, out_dir, as_json, no_progress, force):
     """Train ALGO on ENV at every risk level x seed, in one vmapped program.
 
     Writes to --out: metrics.parquet (per iteration, level and seed),
     evaluation.json, policies/*.npz (checkpoints), training.npz (resume state).
+    The same command again resumes an interrupted training, or reads back a
+    finished one; --force starts afresh.
     """
     from rewardrisk import envs
     from rewardrisk.experiments.runs import train_and_evaluate
@@ -152,7 +198,8 @@ def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_env
     if async_envs:
         overrides["vectorization"] = "async"
     rows = train_and_evaluate(env_name, algo.name, levels, range(seeds), out_dir, overrides=overrides,
-                              eval_episodes=eval_episodes, progress=not no_progress)
+                              eval_episodes=eval_episodes, progress=not no_progress, force=force,
+                              echo=lambda line: click.echo(line, err=True))  # fmt: skip
     if as_json:
         click.echo(json.dumps(rows, indent=2))
     else:
@@ -280,7 +327,6 @@ def _experiment_title(name: str) -> str:
 
 
 def _print_summary(index, title: str) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     from rewardrisk.experiments.store import summary
@@ -294,7 +340,14 @@ def _print_summary(index, title: str) -> None:
         table.add_row(row.algo, row.risk_param if isinstance(row.risk_param, str) else "-", f"{row.level:g}", str(row.seeds), _number(row.trained),
                       _number(row.trained_std), _number(row.optimum), _number(row.gap),
                       *((_number(row.flat_share),) if flat else ()))  # fmt: skip
-    Console().print(table)
+    _console().print(table)
+
+
+def _console():
+    """Rich output on stdout; not cut to 80 columns when stdout is a file or a pipe."""
+    from rich.console import Console
+
+    return Console() if sys.stdout.isatty() else Console(width=250)
 
 
 def _number(v) -> str:
@@ -305,7 +358,6 @@ def _number(v) -> str:
 
 
 def _print_rows(rows: list[dict], risk_param, title: str) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     table = Table(title=title, title_justify="left")
@@ -314,16 +366,15 @@ def _print_rows(rows: list[dict], risk_param, title: str) -> None:
         table.add_column(risk_param if c == "level" and risk_param else c, justify="right")
     for row in rows:
         table.add_row(*[f"{row[c]:.4g}" if isinstance(row[c], float) else str(row[c]) for c in columns])
-    Console().print(table)
+    _console().print(table)
 
 
 def _print_table(out: dict, info: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     from rewardrisk.risk.summary import REWARD_MEASURES, RETURN_MEASURES
 
-    console = Console()
+    console = _console()
     console.print(f"[bold]{info['file']}[/]: {info['episodes']} episodes, {info['steps']} steps, "
                   f"gamma={info['gamma']:g}, horizon={info['horizon']}, lam={info['lam']:g}, "
                   f"beta={info['beta']:g}, theta={info['theta']:g}")
@@ -343,11 +394,16 @@ def _print_table(out: dict, info: dict) -> None:
 
 
 def main(argv=None) -> int:
-    """Entry point: one clear line and exit 2 on bad input, no traceback."""
+    """Entry point: one clear line and exit 2 on bad input or a failed write, no traceback;
+    SIGINT / SIGTERM stop at the next safe point with every file complete (exit 130 / 143)."""
+    from rewardrisk import interrupts
+
     warnings.simplefilter("default", CoherenceWarning)
     warnings.showwarning = _show_warning
+    _shown.clear()
     try:
-        cli.main(args=argv, prog_name="rewardrisk", standalone_mode=False)
+        with interrupts.graceful_signals():
+            cli.main(args=argv, prog_name="rewardrisk", standalone_mode=False)
     except RewardRiskError as err:
         click.echo(f"error: {err}", err=True)
         return EXIT_USAGE
@@ -356,14 +412,24 @@ def main(argv=None) -> int:
     except click.ClickException as err:
         click.echo(f"error: {err.format_message()}", err=True)
         return EXIT_USAGE
-    except click.exceptions.Abort:
-        click.echo("aborted", err=True)
-        return 130
+    except (interrupts.Interrupted, click.exceptions.Abort, KeyboardInterrupt) as stop:
+        click.echo("interrupted; the same command resumes", err=True)
+        return stop.exit_status if isinstance(stop, interrupts.Interrupted) else 130
+    except OSError as err:  # a file we read or write, outside the paths that report their own
+        where = f"{err.filename}: " if err.filename else ""
+        click.echo(f"error: {where}{err.strerror or err}", err=True)
+        return EXIT_USAGE
     return 0
 
 
+_shown: set[str] = set()
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None):
-    click.echo(f"warning: {message}", err=True)
+    text = str(message)
+    if text not in _shown:  # the same warning once per command
+        _shown.add(text)
+        click.echo(f"warning: {text}", err=True)
 
 
 if __name__ == "__main__":

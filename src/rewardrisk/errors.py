@@ -102,7 +102,8 @@ def _show(v: np.ndarray) -> str:
     if flat.size == 1:
         x = float(flat[0])
         return repr(x) if math.isfinite(x) else str(x)
-    return np.array2string(flat, separator=", ", threshold=8)
+    shown = ", ".join(_show(x) for x in flat[:8]) + (", ..." if flat.size > 8 else "")
+    return f"[{shown}]"
 
 
 @contextlib.contextmanager

@@ -27,6 +27,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
+from rewardrisk import interrupts
 from rewardrisk.envs.base import Box, Discrete
 from rewardrisk.envs.wrappers import (AbsorbingTermination, ActionNoise, HopperReward, MujocoHopperReward,
                                       RewardNoise, TimeRemaining)  # fmt: skip
@@ -149,7 +150,8 @@ class HostEnv:
         fns = [self.make_env] * n_envs
         mode = AutoresetMode.SAME_STEP
         if asynchronous and not self.single_instance:
-            return AsyncVectorEnv(fns, autoreset_mode=mode, context="spawn")
+            with interrupts.children_ignore_sigint():  # Ctrl-C stops the trainer, which closes its envs
+                return AsyncVectorEnv(fns, autoreset_mode=mode, context="spawn")
         return SyncVectorEnv(fns, autoreset_mode=mode)
 
     def _checked_raw(self) -> gymnasium.Env:

@@ -129,10 +129,19 @@ def load_config(path_or_name: str | Path, profile: str | None = None) -> Experim
         raise RewardRiskError(f"{path}: {err}") from None
 
 
-def parse_config(raw: dict, profile: str | None = None, source: str = "") -> ExperimentConfig:
+def parse_config(raw: dict, profile: str | None = None, source: str = "", check_profiles: bool = True) -> ExperimentConfig:
+    """The config with `profile` merged; every other profile is checked too, so a mistake in one
+    is found whichever is run."""
     _known(raw, TOP_KEYS, "top-level key")
     profiles = raw.get("profiles", {})
     _table(profiles, "profiles")
+    if check_profiles:
+        for other in profiles:
+            if other != profile:
+                try:
+                    parse_config(raw, other, source, check_profiles=False)
+                except RewardRiskError as err:
+                    raise RewardRiskError(f"profile {other!r}: {err}") from None
     if profile is not None:
         if profile not in profiles:
             valid = ", ".join(profiles) or "none defined"
@@ -147,6 +156,7 @@ def parse_config(raw: dict, profile: str | None = None, source: str = "") -> Exp
     seeds = _seeds(raw.get("seeds", 1))
     base_train = raw.get("train", {})
     _table(base_train, "train")
+    _known(base_train, TRAIN_KEYS, "key in [train]")
     algorithms = raw["algorithms"]
     _table(algorithms, "algorithms")
     if not algorithms:
@@ -167,6 +177,8 @@ def parse_config(raw: dict, profile: str | None = None, source: str = "") -> Exp
         levels = [levels] if isinstance(levels, (int, float)) else levels
         if not isinstance(levels, list) or not all(isinstance(v, (int, float)) for v in levels):
             raise RewardRiskError(f"algorithms.{name}.{algo.risk_param} must be a number or a list of numbers")
+        if algo.risk_param and not levels:
+            raise RewardRiskError(f"algorithms.{name} needs one or more levels, e.g. {algo.risk_param} = [0.5]")
         try:
             checked = tuple(float(v) for v in algo.check_levels(levels)) if algo.risk_param else ()
         except RewardRiskError as err:
@@ -176,7 +188,12 @@ def parse_config(raw: dict, profile: str | None = None, source: str = "") -> Exp
     evaluation = raw.get("evaluation", {})
     _table(evaluation, "evaluation")
     _known(evaluation, EVALUATION_KEYS, "key in [evaluation]")
-    ev = Evaluation(**{k: tuple(float(a) for a in v) if k == "alphas" else v for k, v in evaluation.items()})
+    alphas = evaluation.get("alphas", Evaluation.alphas)
+    alphas = [alphas] if isinstance(alphas, (int, float)) and not isinstance(alphas, bool) else alphas
+    if not isinstance(alphas, (list, tuple)) or not all(isinstance(a, (int, float)) and not isinstance(a, bool)
+                                                        for a in alphas):  # fmt: skip
+        raise RewardRiskError(f"evaluation.alphas must be a list of numbers in (0, 1], got {alphas!r}")
+    ev = Evaluation(**{k: tuple(float(a) for a in alphas) if k == "alphas" else v for k, v in evaluation.items()})
     for key in ("episodes", "histogram_samples", "optimum_episodes"):
         if not isinstance(getattr(ev, key), int) or getattr(ev, key) < 1:
             raise RewardRiskError(f"evaluation.{key} must be an integer >= 1, got {getattr(ev, key)!r}")
@@ -190,7 +207,7 @@ def parse_config(raw: dict, profile: str | None = None, source: str = "") -> Exp
 
 
 def _train_config(env, algo, total_steps, overrides: dict, where: str) -> TrainConfig:
-    _known(overrides, TRAIN_KEYS, f"key in train (algorithms.{where})")
+    _known(overrides, TRAIN_KEYS, f"key in algorithms.{where}.train")
     fields = {}
     for key, value in overrides.items():
         if key == "env_kwargs":

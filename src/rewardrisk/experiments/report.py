@@ -53,8 +53,9 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
     figures = [p for p in plot("all", store.root) if p.suffix == ".png"]
     table = summary(index)
     parts = [f"<h1>rewardrisk sweep: {html.escape(meta['name'])}</h1>",
-             f"<p class=meta>environment <b>{html.escape(meta['config']['env'])}</b>, profile "
-             f"{html.escape(str(meta['profile']))}, seeds {meta['config']['seeds']}, "
+             f"<p class=meta>environment <b>{html.escape(meta['config']['env'])}</b>, "
+             + (f"profile {html.escape(str(meta['profile']))}, " if meta.get("profile") else "full config (no profile), ")
+             + f"seeds {meta['config']['seeds']}, "
              f"{(index.status == 'done').sum()} of {len(index)} runs finished, fingerprint {meta['fingerprint']}; "
              f"config {html.escape(meta['source'])}</p>"]  # fmt: skip
     if len(table):

@@ -11,6 +11,7 @@ Sweeps (`rewardrisk.experiments.sweep`) reuse `evaluate_runs` and `runs_frame` p
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Sequence
 
@@ -18,13 +19,15 @@ import jax
 import numpy as np
 import pandas as pd
 
-from rewardrisk.errors import quiet_coherence
+from rewardrisk import interrupts
+from rewardrisk.errors import RewardRiskError, quiet_coherence
 from rewardrisk.evaluation.episodes import (Episodes, episodes_sample, evaluate_episodes, evaluation_rollout,
                                             occupancy_samples, policy_actor)  # fmt: skip
 from rewardrisk.evaluation.host import batch_actor, host_episodes, host_occupancy_samples
 from rewardrisk.evaluation.exact import exact_evaluations
 from rewardrisk.evaluation.trading import position_evaluations
-from rewardrisk.io import atomic_write_text, write_parquet
+from rewardrisk.io import (DamagedFile, DirectoryLock, atomic_write_text, ensure_writable, read_json,
+                           remove_stale_temporaries, write_parquet)  # fmt: skip
 from rewardrisk.risk.summary import format_alpha
 from rewardrisk.training import Trainer, checkpoint, paper_config, train
 
@@ -120,11 +123,77 @@ def _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogra
     return stack(det), stack(sto), np.stack(samples)
 
 
+TRAIN_OUTPUTS = ("training.npz", "metrics.parquet", "evaluation.json", "policies")
+
+
 def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seeds: Sequence[int], out_dir,
-                       *, overrides: dict | None = None, eval_episodes: int = 2000, progress: bool = True) -> list[dict]:  # fmt: skip
+                       *, overrides: dict | None = None, eval_episodes: int = 2000, progress: bool = True,
+                       force: bool = False, echo=None) -> list[dict]:  # fmt: skip
+    """`rewardrisk train`: train (resuming `out_dir`'s checkpoint), evaluate, write the files of the
+    module docstring. The directory is checked and locked before any work; a finished training with
+    the same settings is read back, not redone; `force` starts afresh. `echo(line)` reports
+    resuming and rounding."""
+    echo = echo or (lambda line: None)
     out = Path(out_dir)
     config = paper_config(env, algo, **(overrides or {}))
-    result = train(config, levels, list(seeds), progress=progress, checkpoint_dir=out)
+    trainer = Trainer(config)  # validates the config before anything is written
+    levels = trainer.algo.check_levels(levels) if trainer.algo.risk_param else np.zeros(1)
+    budget = trainer.n_iterations * trainer.batch_size
+    if budget != config.total_steps:
+        plural = "s" if trainer.n_iterations > 1 else ""
+        echo(f"note: {config.total_steps:,} steps a run rounded to {budget:,} ({trainer.n_iterations} iteration{plural} "
+             f"of {trainer.batch_size:,} steps: {trainer.n_envs} envs x {trainer.n_steps})")  # fmt: skip
+    ensure_writable(out)
+    with DirectoryLock(out):
+        n_runs = len(levels) * len(seeds)
+        echo(f"train {algo} on {config.env}: {n_runs} run{'s' if n_runs > 1 else ''} x {budget:,} steps -> {out}")
+        remove_stale_temporaries(out)
+        if force:
+            _clear_training(out)
+        previous = _finished_evaluation(out, config, levels, seeds, eval_episodes)
+        if previous is not None:
+            echo(f"already finished: {out / 'evaluation.json'} read back (--force trains afresh)")
+            return previous
+
+        def resumed(done, total):
+            echo(f"resuming from iteration {done} of {total}" if done < total else
+                 f"training already finished ({total} iterations); evaluating")  # fmt: skip
+
+        try:
+            result = train(config, levels if trainer.algo.risk_param else None, list(seeds), progress=progress,
+                           checkpoint_dir=out, on_resume=resumed)  # fmt: skip
+        except DamagedFile as err:
+            raise RewardRiskError(f"{err} (or run with --force)") from None
+        interrupts.check()
+        return _write_training(out, config, algo, result, eval_episodes)
+
+
+def _clear_training(out: Path) -> None:
+    for name in TRAIN_OUTPUTS:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
+    for path in out.glob("training-level*-seed*.npz"):  # host envs: one checkpoint per run
+        path.unlink()
+
+
+def _finished_evaluation(out: Path, config, levels, seeds, eval_episodes) -> list[dict] | None:
+    """The stored evaluation, if it is of exactly this training (config, levels, seeds, episodes)."""
+    path = out / "evaluation.json"
+    if not path.is_file():
+        return None
+    try:
+        stored = read_json(path)
+        same = (stored["config"] == json.loads(json.dumps(config.to_dict())) and stored["seeds"] == list(seeds)
+                and np.allclose(stored["levels"], levels) and stored.get("eval_episodes") == eval_episodes)  # fmt: skip
+        return stored["runs"] if same else None
+    except (DamagedFile, KeyError, TypeError, ValueError):
+        return None  # damaged or foreign: evaluated again, and rewritten
+
+
+def _write_training(out: Path, config, algo: str, result, eval_episodes: int) -> list[dict]:
     run_levels = np.repeat(result.levels, len(result.seeds))
     run_seeds = np.tile(result.seeds, len(result.levels))
     flat_metrics = {k: v.reshape(len(run_seeds), -1) for k, v in result.metrics.items()}
@@ -144,5 +213,5 @@ def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seed
             row.pop(key, None)
     atomic_write_text(out / "evaluation.json", json.dumps(
         {"config": config.to_dict(), "levels": result.levels.tolist(), "seeds": result.seeds.tolist(),
-         "train_seconds": result.wall_time, "runs": rows}, indent=2))  # fmt: skip
+         "eval_episodes": eval_episodes, "train_seconds": result.wall_time, "runs": rows}, indent=2))  # fmt: skip
     return rows

@@ -19,11 +19,13 @@ import shutil
 from pathlib import Path
 
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
-from rewardrisk.io import atomic_write_text, write_parquet
+from rewardrisk.io import DamagedFile, DirectoryLock, atomic_write_text, load_arrays, read_json, write_parquet
 from rewardrisk.rl import get_algorithm
 
 SWEEP_FILE = "sweep.json"
@@ -67,21 +69,28 @@ class ResultsStore:
         return (self.run_dir(run) / "evaluation.json").is_file()
 
     def read_json(self, relative: str | Path):
+        """The JSON file, None if absent; a damaged one is a `DamagedFile` naming it."""
         path = self.root / relative
-        return json.loads(path.read_text()) if path.is_file() else None
+        return read_json(path) if path.is_file() else None
 
     def write_json(self, relative: str | Path, data) -> None:
         atomic_write_text(self.root / relative, json.dumps(data, indent=2))
 
     def open(self, config: ExperimentConfig, force: bool = False) -> None:
         """Claim `root` for this sweep: refuse another sweep's directory unless `force`."""
-        meta = self.read_json(SWEEP_FILE) if (self.root / SWEEP_FILE).is_file() else None
+        meta = None
+        if not force:
+            try:
+                meta = self.read_json(SWEEP_FILE)
+            except DamagedFile as err:
+                raise RewardRiskError(f"{err}; restore it, or use --force to start this sweep afresh") from None
         if force:
             self.clear()
         elif meta is not None and meta.get("fingerprint") != config.fingerprint():
-            raise RewardRiskError(f"{self.root} holds another sweep ({meta.get('name')!r}, "
-                                  f"profile {meta.get('profile')!r}); use another --out, or --force to replace it")  # fmt: skip
-        elif meta is None and self.root.is_dir() and any(self.root.iterdir()):
+            profile = f", profile {meta['profile']!r}" if meta.get("profile") else ""
+            raise RewardRiskError(f"{self.root} holds another sweep ({meta.get('name')!r}{profile}); use another --out, "
+                                  "or --force to replace it")  # fmt: skip
+        elif meta is None and self.root.is_dir() and any(p.name != DirectoryLock.NAME for p in self.root.iterdir()):
             raise RewardRiskError(f"{self.root} is not empty and holds no sweep; use another --out, "
                                   "or --force to use it anyway")  # fmt: skip
         if meta is None or force:
@@ -103,7 +112,34 @@ class ResultsStore:
         return meta
 
     def evaluation(self, run: Run) -> dict | None:
-        return self.read_json(Path("runs") / run.id / "evaluation.json")
+        try:
+            return self.read_json(Path("runs") / run.id / "evaluation.json")
+        except DamagedFile as err:
+            raise RewardRiskError(f"{err}; run the same sweep command again to redo that run") from None
+
+    def damaged_runs(self) -> dict[Run, str]:
+        """Finished runs whose files cannot be read back whole -> what is wrong (a sweep redoes them)."""
+        out = {}
+        for run in self.runs():
+            if not self.is_done(run):
+                continue
+            folder = self.run_dir(run)
+            try:
+                ev = read_json(folder / "evaluation.json")
+                if not isinstance(ev, dict) or "objective" not in ev:
+                    raise DamagedFile(f"{folder / 'evaluation.json'}: not an evaluation")
+                load_arrays(folder / "policy.npz")
+                read_json(folder / "config.json")
+                try:
+                    pq.read_metadata(folder / "metrics.parquet")
+                except (OSError, pa.ArrowException) as err:
+                    raise DamagedFile(f"{folder / 'metrics.parquet'}: damaged ({err})") from None
+            except RewardRiskError as err:
+                out[run] = str(err)
+        return out
+
+    def discard(self, run: Run) -> None:
+        shutil.rmtree(self.run_dir(run), ignore_errors=True)
 
     def metrics(self, run: Run) -> pd.DataFrame:
         return pd.read_parquet(self.run_dir(run) / "metrics.parquet")

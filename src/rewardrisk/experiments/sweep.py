@@ -12,7 +12,10 @@ unless `force` (which starts afresh).
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue as queue_
+import signal
+import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -23,13 +26,13 @@ import pandas as pd
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from rewardrisk import envs
+from rewardrisk import envs, interrupts
 from rewardrisk.errors import RewardRiskError, quiet_coherence
 from rewardrisk.evaluation.optimum import family_measures, has_optimum, optimum
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
 from rewardrisk.experiments.runs import evaluate_runs, runs_frame
 from rewardrisk.experiments.store import ResultsStore, group_runs
-from rewardrisk.io import write_parquet
+from rewardrisk.io import DamagedFile, DirectoryLock, ensure_writable, remove_stale_temporaries, write_parquet
 from rewardrisk.rl.host_rollout import ObsNorm
 from rewardrisk.training import checkpoint, train_runs
 
@@ -55,9 +58,10 @@ def write_optimum(store: ResultsStore, config: ExperimentConfig, group: Algorith
 
 
 def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: bool = False,
-              only: int | None = None) -> dict:  # fmt: skip
-    """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint),
-    or only its run number `only` (a host env's unit of work)."""
+              only: int | None = None, echo=print) -> dict:  # fmt: skip
+    """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint;
+    a damaged checkpoint is set aside and the group trained afresh), or only its run number
+    `only` (a host env's unit of work)."""
     store = ResultsStore(root)
     group = next(g for g in config.algorithms if g.algo == algo)
     runs = group_runs(group, config.seeds)
@@ -69,9 +73,17 @@ def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: 
         levels = np.array([r.level if r.level is not None else 0.0 for r in runs])
         seeds = np.array([r.seed for r in runs])
         on_chunk = (lambda done, total: report(algo, done, total, len(runs))) if report else None
+        train = lambda: train_runs(group.config, levels if group.levels else [], seeds, progress=progress,  # noqa: E731
+                                   checkpoint_dir=store.group_dir(algo), on_chunk=on_chunk)  # fmt: skip
         with quiet_coherence():  # the config's levels were checked (and warned about) on loading
-            result = train_runs(group.config, levels if group.levels else [], seeds, progress=progress,
-                                checkpoint_dir=store.group_dir(algo), on_chunk=on_chunk)  # fmt: skip
+            try:
+                result = train()
+            except DamagedFile as err:
+                echo(f"training {algo} afresh: {err}")
+                for path in store.group_dir(algo).glob("training*.npz"):
+                    path.unlink()
+                result = train()
+        interrupts.check()
         if report:
             report(algo, 1, 1, len(runs), phase="evaluating")
         ev = config.evaluation
@@ -104,27 +116,39 @@ def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: 
 
 def sweep(config: ExperimentConfig, out_dir, *, jobs: int = 1, force: bool = False, progress: bool = True,
           echo=print) -> pd.DataFrame:  # fmt: skip
-    """Run (or resume) every run of `config` into `out_dir`; returns the index."""
+    """Run (or resume) every run of `config` into `out_dir`; returns the index.
+
+    The directory is checked for writing and locked (another sweep or train on it is
+    refused) before any work; temporary files an interrupted sweep left are removed and
+    finished runs with a damaged file are redone. After each chunk and each run is a safe
+    point to stop at on SIGINT / SIGTERM (`interrupts`)."""
     if jobs < 1:
         raise RewardRiskError(f"--jobs must be >= 1, got {jobs}")
-    store = ResultsStore(out_dir)
-    store.open(config, force=force)
-    all_runs = [r for g in config.algorithms for r in group_runs(g, config.seeds)]
-    finished = sum(store.is_done(r) for r in all_runs)
-    if finished:
-        echo(f"resuming {out_dir}: {finished} of {len(all_runs)} runs finished and kept")
-    write_family(store, config)
-    store.write_index()
-    algos = [g.algo for g in config.algorithms]
-    units = work_units(config, store)
-    with _GroupProgress(progress, config, algos) as bar:
-        if jobs == 1 or len(units) <= 1:
-            for algo, only in units:
-                run_group(store.root, config, algo, report=bar.update, only=only)
-                store.write_index()
-        else:
-            _run_parallel(store, config, units, jobs, bar)
-    return store.write_index()
+    ensure_writable(out_dir)
+    with DirectoryLock(out_dir):
+        store = ResultsStore(out_dir)
+        store.open(config, force=force)
+        remove_stale_temporaries(store.root)
+        for run, why in store.damaged_runs().items():
+            echo(f"redoing {run.id}: {why}")
+            store.discard(run)
+        all_runs = [r for g in config.algorithms for r in group_runs(g, config.seeds)]
+        finished = sum(store.is_done(r) for r in all_runs)
+        if finished:
+            echo(f"resuming {out_dir}: {finished} of {len(all_runs)} runs finished and kept")
+        write_family(store, config)
+        store.write_index()
+        algos = [g.algo for g in config.algorithms]
+        units = work_units(config, store)
+        with _GroupProgress(progress, config, algos) as bar:
+            if jobs == 1 or len(units) <= 1:
+                for algo, only in units:
+                    run_group(store.root, config, algo, report=bar.update, only=only, echo=echo)
+                    store.write_index()
+                    interrupts.check()
+            else:
+                _run_parallel(store, config, units, jobs, bar, echo)
+        return store.write_index()
 
 
 def work_units(config: ExperimentConfig, store: ResultsStore) -> list[tuple[str, int | None]]:
@@ -136,12 +160,17 @@ def work_units(config: ExperimentConfig, store: ResultsStore) -> list[tuple[str,
             if not store.is_done(run)]  # fmt: skip
 
 
-def _run_parallel(store, config, units, jobs, bar) -> None:
+def _run_parallel(store, config, units, jobs, bar, echo) -> None:
+    """Units in `jobs` worker processes. On SIGINT / SIGTERM the workers are sent SIGTERM (they
+    ignore Ctrl-C themselves), stop at their next safe point, and the sweep stops; a second
+    signal kills them with the sweep."""
     ctx = mp.get_context("spawn")  # JAX does not survive fork
     with ctx.Manager() as manager:
         messages = manager.Queue()
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=interrupts.install_in_worker) as pool:
             pending = {pool.submit(_worker, str(store.root), config, algo, only, messages) for algo, only in units}
+            interrupts.kill_at_once([*getattr(pool, "_processes", {}), manager._process.pid])
+            told = False
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 while True:
@@ -149,16 +178,33 @@ def _run_parallel(store, config, units, jobs, bar) -> None:
                         bar.update(*messages.get_nowait())
                     except queue_.Empty:
                         break
+                stop = interrupts.requested()
+                if stop and not told:
+                    told = True
+                    for future in pending:
+                        future.cancel()
+                    for process in list(getattr(pool, "_processes", {}).values()):
+                        if process.is_alive():
+                            os.kill(process.pid, signal.SIGTERM)  # a safe stop, like the parent's
                 for future in done:
-                    future.result()  # re-raise a worker's error here
+                    if future.cancelled():
+                        continue
+                    try:
+                        future.result()  # re-raise a worker's error here
+                    except interrupts.Interrupted:
+                        pass
                     store.write_index()
+                if told:
+                    pending = {f for f in pending if not f.cancelled()}
+            interrupts.check()
 
 
 def _worker(root, config, algo, only, messages):
     def report(algo, done, total, n_runs, phase="training"):
         messages.put((algo, done, total, n_runs, phase))
 
-    return run_group(root, config, algo, report=report, only=only)
+    echo = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+    return run_group(root, config, algo, report=report, only=only, echo=echo)
 
 
 class _GroupProgress:

@@ -89,12 +89,14 @@ def episodes_from_frame(frame: pd.DataFrame, source: str = "data", horizon: int 
     dup = keys.duplicated()
     if dup.any():
         row = _first(dup.to_numpy())
-        raise RewardRiskError(f"{source}: episode {keys.episode.iloc[row - 2]!r} has step {step[row - 2]} twice (row {row})")
+        raise RewardRiskError(f"{source}: episode {_plain(keys.episode.iloc[row - 2])} has step {int(step[row - 2])} twice "
+                              f"(row {row})")  # fmt: skip
     counts = keys.groupby("episode", sort=False)["step"].agg(["max", "size"])
     gappy = counts[counts["max"] != counts["size"] - 1]
     if len(gappy):
         ep = gappy.index[0]
-        raise RewardRiskError(f"{source}: episode {ep!r} has gaps: its steps must run 0..L-1 (found {gappy.loc[ep, 'size']} steps, last {gappy.loc[ep, 'max']})")
+        raise RewardRiskError(f"{source}: episode {_plain(ep)} has gaps: its steps must run 0..L-1 (found "
+                              f"{int(gappy.loc[ep, 'size'])} steps, last {int(gappy.loc[ep, 'max'])})")  # fmt: skip
     if horizon is not None and int(step.max()) >= horizon:
         raise RewardRiskError(f"{source}: step {int(step.max())} is beyond --horizon {horizon} (steps run 0..{horizon - 1})")
     rewards, lengths, ids = pad_episodes(keys["episode"].to_numpy(), step, reward)
@@ -106,8 +108,26 @@ def _numeric(column: pd.Series, name: str, source: str) -> np.ndarray:
     bad = values.isna() & column.notna()
     if bad.any():
         row = _first(bad.to_numpy())
-        raise RewardRiskError(f"{source}: column {name} must be numeric; got {column.iloc[row - 2]!r} at row {row}")
+        raise RewardRiskError(f"{source}: column {name} must be numeric; got {_plain(column.iloc[row - 2])} at row {row}")
     return values.to_numpy(dtype=float)
+
+
+def _plain(value) -> str:
+    """A value as a user wrote it: 3, not np.int64(3); 'a' for text."""
+    value = value.item() if isinstance(value, np.generic) else value
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+def read_reward_stream(stream, source: str = "<stdin>", horizon: int | None = None) -> EpisodeBatch:
+    """A long-format CSV from an open text stream (`rewardrisk measure -` reads standard input)."""
+    try:
+        frame = pd.read_csv(stream, skipinitialspace=True)
+    except pd.errors.EmptyDataError:
+        raise RewardRiskError(f"{source}: no data; expected columns {', '.join(COLUMNS)}") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as err:
+        detail = str(err).strip().splitlines()[-1].removeprefix("Error tokenizing data. C error: ")
+        raise RewardRiskError(f"{source}: malformed CSV: {detail}") from None
+    return episodes_from_frame(frame, source=source, horizon=horizon)
 
 
 def _first(mask) -> int:

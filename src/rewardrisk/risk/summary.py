@@ -67,7 +67,11 @@ def measure_episodes(
     theta: float = 1.0,
 ) -> dict:
     """All reward- and return-based measures of an episode batch [N, T_max]."""
-    rewards = np.asarray(rewards, dtype=float)
+    try:
+        rewards = np.asarray(rewards, dtype=float)
+    except (ValueError, TypeError):
+        raise RewardRiskError("rewards must be a rectangular [episodes, steps] array of numbers; pad ragged episodes "
+                              "(any value past an episode's end) and give their lengths=") from None  # fmt: skip
     if rewards.ndim != 2 or rewards.size == 0:
         raise RewardRiskError(f"rewards must be a non-empty [episodes, steps] matrix, got shape {rewards.shape}")
     check_finite(rewards, "rewards")

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk import interrupts
 from rewardrisk.rl.host_rollout import HostRollout
 from rewardrisk.training import checkpoint
 from rewardrisk.training.progress import StepsProgress, chunk_length
@@ -34,7 +35,7 @@ def env_seed(seed: int, iteration: int) -> int:
 
 
 def train_host_runs(trainer, run_levels, run_seeds, *, progress=True, chunks=20, checkpoint_dir=None, on_chunk=None,
-                    init_params=None):  # fmt: skip
+                    init_params=None, on_resume=None):  # fmt: skip
     """-> (state with leaves stacked [n_runs, ...], metrics {name: [n_runs, iterations]}, wall seconds)."""
     config = trainer.config
     total, n_runs = trainer.n_iterations, len(run_seeds)
@@ -53,6 +54,8 @@ def train_host_runs(trainer, run_levels, run_seeds, *, progress=True, chunks=20,
                     state, done, history = checkpoint.restore_state(trainer.init(jax.random.PRNGKey(int(seed))),
                                                                     resumed)  # fmt: skip
                     history = [{k: v[0] for k, v in h.items()} for h in history]  # stored [1, iterations]
+                    if on_resume is not None:
+                        on_resume(done, total)
             if state is None:
                 state = trainer.init(jax.random.PRNGKey(int(seed)))
                 if init_params is not None:
@@ -93,6 +96,7 @@ def _train_one(trainer, update, state, level, seed, done, total, chunk, history,
                                          trainer.algo.name, file)  # fmt: skip
             if on_chunk is not None:
                 on_chunk(done * trainer.batch_size, total * trainer.batch_size)
+            interrupts.check()
     finally:
         rollout.close()
     return state, history

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk import interrupts
 from rewardrisk.errors import RewardRiskError, quiet_coherence
 from rewardrisk.rl import Algorithm
 from rewardrisk.rl.host_rollout import ObsNorm
@@ -55,6 +56,7 @@ def train(
     checkpoint_dir: str | Path | None = None,
     algorithm: Algorithm | None = None,
     env=None,
+    on_resume=None,
 ) -> TrainResult:
     """Train `config.algo` (or `algorithm`, e.g. a `custom_algorithm`) at every risk level x seed
     in one vmapped program (JAX envs; on a host env, one run after another)."""
@@ -65,7 +67,8 @@ def train(
     if seeds.size == 0:
         raise RewardRiskError("seeds must not be empty")
     runs = train_runs(config, np.repeat(levels, len(seeds)), np.tile(seeds, len(levels)), progress=progress,
-                      chunks=chunks, checkpoint_dir=checkpoint_dir, algorithm=algorithm, env=env)  # fmt: skip
+                      chunks=chunks, checkpoint_dir=checkpoint_dir, algorithm=algorithm, env=env,
+                      on_resume=on_resume)  # fmt: skip
     metrics = {k: v.reshape(len(levels), len(seeds), -1) for k, v in runs.metrics.items()}
     return TrainResult(config, levels, seeds, metrics, runs.state, runs.wall_time)
 
@@ -94,6 +97,7 @@ def train_runs(
     algorithm: Algorithm | None = None,
     env=None,
     init_params=None,
+    on_resume=None,
 ) -> RunsResult:
     """Train any list of (level, seed) runs of one algorithm in one vmapped program.
 
@@ -103,6 +107,8 @@ def train_runs(
     stands in for `config.env`, e.g. a user's own gymnasium env. `init_params`
     (policy params, critic params, observation statistics or None) warm-starts
     every run from one trained agent instead of a fresh initialisation.
+    `on_resume(iterations_done, iterations_total)` is called when a checkpoint is resumed.
+    After each chunk's checkpoint is a safe point to stop at (`interrupts.check`).
     On a host (gymnasium) env the runs train one after another (`training.host`).
     """
     trainer = Trainer(config, algorithm, env)
@@ -119,7 +125,7 @@ def train_runs(
     if trainer.host:  # gymnasium envs: one run after another, each on its own vector of envs
         state, metrics, wall = train_host_runs(trainer, run_levels, run_seeds, progress=progress, chunks=chunks,
                                                checkpoint_dir=checkpoint_dir, on_chunk=on_chunk,
-                                               init_params=init_params)  # fmt: skip
+                                               init_params=init_params, on_resume=on_resume)  # fmt: skip
         return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
     levels_arr = jnp.asarray(run_levels, jnp.float32)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(run_seeds))
@@ -133,6 +139,8 @@ def train_runs(
         if resumed is not None:
             template = jax.vmap(trainer.init)(keys)
             state, done, history = checkpoint.restore_state(template, resumed)
+            if on_resume is not None:
+                on_resume(done, total)
     if state is None:
         state = jax.jit(jax.vmap(trainer.init))(keys)
         if init_params is not None:
@@ -151,6 +159,7 @@ def train_runs(
                                          trainer.algo.name)  # fmt: skip
             if on_chunk is not None:
                 on_chunk(done * trainer.batch_size, total * trainer.batch_size)
+            interrupts.check()
     wall = time.perf_counter() - start
     metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]}
     return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
