@@ -120,13 +120,15 @@ def sweep_seconds(tmp_path) -> float:
 # --- signals and kills --------------------------------------------------------------------------
 
 
-def test_sigint_and_sigterm_at_random_moments_exit_130_143_and_resume_exactly(tmp_path, reference):
+@pytest.mark.parametrize("per_signal", [3, pytest.param(5, marks=pytest.mark.slow)])
+def test_sigint_and_sigterm_at_random_moments_exit_130_143_and_resume_exactly(tmp_path, reference, per_signal):
+    n = 2 * per_signal
     work = sweep_seconds(tmp_path)  # each run resumes the last: its moment falls in its share of the work
-    moments = np.random.default_rng(13).uniform(0.1, 1.0, 10) * work / 10
-    signals = [signal.SIGINT, signal.SIGTERM] * 5
+    moments = np.random.default_rng(13).uniform(0.1, 1.0, n) * work / n
+    signals = [signal.SIGINT, signal.SIGTERM] * per_signal
     outcomes = chained_faults(tmp_path, reference, moments, signals,
                               {signal.SIGINT: (0, 130), signal.SIGTERM: (0, 143)})  # fmt: skip
-    assert sum(1 for c in outcomes if c) >= 6  # most moments fell inside the work
+    assert sum(1 for c in outcomes if c) >= n // 2  # most moments fell inside the work
 
 
 @pytest.mark.parametrize("n_moments", [3, pytest.param(20, marks=pytest.mark.slow)])
@@ -167,6 +169,7 @@ def _running(pid: str) -> bool:
         return False
 
 
+@pytest.mark.slow  # spawns two workers that each start JAX: half a minute
 def test_sigterm_stops_a_parallel_sweep_and_its_workers(tmp_path, reference):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
@@ -296,7 +299,9 @@ def _copy(src: Path, dst: Path) -> Path:
     return dst
 
 
-@pytest.mark.parametrize("damage", ["truncate-evaluation", "garble-evaluation", "truncate-policy", "empty-metrics"])
+@pytest.mark.parametrize("damage", ["truncate-evaluation", "truncate-policy",
+                                    pytest.param("garble-evaluation", marks=pytest.mark.slow),
+                                    pytest.param("empty-metrics", marks=pytest.mark.slow)])  # fmt: skip
 def test_a_damaged_run_is_redone(tmp_path, reference, damage):
     out = _copy(reference, tmp_path / "out")
     run = out / "runs" / "rmad-ppo" / "lam=0.4" / "seed=1"

@@ -219,6 +219,7 @@ def _kill_when(proc, condition, timeout=240):
     proc.wait()
 
 
+@pytest.mark.slow  # targeted kill points; seeded random ones run in the default suite (test_faults)
 def test_resume_after_kills_at_several_points_equals_an_uninterrupted_sweep(tiny_sweep, tmp_path):
     reference_out, reference = tiny_sweep
     config = write_config(tmp_path)

@@ -236,7 +236,8 @@ def _default_out(config) -> str:
     return f"results/{config.name}" + (f"-{config.profile}" if config.profile else "")
 
 
-def _run_sweep(config_name, profile, out_dir, jobs, force, no_progress):
+def _run_sweep(config_name, profile, out_dir, jobs, force, no_progress, backend="local", address=None,
+               max_parallel=None):  # fmt: skip
     from rewardrisk.experiments.config import load_config
     from rewardrisk.experiments.sweep import sweep as run_sweep
 
@@ -248,7 +249,8 @@ def _run_sweep(config_name, profile, out_dir, jobs, force, no_progress):
     click.echo(f"sweep {config.name}" + (f" (profile {config.profile})" if config.profile else "")
                + f": {len(config.algorithms)} algorithms, {n_runs} runs on {config.env} -> {out_dir}", err=True)
     index = run_sweep(config, out_dir, jobs=jobs, force=force, progress=not no_progress,
-                      echo=lambda line: click.echo(line, err=True))  # fmt: skip
+                      echo=lambda line: click.echo(line, err=True), backend=backend, address=address,
+                      max_parallel=max_parallel)  # fmt: skip
     return out_dir, index
 
 
@@ -272,13 +274,20 @@ def _sweep_options(f):
 @click.argument("config_name", metavar="CONFIG")
 @click.option("--profile", default=None, help="A profile of the config (e.g. quick).")
 @_sweep_options
-def sweep(config_name, profile, out_dir, jobs, force, no_progress):
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="local: this machine's processes (--jobs); ray: one Ray task per unit of work (docs/cluster.md).")
+@click.option("--address", default=None,
+              help="--backend ray: the cluster to join (auto, or HOST:PORT). [default: a local Ray on this machine]")
+@click.option("--max-parallel", type=int, default=None,
+              help="--backend ray: tasks running at once. [default: the cluster's CPUs]")
+def sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel):
     """Run every (algorithm, risk level, seed) of CONFIG (a .toml file or a bundled name).
 
     Resumes an interrupted sweep in the same --out: finished runs are kept, an
     unfinished group restarts from its last checkpoint.
     """
-    out_dir, index = _run_sweep(config_name, profile, out_dir, jobs, force, no_progress)
+    out_dir, index = _run_sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address,
+                                max_parallel)  # fmt: skip
     _print_summary(index, f"sweep results ({out_dir}/index.csv)")
 
 

@@ -100,6 +100,20 @@ def install_in_worker() -> None:
 
 
 @contextlib.contextmanager
+def kept_handlers():
+    """Within, a library may install its own SIGINT / SIGTERM handlers; ours are back afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.getsignal(s) for s in SIGNALS}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+@contextlib.contextmanager
 def children_ignore_sigint():
     """Processes started within ignore Ctrl-C (an env's subprocesses: the parent stops them)."""
     if threading.current_thread() is not threading.main_thread():

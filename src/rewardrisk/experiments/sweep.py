@@ -18,23 +18,19 @@ import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from pathlib import Path
 
-import jax
-import numpy as np
 import pandas as pd
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from rewardrisk import envs, interrupts
-from rewardrisk.errors import RewardRiskError, quiet_coherence
-from rewardrisk.evaluation.optimum import family_measures, has_optimum, optimum
-from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
-from rewardrisk.experiments.runs import evaluate_runs, runs_frame
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.evaluation.optimum import family_measures, has_optimum
+from rewardrisk.experiments.config import ExperimentConfig
+from rewardrisk.experiments.ray_backend import run_on_ray, session
 from rewardrisk.experiments.store import ResultsStore, group_runs
-from rewardrisk.io import DamagedFile, DirectoryLock, ensure_writable, remove_stale_temporaries, write_parquet
-from rewardrisk.rl.host_rollout import ObsNorm
-from rewardrisk.training import checkpoint, train_runs
+from rewardrisk.experiments.units import pending_runs, store_unit, train_unit, unit_runs, write_optimum
+from rewardrisk.io import DirectoryLock, ensure_writable, remove_stale_temporaries
 
 
 def _env_kwargs(config: ExperimentConfig) -> dict:
@@ -47,64 +43,19 @@ def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
         store.write_json("optimum/family.json", family_measures(config.env, ev.alphas, n_episodes=ev.optimum_episodes))
 
 
-def write_optimum(store: ResultsStore, config: ExperimentConfig, group: AlgorithmRuns) -> None:
-    if not has_optimum(config.env, **group.config.env_kwargs) or store.optimum(group.algo) is not None:
-        return
-    levels = list(group.levels) or [0.0]
-    with quiet_coherence():
-        result = optimum(config.env, group.algo, levels, n_episodes=config.evaluation.optimum_episodes)
-    result.pop("values")
-    store.write_json(Path("optimum") / f"{group.algo}.json", result)
-
-
 def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: bool = False,
               only: int | None = None, echo=print) -> dict:  # fmt: skip
     """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint;
     a damaged checkpoint is set aside and the group trained afresh), or only its run number
     `only` (a host env's unit of work)."""
     store = ResultsStore(root)
-    group = next(g for g in config.algorithms if g.algo == algo)
-    runs = group_runs(group, config.seeds)
-    if only is not None:
-        runs = runs[only : only + 1]
-    pending = [i for i, r in enumerate(runs) if not store.is_done(r)]
+    group, runs = unit_runs(config, algo, only)
+    pending = pending_runs(store, config, algo, only)
     started = time.perf_counter()
     if pending:
-        levels = np.array([r.level if r.level is not None else 0.0 for r in runs])
-        seeds = np.array([r.seed for r in runs])
-        on_chunk = (lambda done, total: report(algo, done, total, len(runs))) if report else None
-        train = lambda: train_runs(group.config, levels if group.levels else [], seeds, progress=progress,  # noqa: E731
-                                   checkpoint_dir=store.group_dir(algo), on_chunk=on_chunk)  # fmt: skip
-        with quiet_coherence():  # the config's levels were checked (and warned about) on loading
-            try:
-                result = train()
-            except DamagedFile as err:
-                echo(f"training {algo} afresh: {err}")
-                for path in store.group_dir(algo).glob("training*.npz"):
-                    path.unlink()
-                result = train()
-        interrupts.check()
-        if report:
-            report(algo, 1, 1, len(runs), phase="evaluating")
-        ev = config.evaluation
-        params = result.state.policy_params
-        norms = result.state.env if isinstance(result.state.env, ObsNorm) else None
-        with quiet_coherence():
-            rows = evaluate_runs(group.config, params, levels, seeds, episodes=ev.episodes, alphas=ev.alphas,
-                                 histogram_samples=ev.histogram_samples, n_bootstrap=ev.bootstrap,
-                                 obs_norms=norms)  # fmt: skip
-        for i in pending:
-            run, folder = runs[i], store.run_dir(runs[i])
-            store.write_json(folder.relative_to(store.root) / "config.json",
-                             {"run": run.id, "algo": run.algo, "risk_param": run.risk_param, "level": run.level,
-                              "seed": run.seed, "train": group.config.to_dict(),
-                              "group_train_seconds": result.wall_time, "group_runs": len(runs)})  # fmt: skip
-            one = {k: v[i : i + 1] for k, v in result.metrics.items()}
-            write_parquet(folder / "metrics.parquet", runs_frame(one, levels[i : i + 1], seeds[i : i + 1]))
-            checkpoint.save_policy(folder / "policy.npz", group.config, float(levels[i]), run.seed,
-                                   jax.tree.map(lambda x: x[i], params),
-                                   None if norms is None else jax.tree.map(lambda x: x[i], norms))  # fmt: skip
-            store.write_json(folder.relative_to(store.root) / "evaluation.json", rows[i])
+        result = train_unit(config, algo, only, pending, checkpoint_dir=store.group_dir(algo), report=report,
+                            progress=progress, echo=echo)  # fmt: skip
+        store_unit(store, config, result)
     if report:
         report(algo, 1, 1, len(runs), phase="optimum")
     write_optimum(store, config, group)
@@ -114,16 +65,34 @@ def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: 
             "seconds": time.perf_counter() - started}  # fmt: skip
 
 
+BACKENDS = ("local", "ray")
+
+
 def sweep(config: ExperimentConfig, out_dir, *, jobs: int = 1, force: bool = False, progress: bool = True,
-          echo=print) -> pd.DataFrame:  # fmt: skip
+          echo=print, backend: str = "local", address: str | None = None,
+          max_parallel: int | None = None) -> pd.DataFrame:  # fmt: skip
     """Run (or resume) every run of `config` into `out_dir`; returns the index.
 
     The directory is checked for writing and locked (another sweep or train on it is
     refused) before any work; temporary files an interrupted sweep left are removed and
     finished runs with a damaged file are redone. After each chunk and each run is a safe
-    point to stop at on SIGINT / SIGTERM (`interrupts`)."""
+    point to stop at on SIGINT / SIGTERM (`interrupts`). `backend="ray"` runs the units as
+    Ray tasks (`experiments.ray_backend`; `address`, `max_parallel`); the store is the same."""
     if jobs < 1:
         raise RewardRiskError(f"--jobs must be >= 1, got {jobs}")
+    if backend not in BACKENDS:
+        raise RewardRiskError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "ray":
+        if max_parallel is not None and max_parallel < 1:
+            raise RewardRiskError(f"--max-parallel must be >= 1, got {max_parallel}")
+        with session(address):  # Ray missing or unreachable: one line, before any file is touched
+            return _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel)
+    if address is not None or max_parallel is not None:
+        raise RewardRiskError("--address and --max-parallel apply to --backend ray")
+    return _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel)
+
+
+def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel) -> pd.DataFrame:
     ensure_writable(out_dir)
     with DirectoryLock(out_dir):
         store = ResultsStore(out_dir)
@@ -141,7 +110,11 @@ def sweep(config: ExperimentConfig, out_dir, *, jobs: int = 1, force: bool = Fal
         algos = [g.algo for g in config.algorithms]
         units = work_units(config, store)
         with _GroupProgress(progress, config, algos) as bar:
-            if jobs == 1 or len(units) <= 1:
+            if backend == "ray":
+                run_on_ray(store, config, units, address=address, max_parallel=max_parallel, bar=bar, echo=echo)
+                for group in config.algorithms:  # units with nothing left to train still get their optimum
+                    write_optimum(store, config, group)
+            elif jobs == 1 or len(units) <= 1:
                 for algo, only in units:
                     run_group(store.root, config, algo, report=bar.update, only=only, echo=echo)
                     store.write_index()
