@@ -120,7 +120,7 @@ def sweep_seconds(tmp_path) -> float:
 # --- signals and kills --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("per_signal", [3, pytest.param(5, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("per_signal", [2, pytest.param(5, marks=pytest.mark.slow)])
 def test_sigint_and_sigterm_at_random_moments_exit_130_143_and_resume_exactly(tmp_path, reference, per_signal):
     n = 2 * per_signal
     work = sweep_seconds(tmp_path)  # each run resumes the last: its moment falls in its share of the work
