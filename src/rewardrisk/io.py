@@ -38,12 +38,14 @@ TEMP_SUFFIX = ".tmp"
 MIN_FREE_BYTES = 1 << 20  # an output location with less free space is refused before work starts
 
 
-def write_error(path, err: OSError) -> RewardRiskError:
-    """One line for a failed write: the path and why."""
+def write_error(path, err: OSError, replaced: bool = True) -> RewardRiskError:
+    """One line for a failed write: the path and why (and, for a file it would have replaced,
+    that the old one is unchanged)."""
     reason = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
               errno.EACCES: "permission denied", errno.EPERM: "permission denied",
               errno.EROFS: "read-only file system"}.get(err.errno, err.strerror or str(err))  # fmt: skip
-    return RewardRiskError(f"{path}: cannot write: {reason}; the files already there are unchanged")
+    kept = "; the files already there are unchanged" if replaced else ""
+    return RewardRiskError(f"{path}: cannot write: {reason}{kept}")
 
 
 def atomic_write_bytes(path: str | Path, write) -> None:
@@ -96,8 +98,7 @@ def ensure_writable(directory: str | Path, what: str = "--out") -> Path:
             os.unlink(probe)
         stat = os.statvfs(directory)
     except OSError as err:
-        raise RewardRiskError(str(write_error(directory, err)).replace("; the files already there are unchanged", "")
-                              ) from None  # fmt: skip
+        raise write_error(directory, err, replaced=False) from None
     free = stat.f_bavail * stat.f_frsize
     if free < MIN_FREE_BYTES:
         raise RewardRiskError(f"{directory}: cannot write: only {free // 1024} KiB free on the device "
