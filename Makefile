@@ -33,12 +33,13 @@ mutate: $(STAMP)
 	  JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0 $(VENV)/bin/mutmut run --max-children 2 > results/mutmut-run.log 2>&1
 	$(PY) scripts/mutation_score.py
 
-# Benchmarks against SB3 / sb3-contrib (docs/benchmarks.md); installs the `bench` extra first.
+# Benchmarks against SB3 / sb3-contrib and rejax (docs/benchmarks.md); installs the `bench` extra first.
 bench: $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[dev,bench]'
 	cd benchmarks && ../$(PY) throughput.py --env bandit --out ../results/bench
 	cd benchmarks && ../$(PY) sample_efficiency.py --jobs 2 --out ../results/bench
-	cd benchmarks && ../$(PY) rejax_peer.py
+	cd benchmarks && ../$(PY) rejax_peer.py --out ../results/bench
+	cd benchmarks && ../$(PY) speedups.py --out ../results/bench
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis mutants

@@ -2,7 +2,8 @@
 
 Ours is timed in steady state: the vmapped program is compiled and run once
 (warm-up), then timed over `iterations` iterations, `block_until_ready` at
-the end. Compile time is reported separately. SB3 is timed on
+the end. Compile time is reported separately. Programs compared in one table
+are timed in turns (`side_by_side`). SB3 is timed on
 `model.learn(total_timesteps)` after a short warm-up `learn`, on the gymnasium
 registration of the same environment, with the same hyper-parameters.
 """
@@ -35,29 +36,53 @@ def levels_for(env: str, algo: str, n_levels: int) -> list[float]:
     return [table[i % len(table)] for i in range(n_levels)]
 
 
-def ours(env: str, algo: str, n_runs: int, iterations: int, repeats: int = 3, **overrides) -> dict:
-    """Steady-state env steps per second of `n_runs` vmapped runs (all runs' steps counted)."""
+def prepare(env: str, algo: str, n_runs: int, iterations: int, devices: int = 1, **overrides):
+    """Our vmapped program of `n_runs` runs x `iterations` iterations, compiled and run once, as
+    train_runs runs it (a single run's Adam flat; the runs cut into one block per device).
+    Returns (run: a call that runs it once and waits, env steps it makes, compile seconds)."""
+    from rewardrisk.training.devices import split_runs
+
     config = paper_config(env, algo, total_steps=10**9, **overrides)
-    trainer = Trainer(config)
+    trainer = Trainer(config, flat_optimizer=n_runs == 1)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(n_runs))
     levels = jnp.asarray(levels_for(env, algo, n_runs), jnp.float32)
     state = jax.jit(jax.vmap(trainer.init))(keys)
     program = jax.jit(jax.vmap(lambda s, lv: trainer.run(s, lv, iterations)))
+    placed = jax.local_devices()[: max(1, min(devices, n_runs))]
+    blocks = [jax.device_put(b, d) for b, d in zip(split_runs((state, levels), len(placed)), placed)]
+
+    def run():
+        jax.block_until_ready([program(*block) for block in blocks])
+
     t0 = time.perf_counter()
-    compiled = program.lower(state, levels).compile()
-    compile_s = time.perf_counter() - t0
-    state, _ = compiled(state, levels)  # warm-up
-    jax.block_until_ready(state)
-    times = []
+    run()  # compiles (once per device) and warms up
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run()
+    return run, n_runs * iterations * trainer.batch_size, max(first - (time.perf_counter() - t0), 0.0)
+
+
+def side_by_side(programs: dict, repeats: int = 3) -> dict:
+    """Env steps/s of each prepared program, timed in turns (A B C, A B C, ...) so that a machine
+    whose speed drifts affects all of them alike: {name: {rate, min, max, compile_s}}."""
+    times = {name: [] for name in programs}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        state, metrics = compiled(state, levels)
-        jax.block_until_ready((state, metrics))
-        times.append(time.perf_counter() - t0)
-    steps = n_runs * iterations * trainer.batch_size
-    rates = [steps / t for t in times]
-    return {"rate": statistics.median(rates), "min": min(rates), "max": max(rates), "compile_s": compile_s,
-            "steps_per_run": iterations * trainer.batch_size}  # fmt: skip
+        for name, (run, _, _) in programs.items():
+            t0 = time.perf_counter()
+            run()
+            times[name].append(time.perf_counter() - t0)
+    out = {}
+    for name, (_, steps, compile_s) in programs.items():
+        rates = [steps / t for t in times[name]]
+        out[name] = {"rate": statistics.median(rates), "min": min(rates), "max": max(rates), "compile_s": compile_s}
+    return out
+
+
+def ours(env: str, algo: str, n_runs: int, iterations: int, repeats: int = 3, devices: int = 1, **overrides) -> dict:
+    """Steady-state env steps per second of `n_runs` vmapped runs (all runs' steps counted)."""
+    program = prepare(env, algo, n_runs, iterations, devices, **overrides)
+    result = side_by_side({"ours": program}, repeats)["ours"]
+    return {**result, "steps_per_run": program[1] // n_runs}
 
 
 def sb3(algo: str, env_id: str, total_steps: int, repeats: int = 3, seed: int = 0, threads: int = 1, **kwargs) -> dict:
@@ -109,4 +134,4 @@ def table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["machine", "ours", "sb3", "sb3_kwargs", "fmt_rate", "table", "np"]
+__all__ = ["machine", "ours", "prepare", "side_by_side", "sb3", "sb3_kwargs", "fmt_rate", "table", "np"]

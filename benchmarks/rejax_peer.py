@@ -3,26 +3,29 @@
     cd benchmarks && ../.venv/bin/python rejax_peer.py [--steps 100000]
 
 rejax trains gymnax environments, so `GymnaxBandit` wraps our functional env in
-gymnax's API (same dynamics, same JAX code). Settings as docs/math.md §6 where rejax
-allows: batch 400 (400 envs x 1 step), 10 epochs, Adam 3e-4, clip 0.2, GAE 0.95,
-grad-norm 0.5, no entropy bonus, 2x64 tanh; its minibatches must divide the
-batch, so 5 minibatches of 80 (ours: 6 of 64, the remainder dropped). rejax
-learns its log-std (ours is fixed at -2 for the bandit, as docs/math.md §6 says).
-Both timed after compiling, median of 3: one run, and 25 seeds vmapped.
+gymnax's API (same dynamics, same JAX code). Identical settings: batch 400 (400
+envs x 1 step), 10 epochs of 5 minibatches of 80 (rejax's must divide the batch;
+the paper presets keep 64), Adam 3e-4, clip 0.2, GAE 0.95, grad-norm 0.5, no
+entropy bonus, 2x64 tanh. rejax learns its log-std (ours is fixed at -2 for the
+bandit, as docs/math.md §6 says): one parameter more, the same networks. Both timed
+after compiling, in turns, median of 3: one run, and 25 seeds vmapped; ours on
+one device, and with 25 runs also on every core (`training.devices`).
 """
 
 import argparse
-import statistics
+import json
 import time
+from pathlib import Path
 
-import gymnax
 import jax
 import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from common import machine, ours, table
+from common import fmt_rate, machine, prepare, side_by_side, table
 from rewardrisk import envs
+from rewardrisk.rl.ppo import PPOConfig
+from rewardrisk.training import use_cpu_devices
 
 
 @struct.dataclass
@@ -53,7 +56,8 @@ class GymnaxBandit(environment.Environment):
         return spaces.Box(0.0, 1.0, (self.env.observation_size,))
 
 
-def rejax_rate(steps: int, n_seeds: int, repeats: int = 3) -> dict:
+def prepare_rejax(steps: int, n_seeds: int):
+    """rejax's PPO at our settings, compiled and run once: (run, env steps, compile seconds)."""
     from rejax import PPO
 
     algo = PPO.create(env=GymnaxBandit(), num_envs=400, num_steps=1, num_epochs=10, num_minibatches=5,
@@ -62,31 +66,45 @@ def rejax_rate(steps: int, n_seeds: int, repeats: int = 3) -> dict:
     keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
     train = jax.jit(jax.vmap(algo.train)) if n_seeds > 1 else jax.jit(algo.train)
     arg = keys if n_seeds > 1 else keys[0]
-    t0 = time.perf_counter()
-    jax.block_until_ready(train(arg))
-    first = time.perf_counter() - t0
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+
+    def run():
         jax.block_until_ready(train(arg))
-        rates.append(steps * n_seeds / (time.perf_counter() - t0))
-    return {"rate": statistics.median(rates), "min": min(rates), "max": max(rates), "compile_s": first - steps * n_seeds / statistics.median(rates)}
+
+    t0 = time.perf_counter()
+    run()
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run()
+    return run, steps * n_seeds, max(first - (time.perf_counter() - t0), 0.0)
+
+
+IDENTICAL = dict(ppo=PPOConfig(minibatch_size=80))  # 5 minibatches of 80, as rejax's must divide the batch
 
 
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--out", default=None, help="also write the rows as JSON here")
     args = parser.parse_args()
-    print(machine(), f"gymnax {gymnax.__version__ if hasattr(gymnax, '__version__') else ''}", flush=True)
-    rows = []
+    cores = use_cpu_devices()  # before JAX's first computation: one device per core for ours
+    print(machine(), f"devices {cores}", flush=True)
+    rows, results = [], {}
     for n in (1, 25):
-        theirs = rejax_rate(args.steps, n)
-        mine = ours("bandit", "ppo", n, args.steps // 400)
-        rows.append([n, f"{mine['rate']:,.0f} ({mine['min']:,.0f}-{mine['max']:,.0f})",
-                     f"{theirs['rate']:,.0f} ({theirs['min']:,.0f}-{theirs['max']:,.0f})",
-                     f"{mine['rate'] / theirs['rate']:.2f}x"])  # fmt: skip
-        print(rows[-1], flush=True)
-    print(table(["runs", "ours ppo steps/s", "rejax PPO steps/s", "ours / rejax"], rows))
+        programs = {"rejax": prepare_rejax(args.steps, n),
+                    "ours": prepare("bandit", "ppo", n, args.steps // 400, 1, **IDENTICAL)}  # fmt: skip
+        if n > 1 and cores > 1:
+            programs[f"ours, {cores} devices"] = prepare("bandit", "ppo", n, args.steps // 400, cores, **IDENTICAL)
+        timed = side_by_side(programs)
+        results[n] = timed
+        for name in programs:
+            if name != "rejax":
+                rows.append([n, name, fmt_rate(timed[name]), fmt_rate(timed["rejax"]),
+                             f"{timed[name]['rate'] / timed['rejax']['rate']:.2f}x"])  # fmt: skip
+                print(rows[-1], flush=True)
+    print(table(["runs", "ours", "ours steps/s", "rejax PPO steps/s", "ours / rejax"], rows))
+    if args.out:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "rejax.json").write_text(json.dumps(results, indent=1))
 
 
 if __name__ == "__main__":

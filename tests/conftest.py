@@ -33,3 +33,8 @@ os.environ["REWARDRISK_CACHE_DIR"] = _CACHE
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+# Two CPU devices in every test process, so that spreading runs over devices is tested in-process;
+# one is used unless a test asks for more (each device compiles its own copy of a program).
+jax.config.update("jax_num_cpu_devices", 2)
+os.environ["REWARDRISK_DEVICES"] = "1"

@@ -514,3 +514,96 @@ def test_network_initialisation_layers_gains_and_biases():
     x = jnp.ones((2, 5))
     h = jnp.tanh(jnp.tanh(x @ vf[0]["w"] + vf[0]["b"]) @ vf[1]["w"] + vf[1]["b"])
     np.testing.assert_allclose(mlp(vf, x), h @ vf[2]["w"] + vf[2]["b"], rtol=1e-5)
+
+
+# --- TRPO's cheaper paths: Fisher-vector products on a subsample, one candidate at a time -----------
+
+
+@dataclasses.dataclass(frozen=True)
+class LinearMeanPolicy:
+    """pi(a|x) = Normal(w x, 1) with one parameter w: KL(w0 || w1) at x is (w1 - w0)^2 x^2 / 2, so
+    the Fisher matrix is mean(x^2) over the states it is averaged on."""
+
+    def distribution(self, params, obs):
+        return params["w"] * obs[:, 0]
+
+    def log_prob(self, mean, a):
+        return -0.5 * (a - mean) ** 2 - 0.5 * LOG_2PI
+
+    def entropy(self, mean):
+        return jnp.full(mean.shape, 0.5 * (LOG_2PI + 1.0))
+
+    def kl(self, m0, m1):
+        return 0.5 * (m1 - m0) ** 2
+
+
+@pytest.mark.parametrize("every, fisher", [(1, 2.0), (2, 4.0), (4, 4.0), (3, 8.0 / 3.0)])
+def test_fisher_vector_products_on_every_kth_sample_by_hand(every, fisher):
+    """States alternate x = 2, 0: mean(x^2) is 2 on all of them, 4 on every 2nd or 4th (all x = 2),
+    (4 + 0 + 4) / 3 on every 3rd of 8 (indices 0, 3, 6). In one dimension CG is exact, so the full
+    step is sqrt(2 max_kl / (F + damping)); the line search's KL, on every state, is step^2 (F = 2)."""
+    x = np.array([2.0, 0.0] * 4)
+    adv = np.where(x > 0, 1.0, -1.0)
+    batch = Batch(obs=jnp.asarray(x)[:, None], action=jnp.asarray(x), log_prob=jnp.asarray(-0.5 * x**2 - 0.5 * LOG_2PI),
+                  advantage=jnp.asarray(adv), advantages=jnp.asarray(adv)[:, None], targets=jnp.zeros((8, 1)))  # fmt: skip
+    cfg = TRPOConfig(max_kl=0.01, cg_iters=3, cg_damping=0.1, fvp_subsample=every)
+    new, info = trpo_policy_step(LinearMeanPolicy(), {"w": jnp.zeros(())}, batch, cfg,
+                                 lambda ratio, advs: jnp.mean(ratio * advs[..., 0]))  # fmt: skip
+    step = math.sqrt(2 * cfg.max_kl / (fisher + cfg.cg_damping))
+    np.testing.assert_allclose(float(new["w"]), step, rtol=1e-6)
+    np.testing.assert_allclose(float(info["kl"]), step**2, rtol=1e-6)  # mean over all 8 states of 2 step^2 x^2/4
+
+
+def test_the_line_search_of_vmapped_runs_stops_each_run_at_its_own_first_accepted_step():
+    """Runs searched together (vmap) stop where each would alone: one backs off once, one rejects
+    every candidate, one takes the full step, with the settings of the three tests above."""
+    _, _, batch = log_std_case()
+    runs = [(0.5, 0.1, 1.0), (0.5, 0.1, -1.0), (0.01, 0.5, 1.0)]  # (max_kl, damping, sign of the objective)
+    alone = []
+    for max_kl, damping, sign in runs:
+        cfg = TRPOConfig(max_kl=max_kl, cg_iters=3, cg_damping=damping)
+        alone.append(trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg,
+                                      lambda ratio, advs, sign=sign: sign * jnp.mean(ratio * advs[..., 0])))  # fmt: skip
+    assert [float(info["step_fraction"]) for _, info in alone] == pytest.approx([0.8, 0.0, 1.0])
+    # the same three in one vmapped call: the objective's sign and the batch differ per run, the config not
+    cfg = TRPOConfig(max_kl=0.5, cg_iters=3, cg_damping=0.1)
+    signs = jnp.asarray([1.0, -1.0, 1.0, 1.0])
+    together = jax.vmap(lambda sign: trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg,
+                                                      lambda ratio, advs: sign * jnp.mean(ratio * advs[..., 0])))(signs)  # fmt: skip
+    new, info = together
+    np.testing.assert_array_equal(np.asarray(info["step_fraction"]), [0.8, 0.0, 0.8, 0.8])
+    np.testing.assert_allclose(np.asarray(new["s"])[[0, 2, 3]], float(alone[0][0]["s"]), rtol=1e-12)
+    assert float(new["s"][1]) == 0.0
+
+
+# --- the minibatches' shuffle ---------------------------------------------------------------------------
+
+
+def test_packed_shuffle_rounds_bound_the_chance_of_a_tie():
+    """n items leave 32 - ceil(log2 n) random bits; a tie in a round has chance <= n(n-1)/2 / 2^bits,
+    and every round must tie to bias the result: 1 round below 1e-4, 2 below 1e-2, else no packing."""
+    from rewardrisk.rl.minibatches import packed_rounds
+
+    assert [packed_rounds(n) for n in (1, 2, 64, 80, 90, 400, 500, 2000)] == [1, 1, 1, 1, 2, 2, 0, 0]
+    tie = lambda n: n * (n - 1) / 2 / 2.0 ** (32 - (n - 1).bit_length())  # noqa: E731
+    assert tie(80) < 1e-4 < tie(90) and tie(400) ** 2 < 1e-4 < tie(500) ** 2
+
+
+@pytest.mark.parametrize("n", [6, 400, 500])
+def test_shuffled_indices_are_uniform_permutations(n):
+    """Each is a permutation; over 3,000 seeded draws the position of item 0 and the item at
+    position 0 are uniform (chi-square at p > 0.001; the draws are fixed, so this cannot flake),
+    and whether item 0 precedes item 1 is a fair coin (within 4 standard errors)."""
+    from scipy import stats
+
+    from rewardrisk.rl.minibatches import shuffled_indices
+
+    draws = np.asarray(jax.vmap(lambda k: shuffled_indices(k, n))(jax.random.split(jax.random.PRNGKey(3), 3000)))
+    assert (np.sort(draws, axis=1) == np.arange(n)).all()
+    bins = min(n, 6)
+    for values in (np.argmax(draws == 0, axis=1), draws[:, 0]):
+        counts = np.bincount(values * bins // n, minlength=bins)
+        assert stats.chisquare(counts).pvalue > 1e-3
+    first = np.mean(np.argmax(draws == 0, axis=1) < np.argmax(draws == 1, axis=1))
+    assert abs(first - 0.5) < 4 * 0.5 / math.sqrt(3000)
+

@@ -384,6 +384,7 @@ def test_sweep_cli_refuses_another_sweeps_directory(tiny_sweep, tmp_path, capsys
     assert json.loads((out / "sweep.json").read_text())["config"]["seeds"] == [0, 1]
 
 
+@pytest.mark.slow  # the default suite runs --jobs 2 in the host sweep (tests/test_host.py) and the fault tests
 def test_parallel_jobs_give_the_same_index(tiny_sweep, tmp_path):
     reference_out, _ = tiny_sweep
     index = sweep(load_config(write_config(tmp_path)), tmp_path / "par", jobs=2, progress=False, echo=lambda _: None)

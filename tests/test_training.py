@@ -17,6 +17,7 @@ from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples,
 from rewardrisk.evaluation.optimum import optimum
 from rewardrisk.training import Trainer, paper_config, train
 
+from rewardrisk.rl.rollout import rollout
 from test_rl_by_hand import Clock
 
 
@@ -112,6 +113,63 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, monkeypatch):
         train(config, [0.6], seeds=[0, 1], progress=False, chunks=4, checkpoint_dir=tmp_path)
 
 
+def test_runs_spread_over_two_devices_are_those_of_the_one_device_program(tmp_path, monkeypatch):
+    """3 runs on 2 CPU devices (blocks of 2, the last padded): every metric and parameter bitwise
+    equal to one device's, interrupted and resumed from a checkpoint too."""
+    from rewardrisk.training.devices import training_devices
+
+    assert jax.local_device_count() == 2  # tests/conftest.py splits the CPU in two
+    assert len(training_devices(3, None)) == 1  # REWARDRISK_DEVICES=1 in the tests: one unless asked
+    assert [d.id for d in training_devices(3, 2)] == [0, 1] and len(training_devices(1, 2)) == 1
+    config = paper_config("bandit", "rmad-ppo", total_steps=4000)
+    one = train(config, [0.58, 1.2, 10.0], seeds=[0], progress=False, chunks=2, devices=1)
+    original = checkpoint.save_training
+
+    def save_then_die(*args, **kwargs):
+        original(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(checkpoint, "save_training", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, [0.58, 1.2, 10.0], seeds=[0], progress=False, chunks=2, devices=2, checkpoint_dir=tmp_path)
+    monkeypatch.setattr(checkpoint, "save_training", original)
+    two = train(config, [0.58, 1.2, 10.0], seeds=[0], progress=False, chunks=2, devices=2, checkpoint_dir=tmp_path)
+    assert set(one.metrics) == set(two.metrics)
+    for k in one.metrics:
+        np.testing.assert_array_equal(one.metrics[k], two.metrics[k])
+    jax.tree.map(np.testing.assert_array_equal, one.state, two.state)
+    assert one.state.iteration.shape == (3,)
+    with pytest.raises(RewardRiskError, match="devices must be >= 1"):
+        train(config, [0.58], seeds=[0], progress=False, devices=0)
+
+
+def test_use_cpu_devices_after_jax_started_keeps_what_is():
+    from rewardrisk.training import use_cpu_devices
+
+    with pytest.warns(UserWarning, match="already started with 2 device"):
+        assert use_cpu_devices(3) == 2
+    assert use_cpu_devices(2) == 2  # what is already in effect: no warning
+    with pytest.raises(RewardRiskError, match="devices must be >= 1, got 0"):
+        use_cpu_devices(0)
+
+
+def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
+    """One run's Adam over a single raveled vector (train_runs' choice for a program of one run):
+    the same parameters after 10 epochs, but for the order in which the gradient norm is summed."""
+    trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000))
+    flat = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), flat_optimizer=True)
+    assert flat.optimiser.flat and not trainer.optimiser.flat
+    state = trainer.init(jax.random.PRNGKey(0))
+    trans, _, last_value = rollout(trainer.env, trainer.policy, state.policy_params, state.critic_params, state.env,
+                                   jax.random.PRNGKey(1), trainer.n_steps, trainer.gamma)  # fmt: skip
+    a, _ = trainer.update(state, trans, last_value, jnp.float32(0.6), jax.random.PRNGKey(2))
+    b, _ = flat.update(flat.init(jax.random.PRNGKey(0)), trans, last_value, jnp.float32(0.6), jax.random.PRNGKey(2))
+    moved = jax.tree.leaves(jax.tree.map(lambda x, y: float(np.abs(x - y).max()), a.policy_params, state.policy_params))
+    assert max(moved) > 1e-3
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7), (a.policy_params, a.critic_params),
+                 (b.policy_params, b.critic_params))  # fmt: skip
+
+
 def test_policy_checkpoint_roundtrip(tmp_path):
     config = paper_config("noisy-point-reacher", "rmad-trpo", total_steps=2000)
     result = train(config, [0.2], seeds=[3], progress=False)
@@ -200,6 +258,7 @@ def test_cli_optimum(capsys):
         (["train", "--env", "bandit", "--algo", "trvo", "--beta", "-1", "--out", "x"], "beta must be >= 0"),
         (["train", "--env", "bandit", "--algo", "trvo", "--beta", "1", "--seeds", "0", "--out", "x"], "--seeds must be >= 1"),
         (["optimum", "--env", "garden2", "--algo", "trvo", "--beta", "1"], "valid: bandit"),
+        (["--devices", "0", "train", "--env", "bandit", "--algo", "ppo", "--out", "x"], r"--devices.*0 is not in the range x>=1"),
         (["optimum", "--env", "bandit", "--algo", "rcvar-trpo", "--alpha", "0"], r"alpha must lie in \(0, 1\]"),
     ],
 )

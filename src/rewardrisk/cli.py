@@ -30,10 +30,21 @@ def _alpha(ctx, param, values):
 @click.option("--no-cache", is_flag=True,
               help="Compile afresh: bypass the on-disk cache of compiled programs (REWARDRISK_CACHE_DIR, "
                    "default ~/.cache/rewardrisk/jax).")  # fmt: skip
-def cli(no_cache):
+@click.option("--devices", type=click.IntRange(min=1), default=None,
+              help="JAX devices to split the CPU into; the runs of one training are spread over them. "
+                   "[default: one per available core]")  # fmt: skip
+@click.pass_context
+def cli(ctx, no_cache, devices):
     """Risk-averse RL with reward-based coherent risk measures."""
     if not no_cache:
         _enable_compile_cache()
+    if ctx.invoked_subcommand in TRAINING_COMMANDS:  # the others never load the training stack
+        from rewardrisk.training.devices import use_cpu_devices
+
+        use_cpu_devices(devices)
+
+
+TRAINING_COMMANDS = {"train", "sweep", "reproduce"}
 
 
 def compile_cache_dir():

@@ -31,6 +31,7 @@ from rewardrisk.experiments.ray_backend import run_on_ray, session
 from rewardrisk.experiments.store import ResultsStore, group_runs
 from rewardrisk.experiments.units import pending_runs, store_unit, train_unit, unit_runs, write_optimum
 from rewardrisk.io import DirectoryLock, ensure_writable, remove_stale_temporaries
+from rewardrisk.training.devices import available_cores, use_cpu_devices
 
 
 def _env_kwargs(config: ExperimentConfig) -> dict:
@@ -140,7 +141,9 @@ def _run_parallel(store, config, units, jobs, bar, echo) -> None:
     ctx = mp.get_context("spawn")  # JAX does not survive fork
     with ctx.Manager() as manager:
         messages = manager.Queue()
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=interrupts.install_in_worker) as pool:
+        per_worker = max(1, available_cores() // jobs)  # the cores shared out: each worker's own devices
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_start_worker,
+                                 initargs=(per_worker,)) as pool:  # fmt: skip
             pending = {pool.submit(_worker, str(store.root), config, algo, only, messages) for algo, only in units}
             interrupts.kill_at_once([*getattr(pool, "_processes", {}), manager._process.pid])
             told = False
@@ -170,6 +173,11 @@ def _run_parallel(store, config, units, jobs, bar, echo) -> None:
                 if told:
                     pending = {f for f in pending if not f.cancelled()}
             interrupts.check()
+
+
+def _start_worker(devices: int) -> None:
+    interrupts.install_in_worker()
+    use_cpu_devices(devices)
 
 
 def _worker(root, config, algo, only, messages):

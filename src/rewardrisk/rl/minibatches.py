@@ -5,9 +5,11 @@ A batch that `size` does not divide leaves a different remainder out of each
 epoch, since every epoch reshuffles.
 """
 
+import math
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 
 class Batch(NamedTuple):
@@ -21,13 +23,48 @@ class Batch(NamedTuple):
     targets: jax.Array  # [N, C] critic targets
 
 
+TIE_CHANCE = 1e-4  # bound on the chance that `shuffled_indices` is not exactly uniform
+
+
+def packed_rounds(n: int) -> int:
+    """Rounds of packed sorting that `shuffled_indices` uses for n items; 0: too many items to pack."""
+    index_bits = max((n - 1).bit_length(), 1)
+    tie = n * (n - 1) / 2 / 2.0 ** (32 - index_bits)  # union bound on two equal random keys in a round
+    if tie >= 1:
+        return 0
+    rounds = max(1, math.ceil(math.log(TIE_CHANCE) / math.log(tie))) if tie > 0 else 1
+    return rounds if rounds <= 2 else 0
+
+
+def shuffled_indices(key, n: int):
+    """A uniformly random permutation of range(n), as `jax.random.permutation` draws it, faster.
+
+    XLA:CPU sorts one array of uint32 with a plain comparison several times faster than the
+    key-value sort a permutation needs, so each item's index rides in the low bits of its random
+    key. A round is exactly uniform unless two keys tie in their random bits (their order then
+    follows the index); composed with an exactly uniform round the result is uniform, so rounds
+    are added until all of them tying is rarer than TIE_CHANCE. Large n leaves too few random
+    bits: `jax.random.permutation` then.
+    """
+    rounds = packed_rounds(n)
+    if rounds == 0:
+        return jax.random.permutation(key, n)
+    mask = jnp.uint32((1 << max((n - 1).bit_length(), 1)) - 1)
+    index = jnp.arange(n, dtype=jnp.uint32)
+    order = index
+    for round_key in jax.random.split(key, rounds):
+        bits = jax.random.bits(round_key, (n,), jnp.uint32)
+        order = order[(jnp.sort((bits & ~mask) | index) & mask).astype(jnp.int32)]
+    return order.astype(jnp.int32)
+
+
 def minibatch_epochs(step, carry, key, n: int, size: int, n_epochs: int):
     """Scan `step(carry, indices) -> (carry, out)` over n_epochs x (n // size) minibatches."""
     size = min(size, n)
     n_minibatches = n // size
 
     def epoch(carry, key):
-        order = jax.random.permutation(key, n)[: n_minibatches * size].reshape(n_minibatches, size)
+        order = shuffled_indices(key, n)[: n_minibatches * size].reshape(n_minibatches, size)
         return jax.lax.scan(step, carry, order)
 
     return jax.lax.scan(epoch, carry, jax.random.split(key, n_epochs))

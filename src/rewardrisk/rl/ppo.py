@@ -40,6 +40,14 @@ def make_optimizer(cfg: PPOConfig, n_updates: int, batch_size: int):
     return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(schedule, eps=1e-5))
 
 
+def flat_adam(optimizer, flat: bool):
+    """`optimizer` over the parameters raveled into one vector when `flat`: the same update up to the
+    order of the gradient-norm sum, in a few array operations instead of a few per parameter array.
+    That is faster when one run has a device to itself (its small arrays cost per operation, not per
+    element) and slower when many vmapped runs share one (the raveling copies)."""
+    return optax.flatten(optimizer) if flat else optimizer
+
+
 def ppo_loss(params, policy, batch: Batch, cfg: PPOConfig):
     dist = policy.distribution(params["policy"], batch.obs)
     log_prob = policy.log_prob(dist, batch.action)
@@ -78,9 +86,10 @@ class PPO:
     policy: Any
     n_updates: int
     batch_size: int
+    flat: bool = False  # Adam over one flat vector (`flat_adam`)
 
     def _adam(self):
-        return make_optimizer(self.config, self.n_updates, self.batch_size)
+        return flat_adam(make_optimizer(self.config, self.n_updates, self.batch_size), self.flat)
 
     def init(self, policy_params, critic_params):
         return self._adam().init({"policy": policy_params, "critic": critic_params})

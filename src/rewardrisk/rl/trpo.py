@@ -2,7 +2,10 @@
 
 1. g = gradient of the surrogate mean(ratio * A_dir) (+ entropy bonus) at theta_old;
 2. x = F^{-1} g by conjugate gradient (15 iterations, damping 0.1), F the
-   Fisher matrix of the mean KL, applied as Fisher-vector products;
+   Fisher matrix of the mean KL, applied as Fisher-vector products; on every
+   `fvp_subsample`-th sample of the batch when that is > 1 (the TRPO of OpenAI
+   baselines uses every 5th: F is an average over states, which a fifth of
+   them estimates well, at a fifth of the cost of CG's 16 products);
 3. full step sqrt(2 max_kl / x^T F x) x;
 4. backtracking line search over step fractions 0.8^i: accept the first
    candidate whose line-search objective L improves on L(theta_old) and whose
@@ -24,6 +27,7 @@ from jax.flatten_util import ravel_pytree
 
 from rewardrisk.rl.minibatches import Batch, minibatch_epochs
 from rewardrisk.rl.networks import critic
+from rewardrisk.rl.ppo import flat_adam
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +41,7 @@ class TRPOConfig:
     vf_iters: int = 10
     vf_lr: float = 1e-3
     minibatch_size: int = 64
+    fvp_subsample: int = 1  # Fisher-vector products on every k-th sample (the line search's KL: all)
 
 
 def conjugate_gradient(matvec: Callable, b, iters: int):
@@ -77,11 +82,15 @@ def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_
         ratio, dist = ratio_and_dist(theta)
         return jnp.mean(ratio * adv) + entropy_bonus(dist)
 
-    def mean_kl(theta):
-        return jnp.mean(policy.kl(old_dist, policy.distribution(unravel(theta), batch.obs)))
+    def mean_kl(theta, obs=batch.obs, old=old_dist):
+        return jnp.mean(policy.kl(old, policy.distribution(unravel(theta), obs)))
+
+    every = cfg.fvp_subsample
+    fisher_obs, fisher_old = batch.obs[::every], jax.tree.map(lambda x: x[::every], old_dist)
 
     def fisher_vector(v):
-        return jax.jvp(jax.grad(mean_kl), (flat,), (v,))[1] + cfg.cg_damping * v
+        fisher_kl = lambda theta: mean_kl(theta, fisher_obs, fisher_old)  # noqa: E731
+        return jax.jvp(jax.grad(fisher_kl), (flat,), (v,))[1] + cfg.cg_damping * v
 
     g = jax.grad(direction_surrogate)(flat)
     x = conjugate_gradient(fisher_vector, g, cfg.cg_iters)
@@ -93,17 +102,25 @@ def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_
 
     old_objective, _ = objective_and_kl(flat)
     fractions = cfg.line_search_shrink ** jnp.arange(cfg.line_search_steps)
-    candidates = flat[None] + fractions[:, None] * full_step[None]
-    objectives, kls = jax.vmap(objective_and_kl)(candidates)
-    accept = (objectives > old_objective) & (kls <= cfg.max_kl)
-    first = jnp.argmax(accept)
-    accepted = accept[first]
-    new_flat = jnp.where(accepted, candidates[first], flat)
+
+    def untried(carry):
+        tried, accepted, _, _ = carry
+        return (tried < cfg.line_search_steps) & ~accepted
+
+    def try_next(carry):  # one candidate at a time: the first accepted is usually the first or second
+        tried, _, _, _ = carry
+        objective, kl = objective_and_kl(flat + fractions[tried] * full_step)
+        return tried + 1, (objective > old_objective) & (kl <= cfg.max_kl), objective, kl
+
+    start = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), old_objective, jnp.zeros_like(old_objective))
+    tried, accepted, objective, kl = jax.lax.while_loop(untried, try_next, start)
+    fraction = fractions[tried - 1]
+    new_flat = jnp.where(accepted, flat + fraction * full_step, flat)
     info = {
-        "kl": jnp.where(accepted, kls[first], 0.0),
-        "policy_loss": -jnp.where(accepted, objectives[first], old_objective),
+        "kl": jnp.where(accepted, kl, 0.0),
+        "policy_loss": -jnp.where(accepted, objective, old_objective),
         "step_accepted": accepted.astype(jnp.float32),
-        "step_fraction": jnp.where(accepted, fractions[first], 0.0),
+        "step_fraction": jnp.where(accepted, fraction, 0.0),
         "entropy": jnp.mean(policy.entropy(old_dist)),
     }
     return unravel(new_flat), info
@@ -133,13 +150,17 @@ class TRPO:
     policy: Any
     n_updates: int = 0  # the PPO interface's; TRPO's step size comes from max_kl
     batch_size: int = 0
+    flat: bool = False  # the critic's Adam over one flat vector (`ppo.flat_adam`)
+
+    def _adam(self):
+        return flat_adam(make_critic_optimizer(self.config), self.flat)
 
     def init(self, policy_params, critic_params):
-        return make_critic_optimizer(self.config).init(critic_params)
+        return self._adam().init(critic_params)
 
     def update(self, state, policy_params, critic_params, batch: Batch, key, objective):
         k_critic, _ = jax.random.split(key)
         policy_params, info = trpo_policy_step(self.policy, policy_params, batch, self.config, objective.surrogate)
-        critic_params, state, value_loss = fit_critic(critic_params, state, make_critic_optimizer(self.config),
+        critic_params, state, value_loss = fit_critic(critic_params, state, self._adam(),
                                                       batch.obs, batch.targets, k_critic, self.config)  # fmt: skip
         return policy_params, critic_params, state, {**info, "value_loss": value_loss}

@@ -1,10 +1,12 @@
 """The training layer: configs and the paper's presets, the pure `Trainer`, the vmapped
-runner over risk levels x seeds, and checkpoints."""
+runner over risk levels x seeds (spread over the CPU's cores), and checkpoints."""
 
 from rewardrisk.training.config import TrainConfig, validate_config
+from rewardrisk.training.devices import available_cores, use_cpu_devices
 from rewardrisk.training.presets import PAPER, PAPER_LEVELS, paper_config
 from rewardrisk.training.runner import RunsResult, TrainResult, train, train_runs
 from rewardrisk.training.trainer import RunnerState, Trainer, default_n_envs, make_policy
 
 __all__ = ["PAPER", "PAPER_LEVELS", "RunnerState", "RunsResult", "TrainConfig", "TrainResult", "Trainer",
-           "default_n_envs", "make_policy", "paper_config", "train", "train_runs", "validate_config"]
+           "available_cores", "default_n_envs", "make_policy", "paper_config", "train", "train_runs", "use_cpu_devices",
+           "validate_config"]

@@ -69,3 +69,9 @@ def validate_config(config: TrainConfig, env=None) -> None:
         if getattr(config, name) is not None and getattr(config, name) <= 0:
             raise RewardRiskError(f"{name} must be > 0, got {getattr(config, name)}")
     check_alpha(config.metric_alpha, "metric_alpha")
+    for section, fields in (("ppo", ("n_epochs", "minibatch_size")),
+                            ("trpo", ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample"))):
+        for name in fields:
+            value = getattr(getattr(config, section), name)
+            if not isinstance(value, int) or value < 1:
+                raise RewardRiskError(f"{section}.{name} must be a whole number >= 1, got {value!r}")

@@ -32,6 +32,7 @@ PAPER = {
                            vf_iters=5, ppo_ent=0.0),
 }  # fmt: skip
 PAPER["hopper-mujoco"], PAPER["walker-mujoco"] = PAPER["hopper"], PAPER["walker"]
+PAPER_FVP_SUBSAMPLE = 5
 
 PAPER_LEVELS = {
     "bandit": {"lam": [0.0, 0.58, 0.73, 1.2, 10.0], "alpha": [0.9999, 0.75, 0.62, 0.44, 0.1],
@@ -56,5 +57,8 @@ def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
     env = envs.canonical(env)
     p = dict(PAPER.get("trading-spy" if env.startswith("trading:") else env, {}))  # a user's prices: minute data
     ppo = PPOConfig(ent_coef=p.pop("ppo_ent", 0.0))
-    trpo = TRPOConfig(max_kl=p.pop("max_kl", 0.01), ent_coef=p.pop("trpo_ent", 0.0), vf_iters=p.pop("vf_iters", 10))
+    # Fisher-vector products on every 5th sample, as the TRPO of OpenAI baselines and Stable Baselines
+    # does: the gaps to the optimum stay those of all samples, at about half the cost (docs/math.md §4)
+    trpo = TRPOConfig(max_kl=p.pop("max_kl", 0.01), ent_coef=p.pop("trpo_ent", 0.0), vf_iters=p.pop("vf_iters", 10),
+                      fvp_subsample=p.pop("fvp_subsample", PAPER_FVP_SUBSAMPLE))  # fmt: skip
     return TrainConfig(env=env, algo=algo, ppo=ppo, trpo=trpo, **p).replace(**overrides)

@@ -23,6 +23,7 @@ from rewardrisk.rl import Algorithm
 from rewardrisk.rl.host_rollout import ObsNorm
 from rewardrisk.training import checkpoint
 from rewardrisk.training.config import TrainConfig
+from rewardrisk.training.devices import join_runs, split_runs, training_devices
 from rewardrisk.training.host import train_host_runs
 from rewardrisk.training.progress import StepsProgress, chunk_length
 from rewardrisk.training.trainer import RunnerState, Trainer, warm_start
@@ -57,9 +58,11 @@ def train(
     algorithm: Algorithm | None = None,
     env=None,
     on_resume=None,
+    devices: int | None = None,
 ) -> TrainResult:
     """Train `config.algo` (or `algorithm`, e.g. a `custom_algorithm`) at every risk level x seed
-    in one vmapped program (JAX envs; on a host env, one run after another)."""
+    in one vmapped program (JAX envs; on a host env, one run after another), spread over
+    `devices` of the local devices (default all; `training.devices`)."""
     trainer = Trainer(config, algorithm, env)
     with quiet_coherence():  # train_runs warns, once per level
         levels = trainer.algo.check_levels(levels)
@@ -68,7 +71,7 @@ def train(
         raise RewardRiskError("seeds must not be empty")
     runs = train_runs(config, np.repeat(levels, len(seeds)), np.tile(seeds, len(levels)), progress=progress,
                       chunks=chunks, checkpoint_dir=checkpoint_dir, algorithm=algorithm, env=env,
-                      on_resume=on_resume)  # fmt: skip
+                      on_resume=on_resume, devices=devices)  # fmt: skip
     metrics = {k: v.reshape(len(levels), len(seeds), -1) for k, v in runs.metrics.items()}
     return TrainResult(config, levels, seeds, metrics, runs.state, runs.wall_time)
 
@@ -98,6 +101,7 @@ def train_runs(
     env=None,
     init_params=None,
     on_resume=None,
+    devices: int | None = None,
 ) -> RunsResult:
     """Train any list of (level, seed) runs of one algorithm in one vmapped program.
 
@@ -110,9 +114,12 @@ def train_runs(
     `on_resume(iterations_done, iterations_total)` is called when a checkpoint is resumed.
     After each chunk's checkpoint is a safe point to stop at (`interrupts.check`).
     On a host (gymnasium) env the runs train one after another (`training.host`).
+    The runs are cut into one block per device (`devices` of the local ones, default all), each
+    block trained by the same compiled program at once; every run's numbers are those of the
+    one-device program.
     """
-    trainer = Trainer(config, algorithm, env)
     run_seeds = np.asarray(run_seeds, np.int64)
+    trainer = Trainer(config, algorithm, env, flat_optimizer=run_seeds.size == 1)  # one run: few, small arrays
     if run_seeds.size == 0:
         raise RewardRiskError("seeds must not be empty")
     if trainer.algo.risk_param:
@@ -127,11 +134,12 @@ def train_runs(
                                                checkpoint_dir=checkpoint_dir, on_chunk=on_chunk,
                                                init_params=init_params, on_resume=on_resume)  # fmt: skip
         return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
-    levels_arr = jnp.asarray(run_levels, jnp.float32)
+    levels_arr = np.asarray(run_levels, np.float32)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(run_seeds))
     n_runs, total = len(run_seeds), trainer.n_iterations
     chunk = chunk_length(total, chunks)
     run_chunk = jax.jit(jax.vmap(lambda s, lv: trainer.run(s, lv, chunk)))
+    placed = training_devices(n_runs, devices)
 
     state, done, history = None, 0, []
     if checkpoint_dir is not None:
@@ -145,21 +153,27 @@ def train_runs(
         state = jax.jit(jax.vmap(trainer.init))(keys)
         if init_params is not None:
             state = warm_start(state, init_params, n_runs)
+    # one block of runs per device, each trained by the same program, all dispatched before any is awaited
+    blocks = [jax.device_put(block, device) for block, device in
+              zip(split_runs((state, levels_arr), len(placed)), placed)]  # fmt: skip
 
     start = time.perf_counter()
     with StepsProgress(progress, f"{config.algo} on {config.env}", total * trainer.batch_size, n_runs) as bar:
         bar.advance(done * trainer.batch_size)
         while done < total:
-            state, metrics = run_chunk(state, levels_arr)
-            history.append(jax.tree.map(np.asarray, metrics))
+            outputs = [run_chunk(block_state, block_levels) for block_state, block_levels in blocks]
+            blocks = [(block_state, block[1]) for (block_state, _), block in zip(outputs, blocks)]
+            history.append(join_runs([metrics for _, metrics in outputs], n_runs))
             done += chunk
             bar.advance(chunk * trainer.batch_size)
             if checkpoint_dir is not None:
+                state = join_runs([block_state for block_state, _ in blocks], n_runs)
                 checkpoint.save_training(checkpoint_dir, config, run_levels, run_seeds, state, done, history,
                                          trainer.algo.name)  # fmt: skip
             if on_chunk is not None:
                 on_chunk(done * trainer.batch_size, total * trainer.batch_size)
             interrupts.check()
+    state = jax.tree.map(jnp.asarray, join_runs([block_state for block_state, _ in blocks], n_runs))
     wall = time.perf_counter() - start
     metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]}
     return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)

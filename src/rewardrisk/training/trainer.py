@@ -54,7 +54,10 @@ def default_n_envs(batch_size: int, horizon: int) -> int:
 class Trainer:
     """The pure functions of one training run; see the module docstring."""
 
-    def __init__(self, config: TrainConfig, algorithm: Algorithm | None = None, env=None):
+    def __init__(self, config: TrainConfig, algorithm: Algorithm | None = None, env=None, *,
+                 flat_optimizer: bool = False):  # fmt: skip
+        """`flat_optimizer`: Adam over one flat vector, for programs that train a single run
+        (`rl.ppo.flat_adam`; `train_runs` decides)."""
         env = envs.as_env(env) if env is not None else None  # a user's gymnasium env or constructor
         validate_config(config, env)
         self.config = config
@@ -68,7 +71,8 @@ class Trainer:
         self.batch_size = self.n_steps * self.n_envs
         self.n_iterations = max(config.total_steps // self.batch_size, 1)
         settings = getattr(config, self.algo.optimiser)  # config.ppo or config.trpo
-        self.optimiser = OPTIMISERS[self.algo.optimiser](settings, self.policy, self.n_iterations, self.batch_size)
+        self.optimiser = OPTIMISERS[self.algo.optimiser](settings, self.policy, self.n_iterations, self.batch_size,
+                                                         flat_optimizer)  # fmt: skip
 
     def init(self, key) -> RunnerState:
         k_pi, k_v, k_env, key = jax.random.split(key, 4)

@@ -1,0 +1,129 @@
+"""What the cheaper paths buy, each against the path it replaces, side by side.
+
+    cd benchmarks && ../.venv/bin/python speedups.py [--out ../results/bench]
+
+1. TRPO at PPO's cost: env steps/s of every paper algorithm at the paper's
+   bandit settings (1 run, and 25 vmapped runs, one device), the TRPO family
+   with Fisher-vector products on every 5th sample (the presets) and on all of
+   them; TRPO family / PPO family.
+2. Every core in one process: one `train` of 25 bandit runs (rmad-ppo, 5
+   levels x 5 seeds, 100k steps each) on every device against one, wall time of
+   `train` (its programs loaded from the on-disk cache, as a repeated CLI call does).
+3. No compile tax: `rewardrisk train --env bandit --algo rmad-ppo --lam 0.58
+   --steps 4000` in a new process, three times: with an empty compile cache,
+   with the cache (`--force` retrains), and finished (read back).
+Every figure is the median of 3 (min-max in brackets), repeats taken in turns.
+"""
+
+import argparse
+import dataclasses
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from common import fmt_rate, machine, prepare, side_by_side, table
+
+PPO_FAMILY = ["ppo", "rmad-ppo", "rcvar-ppo"]
+TRPO_FAMILY = ["trpo", "rmad-trpo", "rcvar-trpo", "trvo"]
+
+
+def trpo_cost(repeats: int) -> tuple[list, dict]:
+    from rewardrisk.training import paper_config
+
+    rows, results = [], {}
+    for n_runs, iterations in ((1, 100), (25, 20)):
+        programs = {algo: prepare("bandit", algo, n_runs, iterations) for algo in PPO_FAMILY + TRPO_FAMILY}
+        for algo in TRPO_FAMILY:
+            every_sample = dataclasses.replace(paper_config("bandit", algo).trpo, fvp_subsample=1)
+            programs[f"{algo}, all samples"] = prepare("bandit", algo, n_runs, iterations, trpo=every_sample)
+        timed = side_by_side(programs, repeats)
+        results[n_runs] = timed
+        ppo = statistics.mean(timed[a]["rate"] for a in PPO_FAMILY)
+        for name, r in timed.items():
+            rows.append([n_runs, name, fmt_rate(r), f"{r['rate'] / ppo:.2f}"])
+        trpo = statistics.mean(timed[a]["rate"] for a in TRPO_FAMILY)
+        full = statistics.mean(timed[f"{a}, all samples"]["rate"] for a in TRPO_FAMILY)
+        rows.append([n_runs, "**TRPO family / PPO family**", "", f"**{trpo / ppo:.2f}** (all samples: {full / ppo:.2f})"])
+        print(rows[-1], flush=True)
+    return rows, results
+
+
+def devices_speedup(cores: int, repeats: int) -> tuple[list, dict]:
+    from rewardrisk.errors import quiet_coherence
+    from rewardrisk.training import PAPER_LEVELS, paper_config, train
+
+    config = paper_config("bandit", "rmad-ppo", total_steps=100_000)
+    levels = PAPER_LEVELS["bandit"]["lam"]
+    walls = {1: [], cores: []}
+    with quiet_coherence():
+        for devices in walls:  # warm-up: compiles into the cache
+            train(config, levels, range(5), progress=False, devices=devices)
+        for _ in range(repeats):
+            for devices in walls:
+                walls[devices].append(train(config, levels, range(5), progress=False, devices=devices).wall_time)
+    median = {d: statistics.median(w) for d, w in walls.items()}
+    rows = [[d, f"{median[d]:.1f} ({min(w):.1f}-{max(w):.1f})", f"{25 * 100_000 / median[d]:,.0f}",
+             f"{median[1] / median[d]:.2f}x"] for d, w in walls.items()]  # fmt: skip
+    print(rows, flush=True)
+    return rows, {"walls": {str(d): w for d, w in walls.items()}}
+
+
+def second_train(repeats: int) -> tuple[list, dict]:
+    exe = Path(sys.executable).with_name("rewardrisk")
+    args = ["train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.58", "--steps", "4000"]
+    walls = {"empty cache": [], "cached, --force": [], "finished (read back)": []}
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            env = {**os.environ, "REWARDRISK_CACHE_DIR": str(Path(tmp) / "cache")}
+            env.pop("JAX_COMPILATION_CACHE_DIR", None)
+            out = ["--out", str(Path(tmp) / "run")]
+            for name, extra in (("empty cache", []), ("cached, --force", ["--force"]), ("finished (read back)", [])):
+                t0 = time.perf_counter()
+                subprocess.run([str(exe), *args, *out, *extra], env=env, check=True, capture_output=True)
+                walls[name].append(time.perf_counter() - t0)
+    rows = [[name, f"{statistics.median(w):.1f} ({min(w):.1f}-{max(w):.1f})"] for name, w in walls.items()]
+    print(rows, flush=True)
+    return rows, walls
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default="../results/bench")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--only", choices=["trpo", "devices", "train"], nargs="*", default=["trpo", "devices", "train"])
+    args = parser.parse_args()
+    import jax
+
+    from rewardrisk.training import use_cpu_devices
+
+    cores = use_cpu_devices()  # before JAX's first computation
+    cache = tempfile.mkdtemp(prefix="rewardrisk-bench-cache-")  # compiled programs on disk, as the CLI keeps them
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    print(machine(), f"devices {cores}", flush=True)
+    parts, data = [f"machine: {machine()}, {cores} devices"], {}
+    if "trpo" in args.only:
+        rows, data["trpo"] = trpo_cost(args.repeats)
+        parts.append(table(["runs", "algorithm", "steps/s", "/ PPO family"], rows))
+    if "devices" in args.only:
+        rows, data["devices"] = devices_speedup(cores, args.repeats)
+        parts.append(table(["devices", "train wall s (25 runs x 100k steps)", "steps/s", "speed-up"], rows))
+    if "train" in args.only:
+        rows, data["train"] = second_train(args.repeats)
+        parts.append(table(["second `rewardrisk train` (4,000 steps)", "wall s"], rows))
+    text = "\n\n".join(parts)
+    print(text)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    suffix = "" if len(args.only) == 3 else "-" + "-".join(args.only)
+    (out / f"speedups{suffix}.md").write_text(text + "\n")
+    (out / f"speedups{suffix}.json").write_text(json.dumps(data, indent=1))
+
+
+if __name__ == "__main__":
+    main()

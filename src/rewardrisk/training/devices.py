@@ -1,0 +1,93 @@
+"""Every core in one process: the CPU split into JAX devices, and runs spread over them.
+
+XLA:CPU runs one program on one core. Split into several CPU devices (one per
+core, `use_cpu_devices`), a process runs one program per device at once:
+`train_runs` cuts its vmapped runs into one equal block per device and
+dispatches the same compiled program on each. A run computes exactly what it
+computes in the one-device program, since every run of a vmapped program is
+independent and the per-device program is that program at a smaller batch.
+
+    from rewardrisk.training import use_cpu_devices
+    use_cpu_devices()          # before JAX computes anything: one device per available core
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import jax
+import numpy as np
+
+from rewardrisk.errors import RewardRiskError
+
+DEVICES_VARIABLE = "REWARDRISK_DEVICES"  # how many devices train_runs uses by default (else all)
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its affinity mask, which `taskset` and containers narrow)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _backends_started() -> bool:
+    from jax._src import xla_bridge
+
+    return xla_bridge.backends_are_initialized()
+
+
+def use_cpu_devices(n: int | None = None) -> int:
+    """Split the CPU into `n` JAX devices (default: one per available core) and return the number in
+    effect. Only before JAX's first computation in this process; later it warns and keeps what is."""
+    if n is not None and n < 1:
+        raise RewardRiskError(f"devices must be >= 1, got {n}")
+    n = available_cores() if n is None else n
+    if _backends_started():
+        have = jax.local_device_count()
+        if have != n:
+            warnings.warn(f"JAX already started with {have} device(s); keeping them (use_cpu_devices({n}) "
+                          "must come before JAX's first computation)", stacklevel=2)  # fmt: skip
+        return have
+    jax.config.update("jax_num_cpu_devices", n)  # the CPU platform's; an accelerator keeps its own
+    return n
+
+
+def training_devices(n_runs: int, devices: int | None = None) -> list:
+    """The devices `n_runs` vmapped runs are spread over: `devices` of the local ones (default: the
+    REWARDRISK_DEVICES environment variable, else all), never more than there are runs."""
+    local = jax.local_devices()
+    if devices is None and os.environ.get(DEVICES_VARIABLE):
+        try:
+            devices = int(os.environ[DEVICES_VARIABLE])
+        except ValueError:
+            raise RewardRiskError(f"{DEVICES_VARIABLE} must be a whole number >= 1, got "
+                                  f"{os.environ[DEVICES_VARIABLE]!r}") from None  # fmt: skip
+    if devices is not None and devices < 1:
+        raise RewardRiskError(f"devices must be >= 1, got {devices}")
+    count = len(local) if devices is None else min(devices, len(local))
+    return local[: max(1, min(count, n_runs))]
+
+
+def split_runs(tree, n_blocks: int):
+    """Cut the leading (runs) axis of every leaf into `n_blocks` equal blocks, the last padded with
+    copies of the last run so that every block has one shape (one compiled program)."""
+    n = jax.tree.leaves(tree)[0].shape[0]
+    size = -(-n // n_blocks)
+    pad = size * n_blocks - n
+
+    def blocks(x):
+        x = np.asarray(x)
+        if pad:
+            x = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)])
+        return [x[i * size : (i + 1) * size] for i in range(n_blocks)]
+
+    leaves, treedef = jax.tree.flatten(tree)
+    per_leaf = [blocks(x) for x in leaves]
+    return [jax.tree.unflatten(treedef, [b[i] for b in per_leaf]) for i in range(n_blocks)]
+
+
+def join_runs(blocks, n: int):
+    """The blocks of `split_runs` back as one tree of host arrays, padding dropped."""
+    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *blocks)
