@@ -8,6 +8,8 @@ A policy here is any function `act(key, obs) -> action` for one observation;
 
 from __future__ import annotations
 
+import functools
+
 from typing import Callable, NamedTuple, Sequence
 
 import jax
@@ -105,16 +107,12 @@ def evaluate_episodes(
     return out
 
 
-def bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas, n_bootstrap, seed,
-                        confidence):  # fmt: skip
-    n = rewards.shape[0]
-    idx = np.random.default_rng(seed).integers(0, n, size=(n_bootstrap, n))
-    lengths = np.full(n, rewards.shape[1]) if lengths is None else np.asarray(lengths)
-    if absorbing_reward is not None and np.ndim(absorbing_reward) > 0:  # one tail reward per episode
-        absorbing_reward = jnp.asarray(np.asarray(absorbing_reward)[idx])
-    rs, ws = episode_sample(jnp.asarray(rewards[idx]), gamma, lengths=jnp.asarray(lengths[idx]), horizon=horizon,
-                            absorbing_reward=absorbing_reward)  # fmt: skip
-    g = episode_returns(jnp.asarray(rewards[idx]), gamma, jnp.asarray(lengths[idx]), horizon, absorbing_reward)
+@functools.partial(jax.jit, static_argnames=("gamma", "horizon", "alphas"))
+def _bootstrap_draws(rewards, lengths, absorbing_reward, objective, *, gamma, horizon, alphas):
+    """Every measure of every bootstrap resample [B, n, T], as one compiled program (op by op, the
+    eager calls cost a lowering each, about 1 s of every evaluation)."""
+    rs, ws = episode_sample(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward)
+    g = episode_returns(rewards, gamma, lengths, horizon, absorbing_reward)
     draws = {
         "expected_reward": m.expected_reward(rs, ws),
         "rmad": m.rmad(rs, ws),
@@ -125,6 +123,18 @@ def bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, obje
         draws[f"rcvar@{format_alpha(a)}"] = m.rcvar(rs, ws, a)
     if objective is not None:
         draws["objective"] = jax.vmap(objective.value)(rs, ws)
+    return draws
+
+
+def bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas, n_bootstrap, seed,
+                        confidence):  # fmt: skip
+    n = rewards.shape[0]
+    idx = np.random.default_rng(seed).integers(0, n, size=(n_bootstrap, n))
+    lengths = np.full(n, rewards.shape[1]) if lengths is None else np.asarray(lengths)
+    if absorbing_reward is not None and np.ndim(absorbing_reward) > 0:  # one tail reward per episode
+        absorbing_reward = jnp.asarray(np.asarray(absorbing_reward)[idx])
+    draws = _bootstrap_draws(jnp.asarray(rewards[idx]), jnp.asarray(lengths[idx]), absorbing_reward, objective,
+                             gamma=float(gamma), horizon=horizon, alphas=tuple(float(a) for a in alphas))  # fmt: skip
     lo, hi = 100 * (1 - confidence) / 2, 100 * (1 + confidence) / 2
     return {k: [float(np.percentile(v, lo)), float(np.percentile(v, hi))] for k, v in draws.items()}
 
