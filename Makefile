@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip==25.3
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sb3]'
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -40,6 +40,7 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) sample_efficiency.py --jobs 2 --out ../results/bench
 	cd benchmarks && ../$(PY) rejax_peer.py --out ../results/bench
 	cd benchmarks && ../$(PY) speedups.py --out ../results/bench
+	cd benchmarks && ../$(PY) sb3_adapter.py --out ../results/bench
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis mutants

@@ -2,7 +2,7 @@
 
 Layers, bottom to top (a module may import its own layer and the ones below):
 
-    errors, io, interrupts  <  risk  <  envs  <  rl  <  training  <  evaluation  <  experiments  <  cli
+    errors, io, interrupts  <  risk  <  envs  <  rl  <  training  <  evaluation  <  experiments, agent, sb3  <  cli
 
 Imports of rewardrisk modules sit at the top of a module; only `cli.py` imports a
 command's layer inside the command, so that `rewardrisk --help` and `measure`
@@ -19,7 +19,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "rewardrisk"
-LAYERS = {"errors": 0, "io": 0, "interrupts": 0, "risk": 1, "envs": 2, "rl": 3, "training": 4, "evaluation": 5, "experiments": 6, "agent": 6,
+LAYERS = {"errors": 0, "io": 0, "interrupts": 0, "risk": 1, "envs": 2, "rl": 3, "training": 4, "evaluation": 5, "experiments": 6, "agent": 6, "sb3": 6,
           "cli": 7, "__main__": 8, "__init__": 8}  # fmt: skip
 
 
@@ -69,7 +69,7 @@ def graph():
 def test_every_module_belongs_to_a_layer():
     unplaced = [m for m in graph() if (m.split(".")[1] if "." in m else "__init__") not in LAYERS]
     assert not unplaced, unplaced
-    assert len([m for m in graph() if m.count(".") == 1]) <= 12, "the top level shows the layers, not modules"
+    assert len([m for m in graph() if m.count(".") == 1]) <= 13, "the top level shows the layers, not modules"
 
 
 def test_imports_never_run_up_the_layers():

@@ -1,0 +1,199 @@
+"""rewardrisk.sb3: SB3's PPO and sb3-contrib's TRPO on the transformed reward, with the real SB3.
+
+The buffer's rewards are checked against R~ computed here by hand (numpy, docs/math.md §1 and §3)
+from what the buffer itself recorded; the bandit run checks that the objective moves the policy.
+"""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.risk.objectives import RCVaR, MeanRMAD, MeanVolatility
+from rewardrisk.sb3 import RiskPPO, RiskTRPO
+
+GAMMA = 0.9
+
+
+class TimedEnv(gym.Env):
+    """Observation: the time index k within the episode. Reward (a - 1)(k + 1) + k / 10 for the
+    action a in {0, 1, 2}, and action 0 ends the episode, so a test can recompute every reward and
+    termination from the buffer: episodes of random length, cut anywhere by a rollout's end."""
+
+    observation_space = gym.spaces.Box(0.0, 50.0, (1,), np.float32)
+    action_space = gym.spaces.Discrete(3)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.k = 0
+        return np.array([0.0], np.float32), {}
+
+    def step(self, action):
+        reward = (int(action) - 1) * (self.k + 1) + self.k / 10
+        self.k += 1
+        return np.array([self.k], np.float32), float(reward), int(action) == 0, False, {}
+
+
+class Recorder(BaseCallback):
+    """At each rollout's end (advantages computed, the policy still the one that acted): copies of
+    the buffer and the critic's value of the observation a truncated episode ends in."""
+
+    def __init__(self, final_obs):
+        super().__init__()
+        self.final_obs, self.rollouts = final_obs, []
+
+    def _on_step(self):
+        return True
+
+    def _on_rollout_end(self):
+        buffer = self.model.rollout_buffer
+        final_value = None
+        if self.final_obs is not None:
+            with torch.no_grad():
+                final_value = float(self.model.policy.predict_values(torch.tensor([[self.final_obs]]))[0, 0])
+        self.rollouts.append({"obs": buffer.observations[..., 0].copy(), "actions": buffer.actions[..., 0].copy(),
+                              "rewards": buffer.rewards.copy(), "starts": buffer.episode_starts.copy(),
+                              "final_value": final_value})  # fmt: skip
+
+
+def by_hand_mean_rmad(k, r, lam):
+    """R~ = r - lam |r - J| + lam psi r, with J and psi = E[sign(r - J)] under w = gamma^k / sum gamma^k."""
+    w = GAMMA**k / np.sum(GAMMA**k)
+    J = np.sum(w * r)
+    psi = np.sum(w * np.sign(r - J))
+    return r - lam * np.abs(r - J) + lam * psi * r
+
+
+@pytest.mark.parametrize("algorithm", [RiskPPO, RiskTRPO])
+def test_buffer_rewards_are_the_transform_of_the_rollout_with_occupancy_weights(algorithm):
+    """3 envs x 7 steps, 3 rollouts (so episodes run across rollout boundaries): each reward in
+    the buffer is R~ of the raw reward at the rollout's own statistics, the time index being the
+    env's own count; with a time limit of 4 the truncated steps keep SB3's gamma V(s_4)."""
+    for limit in (None, 4):
+        env = make_vec_env(TimedEnv, n_envs=3, seed=5, wrapper_class=gym.wrappers.TimeLimit if limit else None,
+                           wrapper_kwargs={"max_episode_steps": limit} if limit else None)  # fmt: skip
+        kwargs = {"n_steps": 7, "gamma": GAMMA, "seed": 0, "device": "cpu"}
+        kwargs |= {"batch_size": 21, "n_epochs": 1} if algorithm is RiskPPO else {"batch_size": 21, "n_critic_updates": 1}
+        model = algorithm("MlpPolicy", env, objective=MeanRMAD(lam=0.4), **kwargs)
+        recorder = Recorder(final_obs=float(limit or 0))
+        model.learn(3 * 21, callback=recorder)
+        assert len(recorder.rollouts) == 3
+        for rollout in recorder.rollouts:
+            k, a = rollout["obs"].astype(int), rollout["actions"].astype(int)
+            assert (k[rollout["starts"] == 1] == 0).all()  # the clock restarts with every episode
+            raw = (a - 1) * (k + 1) + k / 10
+            expected = by_hand_mean_rmad(k.reshape(-1), raw.reshape(-1), 0.4).reshape(raw.shape)
+            if limit:  # a step at k = limit - 1 that did not terminate was truncated: SB3 adds gamma V(s_4)
+                truncated = (k == limit - 1) & (a != 0)
+                expected = expected + np.where(truncated, GAMMA * rollout["final_value"], 0.0)
+                assert (k <= limit - 1).all() and truncated.any()
+            np.testing.assert_allclose(rollout["rewards"], expected, rtol=1e-5, atol=1e-5)
+        assert k.max() >= 2 and len(np.unique(k)) >= 3  # episodes of several lengths were in the batch
+
+
+BANDIT_STD = float(np.exp(-2.0))
+
+
+def stochastic_optimum(objective, n=200_000):
+    """The best mean mu of Normal(mu, e^-4) actions on the bandit, by Monte Carlo on a grid of 0.01
+    with common random numbers (the optimum the JAX path reaches with the same std)."""
+    import jax
+    import jax.numpy as jnp
+
+    from rewardrisk.envs.bandit import reward_moments
+
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    za, zr = jax.random.normal(k1, (n,)), jax.random.normal(k2, (n,))
+    mus = jnp.linspace(0.0, 1.0, 101)
+
+    def value(mu):
+        mean, std = reward_moments(jnp.clip(mu + BANDIT_STD * za, -1.0, 1.0))
+        return objective.value(mean + std * zr, jnp.ones(n) / n)
+
+    return float(mus[int(jnp.argmax(jax.lax.map(value, mus)))])
+
+
+def bandit_model(algorithm, **kwargs):
+    """PPO at the paper's bandit settings: batch 400, 10 epochs of 64, fixed std e^-2, mean bias 0.8."""
+    env = gym.make("rewardrisk/Bandit-v0")
+    model = algorithm("MlpPolicy", env, n_steps=400, batch_size=64, n_epochs=10, gamma=0.99, seed=0, device="cpu",
+                      policy_kwargs={"log_std_init": -2.0, "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+                                     "activation_fn": torch.nn.Tanh}, **kwargs)  # fmt: skip
+    model.policy.log_std.requires_grad_(False)  # fixed, as docs/math.md §6
+    with torch.no_grad():
+        model.policy.action_net.bias.fill_(0.8)
+    return model, env
+
+
+def mean_action(model, env):
+    obs, _ = env.reset(seed=0)
+    return float(model.predict(obs, deterministic=True)[0][0])
+
+
+def test_risk_ppo_reaches_the_bandits_risk_averse_optimum_where_plain_ppo_does_not(tmp_path):
+    """The bandit's mean reward 1 - |a| is best at a = 0, its spread grows with 1 - |a|. From a mean
+    action of 0.8, Mean-RMAD lam 1.2 ends within 0.1 of its optimum mu* = 0.58 (for the fixed std
+    e^-2) after 24k steps, where the same PPO on the raw reward heads for a = 0. Saved and loaded,
+    the model keeps its objective and goes on training on R~."""
+    import rewardrisk.envs  # noqa: F401  (registers rewardrisk/Bandit-v0)
+    from stable_baselines3 import PPO
+
+    objective = MeanRMAD(lam=1.2)
+    target = stochastic_optimum(objective)
+    assert target == pytest.approx(0.58, abs=0.011)  # docs/acceptance.md's 400k-sample figure
+    risk, env = bandit_model(RiskPPO, objective=objective)
+    risk.learn(12_000)
+    assert abs(mean_action(risk, env) - target) < 0.1
+    plain, env = bandit_model(PPO)
+    plain.learn(12_000)
+    assert abs(mean_action(plain, env)) < 0.2  # 0.15 at 12k steps, on its way to 0
+
+    risk.save(tmp_path / "risk.zip")
+    loaded = RiskPPO.load(tmp_path / "risk.zip", env=env, device="cpu")
+    assert isinstance(loaded.objective, MeanRMAD) and float(loaded.objective.lam) == 1.2
+    assert mean_action(loaded, env) == mean_action(risk, env)
+    recorder = Recorder(final_obs=None)
+    loaded.learn(400, callback=recorder, reset_num_timesteps=False)
+    (rollout,) = recorder.rollouts
+    assert not np.allclose(rollout["rewards"], loaded.rollout_buffer.raw_rewards)  # still R~, not r
+    np.testing.assert_allclose(rollout["rewards"][:, 0],
+                               by_hand_mean_rmad(np.zeros(400), loaded.rollout_buffer.raw_rewards[:, 0], 1.2),
+                               rtol=1e-5, atol=1e-5)  # fmt: skip
+
+
+def test_logger_records_the_measures_and_the_curriculum_moves_alpha():
+    env = make_vec_env(TimedEnv, n_envs=2, seed=1)
+    model = RiskTRPO("MlpPolicy", env, objective=RCVaR(alpha=0.2), curriculum_tau=1.0, n_steps=16, batch_size=32,
+                     n_critic_updates=1, gamma=GAMMA, seed=0, device="cpu")  # fmt: skip
+    seen = []
+
+    class Peek(BaseCallback):
+        def _on_step(self):
+            return True
+
+        def _on_rollout_end(self):
+            seen.append(dict(self.model.logger.name_to_value))
+
+    model.learn(3 * 32, callback=Peek())
+    assert [round(s["risk/alpha"], 6) for s in seen] == [1.0, round(0.5 * 0.8 + 0.2, 6), round(0.25 * 0.8 + 0.2, 6)]
+    assert all({"risk/J", "risk/rmad", "risk/rcvar", "risk/objective"} <= set(s) for s in seen)
+    assert all(s["risk/rcvar"] <= s["risk/J"] + 1e-6 for s in seen)  # RCVaR of a sample never exceeds its mean
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({}, "objective is required"),
+        ({"objective": "rmad"}, "must be a rewardrisk.risk.objectives objective"),
+        ({"objective": MeanRMAD(lam=0.5, two_channels=True)}, "2 advantage channels"),
+        ({"objective": MeanVolatility(beta=1.0), "curriculum_tau": 5.0}, "curriculum_tau applies to RCVaR"),
+        ({"objective": RCVaR(alpha=0.5), "curriculum_tau": 0.0}, "curriculum_tau must be > 0"),
+        ({"objective": MeanRMAD(lam=0.5), "metric_alpha": 0.0}, r"metric_alpha must lie in \(0, 1\]"),
+    ],
+)
+def test_bad_arguments_are_refused_by_name(kwargs, message):
+    with pytest.raises(RewardRiskError, match=message):
+        RiskPPO("MlpPolicy", make_vec_env(TimedEnv, n_envs=1), device="cpu", **kwargs)
