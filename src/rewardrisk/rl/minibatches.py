@@ -26,13 +26,16 @@ class Batch(NamedTuple):
 TIE_CHANCE = 1e-4  # bound on the chance that `shuffled_indices` is not exactly uniform
 
 
+def _index_bits(n: int) -> int:
+    return max((n - 1).bit_length(), 1)
+
+
 def packed_rounds(n: int) -> int:
     """Rounds of packed sorting that `shuffled_indices` uses for n items; 0: too many items to pack."""
-    index_bits = max((n - 1).bit_length(), 1)
-    tie = n * (n - 1) / 2 / 2.0 ** (32 - index_bits)  # union bound on two equal random keys in a round
-    if tie >= 1:
-        return 0
-    rounds = max(1, math.ceil(math.log(TIE_CHANCE) / math.log(tie))) if tie > 0 else 1
+    tie = n * (n - 1) / 2 / 2.0 ** (32 - _index_bits(n))  # union bound on two equal random keys in a round
+    if tie == 0:  # one item
+        return 1
+    rounds = math.ceil(math.log(TIE_CHANCE) / math.log(tie)) if tie < 1 else 0
     return rounds if rounds <= 2 else 0
 
 
@@ -49,7 +52,7 @@ def shuffled_indices(key, n: int):
     rounds = packed_rounds(n)
     if rounds == 0:
         return jax.random.permutation(key, n)
-    mask = jnp.uint32((1 << max((n - 1).bit_length(), 1)) - 1)
+    mask = jnp.uint32((1 << _index_bits(n)) - 1)
     index = jnp.arange(n, dtype=jnp.uint32)
     order = index
     for round_key in jax.random.split(key, rounds):

@@ -154,26 +154,25 @@ def train_runs(
         if init_params is not None:
             state = warm_start(state, init_params, n_runs)
     # one block of runs per device, each trained by the same program, all dispatched before any is awaited
-    blocks = [jax.device_put(block, device) for block, device in
-              zip(split_runs((state, levels_arr), len(placed)), placed)]  # fmt: skip
+    states = [jax.device_put(block, device) for block, device in zip(split_runs(state, len(placed)), placed)]
+    levels = [jax.device_put(block, device) for block, device in zip(split_runs(levels_arr, len(placed)), placed)]
 
     start = time.perf_counter()
     with StepsProgress(progress, f"{config.algo} on {config.env}", total * trainer.batch_size, n_runs) as bar:
         bar.advance(done * trainer.batch_size)
         while done < total:
-            outputs = [run_chunk(block_state, block_levels) for block_state, block_levels in blocks]
-            blocks = [(block_state, block[1]) for (block_state, _), block in zip(outputs, blocks)]
-            history.append(join_runs([metrics for _, metrics in outputs], n_runs))
+            states, metrics = zip(*[run_chunk(s, lv) for s, lv in zip(states, levels)])
+            history.append(join_runs(metrics, n_runs))
             done += chunk
             bar.advance(chunk * trainer.batch_size)
             if checkpoint_dir is not None:
-                state = join_runs([block_state for block_state, _ in blocks], n_runs)
+                state = join_runs(states, n_runs)
                 checkpoint.save_training(checkpoint_dir, config, run_levels, run_seeds, state, done, history,
                                          trainer.algo.name)  # fmt: skip
             if on_chunk is not None:
                 on_chunk(done * trainer.batch_size, total * trainer.batch_size)
             interrupts.check()
-    state = jax.tree.map(jnp.asarray, join_runs([block_state for block_state, _ in blocks], n_runs))
+    state = jax.tree.map(jnp.asarray, join_runs(states, n_runs))
     wall = time.perf_counter() - start
     metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]}
     return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
