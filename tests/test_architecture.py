@@ -10,6 +10,7 @@ start without loading the training stack.
 """
 
 import ast
+import functools
 import re
 import subprocess
 import sys
@@ -59,6 +60,7 @@ def _is_module(name: str) -> bool:
     return path.with_suffix(".py").exists() or (path / "__init__.py").exists()
 
 
+@functools.cache
 def graph():
     edges = {}
     for path in sorted(PACKAGE.rglob("*.py")):
@@ -79,7 +81,8 @@ def test_imports_never_run_up_the_layers():
 
 
 def test_no_import_cycles():
-    edges = {m: {t for t, _, _ in targets if t in graph() and t != m} for m, targets in graph().items()}
+    modules = graph()
+    edges = {m: {t for t, _, _ in targets if t in modules and t != m} for m, targets in modules.items()}
     # a package imports its own modules (re-exports); its modules importing the package back is the cycle to catch
     state, path = {}, []
 

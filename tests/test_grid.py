@@ -105,7 +105,7 @@ def test_exact_distribution_of_a_two_step_chain_by_hand():
 
 
 @pytest.mark.parametrize("absorbing_termination", [False, True], ids=["held", "terminating"])
-@pytest.mark.parametrize("env_name", ["garden", "bridge"])
+@pytest.mark.parametrize("env_name", [pytest.param("garden", marks=pytest.mark.slow), "bridge"])  # 30 s: the same code
 def test_monte_carlo_agrees_with_the_exact_evaluation(env_name, absorbing_termination):
     """Simulated episodes against the DP; with absorbing_termination the episodes end on
     entering an absorbing cell and its reward is paid as the analytic tail instead."""

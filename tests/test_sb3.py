@@ -18,6 +18,12 @@ from rewardrisk.sb3 import RiskPPO, RiskTRPO
 GAMMA = 0.9
 
 
+@pytest.fixture(autouse=True)
+def sb3_log_dir(tmp_path, monkeypatch):
+    """SB3's logger makes a folder for every `learn` (SB3-<date> in the system's temp dir unless told)."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3-logs"))
+
+
 class TimedEnv(gym.Env):
     """Observation: the time index k within the episode. Reward (a - 1)(k + 1) + k / 10 for the
     action a in {0, 1, 2}, and action 0 ends the episode, so a test can recompute every reward and
