@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/rewardrisk reproduce bandit --quick --jobs 2
+	$(VENV)/bin/rewardrisk reproduce bandit --quick
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 -q

@@ -465,6 +465,12 @@ def test_messages_show_values_as_written(capsys, tmp_path):
     ("[algorithms.rcvar-ppo]\nalpha = []", "algorithms.rcvar-ppo needs one or more levels, e.g. alpha = [0.5]"),
     ("[algorithms.ppo]\n[profiles.quick]\nseeds = 2\n[profiles.other]\ncolour = 3",
      "profile 'other': unknown key in profiles.other 'colour'"),
+    ("[algorithms.rmad-ppo]\nlam = [0.2, 0.5]\n[comparison]\nlam = 0.3",
+     "comparison.lam = 0.3 is not a level of algorithms.rmad-ppo (0.2, 0.5)"),
+    ("[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\nalpha = 0.3",
+     "comparison.alpha: no algorithm in [algorithms] takes alpha"),
+    ("[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\ntheta = 0.3", "unknown key in [comparison] 'theta'; valid: lam"),
+    ("[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\nlam = \"high\"", "comparison.lam must be a number"),
 ])  # fmt: skip
 def test_config_mistakes_are_reported_where_they_are(tmp_path, text, message):
     path = tmp_path / "c.toml"
@@ -493,6 +499,7 @@ def test_no_profile_is_not_shown_as_none(tmp_path, reference, capsys):
     assert main(["report", str(out)]) == 0
     page = (out / "report.html").read_text()
     assert "profile None" not in page and "full config (no profile)" in page
+    assert "-0.0000" not in page and ">None<" not in page
 
 
 def test_python_dash_m_rewardrisk():

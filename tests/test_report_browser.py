@@ -14,7 +14,7 @@ from rewardrisk.experiments.config import load_config
 from rewardrisk.experiments.report import write_report
 from rewardrisk.experiments.sweep import sweep
 
-from test_sweep import TINY
+from test_sweep import BANDIT_FIGURES, TINY
 
 pytestmark = pytest.mark.slow
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -39,5 +39,7 @@ def test_report_renders_in_headless_chromium(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000  # a page with figures, not a blank one
     dom = subprocess.run([*common, "--dump-dom", page.as_uri()], check=True, capture_output=True, text=True,
                          timeout=120).stdout  # fmt: skip
-    assert "Trained objective next to the optimum" in dom and dom.count("<img") == 4
+    assert "Trained objective next to the optimum" in dom and dom.count("<img") == len(BANDIT_FIGURES)
+    for kind in BANDIT_FIGURES:  # every figure, the new ones included, under its name
+        assert f"alt=\"{kind.replace('-', ' ')}\"" in dom
     assert "rcvar-ppo/alpha=0.5/seed=1" in dom

@@ -38,6 +38,8 @@ bootstrap = 10
 lam = [0.0, 0.4]
 [algorithms.rcvar-ppo]
 alpha = [0.5]
+[comparison]
+lam = 0.4
 """
 
 
@@ -182,7 +184,7 @@ def test_sweep_writes_every_run_and_an_index(tiny_sweep):
 
 def test_another_sweeps_directory_is_refused_unless_force(tiny_sweep, tmp_path):
     out, _ = tiny_sweep
-    other = load_config(write_config(tmp_path, TINY.replace("lam = [0.0, 0.4]", "lam = [0.0]")))
+    other = load_config(write_config(tmp_path, TINY.replace("lam = [0.0, 0.4]", "lam = [0.0, 0.4, 0.8]")))
     with pytest.raises(RewardRiskError, match="holds another sweep"):
         sweep(other, out, progress=False)
     stray = tmp_path / "stray"
@@ -258,12 +260,16 @@ def test_figures_are_drawn_from_a_sweep(tiny_sweep, capsys):
     out, _ = tiny_sweep
     assert main(["plot", "all", str(out)]) == 0
     written = capsys.readouterr().out.split()
-    for kind in ("learning-curves", "frontier", "rcvar-alpha", "histograms"):
+    assert len(written) == 2 * len(BANDIT_FIGURES)
+    for kind in BANDIT_FIGURES:
         for fmt in ("png", "pdf"):
             path = out / "figures" / f"{kind}.{fmt}"
             assert str(path) in written
         assert (out / "figures" / f"{kind}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert (out / "figures" / f"{kind}.pdf").read_bytes()[:5] == b"%PDF-"
+
+
+BANDIT_FIGURES = ("learning-curves", "comparison", "frontier", "rcvar-alpha", "histograms", "optimal-action", "criteria")
 
 
 def _visible_axes(fig):
@@ -272,6 +278,17 @@ def _visible_axes(fig):
 
 def _labelled(ax):
     return bool(ax.get_xlabel()) and bool(ax.get_ylabel())
+
+
+def _inside_canvas(fig) -> bool:
+    """Every artist (titles, labels, legends outside the axes) lies within the figure."""
+    fig.canvas.draw()
+    box = fig.get_tightbbox(fig.canvas.get_renderer())  # inches
+    return box.x0 >= 0 and box.y0 >= 0 and box.x1 <= fig.get_figwidth() and box.y1 <= fig.get_figheight()
+
+
+def _lines(ax, style):
+    return [ln for ln in ax.get_lines() if ln.get_linestyle() == style]
 
 
 def test_figures_show_what_the_sweep_holds(tiny_sweep):
@@ -295,10 +312,16 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
 
     fig = plots.frontier(store)
     axes = _visible_axes(fig)
-    assert len(axes) == 2 and all(map(_labelled, axes))
-    points = {c.get_label(): len(c.get_offsets()) for c in axes[0].collections}
-    assert points == {"rmad-ppo": 4, "rcvar-ppo": 2}  # every trained run is a point
-    assert len(axes[0].get_lines()[0].get_xdata()) == 101  # the fixed-action family a = 0, 0.01, ..., 1
+    assert len(axes) == 2 and all(map(_labelled, axes)) and _inside_canvas(fig)
+    points = {c.get_label(): c.get_offsets() for c in axes[0].collections}
+    assert {k: len(v) for k, v in points.items()} == {"rmad-ppo": 4, "rcvar-ppo": 2}  # every trained run is a point
+    family = axes[0].get_lines()[0]
+    assert len(family.get_xdata()) == 401  # the fixed actions 0 ... 1, in closed form
+    actions = sorted(store.evaluation(r)["mean_action"] for r in store.runs() if r.algo == "rmad-ppo")
+    for (rmad, J), a in zip(sorted(points["rmad-ppo"].tolist(), key=lambda p: -p[1]), actions):
+        sigma = np.sqrt(2) * ((1 - a) ** 2 + 1e-5)  # a deterministic bandit policy is a fixed action: on the curve
+        assert J == pytest.approx(1 - a, abs=1e-6) and rmad == pytest.approx(sigma * np.sqrt(2 / np.pi), abs=1e-6)
+    assert "exact values" in fig._suptitle.get_text()
     plt.close(fig)
 
     fig = plots.rcvar_alpha(store)
@@ -310,6 +333,85 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
     fig = plots.histograms(store)
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == ["rmad-ppo lam=0", "rmad-ppo lam=0.4", "rcvar-ppo alpha=0.5"]
+    assert all(ax.get_xlabel() == "reward" and ax.get_ylabel() == "density" for ax in axes) and _inside_canvas(fig)
+    runs = [r for r in store.runs() if r.seed == 0]
+    for ax, run in zip(axes, runs):
+        ev = store.evaluation(run)
+        marked = [ln.get_xdata()[0] for ln in ax.get_lines()]
+        assert marked == pytest.approx([ev["rcvar_curve"]["0.1"], ev["rcvar_curve"]["0.5"], ev["J"]])  # two alphas, J
+        assert ax.xaxis.get_offset_text().get_text() == ""  # no offset label detached at a corner
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels == ["RCVaR at alpha 0.1", "RCVaR at alpha 0.5", "J (expected reward)", "occupancy-sampled rewards"]
+    plt.close(fig)
+
+
+def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
+    """The tiny sweep compares rmad-ppo at lam 0.4 (its [comparison]) with rcvar-ppo at its one level."""
+    import shutil
+
+    import matplotlib.pyplot as plt
+
+    from rewardrisk.evaluation.optimum import exact_optimum
+    from rewardrisk.experiments import plots
+
+    store = ResultsStore(tiny_sweep[0])
+    assert plots.comparison_levels(store) == ({"rmad-ppo": 0.4, "rcvar-ppo": 0.5}, True)
+    fig = plots.comparison(store)
+    axes = _visible_axes(fig)
+    assert [ax.get_ylabel() for ax in axes] == ["J: expected reward (training batch)", "RMAD (training batch)"]
+    assert all(map(_labelled, axes)) and _inside_canvas(fig)
+    for ax, column in zip(axes, ("J", "rmad")):
+        solid, dashed = _lines(ax, "-"), _lines(ax, "--")
+        assert len(solid) == 2 and len(dashed) == 2  # one curve per algorithm, and its optimal fixed policy
+        run = next(r for r in store.runs() if r.algo == "rmad-ppo" and r.level == 0.4)
+        steps = store.metrics(run)["env_steps"].to_numpy()
+        assert solid[0].get_xdata() == pytest.approx(steps)
+        a_star = exact_optimum("bandit", "rmad-ppo", 0.4)["exact_action"]
+        sigma = np.sqrt(2) * ((1 - a_star) ** 2 + 1e-5)
+        expected = {"J": 1 - a_star, "rmad": sigma * np.sqrt(2 / np.pi)}[column]
+        assert dashed[0].get_ydata()[0] == pytest.approx(expected, abs=1e-9)
+        finals = [c for c in ax.collections if c.get_offsets().shape[0] == 2 and c.get_label().startswith("_")]
+        ends = sorted(np.asarray(finals[0].get_offsets())[:, 1])  # rmad-ppo's two seeds, at their exact values
+        actions = [store.evaluation(r)["mean_action"] for r in store.runs() if r.algo == "rmad-ppo" and r.level == 0.4]
+        sigmas = [np.sqrt(2) * ((1 - a) ** 2 + 1e-5) for a in actions]
+        exact = {"J": [1 - a for a in actions], "rmad": [s * np.sqrt(2 / np.pi) for s in sigmas]}[column]
+        assert ends == pytest.approx(sorted(exact), abs=1e-6)
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["rmad-ppo (lam=0.4)", "rcvar-ppo (alpha=0.5)",
+                                                                 "the trained deterministic policy (each seed)",
+                                                                 "its optimal fixed policy"]  # fmt: skip
+    plt.close(fig)
+    copy = tmp_path / "copy"  # without a [comparison], each algorithm's middle level
+    shutil.copytree(tiny_sweep[0], copy)
+    meta = json.loads((copy / "sweep.json").read_text())
+    meta["config"].pop("comparison")
+    (copy / "sweep.json").write_text(json.dumps(meta))
+    assert plots.comparison_levels(ResultsStore(copy)) == ({"rmad-ppo": 0.0, "rcvar-ppo": 0.5}, False)
+
+    fig = plots.optimal_action(store)
+    axes = _visible_axes(fig)
+    assert [ax.get_title() for ax in axes] == ["Mean-RMAD", "RCVaR"] and all(map(_labelled, axes))
+    assert _inside_canvas(fig)
+    brute, exact = axes[0].get_lines()
+    assert brute.get_label() == "brute force (101 actions)" and exact.get_label() == "closed form"
+    at = list(exact.get_xdata()).index(0.4)
+    assert exact.get_ydata()[at] == pytest.approx(exact_optimum("bandit", "rmad-ppo", 0.4)["exact_action"], abs=1e-4)
+    assert abs(brute.get_ydata()[list(brute.get_xdata()).index(0.4)] - exact.get_ydata()[at]) <= 0.03
+    (trained,) = axes[0].collections
+    assert len(trained.get_offsets()) == 4  # 2 levels x 2 seeds, at their levels and trained actions
+    actions = sorted((r.level, store.evaluation(r)["mean_action"]) for r in store.runs() if r.algo == "rmad-ppo")
+    assert np.array(sorted(map(tuple, trained.get_offsets().tolist()))) == pytest.approx(np.array(actions))
+    plt.close(fig)
+
+    fig = plots.criteria(store)
+    axes = _visible_axes(fig)
+    assert len(axes) == 2 and all(map(_labelled, axes)) and _inside_canvas(fig)
+    chosen = {c.get_label().split(" optimum")[0]: np.asarray(c.get_offsets()) for c in axes[0].collections}
+    assert set(chosen) == {"Mean-RMAD", "RCVaR", "Mean-Volatility"}
+    for points in chosen.values():  # each criterion's choices are fixed actions: on the exact J-RMAD curve
+        J = points[:, 1]
+        sigma = np.sqrt(2) * (J**2 + 1e-5)
+        assert points[:, 0] == pytest.approx(sigma * np.sqrt(2 / np.pi), abs=1e-9)
+    assert chosen["RCVaR"][:, 1].max() == pytest.approx(1.0) and chosen["Mean-RMAD"][:, 1].max() == pytest.approx(1.0)
     plt.close(fig)
 
 
@@ -328,25 +430,57 @@ def test_grid_figures_show_every_fixed_policy(env_name, policies):
     assert all(map(_labelled, axes))
     for ax in axes:
         assert [ln.get_label() for ln in ax.get_lines()][:3] == policies
+    assert _inside_canvas(fig)
     plt.close(fig)
     fig = plots.layout(env_name)
     (ax,) = _visible_axes(fig)
     env = envs.make(env_name)
     routes = ax.get_lines()
-    assert [ln.get_label() for ln in routes] == policies
+    assert [ln.get_label() for ln in routes] == [f"route: {p}" for p in policies]
     for line in routes:  # each route starts at the start cell and moves one cell or two at a time
         start = np.array([line.get_xdata()[0], line.get_ydata()[0]])
         offset = start - np.array(env.start_cell[::-1])
         assert np.allclose(offset, offset[0]) and abs(offset[0]) <= 0.12 + 1e-9
+    key = [t.get_text() for t in fig.legends[0].get_texts()]
+    cells = sorted(set(env.grid.flat))
+    assert sorted(k.split()[0] for k in key[: len(cells)]) == cells  # every kind of cell has its entry in the key
+    assert any("goal (absorbing" in k for k in key) and key[len(cells):] == [f"route: {p}" for p in policies]
+    assert _inside_canvas(fig)
     assert len(ax.texts) == env.n_states  # every cell is labelled with its character
     plt.close(fig)
+
+
+def test_the_cli_offers_every_figure_and_numbers_read_plainly():
+    from rewardrisk import cli
+    from rewardrisk.experiments import plots
+    from rewardrisk.experiments.report import _fmt
+
+    assert cli.FIGURES == plots.ALL_KINDS
+    assert [_fmt(-0.00001), _fmt(-0.00006), _fmt(0.0), _fmt(float("nan")), _fmt(None)] == [
+        "0.0000", "-0.0001", "0.0000", "&ndash;", "&ndash;"]  # fmt: skip
+
+
+def test_a_sweep_started_again_keeps_its_results_and_takes_new_comparison_levels(tiny_sweep, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(tiny_sweep[0], out)
+    before = json.loads((out / "sweep.json").read_text())
+    config = load_config(write_config(tmp_path, TINY.replace("lam = 0.4\n", "lam = 0.0\n")))
+    index = sweep(config, out, progress=False, echo=lambda _: None)
+    after = json.loads((out / "sweep.json").read_text())
+    assert after["fingerprint"] == before["fingerprint"] and after["config"]["comparison"] == {"lam": 0.0}
+    pd.testing.assert_frame_equal(index, tiny_sweep[1])
 
 
 def test_report_is_self_contained(tiny_sweep, capsys):
     out, index = tiny_sweep
     assert main(["report", str(out)]) == 0
     page = (out / "report.html").read_text()
-    assert page.count("data:image/png;base64,") == 4
+    assert page.count("data:image/png;base64,") == len(BANDIT_FIGURES)
+    for kind in BANDIT_FIGURES:
+        assert f"<h2>{kind.replace('-', ' ')}</h2><p>" in page  # each figure under its name, with a caption
+    assert "-0.0000" not in page and "None" not in page
     assert "http://" not in page and "https://" not in page and "<script" not in page
     assert "Trained objective next to the optimum" in page
     for run in index.run:
@@ -362,6 +496,8 @@ def test_cli_errors_exit_2_with_one_line(tmp_path, capsys):
         (["sweep", "bandit", "--profile", "slow"], "unknown profile 'slow'"),
         (["sweep", "bandit", "--jobs", "0", "--out", str(tmp_path / "j")], "--jobs must be >= 1"),
         (["reproduce", "moon"], "unknown experiment 'moon'; bundled:"),
+        (["reproduce", "bandit", "--quick", "--profile", "long"], "--quick is --profile quick"),
+        (["reproduce", "bandit", "--profile", "long"], "unknown profile 'long'"),
         (["plot", "all", str(tmp_path)], "no sweep here"),
         (["plot", "pie", str(tmp_path)], "'pie' is not one of"),
         (["report", str(tmp_path / "none")], "no sweep here"),
@@ -434,10 +570,9 @@ def test_reproduce_a_users_toml_end_to_end(tmp_path, capsys):
     assert f"report: {out / 'report.html'}" in stdout and "one (quick)" in stdout
     assert "rcvar-ppo" in stdout and "0.5" in stdout
     page = (out / "report.html").read_text()
-    assert "rcvar-ppo/alpha=0.5/seed=3" in page and page.count("data:image/png;base64,") == 4
+    assert "rcvar-ppo/alpha=0.5/seed=3" in page and page.count("data:image/png;base64,") == len(BANDIT_FIGURES)
     assert len(ResultsStore(out).metrics(ResultsStore(out).runs()[0])) == 5  # the quick profile's 2000 steps
-    assert {p.name for p in (out / "figures").glob("*.png")} == {"learning-curves.png", "frontier.png",
-                                                                  "rcvar-alpha.png", "histograms.png"}
+    assert {p.stem for p in (out / "figures").glob("*.png")} == set(BANDIT_FIGURES)
 
 
 TINY_BRIDGE = """
@@ -454,6 +589,8 @@ bootstrap = 10
 [algorithms.ppo]
 [algorithms.rcvar-ppo]
 alpha = [0.6]
+[comparison]
+alpha = 0.6
 """
 
 
@@ -480,4 +617,87 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     assert row.gap == pytest.approx(row.optimum - row.objective, abs=1e-12)
     assert 0.0 <= row.bad_rate <= 1.0 and 0.0 <= row.goal_rate <= 1.0
     page = write_report(out).read_text()
-    assert "behaviours" in page and page.count("data:image/png;base64,") == 6  # 4 figures + fixed-policies + layout
+    grid_figures = ("learning-curves", "comparison", "frontier", "rcvar-alpha", "histograms", "criteria",
+                    "fixed-policies", "layout")  # fmt: skip
+    assert "behaviours" in page and page.count("data:image/png;base64,") == len(grid_figures)
+    assert {p.stem for p in (out / "figures").glob("*.png")} == set(grid_figures)
+
+    import matplotlib.pyplot as plt
+
+    from rewardrisk.experiments import plots
+
+    store = ResultsStore(out)
+    fig = plots.frontier(store)  # the trained policies at their exact values, from dynamic programming
+    points = {c.get_label(): np.asarray(c.get_offsets()) for c in _visible_axes(fig)[0].collections[1:]}
+    for run in store.runs():
+        ev = store.evaluation(run)
+        assert points[run.algo].tolist() == [[ev["exact_rmad"], ev["exact_J"]]]
+    plt.close(fig)
+    fig = plots.criteria(store)
+    axes = _visible_axes(fig)
+    chosen = {c.get_label().split(" optimum")[0]: np.asarray(c.get_offsets()) for c in axes[0].collections[1:]}
+    family = store.family()
+    where = {name: [family["rmad"][i], family["J"][i]] for i, name in enumerate(family["grid"])}
+    assert where["fall"] in chosen["Mean-RMAD"].tolist() and where["fall"] in chosen["Mean-Volatility"].tolist()
+    assert where["fall"] not in chosen["RCVaR"].tolist()  # RCVaR never chooses to fall (docs/math.md §5)
+    assert _inside_canvas(fig) and all(map(_labelled, axes))
+    plt.close(fig)
+    fig = plots.comparison(store)
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["ppo (risk-neutral)", "rcvar-ppo (alpha=0.6)",
+                                                                 "the trained deterministic policy (each seed)",
+                                                                 "its optimal fixed policy"]  # fmt: skip
+    plt.close(fig)
+
+
+TINY_NPR = """
+name = "tiny-npr"
+env = "noisy-point-reacher"
+seeds = 1
+total_steps = 400
+[train]
+batch_size = 200
+[evaluation]
+episodes = 20
+histogram_samples = 500
+optimum_episodes = 50
+bootstrap = 10
+[algorithms.rmad-ppo]
+lam = [0.0, 0.26]
+[comparison]
+lam = 0.26
+"""
+
+
+def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path):
+    """No closed form: the frontier shows Monte Carlo estimates with bootstrap intervals, the
+    optimal-action figure the brute-force speed, and each run its speed at the start."""
+    import jax
+    import matplotlib.pyplot as plt
+
+    from rewardrisk import envs
+    from rewardrisk.experiments import plots
+
+    out = tmp_path / "out"
+    index = sweep(load_config(write_config(tmp_path, TINY_NPR, "npr.toml")), out, progress=False, echo=lambda _: None)
+    store = ResultsStore(out)
+    optimum = {row["level"]: row["speed"] for row in store.optimum("rmad-ppo")["optimum"]}
+    assert index.optimal_action.tolist() == [optimum[0.0], optimum[0.26]]
+    env = envs.make("noisy-point-reacher")
+    obs, _ = env.evaluation_starts(jax.random.PRNGKey(12345), 256)
+    for run, speed in zip(store.runs(), index.mean_action):  # the deterministic policy's mean |action| at the start
+        *_, policy, params = checkpoint.load_policy(store.run_dir(run) / "policy.npz")
+        actions = np.array([np.asarray(policy.mode(policy.distribution(params, x)))[0] for x in np.asarray(obs)])
+        assert speed == pytest.approx(np.abs(np.clip(actions, -2, 2)).mean(), rel=1e-5)
+    fig = plots.frontier(store)
+    axes = _visible_axes(fig)
+    assert "Monte Carlo" in fig._suptitle.get_text() and _inside_canvas(fig)
+    bars = [c for c in axes[0].containers if c.get_label() == "rmad-ppo"]
+    assert len(bars) == 1 and len(bars[0].lines[0].get_xdata()) == 2  # two runs, each with its intervals
+    plt.close(fig)
+    fig = plots.optimal_action(store)
+    (ax,) = _visible_axes(fig)
+    assert [ln.get_label() for ln in ax.get_lines()] == ["brute force (201 speeds)"]  # no closed form here
+    assert ax.get_ylabel() == "optimal speed" and _inside_canvas(fig)
+    assert np.asarray(ax.collections[0].get_offsets()).tolist() == [[0.0, index.mean_action[0]],
+                                                                    [0.26, index.mean_action[1]]]  # fmt: skip
+    plt.close(fig)

@@ -45,6 +45,8 @@ def cli(ctx, no_cache, devices):
 
 
 TRAINING_COMMANDS = {"train", "sweep", "reproduce"}
+FIGURES = ("learning-curves", "comparison", "frontier", "rcvar-alpha", "histograms", "optimal-action", "criteria",
+           "fixed-policies", "layout", "action-map")  # rewardrisk.experiments.plots.ALL_KINDS, without loading it  # fmt: skip
 
 
 def compile_cache_dir():
@@ -303,11 +305,23 @@ def sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, addr
 
 
 @cli.command()
-@click.argument("kind", type=click.Choice(["all", "learning-curves", "frontier", "rcvar-alpha", "histograms",
-                                         "fixed-policies", "layout", "action-map"]))
+@click.argument("kind", type=click.Choice(["all", *FIGURES]))
 @click.argument("results_dir", type=click.Path(file_okay=False))
 def plot(kind, results_dir):
-    """Draw figures of a sweep into RESULTS_DIR/figures (PNG and PDF)."""
+    """Draw figures of a sweep into RESULTS_DIR/figures (PNG and PDF); `all`: every figure its env has.
+
+    \b
+    learning-curves  objective vs env steps, per algorithm and level
+    comparison       every algorithm at its comparison level: J and RMAD vs env steps
+    frontier         trained policies on the J-RMAD / J-volatility planes
+    rcvar-alpha      RCVaR vs alpha of the trained policies
+    histograms       occupancy-sampled rewards, RCVaR at alpha 0.1 and 0.5
+    optimal-action   (bandit, point reachers) optimal action / speed vs risk level
+    criteria         the fixed policies each criterion chooses over its levels
+    fixed-policies   (garden, bridge) exact values of the fixed policies vs level
+    layout           (garden, bridge) the grid, its key, the fixed policies' routes
+    action-map       (trading) positions on each validation day
+    """
     from rewardrisk.experiments.plots import plot as draw
 
     for path in draw(kind, results_dir):
@@ -327,16 +341,22 @@ def report(results_dir, tolerance):
 @cli.command()
 @click.argument("name")
 @click.option("--quick", is_flag=True, help="The config's quick profile: a reduced budget.")
+@click.option("--profile", default=None, help="Another profile of the config (--quick is --profile quick).")
 @_sweep_options
-def reproduce(name, quick, out_dir, jobs, force, no_progress):
-    """Sweep + evaluation + optimum + figures + report for NAME: a bundled experiment or a .toml file."""
+def reproduce(name, quick, profile, out_dir, jobs, force, no_progress):
+    """Sweep + evaluation + optimum + figures + report for NAME: a bundled experiment
+    (bandit, noisy-point-reacher, bridge, ...) or the path to your own .toml config."""
     from rewardrisk.experiments.config import resolve
     from rewardrisk.experiments.report import write_report
 
+    if quick and profile not in (None, "quick"):
+        raise RewardRiskError(f"--quick is --profile quick; it cannot be combined with --profile {profile}")
+    profile = "quick" if quick else profile
     resolve(name)  # an unknown name lists the bundled experiments
-    out_dir, index = _run_sweep(name, "quick" if quick else None, out_dir, jobs, force, no_progress)
+    out_dir, index = _run_sweep(name, profile, out_dir, jobs, force, no_progress)
     path = write_report(out_dir)
-    _print_summary(index, f"{_experiment_title(name)}{' (quick)' if quick else ''}: trained deterministic policies vs the optimum")
+    suffix = f" ({profile})" if profile else ""
+    _print_summary(index, f"{_experiment_title(name)}{suffix}: trained deterministic policies vs the optimum")
     click.echo(f"report: {path}")
 
 

@@ -60,9 +60,19 @@ class Bandit(FunctionalEnv):
     def closed_form(self, action, objective):
         return closed_form_objective(action, objective, self.default_params.noise_floor)
 
+    def closed_form_measures(self, action) -> dict:
+        return closed_form_measures(action, self.default_params.noise_floor)
+
 
 def fixed_action(a):
     return lambda key, obs: jnp.full((1,), a)
+
+
+def closed_form_measures(action, noise_floor: float = 1e-5) -> dict:
+    """Exact J, RMAD and volatility of the fixed action a: the reward is Normal(x, sigma^2)."""
+    x = 1.0 - np.abs(np.clip(np.asarray(action, float), -1, 1))
+    sigma = np.sqrt(2.0) * (x**2 + noise_floor)
+    return {"J": x, "rmad": sigma * np.sqrt(2.0 / np.pi), "volatility": sigma**2}
 
 
 def closed_form_objective(action, objective: o.Objective, noise_floor: float = 1e-5) -> np.ndarray:

@@ -16,7 +16,8 @@ Observations end with the "time remaining" feature (T - k) / T.
 Capabilities (each None / False / empty unless an env has it):
   - `policy_family()`: a one-parameter family of fixed policies, brute-forced for the optimum;
   - `tabular_model()`: an exact model (P, R, start, named fixed policies), evaluated by DP;
-  - `closed_form(action, objective)`: the exact objective of a fixed action;
+  - `closed_form(action, objective)`: the exact objective of a fixed action, and
+    `closed_form_measures(action)` its exact J, RMAD and volatility;
   - `evaluation_columns`: what its evaluations add to a sweep's index;
   - `evaluation_params`, `evaluation_episode_count`, `evaluation_starts`: the episodes
     it is evaluated on (by default fresh resets of the training distribution; the
@@ -111,6 +112,9 @@ class FunctionalEnv:
 
     def closed_form(self, action, objective) -> np.ndarray:
         raise NotImplementedError(f"{self.name} has no closed-form objective")
+
+    def closed_form_measures(self, action) -> dict:
+        raise NotImplementedError(f"{self.name} has no closed-form measures")
 
     @property
     def evaluation_params(self):

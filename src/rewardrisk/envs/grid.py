@@ -33,6 +33,9 @@ from rewardrisk.envs.base import Discrete, FunctionalEnv, TabularModel
 
 DIRECTIONS = {"up": (-1, 0), "right": (0, 1), "down": (1, 0), "left": (0, -1)}
 ABSORBING = {"G": 2.5, "#": -1.0, "~": -1.0}
+CELL_NAMES = {"S": "start", "G": "goal (absorbing, +2.5 a step)", "#": "grass (absorbing, -1 a step)",
+              "~": "ravine (absorbing, -1 a step)", ".": "ground", "=": "short bridge (slippery, p = 0.7)",
+              "-": "long bridge (ground, p = 0.97)"}  # fmt: skip
 
 # Garden (10 x 10, horizon 14, gamma 0.92). The one shortest path runs along
 # row 7, two cells from the lawn below (and from the flower bed above its

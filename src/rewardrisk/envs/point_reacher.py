@@ -59,6 +59,8 @@ class PointReacher(FunctionalEnv):
     def _observe(self, s, params):
         return s[None]
 
+    evaluation_columns = ("mean_action", "optimal_action")  # the trained speed at the start, the best fixed speed
+
     def policy_family(self):
         """Move towards 0 at a fixed speed v, or by the remaining distance when it is shorter."""
         return PolicyFamily("speed", np.round(np.arange(0, 201) * 0.01, 2), towards_zero)

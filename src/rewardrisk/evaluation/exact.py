@@ -4,6 +4,10 @@
   deterministic policy's one action in closed form;
 - `tabular_model`: the greedy policy's table is evaluated by dynamic programming
   and its behaviour classified against the named fixed policies.
+Both also give the exact J, RMAD and volatility (`exact_J`, `exact_rmad`,
+`exact_volatility`): the frontier places trained policies there, not at their
+Monte Carlo estimates, whose noise (a standard error of 0.045 in J at the bandit's
+riskiest action over 1000 episodes) would otherwise lift or sink them off the exact curve.
 Other envs return nothing here; their runs are scored on validation episodes.
 """
 
@@ -26,6 +30,7 @@ def exact_evaluations(env, policy, policy_params, objectives) -> list[dict]:
             action = float(np.clip(action, env.action_space.low, env.action_space.high))
             row["mean_action"] = abs(action)
             row["exact_objective"] = float(env.closed_form(action, objective))
+            row.update({f"exact_{k}": float(v) for k, v in env.closed_form_measures(action).items()})
     model = env.tabular_model()
     if model is not None:
         for i, (row, objective) in enumerate(zip(rows, objectives)):
@@ -38,8 +43,10 @@ def tabular_evaluation(env, model, policy, params, objective) -> dict:
     r, w = tabular.model_distribution(model, table)
     with jax.enable_x64(True):
         exact = float(objective.value(np.asarray(r), np.asarray(w)))
+    measures = tabular.exact_measures(r, w, alphas=())
     kind = tabular.classify(env, table)
     stochastic = tabular.classify(env, tabular.policy_table(model, policy, params, deterministic=False))
-    return {"exact_objective": exact, "behaviour": kind["behaviour"], "nearest_policy": kind["nearest"],
+    return {"exact_objective": exact, "exact_J": measures["J"], "exact_rmad": measures["rmad"],
+            "exact_volatility": measures["volatility"], "behaviour": kind["behaviour"], "nearest_policy": kind["nearest"],
             "signature_distance": kind["distance"], "goal_rate": kind["goal_rate"], "bad_rate": kind["bad_rate"],
             "stochastic_behaviour": stochastic["behaviour"], "stochastic_bad_rate": stochastic["bad_rate"]}  # fmt: skip

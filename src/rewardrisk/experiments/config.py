@@ -17,6 +17,9 @@ risk levels, seeds, budget, hyper-parameter overrides and evaluation settings.
     [algorithms.rcvar-ppo]
     alpha = [0.75, 0.1]
     train = { curriculum_tau = 10.0 }   # per-algorithm overrides
+    [comparison]                   # the level each risk parameter is compared at (the comparison figure)
+    lam = 0.58
+    alpha = 0.75
     [profiles.quick]               # `--profile quick`: merged over the above
     total_steps = 100_000
     seeds = 2
@@ -42,7 +45,8 @@ from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.trpo import TRPOConfig
 from rewardrisk.training import TrainConfig, paper_config, validate_config
 
-TOP_KEYS = ("name", "description", "env", "seeds", "total_steps", "train", "evaluation", "algorithms", "profiles")
+TOP_KEYS = ("name", "description", "env", "seeds", "total_steps", "train", "evaluation", "algorithms", "comparison",
+            "profiles")  # fmt: skip
 EVALUATION_KEYS = ("episodes", "alphas", "histogram_samples", "optimum_episodes", "bootstrap")
 ALGO_KEYS = ("lam", "alpha", "beta", "train")
 TRAIN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "total_steps"))
@@ -80,16 +84,18 @@ class ExperimentConfig:
     description: str = ""
     profile: str | None = None
     source: str = ""
+    comparison: tuple[tuple[str, float], ...] = ()  # (risk parameter, level) drawn in the comparison figure
 
     def to_dict(self) -> dict:
         return {"name": self.name, "env": self.env, "seeds": list(self.seeds), "profile": self.profile,
-                "description": self.description, "evaluation": dataclasses.asdict(self.evaluation),
+                "description": self.description, "comparison": dict(self.comparison),
+                "evaluation": dataclasses.asdict(self.evaluation),
                 "algorithms": [{"algo": a.algo, "levels": list(a.levels), "config": a.config.to_dict()}
                                for a in self.algorithms]}  # fmt: skip
 
     def fingerprint(self) -> str:
-        """Identifies the sweep: everything that changes its results (not name or text)."""
-        data = {k: v for k, v in self.to_dict().items() if k not in ("description", "profile", "name")}
+        """Identifies the sweep: everything that changes its results (not name, text or figures)."""
+        data = {k: v for k, v in self.to_dict().items() if k not in ("description", "profile", "name", "comparison")}
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -203,7 +209,27 @@ def parse_config(raw: dict, profile: str | None = None, source: str = "", check_
         raise RewardRiskError(f"evaluation.alphas must be values in (0, 1], got {list(ev.alphas)}")
     return ExperimentConfig(name=_string(raw.get("name", Path(source).stem or env), "name"), env=env, seeds=seeds,
                             algorithms=tuple(runs), evaluation=ev, description=str(raw.get("description", "")),
-                            profile=profile, source=source)  # fmt: skip
+                            profile=profile, source=source,
+                            comparison=_comparison(raw.get("comparison", {}), runs))  # fmt: skip
+
+
+def _comparison(table, runs) -> tuple[tuple[str, float], ...]:
+    """[comparison]: one level per risk parameter, which every algorithm with that parameter runs."""
+    _table(table, "comparison")
+    _known(table, ("lam", "alpha", "beta"), "key in [comparison]")
+    out = []
+    for param, level in table.items():
+        if isinstance(level, bool) or not isinstance(level, (int, float)):
+            raise RewardRiskError(f"comparison.{param} must be a number, got {level!r}")
+        users = [r for r in runs if r.risk_param == param]
+        if not users:
+            raise RewardRiskError(f"comparison.{param}: no algorithm in [algorithms] takes {param}")
+        for r in users:
+            if not any(abs(lv - level) <= 1e-12 for lv in r.levels):
+                raise RewardRiskError(f"comparison.{param} = {level:g} is not a level of algorithms.{r.algo} "
+                                      f"({', '.join(f'{lv:g}' for lv in r.levels)})")  # fmt: skip
+        out.append((param, float(level)))
+    return tuple(out)
 
 
 def _train_config(env, algo, total_steps, overrides: dict, where: str) -> TrainConfig:

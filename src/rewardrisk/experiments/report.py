@@ -12,7 +12,7 @@ import html
 import math
 from pathlib import Path
 
-from rewardrisk.experiments.plots import KINDS, plot
+from rewardrisk.experiments.plots import CAPTIONS, KINDS, plot
 from rewardrisk.experiments.store import ResultsStore, summary
 from rewardrisk.io import atomic_write_text
 
@@ -31,7 +31,8 @@ def _fmt(value, digits=4) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "&ndash;"
     if isinstance(value, float):
-        return f"{value:.{digits}f}"
+        text = f"{value:.{digits}f}"
+        return text[1:] if text.startswith("-") and float(text) == 0 else text  # no "-0.0000"
     return html.escape(str(value))
 
 
@@ -72,7 +73,9 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
     for path in figures:
         data = base64.b64encode(path.read_bytes()).decode()
         title = path.stem.replace("-", " ")
-        parts.append(f"<h2>{html.escape(title)}</h2><img alt='{html.escape(title)}' src='data:image/png;base64,{data}'>")
+        caption = f"<p>{html.escape(CAPTIONS[path.stem])}</p>" if path.stem in CAPTIONS else ""
+        parts.append(f"<h2>{html.escape(title)}</h2>{caption}<img alt='{html.escape(title)}' "
+                     f"src='data:image/png;base64,{data}'>")  # fmt: skip
     run_cols = [c for c in ("run", "status", "objective", "optimum", "gap", "J", "rmad", "volatility", "rcvar_alpha",
                             "rcvar", "stochastic_objective", "mean_action", "behaviour", "bad_rate", "goal_rate")
                 if c in index and index[c].notna().any()]  # fmt: skip

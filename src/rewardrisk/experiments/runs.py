@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -43,6 +44,19 @@ def runs_frame(metrics: dict[str, np.ndarray], run_levels, run_seeds) -> pd.Data
     frame.insert(0, "seed", np.repeat(np.asarray(run_seeds, np.int64), n_iter))
     frame.insert(0, "level", np.repeat(np.asarray(run_levels, float), n_iter))
     return frame
+
+
+def start_speeds(env, policy, policy_params, seed: int, n_starts: int = 256) -> list[float]:
+    """Per run, the deterministic policy's mean |action| at `n_starts` start states: the speed it
+    sets off at, comparable with the fixed speed of the family (which starts farther than 2 from 0)."""
+    obs, _ = env.evaluation_starts(jax.random.PRNGKey(seed), n_starts)
+    low, high = env.action_space.low, env.action_space.high
+
+    def speed(params):
+        actions = jax.vmap(lambda x: policy.mode(policy.distribution(params, x)))(obs)
+        return jnp.mean(jnp.abs(jnp.clip(actions, low, high)))
+
+    return [float(v) for v in np.asarray(jax.jit(jax.vmap(speed))(policy_params))]
 
 
 def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int = 2000,
@@ -80,6 +94,9 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
     exact = exact_evaluations(env, policy, policy_params, objectives) if not trainer.host else [{} for _ in objectives]
     if not trainer.host:  # the trading task: where the policy holds positions on the validation days
         exact = [e | p for e, p in zip(exact, position_evaluations(env, policy, policy_params))]
+    if "mean_action" in env.evaluation_columns and not env.has_closed_form:  # the Point Reachers' speed
+        for row, speed in zip(exact, start_speeds(env, policy, policy_params, seed)):
+            row["mean_action"] = speed
     rows = []
     for i in range(n_runs):
         level = float(run_levels[i])

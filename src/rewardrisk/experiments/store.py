@@ -93,7 +93,8 @@ class ResultsStore:
         elif meta is None and self.root.is_dir() and any(p.name != DirectoryLock.NAME for p in self.root.iterdir()):
             raise RewardRiskError(f"{self.root} is not empty and holds no sweep; use another --out, "
                                   "or --force to use it anyway")  # fmt: skip
-        if meta is None or force:
+        stale_figures = meta is not None and meta["config"].get("comparison") != dict(config.comparison)
+        if meta is None or force or stale_figures:  # the same sweep may name other comparison levels
             self.write_json(SWEEP_FILE, {"name": config.name, "profile": config.profile, "source": config.source,
                                          "fingerprint": config.fingerprint(), "config": config.to_dict()})  # fmt: skip
 
