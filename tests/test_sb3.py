@@ -24,6 +24,9 @@ def sb3_log_dir(tmp_path, monkeypatch):
     monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3-logs"))
 
 
+torch.set_num_threads(1)  # tiny networks: threads only contend with the other test worker
+
+
 class TimedEnv(gym.Env):
     """Observation: the time index k within the episode. Reward (a - 1)(k + 1) + k / 10 for the
     action a in {0, 1, 2}, and action 0 ends the episode, so a test can recompute every reward and
