@@ -642,6 +642,8 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     assert where["fall"] not in chosen["RCVaR"].tolist()  # RCVaR never chooses to fall (docs/math.md §5)
     assert _inside_canvas(fig) and all(map(_labelled, axes))
     plt.close(fig)
+    with pytest.raises(RewardRiskError, match="'optimal-action' is for an env with a one-parameter family"):
+        plots.plot("optimal-action", out)  # Bridge's fixed policies are named, not a parameter
     fig = plots.comparison(store)
     assert [t.get_text() for t in fig.legends[0].get_texts()] == ["ppo (risk-neutral)", "rcvar-ppo (alpha=0.6)",
                                                                  "the trained deterministic policy (each seed)",

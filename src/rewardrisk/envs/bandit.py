@@ -68,18 +68,22 @@ def fixed_action(a):
     return lambda key, obs: jnp.full((1,), a)
 
 
+def _normal_moments(action, noise_floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """`reward_moments` in float64 numpy, for the closed forms."""
+    x = 1.0 - np.abs(np.clip(np.asarray(action, float), -1, 1))
+    return x, np.sqrt(2.0) * (x**2 + noise_floor)
+
+
 def closed_form_measures(action, noise_floor: float = 1e-5) -> dict:
     """Exact J, RMAD and volatility of the fixed action a: the reward is Normal(x, sigma^2)."""
-    x = 1.0 - np.abs(np.clip(np.asarray(action, float), -1, 1))
-    sigma = np.sqrt(2.0) * (x**2 + noise_floor)
+    x, sigma = _normal_moments(action, noise_floor)
     return {"J": x, "rmad": sigma * np.sqrt(2.0 / np.pi), "volatility": sigma**2}
 
 
 def closed_form_objective(action, objective: o.Objective, noise_floor: float = 1e-5) -> np.ndarray:
     """Exact objective of the fixed action a (docs/math.md §6): the reward is Normal(x, sigma^2),
     x = 1 - |a|, sigma = sqrt(2) (x^2 + noise_floor). Risk levels must be concrete numbers."""
-    x = 1.0 - np.abs(np.clip(np.asarray(action, float), -1, 1))
-    sigma = np.sqrt(2.0) * (x**2 + noise_floor)
+    x, sigma = _normal_moments(action, noise_floor)
     level = {k: float(v) for k, v in objective.params.items()}
     if isinstance(objective, o.Neutral):
         return x

@@ -28,7 +28,6 @@ def exact_evaluations(env, policy, policy_params, objectives) -> list[dict]:
         actions = np.asarray(jax.vmap(lambda p: policy.mode(policy.distribution(p, obs))[0])(policy_params))
         for row, action, objective in zip(rows, actions, objectives):
             action = float(np.clip(action, env.action_space.low, env.action_space.high))
-            row["mean_action"] = abs(action)
             row["exact_objective"] = float(env.closed_form(action, objective))
             row.update({f"exact_{k}": float(v) for k, v in env.closed_form_measures(action).items()})
     model = env.tabular_model()

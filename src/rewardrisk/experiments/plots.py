@@ -370,8 +370,7 @@ def _numeric_family(store: ResultsStore, figure: str):
     env = store.make_env()
     fam = store.family()
     if env.policy_family() is None or not fam or fam.get("exact"):
-        raise RewardRiskError(f"figure {figure!r} is for an env with a one-parameter family of fixed policies "
-                              f"(bandit, point-reacher, noisy-point-reacher), not {env.name}")  # fmt: skip
+        raise RewardRiskError(f"figure {figure!r} is for {NEEDS[figure]}, not {env.name}")
     return env, fam
 
 
@@ -454,7 +453,7 @@ def criteria(store: ResultsStore):
     env = store.make_env()
     fam = store.family()
     if not fam:
-        raise RewardRiskError(f"figure 'criteria' needs a fixed-policy family; {env.name} has none")
+        raise RewardRiskError(f"figure 'criteria' is for {NEEDS['criteria']}, not {env.name}")
     if env.has_closed_form:
         fam = _exact_family(env, CRITERIA_LEVELS["alpha"])
         alphas = CRITERIA_LEVELS["alpha"]
@@ -543,7 +542,7 @@ def action_map(store: ResultsStore):
             run = next(r for r in runs if r.level == level)
             panels.append((run, level, store.evaluation(run)))
     if "action_map" not in panels[0][2]:
-        raise RewardRiskError(f"figure 'action-map' is for the trading task, not {store.config()['config']['env']}")
+        raise RewardRiskError(f"figure 'action-map' is for {NEEDS['action-map']}, not {store.config()['config']['env']}")
     table = panels[0][2]["action_map"]
     n_days, n_times = len(table["dates"]), len(table["times"])
     fig, axes = _grid(len(panels), width=4.4, height=max(2.6, 0.07 * n_days + 1.2))
@@ -574,6 +573,11 @@ FAMILY_DRAW = {"optimal-action": optimal_action, "criteria": criteria}
 GRID_DRAW = {"fixed-policies": fixed_policies, "layout": layout}
 TRADING_DRAW = {"action-map": action_map}
 ALL_KINDS = (*DRAW, *FAMILY_DRAW, *GRID_DRAW, *TRADING_DRAW)
+NEEDS = {"optimal-action": "an env with a one-parameter family of fixed policies (bandit, point-reacher, "
+                           "noisy-point-reacher)",
+         "criteria": "an env with fixed policies (bandit, point reachers, garden, bridge)",
+         "fixed-policies": "the tabular grid-worlds (garden, bridge)", "layout": "the tabular grid-worlds (garden, bridge)",
+         "action-map": "the trading task"}  # what the figures beyond KINDS need  # fmt: skip
 
 
 def kinds_for(env) -> tuple[str, ...]:
@@ -595,13 +599,7 @@ def plot(kind: str, results_dir, out_dir=None) -> list[Path]:
     env = store.make_env()
     names = kinds_for(env)
     if kind != "all" and kind not in names:
-        for_what = {**dict.fromkeys(FAMILY_DRAW, "an env with a one-parameter family of fixed policies (bandit, "
-                                                 "point-reacher, noisy-point-reacher)"),
-                    **dict.fromkeys(GRID_DRAW, "the tabular grid-worlds (garden, bridge)"),
-                    "action-map": "the trading task"}  # fmt: skip
-        if kind == "criteria":
-            for_what["criteria"] = "an env with fixed policies (bandit, point reachers, garden, bridge)"
-        raise RewardRiskError(f"figure {kind!r} is for {for_what[kind]}, not {env_name}")
+        raise RewardRiskError(f"figure {kind!r} is for {NEEDS[kind]}, not {env_name}")
     paths = []
     for name in names if kind == "all" else (kind,):
         figure = GRID_DRAW[name](env_name) if name in GRID_DRAW else {**DRAW, **FAMILY_DRAW, **TRADING_DRAW}[name](store)

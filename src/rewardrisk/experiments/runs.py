@@ -46,17 +46,18 @@ def runs_frame(metrics: dict[str, np.ndarray], run_levels, run_seeds) -> pd.Data
     return frame
 
 
-def start_speeds(env, policy, policy_params, seed: int, n_starts: int = 256) -> list[float]:
-    """Per run, the deterministic policy's mean |action| at `n_starts` start states: the speed it
-    sets off at, comparable with the fixed speed of the family (which starts farther than 2 from 0)."""
+def start_actions(env, policy, policy_params, seed: int, n_starts: int = 256) -> list[float]:
+    """Per run, the deterministic policy's mean |action| at `n_starts` start states: the bandit's one
+    action (its observation never changes), a Point Reacher's speed as it sets off (from farther than
+    2 from 0, where a fixed-speed policy moves at its full speed)."""
     obs, _ = env.evaluation_starts(jax.random.PRNGKey(seed), n_starts)
     low, high = env.action_space.low, env.action_space.high
 
-    def speed(params):
+    def mean_action(params):
         actions = jax.vmap(lambda x: policy.mode(policy.distribution(params, x)))(obs)
         return jnp.mean(jnp.abs(jnp.clip(actions, low, high)))
 
-    return [float(v) for v in np.asarray(jax.jit(jax.vmap(speed))(policy_params))]
+    return [float(v) for v in np.asarray(jax.jit(jax.vmap(mean_action))(policy_params))]
 
 
 def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int = 2000,
@@ -94,9 +95,9 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
     exact = exact_evaluations(env, policy, policy_params, objectives) if not trainer.host else [{} for _ in objectives]
     if not trainer.host:  # the trading task: where the policy holds positions on the validation days
         exact = [e | p for e, p in zip(exact, position_evaluations(env, policy, policy_params))]
-    if "mean_action" in env.evaluation_columns and not env.has_closed_form:  # the Point Reachers' speed
-        for row, speed in zip(exact, start_speeds(env, policy, policy_params, seed)):
-            row["mean_action"] = speed
+    if "mean_action" in env.evaluation_columns:  # the bandit's action, the Point Reachers' speed
+        for row, action in zip(exact, start_actions(env, policy, policy_params, seed)):
+            row["mean_action"] = action
     rows = []
     for i in range(n_runs):
         level = float(run_levels[i])
