@@ -132,12 +132,51 @@ def test_rmad_trpo_channels_direction_and_line_search_by_hand():
     adv = jnp.array([[1.0, 2.0], [3.0, -1.0]])  # columns: A (of r), A^lam (of r - lam |r - J|)
     np.testing.assert_allclose(obj.direction_advantage(adv, stats), [2.0 + 0.1 * 1.0, -1.0 + 0.1 * 3.0])
     ratio = jnp.array([1.1, 0.9])
-    # mean(ratio A^lam) - lam |mean(ratio A)| = (2.2 - 0.9) / 2 - 0.5 (1.1 + 2.7) / 2
-    np.testing.assert_allclose(obj.surrogate(ratio, adv), 0.65 - 0.95)
-    # and with mean(ratio A) < 0 the absolute value matters: A = -1, -3
+    # mean(ratio A^lam) - lam |mean((ratio - 1) A)| = (2.2 - 0.9) / 2 - 0.5 |0.1 - 0.3| / 2
+    np.testing.assert_allclose(obj.surrogate(ratio, adv), 0.65 - 0.05, rtol=1e-6)
+    # and with mean((ratio - 1) A) > 0 the absolute value gives the same: A = -1, -3
     flipped = adv.at[:, 0].multiply(-1.0)
-    np.testing.assert_allclose(obj.surrogate(ratio, flipped), 0.65 - 0.95)
+    np.testing.assert_allclose(obj.surrogate(ratio, flipped), 0.65 - 0.05, rtol=1e-6)
     assert get_algorithm("rmad-ppo").n_channels == 1
+
+
+def test_rmad_trpo_line_search_penalty_is_zero_at_the_old_policy_whatever_the_batch_mean():
+    """The penalty is lam |Delta J|, and Delta J = 0 at theta_k (docs/math.md §4.1). On a batch with
+    mean A = 2 and no gain in A^lam, a step ratio = 1 + d (1, -1) changes L by -lam |d| (rejected); the
+    raw |mean(ratio A)| = 2 - d would have changed it by +lam d, accepting a step that gains nothing."""
+    obj = get_algorithm("rmad-trpo").make_objective(0.5)
+    adv = jnp.array([[1.0, 0.0], [3.0, 0.0]])
+    np.testing.assert_allclose(obj.surrogate(jnp.ones(2), adv), 0.0)
+    for d in (0.01, 0.1, -0.05):
+        ratio = 1.0 + d * jnp.array([1.0, -1.0])
+        np.testing.assert_allclose(obj.surrogate(ratio, adv), -0.5 * abs(d), rtol=1e-5)
+        assert obj.surrogate(ratio, adv) < obj.surrogate(jnp.ones(2), adv)  # the line search rejects it
+
+
+def test_rmad_trpo_first_order_line_search_accepts_what_the_bound_rejects():
+    """The bound's slope along a step is g_lam - lam |g_J|, Mean-RMAD's own g_lam + lam psi g_J
+    (docs/math.md §4.1). With psi = 0, A = (1, -1), A^lam = (0.6, -0.6) and ratio = 1 + d (1, -1):
+    Delta J = d, the lam-channel gains 0.6 d; at lam = 1.2 the bound changes by 0.6 d - 1.2 |d| < 0
+    (rejected), the first-order estimate by 0.6 d (accepted), whose sign is Mean-RMAD's."""
+    adv = jnp.array([[1.0, 0.6], [-1.0, -0.6]])
+    stats = {"psi": jnp.asarray(0.0)}
+    bound = get_algorithm("rmad-trpo").make_objective(1.2)
+    first = get_algorithm("rmad-trpo").make_objective(1.2, line_search="first-order")
+    assert (bound.line_search, first.line_search) == ("bound", "first-order")
+    ones = jnp.ones(2)
+    for d in (0.05, -0.05):
+        ratio = 1.0 + d * jnp.array([1.0, -1.0])
+        np.testing.assert_allclose(bound.surrogate(ratio, adv, stats) - bound.surrogate(ones, adv, stats),
+                                   0.6 * d - 1.2 * abs(d), rtol=1e-5)  # fmt: skip
+        np.testing.assert_allclose(first.surrogate(ratio, adv, stats) - first.surrogate(ones, adv, stats), 0.6 * d,
+                                   rtol=1e-5)  # fmt: skip
+    # with psi != 0 the first-order estimate adds lam psi Delta J
+    ratio = 1.0 + 0.05 * jnp.array([1.0, -1.0])
+    np.testing.assert_allclose(first.surrogate(ratio, adv, {"psi": jnp.asarray(-0.5)})
+                               - first.surrogate(ones, adv, {"psi": jnp.asarray(-0.5)}),
+                               0.6 * 0.05 - 1.2 * 0.5 * 0.05, rtol=1e-5)  # fmt: skip
+    with pytest.raises(RewardRiskError, match="line_search must be one of bound, first-order"):
+        get_algorithm("rmad-trpo").make_objective(0.5, line_search="linear")
 
 
 def test_single_channel_algorithms_use_the_transformed_reward():

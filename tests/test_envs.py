@@ -120,9 +120,9 @@ def test_gymnasium_registration_and_checker(name):
     while not done:
         obs, reward, term, trunc, _ = env.step(env.action_space.sample())
         steps += 1
-        assert not trunc  # the horizon is terminal for peers (see gym_adapter)
-        done = term
-    assert steps == envs.make(name).horizon
+        assert trunc == term  # the TimeLimit truncates exactly where the horizon terminates
+        done = term  # the horizon is terminal for peers (see gym_adapter)
+    assert steps == envs.make(name).horizon == env.spec.max_episode_steps
     # seeded resets are reproducible
     a = env.reset(seed=5)[0], env.step(np.zeros(1, np.float32))[1]
     b = env.reset(seed=5)[0], env.step(np.zeros(1, np.float32))[1]

@@ -330,8 +330,10 @@ def test_cli_trains_gymnasium_ids_end_to_end(capsys, tmp_path, env_id, algo, lev
     (row,) = json.loads(out)
     assert row["level"] == float(level) and np.isfinite(row["objective"])
     assert 0.0 <= row["termination_rate"] <= 1.0
-    if env_id == "gym:CartPole-v1":  # reward 1 every step: every reward measure is exact
-        assert row["J"] == 1.0 and row["rmad"] == 0.0 and row["termination_rate"] == 1.0
+    if env_id == "gym:CartPole-v1":  # reward 1 a step until the pole falls, then the absorbing tail's 0
+        J = row["J"]  # the mass of the 1s: a two-point distribution, whose RMAD is 2 J (1 - J)
+        assert 0.0 < J < 1.0 and row["rmad"] == pytest.approx(2 * J * (1 - J), rel=1e-5)
+        assert row["termination_rate"] == 1.0
     else:  # Pendulum's reward lies in [-16.3, 0] and its episodes run to the horizon
         assert -16.3 <= row["J"] <= 0.0 and row["termination_rate"] == 0.0 and row["episode_length"] == 200.0
     assert {p.name for p in (tmp_path / "policies").iterdir()} == {f"{algo}_level{float(level):g}_seed0.npz"}
@@ -457,7 +459,8 @@ def test_a_host_env_sweep_runs_each_run_in_its_own_process_and_resumes(tmp_path)
     assert work_units(config, store) == [("ppo", 0), ("ppo", 1), ("rmad-ppo", 0), ("rmad-ppo", 1)]
     index = sweep(config, tmp_path, jobs=2, progress=False, echo=lambda line: None)
     assert (index.status == "done").all() and len(index) == 4
-    assert np.allclose(index.J, 1.0, atol=1e-6) and (index.termination_rate == 1.0).all()
+    # CartPole pays 1 a step until it falls, then its absorbing tail pays 0 (docs/math.md §1.2): J < 1
+    assert ((index.J > 0) & (index.J < 1)).all() and (index.termination_rate == 1.0).all()
     assert work_units(config, store) == []  # nothing left: a rerun trains nothing
     policy = tmp_path / "runs" / "rmad-ppo" / "lam=0.4" / "seed=1" / "policy.npz"
     before = policy.stat().st_mtime_ns

@@ -47,8 +47,12 @@ def trained_mean_actions(result):
 @pytest.mark.parametrize("algo, level", [("rmad-ppo", 0.58), ("rmad-trpo", 0.73), ("rcvar-ppo", 0.44),
                                          ("rcvar-trpo", 0.62), ("trvo", 0.6), ("mvpi-ppo", 2.0)])  # fmt: skip
 def test_bandit_algorithms_reach_the_exact_optimum(algo, level):
-    """From the initial mean action 0.8, 40k steps (a tenth of the paper's budget), two seeds."""
-    result = train(paper_config("bandit", algo, total_steps=40_000), [level], seeds=[0, 1], progress=False)
+    """From the initial mean action 0.8, 40k steps (a tenth of the paper's budget), two seeds.
+    RMAD-TRPO with its first-order line search: the paper's bound rejects nearly every step above
+    lam = 1/2 on the bandit's symmetric rewards (docs/math.md §4.1)."""
+    line_search = {"rmad_line_search": "first-order"} if algo == "rmad-trpo" else {}
+    result = train(paper_config("bandit", algo, total_steps=40_000, **line_search), [level], seeds=[0, 1],
+                   progress=False)  # fmt: skip
     best_action, best_value = bandit_optimum(algo, level)
     assert 0.15 < best_action < 0.75  # an interior optimum, away from the start 0.8
     for a in trained_mean_actions(result)[0]:

@@ -19,9 +19,11 @@ import pytest
 from rewardrisk import envs
 from rewardrisk.rl.minibatches import minibatch_epochs
 from rewardrisk.rl.ppo import Batch, PPOConfig, make_optimizer, ppo_loss, ppo_update
-from rewardrisk.rl.trpo import TRPOConfig, fit_critic, make_critic_optimizer, trpo_policy_step
+from rewardrisk.rl.trpo import TRPOConfig, fisher_indices, fit_critic, make_critic_optimizer, trpo_policy_step
 from rewardrisk.envs.base import Box, FunctionalEnv
 from rewardrisk.rl.rollout import reset_envs, rollout
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.risk.occupancy import occupancy_weights
 from rewardrisk.training import Trainer, paper_config
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -85,6 +87,25 @@ def test_ppo_loss_by_hand_clipped_and_unclipped():
     np.testing.assert_allclose(float(info["entropy"]), entropy, rtol=1e-12)
     np.testing.assert_allclose(float(info["kl"]), approx_kl, rtol=1e-12)
     np.testing.assert_allclose(float(loss), policy_loss + 0.5 * value_loss - 0.1 * entropy, rtol=1e-7)
+
+
+def test_occupancy_weighted_surrogates_by_hand():
+    """surrogate_weights="occupancy" (docs/math.md §4.0): PPO's clipped terms of the test above are
+    weighted per step, after the minibatch's normalisation; the trainer's weights are gamma^k scaled
+    to mean 1 over the batch's steps."""
+    weight = np.array([2.0, 1.0, 0.5, 0.5])
+    batch = hand_batch()._replace(weight=jnp.asarray(weight))
+    _, info = ppo_loss(hand_params(), TablePolicy(), batch, PPOConfig(clip=0.2))
+    a = 1.0 / math.sqrt(2.5)
+    terms = np.array([1.2 * 1 * a, 1.5 * -1 * a, 0.5 * 2 * a, 0.9 * -2 * a])
+    np.testing.assert_allclose(float(info["policy_loss"]), -np.mean(weight * terms), rtol=1e-7)
+    trainer = Trainer(paper_config("noisy-point-reacher", "ppo", batch_size=20, n_envs=2, surrogate_weights="occupancy"))
+    k = np.tile(np.arange(10), 2)
+    w = occupancy_weights(jnp.asarray(k), 0.9)
+    np.testing.assert_allclose(np.asarray(trainer.surrogate_weights(w)), 0.9**k / np.mean(0.9**k), rtol=1e-6)
+    assert Trainer(paper_config("noisy-point-reacher", "ppo")).surrogate_weights(w) is None
+    with pytest.raises(RewardRiskError, match="surrogate_weights must be one of uniform, occupancy"):
+        Trainer(paper_config("bandit", "ppo", surrogate_weights="gamma"))
 
 
 def test_ppo_loss_clip_range_and_no_clip_when_ratios_are_one():
@@ -552,6 +573,29 @@ def test_fisher_vector_products_on_every_kth_sample_by_hand(every, fisher):
     step = math.sqrt(2 * cfg.max_kl / (fisher + cfg.cg_damping))
     np.testing.assert_allclose(float(new["w"]), step, rtol=1e-6)
     np.testing.assert_allclose(float(info["kl"]), step**2, rtol=1e-6)  # mean over all 8 states of 2 step^2 x^2/4
+
+
+def test_fisher_states_are_drawn_at_random_not_by_a_stride_that_meets_the_env_layout():
+    """With 5 envs a batch laid out t * 5 + e and every 5th state would always be env 0's; the drawn
+    states are distinct, a fifth of the batch, differ between keys, and cover every env; and the
+    step uses F on exactly those states (mean x^2 over them, x = e + 1 for env e)."""
+    n_envs, n = 5, 200
+    x = np.tile(np.arange(1.0, n_envs + 1), n // n_envs)  # state t * 5 + e observes e + 1
+    assert np.unique(x[np.asarray(fisher_indices(None, n, 5))]).tolist() == [1.0]  # the stride: env 0 only
+    a, b = fisher_indices(jax.random.PRNGKey(0), n, 5), fisher_indices(jax.random.PRNGKey(1), n, 5)
+    assert len(set(np.asarray(a).tolist())) == 40 and not np.array_equal(np.asarray(a), np.asarray(b))
+    assert set((np.asarray(a) % n_envs).tolist()) == set(range(n_envs))
+    adv = x - x.mean()  # correlated with x^2: the step goes to w > 0
+    batch = Batch(obs=jnp.asarray(x)[:, None], action=jnp.asarray(x), log_prob=jnp.asarray(-0.5 * x**2 - 0.5 * LOG_2PI),
+                  advantage=jnp.asarray(adv), advantages=jnp.asarray(adv)[:, None], targets=jnp.zeros((n, 1)))  # fmt: skip
+    cfg = TRPOConfig(max_kl=0.01, cg_iters=3, cg_damping=0.1, fvp_subsample=5)
+    new, _ = trpo_policy_step(LinearMeanPolicy(), {"w": jnp.zeros(())}, batch, cfg,
+                              lambda ratio, advs: jnp.mean(ratio * advs[..., 0]), jax.random.PRNGKey(0))  # fmt: skip
+    fisher = float(np.mean(x[np.asarray(a)] ** 2))
+    step = math.sqrt(2 * cfg.max_kl / (fisher + cfg.cg_damping))
+    # the line search's KL is on every state, 0.5 w^2 mean(x^2): the first fraction 0.8^i within max_kl
+    fraction = next(0.8**i for i in range(10) if 0.5 * (0.8**i * step) ** 2 * np.mean(x**2) <= cfg.max_kl)
+    np.testing.assert_allclose(float(new["w"]), fraction * step, rtol=1e-5)
 
 
 def test_the_line_search_of_vmapped_runs_stops_each_run_at_its_own_first_accepted_step():

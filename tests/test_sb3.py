@@ -4,6 +4,8 @@ The buffer's rewards are checked against R~ computed here by hand (numpy, docs/m
 from what the buffer itself recorded; the bandit run checks that the objective moves the policy.
 """
 
+import types
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -68,39 +70,125 @@ class Recorder(BaseCallback):
                               "final_value": final_value})  # fmt: skip
 
 
-def by_hand_mean_rmad(k, r, lam):
-    """R~ = r - lam |r - J| + lam psi r, with J and psi = E[sign(r - J)] under w = gamma^k / sum gamma^k."""
-    w = GAMMA**k / np.sum(GAMMA**k)
-    J = np.sum(w * r)
-    psi = np.sum(w * np.sign(r - J))
-    return r - lam * np.abs(r - J) + lam * psi * r
+def by_hand_mean_rmad(k, r, lam, tail_mass=()):
+    """R~ = r - lam |r - J| + lam psi r, with J and psi = E[sign(r - J)] under w = gamma^k / sum gamma^k;
+    each terminated episode adds a tail sample of reward 0 and mass `tail_mass` (docs/math.md §1.2).
+    Returns R~ of r and R~(0)."""
+    tail_mass = np.asarray(tail_mass, float)
+    r_all = np.concatenate([r, np.zeros(tail_mass.size)])
+    mass = np.concatenate([GAMMA**k, tail_mass])
+    w = mass / mass.sum()
+    J = np.sum(w * r_all)
+    psi = np.sum(w * np.sign(r_all - J))
+    transform = lambda x: x - lam * np.abs(x - J) + lam * psi * x  # noqa: E731
+    return transform(r), transform(0.0)
+
+
+def expected_buffer_rewards(rollout, horizon, limit):
+    """By hand: R~ at the rollout's statistics (its tails included), plus gamma times the tail's value
+    R~(0) (1 - gamma^L) / (1 - gamma), L = T - k - 1 (T infinite: 1 / (1 - gamma)) at a termination, plus
+    SB3's gamma V(s_limit) where a time limit that is not the horizon truncated the episode."""
+    k, a = rollout["obs"].astype(int), rollout["actions"].astype(int)
+    raw = (a - 1) * (k + 1) + k / 10
+    terminated = a == 0
+    T = np.inf if horizon is None else horizon
+    tail_length = np.where(terminated, T - k - 1, 0)
+    tail_sum = (1 - GAMMA**tail_length) / (1 - GAMMA)  # sum_{j<L} gamma^j
+    r_tilde, r_tilde_0 = by_hand_mean_rmad(k.reshape(-1), raw.reshape(-1), 0.4, (GAMMA ** (k + 1) * tail_sum)[terminated])
+    expected = r_tilde.reshape(raw.shape) + np.where(terminated, GAMMA * r_tilde_0 * tail_sum, 0.0)
+    truncated = (k == (limit or 0) - 1) & ~terminated
+    if limit is not None and horizon is None:  # a truncation that is not the horizon: SB3's bootstrap stays
+        expected = expected + np.where(truncated, GAMMA * rollout["final_value"], 0.0)
+    return expected, terminated, truncated
 
 
 @pytest.mark.parametrize("algorithm", [RiskPPO, RiskTRPO])
 def test_buffer_rewards_are_the_transform_of_the_rollout_with_occupancy_weights(algorithm):
-    """3 envs x 7 steps, 3 rollouts (so episodes run across rollout boundaries): each reward in
-    the buffer is R~ of the raw reward at the rollout's own statistics, the time index being the
-    env's own count; with a time limit of 4 the truncated steps keep SB3's gamma V(s_4)."""
-    for limit in (None, 4):
+    """3 envs x 7 steps, 3 rollouts (so episodes run across rollout boundaries): each reward in the
+    buffer is R~ of the raw reward at the rollout's own statistics, the time index being the env's
+    own count, and a termination (action 0) adds its absorbing tail of reward 0 to the statistics
+    and its value to the step. Without a time limit the task is infinite-horizon; a time limit of
+    4 is the horizon (nothing bootstrapped there) unless horizon='infinite' is given, when SB3's
+    gamma V(s_4) stays."""
+    for limit, horizon in ((None, "time-limit"), (4, "time-limit"), (4, "infinite")):
         env = make_vec_env(TimedEnv, n_envs=3, seed=5, wrapper_class=gym.wrappers.TimeLimit if limit else None,
                            wrapper_kwargs={"max_episode_steps": limit} if limit else None)  # fmt: skip
-        kwargs = {"n_steps": 7, "gamma": GAMMA, "seed": 0, "device": "cpu"}
+        kwargs = {"n_steps": 7, "gamma": GAMMA, "seed": 0, "device": "cpu", "horizon": horizon}
         kwargs |= {"batch_size": 21, "n_epochs": 1} if algorithm is RiskPPO else {"batch_size": 21, "n_critic_updates": 1}
         model = algorithm("MlpPolicy", env, objective=MeanRMAD(lam=0.4), **kwargs)
+        T = limit if limit and horizon == "time-limit" else None
+        assert model.task_horizon() == (T or np.inf)
         recorder = Recorder(final_obs=float(limit or 0))
         model.learn(3 * 21, callback=recorder)
         assert len(recorder.rollouts) == 3
         for rollout in recorder.rollouts:
-            k, a = rollout["obs"].astype(int), rollout["actions"].astype(int)
+            k = rollout["obs"].astype(int)
             assert (k[rollout["starts"] == 1] == 0).all()  # the clock restarts with every episode
-            raw = (a - 1) * (k + 1) + k / 10
-            expected = by_hand_mean_rmad(k.reshape(-1), raw.reshape(-1), 0.4).reshape(raw.shape)
-            if limit:  # a step at k = limit - 1 that did not terminate was truncated: SB3 adds gamma V(s_4)
-                truncated = (k == limit - 1) & (a != 0)
-                expected = expected + np.where(truncated, GAMMA * rollout["final_value"], 0.0)
-                assert (k <= limit - 1).all() and truncated.any()
+            expected, terminated, truncated = expected_buffer_rewards(rollout, T, limit)
+            assert terminated.any() and (not limit or ((k <= limit - 1).all() and truncated.any()))
             np.testing.assert_allclose(rollout["rewards"], expected, rtol=1e-5, atol=1e-5)
         assert k.max() >= 2 and len(np.unique(k)) >= 3  # episodes of several lengths were in the batch
+
+
+def test_the_buffer_carries_the_jax_paths_statistics_and_tails():
+    """The same rollout through the JAX path's own functions (Trainer.weighted_sample, the
+    objective's statistics and transform, `tail_value`; docs/math.md §1.2): the buffer's rewards."""
+    import jax.numpy as jnp
+
+    from rewardrisk.rl.advantages import tail_value
+    from rewardrisk.rl.rollout import Transition
+    from rewardrisk.training import TrainConfig, Trainer
+
+    env = make_vec_env(TimedEnv, n_envs=2, seed=3, wrapper_class=gym.wrappers.TimeLimit,
+                       wrapper_kwargs={"max_episode_steps": 5})  # fmt: skip
+    objective = MeanRMAD(lam=0.3)
+    model = RiskPPO("MlpPolicy", env, objective=objective, n_steps=12, batch_size=24, n_epochs=1, gamma=GAMMA, seed=1,
+                    device="cpu")  # fmt: skip
+    recorder = Recorder(final_obs=None)
+    model.learn(24, callback=recorder)
+    buffer = model.rollout_buffer
+    assert buffer.terminated.any() and buffer.truncated.any()
+    trainer = Trainer(TrainConfig(env="bandit", algo="rmad-ppo", gamma=GAMMA))
+    trainer.env = types.SimpleNamespace(horizon=5, absorbing_termination=True)  # TimedEnv's task, T = 5
+    zeros = jnp.zeros(buffer.times.shape)
+    trans = Transition(obs=zeros, action=zeros, log_prob=zeros, reward=jnp.asarray(buffer.raw_rewards, jnp.float32),
+                       time=jnp.asarray(buffer.times), terminated=jnp.asarray(buffer.terminated),
+                       truncated=jnp.asarray(buffer.truncated), value=zeros[..., None], episode_return=zeros,
+                       tail_reward=zeros)  # fmt: skip
+    r, w, tail_length = trainer.weighted_sample(trans)
+    stats = objective.stats(r, w)
+    tails = tail_value(objective.channel_rewards(trans.tail_reward, stats), GAMMA, tail_length[..., None])
+    expected = objective.channel_rewards(trans.reward, stats) + GAMMA * jnp.where(trans.terminated[..., None], tails, 0.0)
+    np.testing.assert_allclose(recorder.rollouts[0]["rewards"], np.asarray(expected[..., 0]), rtol=1e-5, atol=1e-5)
+
+
+def test_on_the_noisy_hopper_a_fall_carries_its_tail():
+    """The paper's noisy PyBullet Hopper (horizon 500, a fall absorbing with reward 0): at each fall in
+    the buffer the reward is R~(r) + gamma R~(0) (1 - gamma^L) / (1 - gamma), L = 500 - k - 1, with
+    RCVaR's rho computed here from the occupancy sample, tails included."""
+    from rewardrisk.envs.host import make_robot
+
+    hopper = make_robot("hopper")
+    env = make_vec_env(hopper.make_env, n_envs=2, seed=0)
+    gamma, alpha = hopper.gamma, 0.2
+    model = RiskPPO("MlpPolicy", env, objective=RCVaR(alpha=alpha), n_steps=128, batch_size=64, n_epochs=1, gamma=gamma,
+                    seed=0, device="cpu")  # fmt: skip
+    assert model.task_horizon() == 500 and model.absorbing_rewards().tolist() == [0.0, 0.0]
+    recorder = Recorder(final_obs=None)
+    model.learn(256, callback=recorder)
+    buffer = model.rollout_buffer
+    k, term, raw = buffer.times, buffer.terminated, buffer.raw_rewards
+    assert term.any() and (raw >= 0).all()  # random actions fall within 128 steps; rewards are never negative
+    tail_sum = np.where(term, (1 - gamma ** (500 - k - 1)) / (1 - gamma), 0.0)
+    r_all = np.concatenate([raw.reshape(-1), np.zeros(int(term.sum()))])
+    mass = np.concatenate([gamma ** k.reshape(-1), (gamma ** (k + 1) * tail_sum)[term]])
+    order = np.argsort(r_all, kind="stable")
+    cdf = np.cumsum(mass[order]) / mass.sum()
+    rho = r_all[order][np.searchsorted(cdf, alpha * (1 - 1e-6))]  # the smallest r with P(R <= r) >= alpha
+    transform = lambda x: rho - np.maximum(rho - x, 0.0) / alpha  # noqa: E731
+    expected = transform(raw) + np.where(term, gamma * transform(0.0) * tail_sum, 0.0)
+    np.testing.assert_allclose(recorder.rollouts[0]["rewards"], expected, rtol=1e-4, atol=1e-4)
+    assert transform(0.0) == pytest.approx(rho * (1 - 1 / alpha))  # R~(0) = rho (1 - 1/alpha): -4 rho a step
 
 
 BANDIT_STD = float(np.exp(-2.0))
@@ -169,7 +257,7 @@ def test_risk_ppo_reaches_the_bandits_risk_averse_optimum_where_plain_ppo_does_n
     (rollout,) = recorder.rollouts
     assert not np.allclose(rollout["rewards"], loaded.rollout_buffer.raw_rewards)  # still R~, not r
     np.testing.assert_allclose(rollout["rewards"][:, 0],
-                               by_hand_mean_rmad(np.zeros(400), loaded.rollout_buffer.raw_rewards[:, 0], 1.2),
+                               by_hand_mean_rmad(np.zeros(400), loaded.rollout_buffer.raw_rewards[:, 0], 1.2)[0],
                                rtol=1e-5, atol=1e-5)  # fmt: skip
 
 

@@ -29,15 +29,16 @@ def minute_csv(path, days=("2020-03-02", "2020-03-03"), bars=8, start=100.0, see
     return times, prices
 
 
-def series_env(prices, bars_per_day, window=2, fee=1e-3, **kwargs):
-    """A TradingEnv over explicit prices, `bars_per_day` minute bars a day on consecutive days."""
+def series_env(prices, bars_per_day, window=2, fee=1e-3, normalize_prices=False, **kwargs):
+    """A TradingEnv over explicit prices, `bars_per_day` minute bars a day on consecutive days
+    (in price units unless `normalize_prices`)."""
     from rewardrisk.envs.prices import PriceSeries
 
     n_days = len(prices) // bars_per_day
     times = np.array([np.datetime64("2021-01-04T10:00") + np.timedelta64(d, "D") + np.timedelta64(i, "m")
                       for d in range(n_days) for i in range(bars_per_day)], "datetime64[s]")  # fmt: skip
     series = PriceSeries(times, np.asarray(prices, float), np.arange(len(prices)) + 2, "test")
-    return TradingEnv(series, window=window, fee=fee, window_from="day", **kwargs)
+    return TradingEnv(series, window=window, fee=fee, window_from="day", normalize_prices=normalize_prices, **kwargs)
 
 
 # --- loaders --------------------------------------------------------------------------------
@@ -185,6 +186,80 @@ def test_shorter_days_end_early_and_vmap_agrees_with_single_steps():
         state = state_b
     day = np.asarray(jax.vmap(lambda k: env.reset(k, params)[1].inner[0])(keys))
     np.testing.assert_array_equal(done_at, steps[day])  # every episode ends after its day's decisions
+
+
+def test_a_half_day_is_followed_by_a_flat_zero_tail():
+    """A day shorter than the longest terminates; its tail is absorbing with reward 0 (docs/math.md §1.2):
+    the trainer's occupancy sample gets the tail's mass sum_{j=k+1}^{T-1} gamma^j at reward 0."""
+    from rewardrisk.rl.rollout import reset_envs, rollout
+    from rewardrisk.training import TrainConfig, Trainer
+
+    prices = 50 + np.cumsum(np.random.default_rng(2).normal(size=2 * 9))
+    env = series_env(prices, bars_per_day=9, window=3, validation_per_month=0)
+    assert env.absorbing_termination and float(env.tail_reward(None)) == 0.0
+    assert env.days.steps.tolist() == [5, 5]
+    short = np.array([5, 3])
+    params = env.default_params
+    env.default_params = type(params)(params.diffs, jnp.asarray(short, jnp.int32), params.days, params.scale, params.fee)
+    trainer = Trainer(TrainConfig(env="trading", algo="ppo", batch_size=40, n_envs=4, gamma=0.9), env=env)
+    state = trainer.init(jax.random.PRNGKey(0))
+    trans, _, _ = rollout(env, trainer.policy, state.policy_params, state.critic_params,
+                          reset_envs(env, jax.random.PRNGKey(1), 4), jax.random.PRNGKey(2), 10, 0.9)  # fmt: skip
+    r, w, tail_length = trainer.weighted_sample(trans)
+    term = np.asarray(trans.terminated)
+    assert term.any() and (np.asarray(trans.time)[term] == 2).all()  # the short day ends after decision k = 2
+    assert (np.asarray(tail_length)[term] == 2).all()  # steps 3 and 4 of T = 5 follow as the tail
+    k = np.asarray(trans.time).reshape(-1)
+    mass = np.concatenate([0.9**k, np.where(term.reshape(-1), 0.9**3 + 0.9**4, 0.0)])
+    np.testing.assert_allclose(np.asarray(w), mass / mass.sum(), rtol=1e-5)
+    assert (np.asarray(r)[k.size:][term.reshape(-1)] == 0.0).all()
+
+
+def test_rewards_are_relative_to_the_days_price_and_the_fee_in_basis_points():
+    """By default a day's prices are divided by its price at the first decision and the fee is 0.01 bp
+    (1e-6 of the price); fee_bps sets it; a fee in price units is divided by the same price; without
+    normalisation a fee in basis points is in price units of each day's price."""
+    prices = [100.0, 101.0, 103.0, 102.0, 104.0, 104.5, 103.0]  # decisions at bars 2..5, p_0 = 103
+
+    def rewards(**kwargs):
+        env = series_env(prices, bars_per_day=7, window=2, validation_per_month=0, **kwargs)
+        obs, state = env.reset(jax.random.PRNGKey(0))
+        out = []
+        for a in (1, -1, -1, 0):
+            obs, state, reward, *_ = env.step(jax.random.PRNGKey(1), state, jnp.int32(a + 1))
+            out.append(float(reward))
+        return np.array(out)
+
+    moves = np.array([1 * -1.0, -1 * 2.0, -1 * 0.5, 0.0])  # a (p_{t+1} - p_t) for long, short, short, flat
+    changes = np.array([1, 2, 0, 1])
+    np.testing.assert_allclose(rewards(fee=None, normalize_prices=True), moves / 103 - 1e-6 * changes, rtol=1e-5)
+    np.testing.assert_allclose(rewards(fee=None, fee_bps=10.0, normalize_prices=True), moves / 103 - 1e-3 * changes,
+                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(rewards(fee=0.5, normalize_prices=True), (moves - 0.5 * changes) / 103, rtol=1e-5)
+    np.testing.assert_allclose(rewards(fee=None, fee_bps=10.0), moves - 1e-3 * 103 * changes, rtol=1e-5)
+    with pytest.raises(RewardRiskError, match="give the fee once"):
+        series_env(prices, bars_per_day=7, fee=0.1, fee_bps=1.0, validation_per_month=0)
+    with pytest.raises(RewardRiskError, match="fee_bps must be a finite number >= 0"):
+        series_env(prices, bars_per_day=7, fee=None, fee_bps=-1.0, validation_per_month=0)
+
+
+def test_a_session_window_gives_the_papers_forex_day(tmp_path):
+    """HistData M1 bars round the clock; session 01:00-21:29 keeps the paper's 1230 prices a day,
+    so 1230 - 60 - 1 = 1169 decisions a day (the paper's batch 9352 is 8 such days)."""
+    path = tmp_path / "DAT_ASCII_EURUSD_M1_2017.csv"
+    rng = np.random.default_rng(0)
+    minutes = np.arange(np.datetime64("2017-03-06T00:00"), np.datetime64("2017-03-09T00:00"), np.timedelta64(1, "m"))
+    prices = 1.06 + np.cumsum(rng.normal(0, 1e-4, len(minutes)))
+    lines = [f"{str(t)[:10].replace('-', '')} {str(t)[11:13]}{str(t)[14:16]}00;{p:.5f};{p:.5f};{p:.5f};{p:.5f};0"
+             for t, p in zip(minutes, prices)]  # fmt: skip
+    path.write_text("\n".join(lines) + "\n")
+    env = envs.make(f"trading:{path}", session="01:00-21:29", validation_per_month=0)
+    assert env.days.steps.tolist() == [1169] * 3 and env.horizon == 1169
+    assert str(env.days.decision_times[0, 0])[11:16] == "02:00" and str(env.days.decision_times[0, -1])[11:16] == "21:28"
+    for bad, message in (("21:29-01:00", "must start before it ends"), ("1-2", "must be 'HH:MM-HH:MM'"),
+                         ("01:00-24:30", "hours run 0-23")):  # fmt: skip
+        with pytest.raises(RewardRiskError, match=message):
+            envs.make(f"trading:{path}", session=bad)
 
 
 def test_validation_days_are_never_trained_on():

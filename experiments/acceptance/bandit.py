@@ -8,6 +8,7 @@ bandit. Reports per level the gap optimum - mean over seeds, and the distance
 of the mean |a| from the optimal action. Targets: gap <= 0.02, action <= 0.05.
 
     .venv/bin/python experiments/acceptance/bandit.py [--steps 500000] [--out results/acceptance-bandit]
+        [--line-search first-order]   # RMAD-TRPO's line search (docs/math.md §4.1; default: the paper's bound)
 """
 
 import argparse
@@ -40,6 +41,7 @@ def main():
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--algos", nargs="*", default=ALGOS)
     parser.add_argument("--out", default="results/acceptance-bandit")
+    parser.add_argument("--line-search", default="bound", choices=["bound", "first-order"])
     args = parser.parse_args()
     rows, timings = [], {}
     start = time.perf_counter()
@@ -47,7 +49,8 @@ def main():
         algo = get_algorithm(name)
         levels = PAPER_LEVELS["bandit"][algo.risk_param]
         t0 = time.perf_counter()
-        result = train(paper_config("bandit", name, total_steps=args.steps), levels, range(args.seeds), progress=True)
+        config = paper_config("bandit", name, total_steps=args.steps, rmad_line_search=args.line_search)
+        result = train(config, levels, range(args.seeds), progress=True)
         timings[name] = time.perf_counter() - t0
         actions = mean_actions(result)
         for i, level in enumerate(levels):

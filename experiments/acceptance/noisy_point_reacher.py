@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from rewardrisk import envs
 from rewardrisk.rl.algorithms import get_algorithm
 from rewardrisk.io import atomic_write_text
 from rewardrisk.evaluation.episodes import policy_actor, rollout_episodes
@@ -53,7 +54,7 @@ def main():
     parser.add_argument("--out", default="results/acceptance-noisy-point-reacher")
     args = parser.parse_args()
     rows, timings = [], {}
-    grid = family(ENV).grid
+    grid = family(envs.make(ENV)).grid
     for name in args.algos:
         algo = get_algorithm(name)
         levels = PAPER_LEVELS[ENV][algo.risk_param]

@@ -14,9 +14,20 @@ After each rollout the algorithm weighs every step by the discounted occupancy
 measure, w = gamma^k / sum gamma^k, k the step's time index within its
 episode (counted by the algorithm, so any env works; docs/math.md §1), computes
 the objective's batch statistics (J, psi, rho, ...) and replaces each reward r
-by R~(r). A step that SB3 bootstraps because its episode was truncated keeps
-SB3's gamma V(final observation), V being the critic of R~; a termination ends
-the episode. Then advantages and returns are SB3's. `learn`, callbacks,
+by R~(r). The task is the one the library trains (docs/math.md §7):
+
+- `horizon` is the env's time limit (its `TimeLimit`) unless given; reaching it
+  ends the task, so nothing is bootstrapped there. `horizon="infinite"` (or an env
+  with no time limit) makes it an infinite-horizon task: every truncation keeps
+  SB3's bootstrap gamma V(final observation), V being the critic of R~.
+- A termination enters an absorbing state paying the env's `absorbing_reward`
+  (the `AbsorbingTermination` wrapper's, else 0) a step until the horizon: the
+  tail is one more sample of the statistics, and its value
+  gamma R~(r_abs) (1 - gamma^L) / (1 - gamma), L = T - k - 1, is added to the
+  terminating step's reward.
+- A truncation before the horizon keeps SB3's bootstrap.
+
+Then advantages and returns are SB3's. `learn`, callbacks,
 `save`/`load`, VecEnvs and `predict` are SB3's too.
 
 The logger records, per rollout, `risk/J`, `risk/rmad`, `risk/rcvar` (at the
@@ -30,6 +41,7 @@ unpickles on `load`: load only files you trust, as SB3 says of its own.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax.numpy as jnp
@@ -47,16 +59,21 @@ from rewardrisk.risk.occupancy import occupancy_weights
 
 __all__ = ["RiskPPO", "RiskTRPO", "StepClock", "RiskRolloutBuffer"]
 
+TIME_LIMIT, INFINITE = "time-limit", "infinite"  # the two horizons that are not a number of steps
+
 
 class StepClock(VecEnvWrapper):
-    """Counts each env's time index within its episode and keeps the rewards of the last step as
-    the env returned them (SB3 adds its truncation bootstrap to them afterwards)."""
+    """Counts each env's time index within its episode and keeps what the last step was as the env
+    returned it: its rewards (SB3 adds its truncation bootstrap to them afterwards) and whether it
+    terminated or was truncated."""
 
     def __init__(self, venv):
         super().__init__(venv)
         self.time = np.zeros(self.num_envs, np.int64)
         self.last_time = np.zeros(self.num_envs, np.int64)
         self.last_rewards = np.zeros(self.num_envs, np.float64)
+        self.last_terminated = np.zeros(self.num_envs, bool)
+        self.last_truncated = np.zeros(self.num_envs, bool)
 
     def reset(self):
         self.time[:] = 0
@@ -66,13 +83,17 @@ class StepClock(VecEnvWrapper):
         obs, rewards, dones, infos = self.venv.step_wait()
         self.last_time = self.time.copy()
         self.last_rewards = np.asarray(rewards, np.float64).copy()
+        truncated = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos])
+        self.last_truncated = np.asarray(dones, bool) & truncated
+        self.last_terminated = np.asarray(dones, bool) & ~truncated
         self.time = np.where(dones, 0, self.time + 1)  # vector envs reset a finished episode at once
         return obs, rewards, dones, infos
 
 
 class RiskRolloutBuffer(RolloutBuffer):
-    """SB3's rollout buffer, keeping each step's raw reward and time index beside the reward SB3
-    stores, and handing the rollout to `transform` before advantages are computed."""
+    """SB3's rollout buffer, keeping each step's raw reward, time index, termination and truncation
+    beside the reward SB3 stores, and handing the rollout to `transform` before advantages are
+    computed."""
 
     clock: StepClock | None = None
     transform: Any = None  # buffer -> None: replaces buffer.rewards by R~ (the algorithm's)
@@ -81,10 +102,14 @@ class RiskRolloutBuffer(RolloutBuffer):
         super().reset()
         self.raw_rewards = np.zeros((self.buffer_size, self.n_envs), np.float64)
         self.times = np.zeros((self.buffer_size, self.n_envs), np.int64)
+        self.terminated = np.zeros((self.buffer_size, self.n_envs), bool)
+        self.truncated = np.zeros((self.buffer_size, self.n_envs), bool)
 
     def add(self, obs, action, reward, episode_start, value, log_prob) -> None:
         self.raw_rewards[self.pos] = self.clock.last_rewards
         self.times[self.pos] = self.clock.last_time
+        self.terminated[self.pos] = self.clock.last_terminated
+        self.truncated[self.pos] = self.clock.last_truncated
         super().add(obs, action, reward, episode_start, value, log_prob)
 
     def compute_returns_and_advantage(self, last_values, dones) -> None:
@@ -96,11 +121,14 @@ class _RiskAlgorithm:
     """What RiskPPO and RiskTRPO add to their SB3 parent: the objective, and R~ in the buffer."""
 
     def __init__(self, policy, env, objective: o.Objective | None = None, *, curriculum_tau: float | None = None,
-                 metric_alpha: float = 0.1, _init_setup_model: bool = True, **kwargs):  # fmt: skip
+                 metric_alpha: float = 0.1, horizon: int | str = TIME_LIMIT, _init_setup_model: bool = True,
+                 **kwargs):  # fmt: skip
         if _init_setup_model:  # (SB3's `load` builds the model empty, then restores these)
             _check_objective(objective, curriculum_tau)
             check_alpha(metric_alpha, "metric_alpha")
+            _check_horizon(horizon)
         self.objective = objective
+        self.horizon = horizon
         self.curriculum_tau = curriculum_tau
         self.metric_alpha = metric_alpha
         self.rollouts_done = 0
@@ -134,16 +162,49 @@ class _RiskAlgorithm:
         alpha = o.alpha_curriculum(self.rollouts_done, self.objective.alpha, self.curriculum_tau)
         return dataclasses.replace(self.objective, alpha=alpha)
 
+    def task_horizon(self) -> float:
+        """T of the task (docs/math.md §7): the given horizon, else the env's time limit, else inf."""
+        if self.horizon == INFINITE:
+            return math.inf
+        if self.horizon != TIME_LIMIT:
+            return float(self.horizon)
+        try:
+            limits = self.env.get_attr("_max_episode_steps")  # gymnasium's TimeLimit
+        except AttributeError:
+            return math.inf
+        if len(set(limits)) != 1:
+            raise RewardRiskError(f"the envs have different time limits {sorted(set(limits))}; give horizon=T")
+        return float(limits[0])
+
+    def absorbing_rewards(self) -> np.ndarray:
+        """[n_envs] reward a step after a termination: the env's `absorbing_reward`, else 0 (§1.2)."""
+        try:
+            return np.asarray(self.env.get_attr("absorbing_reward"), np.float64)
+        except AttributeError:
+            return np.zeros(self.env.num_envs)
+
     def _transform_rewards(self, buffer: RiskRolloutBuffer) -> None:
-        """buffer.rewards <- R~(raw reward) + what SB3 added to it (gamma V(final observation) where
-        an episode was truncated), with the statistics of this whole rollout (docs/math.md §1, §3)."""
+        """buffer.rewards <- R~(raw reward), plus gamma times the absorbing tail's value at a
+        termination, plus SB3's gamma V(final observation) at a truncation before the horizon, with
+        the statistics of this whole rollout and its tails (docs/math.md §1, §3, §7)."""
         objective = self.current_objective()
-        r = jnp.asarray(buffer.raw_rewards.reshape(-1), jnp.float32)
-        w = occupancy_weights(jnp.asarray(buffer.times.reshape(-1)), self.gamma)
+        T, k, gamma = self.task_horizon(), buffer.times, float(self.gamma)
+        if (k >= T).any():
+            raise RewardRiskError(f"an episode ran past the horizon {int(T)}: end it there (gymnasium's TimeLimit), "
+                                  "or give horizon='infinite'")  # fmt: skip
+        terminated = buffer.terminated
+        tail_length = np.where(terminated, T - k - 1.0, 0.0)
+        r_abs = np.broadcast_to(self.absorbing_rewards(), k.shape)
+        tail_reward = np.where(terminated, r_abs, 0.0)
+        r = jnp.asarray(np.concatenate([buffer.raw_rewards.reshape(-1), tail_reward.reshape(-1)]), jnp.float32)
+        w = occupancy_weights(jnp.asarray(k.reshape(-1)), gamma, absorbing_tail=jnp.asarray(tail_length.reshape(-1)))
         stats = objective.stats(r, w)
-        r_tilde = np.asarray(objective.channel_rewards(r, stats)[..., 0], np.float64).reshape(buffer.rewards.shape)
-        bootstrap = buffer.rewards - buffer.raw_rewards
-        buffer.rewards = (r_tilde + bootstrap).astype(buffer.rewards.dtype)
+        transformed = lambda x: np.asarray(objective.channel_rewards(jnp.asarray(x, jnp.float32), stats)[..., 0],
+                                           np.float64)  # noqa: E731
+        tail_value = np.where(terminated, transformed(r_abs) * (1.0 - gamma**tail_length) / (1.0 - gamma), 0.0)
+        sb3_bootstrap = np.where(buffer.truncated & (k + 1 < T), buffer.rewards - buffer.raw_rewards, 0.0)
+        new = transformed(buffer.raw_rewards) + gamma * tail_value + sb3_bootstrap
+        buffer.rewards = new.astype(buffer.rewards.dtype)
         self.rollouts_done += 1
         alpha = getattr(objective, "alpha", self.metric_alpha)
         self.logger.record("risk/J", float(m.expected_reward(r, w)))
@@ -159,6 +220,14 @@ def _clock_of(env) -> StepClock | None:
             return env
         env = getattr(env, "venv", None)
     return None
+
+
+def _check_horizon(horizon) -> None:
+    if horizon in (TIME_LIMIT, INFINITE):
+        return
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise RewardRiskError(f"horizon must be an integer >= 1, {TIME_LIMIT!r} (the env's time limit) or "
+                              f"{INFINITE!r}, got {horizon!r}")  # fmt: skip
 
 
 def _check_objective(objective, curriculum_tau) -> None:
@@ -178,9 +247,11 @@ def _check_objective(objective, curriculum_tau) -> None:
 
 class RiskPPO(_RiskAlgorithm, PPO):
     """SB3's PPO on the transformed reward of `objective` (module docstring). Every other argument
-    is PPO's; `curriculum_tau` runs RCVaR's alpha curriculum over rollouts."""
+    is PPO's; `curriculum_tau` runs RCVaR's alpha curriculum over rollouts; `horizon` is the task's
+    (the env's time limit by default, or "infinite")."""
 
 
 class RiskTRPO(_RiskAlgorithm, TRPO):
     """sb3-contrib's TRPO on the transformed reward of `objective` (module docstring). Every other
-    argument is TRPO's; `curriculum_tau` runs RCVaR's alpha curriculum over rollouts."""
+    argument is TRPO's; `curriculum_tau` runs RCVaR's alpha curriculum over rollouts; `horizon` as
+    RiskPPO's."""

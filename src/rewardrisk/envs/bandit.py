@@ -38,6 +38,7 @@ class Bandit(FunctionalEnv):
     observation_bounds = ((0.0, 0.0), (1.0, 1.0))
     horizon = 1
     gamma = 0.99  # irrelevant with one-step episodes
+    absorbing_termination = False  # episodes end only at the horizon
     default_params = BanditParams()
 
     def _reset(self, key, params):

@@ -7,10 +7,11 @@ and the capabilities an env may offer to evaluation (docs/math.md §5-§6).
 `params` is a frozen pytree dataclass, so one compiled rollout serves every
 parameterisation, and everything vmaps over keys and params. Episodes have a
 fixed horizon T; `truncated` is True exactly at the horizon (docs/math.md §1.2:
-nothing is bootstrapped there). An env with absorbing termination declares
-`absorbing_reward` (docs/math.md §1.2), or overrides `absorbing_termination` and
-`tail_reward` when the reward paid after termination depends on the terminal
-state; otherwise a terminated episode pays nothing more.
+nothing is bootstrapped there). A termination before the horizon is always
+absorbing (docs/math.md §1.2): the tail pays `absorbing_reward` a step until the
+horizon, 0 unless the env declares another (or overrides `tail_reward` when it
+depends on the terminal state). An env whose episodes never terminate says so
+with `absorbing_termination = False`, which spares its batches the tail samples.
 Observations end with the "time remaining" feature (T - k) / T.
 
 Capabilities (each None / False / empty unless an env has it):
@@ -88,17 +89,13 @@ class FunctionalEnv:
     observation_bounds: tuple[tuple[float, ...], tuple[float, ...]]  # (low, high) per component
     horizon: int
     gamma: float
-    absorbing_reward: float | None = None
+    absorbing_reward: float = 0.0  # paid a step after a termination, until the horizon (docs/math.md §1.2)
+    absorbing_termination: bool = True  # False: episodes end only at the horizon (no tails to count)
     default_params: Any = None
 
-    @property
-    def absorbing_termination(self) -> bool:
-        """Whether a terminated episode is followed by an absorbing tail until the horizon (docs/math.md §1)."""
-        return self.absorbing_reward is not None
-
     def tail_reward(self, state: EnvState, params=None):
-        """The reward paid at every step after an absorbing termination that ended in `state`."""
-        return jnp.asarray(0.0 if self.absorbing_reward is None else self.absorbing_reward, jnp.float32)
+        """The reward paid at every step after a termination that ended in `state`."""
+        return jnp.asarray(self.absorbing_reward, jnp.float32)
 
     # Capabilities (see the module docstring) ---------------------------------------------
     evaluation_columns: tuple[str, ...] = ()

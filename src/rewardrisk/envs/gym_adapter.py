@@ -8,7 +8,9 @@ does the import itself. (gymnasium 1.x loads no plugin entry points.)
 Reaching the horizon is reported as `terminated`, not `truncated`: the task is
 finite-horizon with the time remaining in the observation, so nothing follows
 the horizon (docs/math.md §1.2), and peers that bootstrap on truncation (SB3) would
-otherwise see a different task.
+otherwise see a different task. Each id is registered with its horizon as
+`max_episode_steps`, so a peer can read the task's horizon from its `TimeLimit`
+(`rewardrisk.sb3` does), and `absorbing_reward` is the env's (docs/math.md §1.2).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ class GymnasiumEnv(gymnasium.Env):
         self._jit_reset = jax.jit(self._reset_fn)
         self._jit_step = jax.jit(self._step_fn)
         self._state = self._rng = None
+        self.absorbing_reward = float(self.env.absorbing_reward)
 
     # One compiled call per step: the JAX key travels with the state (no key built per step).
     def _reset_fn(self, key):
@@ -81,7 +84,8 @@ class GymnasiumEnv(gymnasium.Env):
 def register() -> None:
     for name, gym_id in GYM_IDS.items():
         if gym_id not in gymnasium.registry:
-            gymnasium.register(id=gym_id, entry_point=GymnasiumEnv, kwargs={"env": name}, disable_env_checker=True)
+            gymnasium.register(id=gym_id, entry_point=GymnasiumEnv, kwargs={"env": name}, disable_env_checker=True,
+                               max_episode_steps=ENVS[name].horizon)  # fmt: skip
 
 
 assert set(GYM_IDS) == set(ENVS)

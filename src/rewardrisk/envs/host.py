@@ -8,7 +8,9 @@
 
 A HostEnv describes the task as the trainer sees it, like a functional env does:
 `action_space` (Box or Discrete), `observation_size` (the time-remaining feature
-included), `horizon`, `gamma`, `absorbing_termination`; and it builds the
+included), `horizon`, `gamma`, `absorbing_reward` (what a step of the absorbing
+tail after a termination pays: the `AbsorbingTermination` wrapper's, else 0,
+docs/math.md §1.2); and it builds the
 (vector of) wrapped gymnasium envs that the host rollout steps. The horizon is
 the env's time limit unless given; an env without one needs `horizon=`.
 Observations that are not a flat Box are flattened (a Discrete one one-hot).
@@ -103,10 +105,10 @@ class HostEnv:
         self.action_space = _action_space(probe.action_space, self.name)
         wrapped = self._wrap(probe)
         self.observation_size = int(wrapped.observation_space.shape[0])
-        try:
+        try:  # declared by `AbsorbingTermination`; otherwise a termination is absorbing with reward 0 (§1.2)
             self.absorbing_reward = float(wrapped.get_wrapper_attr("absorbing_reward"))
         except AttributeError:
-            self.absorbing_reward = None
+            self.absorbing_reward = 0.0
         if not self.single_instance:
             wrapped.close()
         self._probe = wrapped if self.single_instance else None
@@ -133,9 +135,7 @@ class HostEnv:
         return cls(lambda: env, name=name or USER_PREFIX + _env_name(env), gamma=gamma, horizon=horizon, single_instance=True)
 
     # --- what the trainer sees ---------------------------------------------------------
-    @property
-    def absorbing_termination(self) -> bool:
-        return self.absorbing_reward is not None
+    absorbing_termination = True  # a termination before the horizon is followed by its tail (§1.2)
 
     def make_env(self) -> gymnasium.Env:
         """One wrapped env: flat observations, then the horizon and its time-remaining feature."""

@@ -33,6 +33,7 @@ class PointReacher(FunctionalEnv):
     observation_bounds = ((-10.0, 0.0), (10.0, 1.0))
     horizon = 10
     gamma = 0.9
+    absorbing_termination = False  # episodes end only at the horizon
     default_params = PointReacherParams()
     noisy = False
 

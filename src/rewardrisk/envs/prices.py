@@ -232,12 +232,35 @@ class TradingDays:
 WINDOW_FROM = ("auto", "day", "series")
 
 
+SESSION = re.compile(r"^\s*(\d{1,2}):(\d{2})\s*-\s*(\d{1,2}):(\d{2})\s*$")
+
+
+def session_bars(series: PriceSeries, session: str) -> PriceSeries:
+    """The bars whose clock time lies in the session "HH:MM-HH:MM" (both ends included)."""
+    match = SESSION.match(session) if isinstance(session, str) else None
+    if match is None:
+        raise RewardRiskError(f"session must be 'HH:MM-HH:MM' (clock times, e.g. '01:00-21:29'), got {session!r}")
+    h0, m0, h1, m1 = (int(g) for g in match.groups())
+    if not (h0 < 24 and h1 < 24 and m0 < 60 and m1 < 60):
+        raise RewardRiskError(f"session {session!r}: hours run 0-23 and minutes 0-59")
+    start, end = h0 * 60 + m0, h1 * 60 + m1
+    if start >= end:
+        raise RewardRiskError(f"session {session!r} must start before it ends within one day; for a day that "
+                              "starts in the evening, shift days with day_start instead")  # fmt: skip
+    minute = (series.times - series.times.astype("datetime64[D]")).astype("timedelta64[m]").astype(np.int64)
+    keep = (minute >= start) & (minute <= end)
+    if not keep.any():
+        raise RewardRiskError(f"{series.source}: no bar lies in the session {session}")
+    return PriceSeries(series.times[keep], series.prices[keep], series.lines[keep], series.source)
+
+
 def split_days(series: PriceSeries, *, window: int = 60, window_from: str = "auto", day_start: float = 0.0,
-               min_day_bars: int | None = None) -> TradingDays:  # fmt: skip
+               session: str | None = None, min_day_bars: int | None = None) -> TradingDays:  # fmt: skip
     """One episode per trading day (docs/math.md §5.2).
 
     A trading day is a local calendar day shifted by `day_start` hours (forex days
-    start in the evening). With `window_from="day"` a day's first `window` differences
+    start in the evening); with `session` ("01:00-21:29") only the bars inside those
+    clock times count. With `window_from="day"` a day's first `window` differences
     are its first observation and trading starts after them; with "series" trading
     starts at the day's first bar and the window reaches into earlier bars, so days
     without `window` earlier differences (the first ones) are left out. "auto" takes
@@ -252,6 +275,8 @@ def split_days(series: PriceSeries, *, window: int = 60, window_from: str = "aut
         raise RewardRiskError(f"window_from must be one of {', '.join(WINDOW_FROM)}, got {window_from!r}")
     if not -24 < day_start < 24:
         raise RewardRiskError(f"day_start must lie in (-24, 24) hours, got {day_start!r}")
+    if session is not None:
+        series = session_bars(series, session)
     shifted = series.times - np.timedelta64(int(round(day_start * 3600)), "s")
     day_of_bar = shifted.astype("datetime64[D]")
     starts = np.flatnonzero(np.r_[True, day_of_bar[1:] != day_of_bar[:-1]])

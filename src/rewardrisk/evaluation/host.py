@@ -52,7 +52,7 @@ def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Epis
                     row = slot[e] + finished[e]
                     rewards[row, : time[e]] = current[e, : time[e]]
                     lengths[row], terminated_out[row] = time[e], bool(terminated[e])
-                    tail[row] = (env.absorbing_reward or 0.0) if terminated[e] else 0.0
+                    tail[row] = env.absorbing_reward if terminated[e] else 0.0
                     finished[e] += 1
                 current[e], time[e] = 0.0, 0
     finally:

@@ -17,7 +17,7 @@ Each objective gives
   - what an optimiser needs, as advantage channels: `n_channels`,
     `channel_rewards(r, stats)` (one per channel), `direction_advantage`
     (the advantage whose surrogate gradient is the search direction) and
-    `surrogate(ratio, advantages)` (TRPO's line-search objective). One channel,
+    `surrogate(ratio, advantages, stats)` (TRPO's line-search objective). One channel,
     R~, unless an objective says otherwise (Mean-RMAD with `two_channels`,
     docs/math.md §4.1).
 
@@ -33,10 +33,13 @@ from typing import Any, Callable, ClassVar
 import jax
 import jax.numpy as jnp
 
-from rewardrisk.errors import check_alpha, check_lam, check_nonnegative, check_semi_beta
+from rewardrisk.errors import RewardRiskError, check_alpha, check_lam, check_nonnegative, check_semi_beta
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.measures import as_sample, negative_part
 from rewardrisk.risk.occupancy import normalise
+
+
+LINE_SEARCHES = ("bound", "first-order")  # RMAD-TRPO's line-search objectives (docs/math.md §4.1)
 
 
 def _last(x):
@@ -107,8 +110,8 @@ class Objective:
         """The advantage [...] whose surrogate gradient is the policy's search direction."""
         return advantages[..., 0]
 
-    def surrogate(self, ratio, advantages):
-        """The line-search objective L(theta): mean(ratio A~)."""
+    def surrogate(self, ratio, advantages, stats=None):
+        """The line-search objective L(theta): mean(ratio A~); `stats` are the batch's statistics."""
         return jnp.mean(ratio * advantages[..., 0])
 
 
@@ -134,11 +137,14 @@ class MeanRMAD(Objective):
 
     lam: Any
     two_channels: bool = _static(False)
+    line_search: str = _static("bound")  # two channels: "bound" (the paper's) or "first-order" (§4.1)
     name: ClassVar[str] = "mean_rmad"
     risk_param: ClassVar[str] = "lam"
 
     def __post_init__(self):
         check_lam(self.lam)
+        if self.line_search not in LINE_SEARCHES:
+            raise RewardRiskError(f"line_search must be one of {', '.join(LINE_SEARCHES)}, got {self.line_search!r}")
 
     @property
     def n_channels(self) -> int:
@@ -157,11 +163,16 @@ class MeanRMAD(Objective):
             return super().direction_advantage(advantages, stats)
         return advantages[..., 1] + self.lam * stats["psi"] * advantages[..., 0]
 
-    def surrogate(self, ratio, advantages):
-        """L = mean(ratio A^lam) - lam |mean(ratio A)|."""
+    def surrogate(self, ratio, advantages, stats=None):
+        """With two channels (docs/math.md §4.1), Delta J estimated by mean((ratio - 1) A), 0 at the old
+        policy whatever the batch mean of A: "bound", the paper's L = mean(ratio A^lam) - lam |Delta J|;
+        "first-order", mean(ratio A^lam) + lam psi Delta J."""
         if not self.two_channels:
-            return super().surrogate(ratio, advantages)
-        return jnp.mean(ratio * advantages[..., 1]) - self.lam * jnp.abs(jnp.mean(ratio * advantages[..., 0]))
+            return super().surrogate(ratio, advantages, stats)
+        delta_j = jnp.mean((ratio - 1.0) * advantages[..., 0])
+        if self.line_search == "first-order":
+            return jnp.mean(ratio * advantages[..., 1]) + self.lam * stats["psi"] * delta_j
+        return jnp.mean(ratio * advantages[..., 1]) - self.lam * jnp.abs(delta_j)
 
     def _raw(self, r, w):
         return m.mean_rmad.raw(r, w, self.lam)

@@ -37,15 +37,19 @@ class Algorithm:
     def objective_name(self) -> str:
         return getattr(self.objective, "name", "custom")
 
-    def make_objective(self, level=None, *, iteration=0, curriculum_tau=None, offset: bool = True) -> o.Objective:
+    def make_objective(self, level=None, *, iteration=0, curriculum_tau=None, offset: bool = True,
+                       line_search: str = "bound") -> o.Objective:  # fmt: skip
         """The objective at risk level `level` (traced or not) in iteration `iteration`.
 
         RCVaR: the curriculum (docs/math.md §3.3) when `curriculum_tau` is given,
-        and the offset form unless `offset` is False.
+        and the offset form unless `offset` is False. Two-channel Mean-RMAD: its
+        line search (docs/math.md §4.1).
         """
         if not isinstance(self.objective, type):  # a user's level -> Objective
             return self.objective(level)
         kwargs = dict(self.options)
+        if kwargs.get("two_channels"):
+            kwargs["line_search"] = line_search
         if self.risk_param == "alpha":
             kwargs["offset"] = offset
             if curriculum_tau is not None:

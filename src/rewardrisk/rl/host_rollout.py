@@ -147,7 +147,7 @@ class HostRollout:
         time = np.stack(time_l)
         at_horizon = truncated & (time + 1 >= T)
         cut = truncated & ~at_horizon
-        tail = np.where(terminated, self.env.absorbing_reward or 0.0, 0.0)
+        tail = np.where(terminated, self.env.absorbing_reward, 0.0)
         episode_return = self._episode_returns(reward, time, terminated | truncated, terminated, tail)
         action = packed[..., :n_act] if self._continuous else packed[..., 0].astype(np.int32)
         trans = Transition(

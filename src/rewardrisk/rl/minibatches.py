@@ -21,6 +21,7 @@ class Batch(NamedTuple):
     advantage: jax.Array  # [N] the (combined) advantage driving the policy
     advantages: jax.Array  # [N, C] every channel, raw
     targets: jax.Array  # [N, C] critic targets
+    weight: jax.Array | None = None  # [N] the surrogates' per-step weights (mean 1); None: a plain mean
 
 
 TIE_CHANCE = 1e-4  # bound on the chance that `shuffled_indices` is not exactly uniform

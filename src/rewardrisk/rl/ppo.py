@@ -53,6 +53,8 @@ def ppo_loss(params, policy, batch: Batch, cfg: PPOConfig):
     log_prob = policy.log_prob(dist, batch.action)
     ratio = jnp.exp(log_prob - batch.log_prob)
     adv = (batch.advantage - batch.advantage.mean()) / (batch.advantage.std() + 1e-8)
+    if batch.weight is not None:  # weight > 0 commutes with the clip's min (docs/math.md §4.0)
+        adv = adv * batch.weight
     policy_loss = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv))
     value_loss = jnp.mean(jnp.sum((critic(params["critic"], batch.obs) - batch.targets) ** 2, axis=-1))
     entropy = jnp.mean(policy.entropy(dist))
@@ -94,8 +96,8 @@ class PPO:
     def init(self, policy_params, critic_params):
         return self._adam().init({"policy": policy_params, "critic": critic_params})
 
-    def update(self, state, policy_params, critic_params, batch: Batch, key, objective):
-        """PPO needs only the batch's direction advantage; `objective` is the TRPO interface's."""
+    def update(self, state, policy_params, critic_params, batch: Batch, key, objective, stats=None):
+        """PPO needs only the batch's direction advantage; `objective` and `stats` are the TRPO interface's."""
         params = {"policy": policy_params, "critic": critic_params}
         params, state, info = ppo_update(params, state, self._adam(), self.policy, batch, key, self.config)
         return params["policy"], params["critic"], state, info

@@ -2,10 +2,12 @@
 
 1. g = gradient of the surrogate mean(ratio * A_dir) (+ entropy bonus) at theta_old;
 2. x = F^{-1} g by conjugate gradient (15 iterations, damping 0.1), F the
-   Fisher matrix of the mean KL, applied as Fisher-vector products; on every
-   `fvp_subsample`-th sample of the batch when that is > 1 (the TRPO of OpenAI
-   baselines uses every 5th: F is an average over states, which a fifth of
-   them estimates well, at a fifth of the cost of CG's 16 products);
+   Fisher matrix of the mean KL, applied as Fisher-vector products; on a random
+   1/`fvp_subsample` of the batch's states when that is > 1 (the TRPO of OpenAI
+   baselines uses a fifth: F is an average over states, which a fifth of them
+   estimates well, at a fifth of the cost of CG's 16 products). Random, not
+   every k-th: a batch is laid out t * n_envs + e, so a stride would pick the
+   same envs whenever n_envs shares a factor with it;
 3. full step sqrt(2 max_kl / x^T F x) x;
 4. backtracking line search over step fractions 0.8^i: accept the first
    candidate whose line-search objective L improves on L(theta_old) and whose
@@ -25,7 +27,7 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
-from rewardrisk.rl.minibatches import Batch, minibatch_epochs
+from rewardrisk.rl.minibatches import Batch, minibatch_epochs, shuffled_indices
 from rewardrisk.rl.networks import critic
 from rewardrisk.rl.ppo import flat_adam
 
@@ -65,11 +67,25 @@ def make_critic_optimizer(cfg: TRPOConfig):
     return optax.adam(cfg.vf_lr)
 
 
-def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_search_objective: Callable):
-    """Steps 1-4. line_search_objective(ratio, advantages [N, C]) -> scalar L."""
+def fisher_indices(key, n: int, every: int):
+    """The states F is averaged on: ceil(n / every) distinct ones drawn at random with `key`, or every
+    `every`-th when `key` is None (fixed, for checks by hand)."""
+    count = -(-n // every)
+    if key is None:
+        return jnp.arange(0, n, every)
+    return jnp.sort(shuffled_indices(key, n)[:count])
+
+
+def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_search_objective: Callable, key=None):
+    """Steps 1-4. line_search_objective(ratio, advantages [N, C]) -> scalar L; `key` draws the
+    Fisher-vector products' states (`fisher_indices`)."""
     flat, unravel = ravel_pytree(policy_params)
     old_dist = jax.lax.stop_gradient(policy.distribution(policy_params, batch.obs))
     adv = (batch.advantage - batch.advantage.mean()) / (batch.advantage.std() + 1e-8)
+    line_search_advantages = batch.advantages
+    if batch.weight is not None:  # the gamma^t-weighted surrogates (docs/math.md §4.0)
+        adv = adv * batch.weight
+        line_search_advantages = batch.advantages * batch.weight[:, None]
 
     def ratio_and_dist(theta):
         dist = policy.distribution(unravel(theta), batch.obs)
@@ -85,8 +101,11 @@ def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_
     def mean_kl(theta, obs=batch.obs, old=old_dist):
         return jnp.mean(policy.kl(old, policy.distribution(unravel(theta), obs)))
 
-    every = cfg.fvp_subsample
-    fisher_obs, fisher_old = batch.obs[::every], jax.tree.map(lambda x: x[::every], old_dist)
+    if cfg.fvp_subsample > 1:
+        idx = fisher_indices(key, batch.obs.shape[0], cfg.fvp_subsample)
+        fisher_obs, fisher_old = batch.obs[idx], jax.tree.map(lambda x: x[idx], old_dist)
+    else:
+        fisher_obs, fisher_old = batch.obs, old_dist
 
     def fisher_vector(v):
         fisher_kl = lambda theta: mean_kl(theta, fisher_obs, fisher_old)  # noqa: E731
@@ -98,7 +117,7 @@ def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_
 
     def objective_and_kl(theta):
         ratio, dist = ratio_and_dist(theta)
-        return line_search_objective(ratio, batch.advantages) + entropy_bonus(dist), mean_kl(theta)
+        return line_search_objective(ratio, line_search_advantages) + entropy_bonus(dist), mean_kl(theta)
 
     old_objective, _ = objective_and_kl(flat)
     fractions = cfg.line_search_shrink ** jnp.arange(cfg.line_search_steps)
@@ -158,9 +177,10 @@ class TRPO:
     def init(self, policy_params, critic_params):
         return self._adam().init(critic_params)
 
-    def update(self, state, policy_params, critic_params, batch: Batch, key, objective):
-        k_critic, _ = jax.random.split(key)
-        policy_params, info = trpo_policy_step(self.policy, policy_params, batch, self.config, objective.surrogate)
+    def update(self, state, policy_params, critic_params, batch: Batch, key, objective, stats=None):
+        k_critic, k_fisher = jax.random.split(key)
+        line_search = lambda ratio, advantages: objective.surrogate(ratio, advantages, stats)  # noqa: E731
+        policy_params, info = trpo_policy_step(self.policy, policy_params, batch, self.config, line_search, k_fisher)
         critic_params, state, value_loss = fit_critic(critic_params, state, self._adam(),
                                                       batch.obs, batch.targets, k_critic, self.config)  # fmt: skip
         return policy_params, critic_params, state, {**info, "value_loss": value_loss}

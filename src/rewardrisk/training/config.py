@@ -9,6 +9,7 @@ from rewardrisk.errors import RewardRiskError, check_alpha, check_gamma
 from rewardrisk.rl import get_algorithm
 from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.trpo import TRPOConfig
+from rewardrisk.risk.objectives import LINE_SEARCHES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,6 +30,8 @@ class TrainConfig:
     curriculum_tau: float | None = None  # RCVaR alpha curriculum half-life, fixed (docs/math.md §3.3)
     curriculum_scale: float | None = None  # ... or tau = scale (1 - alpha) per target alpha (the paper's)
     metric_alpha: float = 0.1  # RCVaR reported in the metrics of non-RCVaR algorithms
+    surrogate_weights: str = "uniform"  # "occupancy": the surrogates weight step k by gamma^k (docs/math.md §4.0)
+    rmad_line_search: str = "bound"  # RMAD-TRPO's line search: the paper's bound, or "first-order" (§4.1)
     env_kwargs: dict = dataclasses.field(default_factory=dict)  # keyword arguments of envs.make
     normalize_obs: bool = False  # host envs: running mean/std observation normalisation
     vectorization: str = "sync"  # host envs: "sync" (this process) or "async" (one subprocess per env)
@@ -48,6 +51,7 @@ class TrainConfig:
 
 
 VECTORIZATIONS = ("sync", "async")
+SURROGATE_WEIGHTS = ("uniform", "occupancy")
 
 
 def validate_config(config: TrainConfig, env=None) -> None:
@@ -57,6 +61,12 @@ def validate_config(config: TrainConfig, env=None) -> None:
         raise RewardRiskError(f"vectorization must be one of {', '.join(VECTORIZATIONS)}, got {config.vectorization!r}")
     if config.normalize_obs and not getattr(env, "host", False):
         raise RewardRiskError(f"normalize_obs applies to gymnasium envs; {config.env} is a JAX env with bounded observations")
+    if config.surrogate_weights not in SURROGATE_WEIGHTS:
+        raise RewardRiskError(f"surrogate_weights must be one of {', '.join(SURROGATE_WEIGHTS)}, "
+                              f"got {config.surrogate_weights!r}")  # fmt: skip
+    if config.rmad_line_search not in LINE_SEARCHES:
+        raise RewardRiskError(f"rmad_line_search must be one of {', '.join(LINE_SEARCHES)}, "
+                              f"got {config.rmad_line_search!r}")  # fmt: skip
     get_algorithm(config.algo)
     for name in ("total_steps", "batch_size"):
         if getattr(config, name) < 1:

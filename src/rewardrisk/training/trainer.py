@@ -94,7 +94,7 @@ class Trainer:
 
     def objective(self, level, iteration):
         return self.algo.make_objective(level, iteration=iteration, curriculum_tau=self.curriculum_tau(level),
-                                        offset=self.config.offset)  # fmt: skip
+                                        offset=self.config.offset, line_search=self.config.rmad_line_search)  # fmt: skip
 
     def weighted_sample(self, trans):
         """The batch's rewards and occupancy weights, absorbing tails included (docs/math.md §1.2).
@@ -138,11 +138,19 @@ class Trainer:
         flat = lambda x: x.reshape((self.batch_size,) + x.shape[2:])  # noqa: E731
         batch = Batch(obs=flat(trans.obs), action=flat(trans.action), log_prob=flat(trans.log_prob),
                       advantage=flat(objective.direction_advantage(adv, stats)),
-                      advantages=flat(adv), targets=flat(targets))  # fmt: skip
+                      advantages=flat(adv), targets=flat(targets), weight=self.surrogate_weights(w))  # fmt: skip
         pi, vf, opt_state, info = self.optimiser.update(state.opt_state, state.policy_params, state.critic_params,
-                                                        batch, key, objective)  # fmt: skip
+                                                        batch, key, objective, stats)  # fmt: skip
         new_state = RunnerState(pi, vf, opt_state, state.env, state.key, state.iteration + 1)
         return new_state, self.metrics(state, objective, trans, r, w, info)
+
+    def surrogate_weights(self, w):
+        """The surrogates' per-step weights: None (a plain batch mean), or with "occupancy" each
+        step's gamma^k occupancy weight, scaled to mean 1 over the batch's steps (docs/math.md §4.0)."""
+        if self.config.surrogate_weights == "uniform":
+            return None
+        steps = w[: self.batch_size]  # the steps' weights (any tail pseudo-samples follow them)
+        return steps / jnp.mean(steps)
 
     def metrics(self, state, objective, trans, r, w, info):
         alpha = getattr(objective, "alpha", self.config.metric_alpha)
