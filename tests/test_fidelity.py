@@ -79,12 +79,6 @@ def quitting_time(agent):
     return int(quits[0]) if quits.size else T
 
 
-def test_the_hand_computed_ranking_is_what_the_env_shows():
-    J = [mean_rmad_by_hand(q, 0.0) for q in range(T + 1)]
-    assert int(np.argmax(J)) == T - 1 and J[T - 1] == pytest.approx(0.5801, abs=1e-4)
-    assert J[0] == pytest.approx((1 - GAMMA) / (1 - GAMMA**T)) and J[T] == STAY
-
-
 def test_the_library_reports_an_undeclared_termination_with_its_zero_tail():
     """The host evaluation of 'quit at once' and of 'quit at step 2' against the hand-made distribution."""
     env = rewardrisk.envs.as_env(QuitOrStay, horizon=T, gamma=GAMMA)
@@ -95,6 +89,8 @@ def test_the_library_reports_an_undeclared_termination_with_its_zero_tail():
         out = evaluate_episodes(eps.rewards, eps.lengths, GAMMA, horizon=T, absorbing_reward=eps.tail_reward)
         assert out["expected_reward"] == pytest.approx(mean_rmad_by_hand(q, 0.0), rel=1e-5)
         assert out["mean_rmad"] == pytest.approx(mean_rmad_by_hand(q, 0.5), rel=1e-5)
+        if q == 0:  # one reward of 1, then the tail: J = 1 / sum_k gamma^k (renormalised it would be 1)
+            assert out["expected_reward"] == pytest.approx((1 - GAMMA) / (1 - GAMMA**T), rel=1e-5)
 
 
 @pytest.mark.parametrize("path, algo, lam, weights", [("host", "ppo", None, "uniform"),
@@ -114,7 +110,9 @@ def test_training_climbs_the_reported_objective_to_the_exact_optimum(path, algo,
     agent.learn(20_000, progress=False)
     J = np.asarray(agent.metrics["J"])
     assert J[-3:].mean() > J[:3].mean() + 0.1, J
-    best = max(mean_rmad_by_hand(q, lam or 0.0) for q in range(T + 1))
+    values = [mean_rmad_by_hand(q, lam or 0.0) for q in range(T + 1)]
+    best = max(values)
+    assert int(np.argmax(values)) == T - 1  # the best policy stays until the last step
     q = quitting_time(agent)
     assert mean_rmad_by_hand(q, lam or 0.0) >= best - 1e-6, q
     reported = agent.evaluate(episodes=8)

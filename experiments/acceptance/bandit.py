@@ -4,8 +4,10 @@ For rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo and trvo at the paper's levels
 and budget (docs/math.md §6: 500k steps, batch 400, 5 seeds), trains all 25 runs of an
 algorithm as one vmapped program, then scores each trained *deterministic*
 policy (its mean action a) exactly with the closed-form objective of the
-bandit. Reports per level the gap optimum - mean over seeds, and the distance
-of the mean |a| from the optimal action. Targets: gap <= 0.02, action <= 0.05.
+bandit. Reports per level the gap optimum - mean over seeds, the distance
+of the mean |a| from the optimal action, and the share of updates that changed the
+policy ("steps"; a TRPO line search that rejects every candidate changes nothing).
+Targets: gap <= 0.02, action <= 0.05.
 
     .venv/bin/python experiments/acceptance/bandit.py [--steps 500000] [--out results/acceptance-bandit]
         [--line-search first-order]   # RMAD-TRPO's line search (docs/math.md §4.1; default: the paper's bound)
@@ -53,6 +55,7 @@ def main():
         result = train(config, levels, range(args.seeds), progress=True)
         timings[name] = time.perf_counter() - t0
         actions = mean_actions(result)
+        accepted = (np.asarray(result.metrics["kl"]) > 0).mean(axis=-1).reshape(len(levels), -1)  # TRPO: steps taken
         for i, level in enumerate(levels):
             exact = exact_optimum("bandit", name, level)
             values = envs.make("bandit").closed_form(actions[i], algo.make_objective(level))
@@ -60,13 +63,15 @@ def main():
                          "optimal_action": exact["exact_action"], "trained_mean": float(values.mean()),
                          "trained_min": float(values.min()), "gap": exact["exact_value"] - float(values.mean()),
                          "mean_action": float(actions[i].mean()),
-                         "action_error": abs(float(actions[i].mean()) - exact["exact_action"])})
+                         "action_error": abs(float(actions[i].mean()) - exact["exact_action"]),
+                         "accepted": float(accepted[i].mean())})
         print(f"{name}: {timings[name]:.1f} s (compile included)", flush=True)
     total = time.perf_counter() - start
-    print(f"\n{'algo':11s} {'level':>7s} {'optimum':>8s} {'trained':>8s} {'gap':>7s} {'a*':>6s} {'a':>6s} {'|da|':>6s}")
+    print(f"\n{'algo':11s} {'level':>7s} {'optimum':>8s} {'trained':>8s} {'gap':>7s} {'a*':>6s} {'a':>6s} {'|da|':>6s} "
+          f"{'steps':>6s}")
     for r in rows:
         print(f"{r['algo']:11s} {r['level']:7g} {r['optimum']:8.4f} {r['trained_mean']:8.4f} {r['gap']:7.4f} "
-              f"{r['optimal_action']:6.3f} {r['mean_action']:6.3f} {r['action_error']:6.3f}")
+              f"{r['optimal_action']:6.3f} {r['mean_action']:6.3f} {r['action_error']:6.3f} {r['accepted']:6.2f}")
     print(f"\nwhole sweep ({len(args.algos)} algorithms x 25 runs x {args.steps} steps): {total:.1f} s")
     out = Path(args.out)
     atomic_write_text(out / "bandit.json", json.dumps({"rows": rows, "seconds": timings, "total_seconds": total,

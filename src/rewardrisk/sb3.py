@@ -56,6 +56,7 @@ from rewardrisk.errors import RewardRiskError, check_alpha
 from rewardrisk.risk import measures as m
 from rewardrisk.risk import objectives as o
 from rewardrisk.risk.occupancy import occupancy_weights
+from rewardrisk.rl.advantages import tail_value
 
 __all__ = ["RiskPPO", "RiskTRPO", "StepClock", "RiskRolloutBuffer"]
 
@@ -201,9 +202,9 @@ class _RiskAlgorithm:
         stats = objective.stats(r, w)
         transformed = lambda x: np.asarray(objective.channel_rewards(jnp.asarray(x, jnp.float32), stats)[..., 0],
                                            np.float64)  # noqa: E731
-        tail_value = np.where(terminated, transformed(r_abs) * (1.0 - gamma**tail_length) / (1.0 - gamma), 0.0)
+        tail = np.where(terminated, np.asarray(tail_value(transformed(r_abs), gamma, tail_length), np.float64), 0.0)
         sb3_bootstrap = np.where(buffer.truncated & (k + 1 < T), buffer.rewards - buffer.raw_rewards, 0.0)
-        new = transformed(buffer.raw_rewards) + gamma * tail_value + sb3_bootstrap
+        new = transformed(buffer.raw_rewards) + gamma * tail + sb3_bootstrap
         buffer.rewards = new.astype(buffer.rewards.dtype)
         self.rollouts_done += 1
         alpha = getattr(objective, "alpha", self.metric_alpha)

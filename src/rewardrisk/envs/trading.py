@@ -93,7 +93,6 @@ class TradingEnv(FunctionalEnv):
             day_fee = fee / first if normalize_prices else np.full(len(first), float(fee))
         if normalize_prices:
             diffs = diffs / first[:, None]
-        self.normalize_prices = bool(normalize_prices)
         self.validation = validation_mask(self.days.dates, validation_per_month, split_seed)
         if validation_per_month and not self.validation.any():
             raise RewardRiskError(f"{series.source}: {len(self.validation)} trading days cannot be split into "
