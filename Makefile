@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip==25.3
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sb3]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sb3,brax]'
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -27,7 +27,7 @@ test-slow: $(STAMP)
 # disk across mutants, keyed by the program itself, so only programs a mutant changes compile again.
 MUTATE_CACHE := results/mutmut-jax-cache
 mutate: $(STAMP)
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,mutate]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,brax,mutate]'
 	rm -rf mutants $(MUTATE_CACHE) && mkdir -p results
 	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/$(MUTATE_CACHE) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
 	  JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0 $(VENV)/bin/mutmut run --max-children 2 > results/mutmut-run.log 2>&1
@@ -35,12 +35,13 @@ mutate: $(STAMP)
 
 # Benchmarks against SB3 / sb3-contrib and rejax (docs/benchmarks.md); installs the `bench` extra first.
 bench: $(STAMP)
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,bench]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,brax,bench]'
 	cd benchmarks && ../$(PY) throughput.py --env bandit --out ../results/bench
 	cd benchmarks && ../$(PY) sample_efficiency.py --jobs 2 --out ../results/bench
 	cd benchmarks && ../$(PY) rejax_peer.py --out ../results/bench
 	cd benchmarks && ../$(PY) speedups.py --out ../results/bench
 	cd benchmarks && ../$(PY) sb3_adapter.py --out ../results/bench
+	cd benchmarks && ../$(PY) brax_robots.py --out ../results/bench
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis mutants

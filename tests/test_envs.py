@@ -110,28 +110,35 @@ def test_point_reacher_reset_and_horizon():
         np.testing.assert_allclose(obs[1], (10 - k - 1) / 10)
 
 
-@pytest.mark.parametrize("name", sorted(GYM_IDS))
+BRAX_ROBOTS = ("hopper-brax", "walker-brax")  # each compiles Brax's step for the adapter: slow
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in BRAX_ROBOTS else n
+                                  for n in sorted(GYM_IDS)])  # fmt: skip
 def test_gymnasium_registration_and_checker(name):
     env = gymnasium.make(GYM_IDS[name])
     check_env(env.unwrapped, skip_render_check=True)
+    horizon = envs.make(name).horizon
+    assert horizon == env.spec.max_episode_steps
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
     steps, done = 0, False
     while not done:
         obs, reward, term, trunc, _ = env.step(env.action_space.sample())
         steps += 1
-        assert trunc == term  # the TimeLimit truncates exactly where the horizon terminates
-        done = term  # the horizon is terminal for peers (see gym_adapter)
-    assert steps == envs.make(name).horizon == env.spec.max_episode_steps
+        assert trunc == (steps == horizon)  # the TimeLimit truncates exactly where the horizon terminates
+        done = term  # the horizon is terminal for peers (see gym_adapter), as is a fall
+    assert steps == horizon or name in BRAX_ROBOTS  # only the robots end before the horizon
     # seeded resets are reproducible
-    a = env.reset(seed=5)[0], env.step(np.zeros(1, np.float32))[1]
-    b = env.reset(seed=5)[0], env.step(np.zeros(1, np.float32))[1]
+    zero = np.zeros(env.action_space.shape, np.float32) if env.action_space.shape else np.zeros(1, np.float32)
+    a = env.reset(seed=5)[0], env.step(zero)[1]
+    b = env.reset(seed=5)[0], env.step(zero)[1]
     np.testing.assert_array_equal(a[0], b[0])
     assert a[1] == b[1]
 
 
 def test_unknown_env_lists_valid_ones():
-    with pytest.raises(RewardRiskError, match="valid: bandit, bridge, garden, noisy-point-reacher, point-reacher"):
+    with pytest.raises(RewardRiskError, match="valid: bandit, bridge, garden, hopper-brax, noisy-point-reacher, point-reacher, walker-brax"):
         envs.make("hopper-v9")
 
 

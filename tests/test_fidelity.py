@@ -12,6 +12,7 @@ instead would report J = 1 for it, the opposite ranking of what the gradient cli
 """
 
 import gymnasium
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -19,8 +20,8 @@ from gymnasium import spaces
 
 import rewardrisk
 from rewardrisk.envs.base import Discrete, FunctionalEnv
-from rewardrisk.evaluation.episodes import evaluate_episodes
-from rewardrisk.evaluation.host import host_episodes
+from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples
+from rewardrisk.evaluation.host import host_episodes, host_occupancy_samples
 
 T, GAMMA, QUIT, STAY = 5, 0.9, 1.0, 0.5
 
@@ -91,6 +92,21 @@ def test_the_library_reports_an_undeclared_termination_with_its_zero_tail():
         assert out["mean_rmad"] == pytest.approx(mean_rmad_by_hand(q, 0.5), rel=1e-5)
         if q == 0:  # one reward of 1, then the tail: J = 1 / sum_k gamma^k (renormalised it would be 1)
             assert out["expected_reward"] == pytest.approx((1 - GAMMA) / (1 - GAMMA**T), rel=1e-5)
+
+
+def test_both_occupancy_samplers_draw_the_absorbing_tail():
+    """The reward histograms' sampler (docs/math.md §5) under 'quit at once': reward 1 at step 0, then
+    the tail's 0, so a sample is 1 with probability 1 / sum_k gamma^k = 0.244. The JAX sampler once
+    restarted straight after a termination, which drew 1 every time. Tolerance: 4 sd of the share at
+    the samples' effective size (each env's samples come in correlated runs of about 1 / (1 - gamma))."""
+    p = (1 - GAMMA) / (1 - GAMMA**T)
+    jax_env = FunctionalQuitOrStay()
+    jax_samples = occupancy_samples(jax_env, lambda key, obs: jnp.int32(0), jax.random.PRNGKey(0), 40_000, GAMMA)
+    host_env = rewardrisk.envs.as_env(QuitOrStay, horizon=T, gamma=GAMMA)
+    host_samples = host_occupancy_samples(host_env, lambda key, obs: np.zeros(len(obs), np.int64), 20_000, GAMMA, seed=0)
+    for samples in (jax_samples, host_samples):
+        assert set(np.unique(samples)) == {0.0, QUIT}
+        assert abs(np.mean(samples == QUIT) - p) < 4 * np.sqrt(p * (1 - p) / (len(samples) / 10))
 
 
 @pytest.mark.parametrize("path, algo, lam, weights", [("host", "ppo", None, "uniform"),

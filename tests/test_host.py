@@ -467,6 +467,14 @@ def test_a_host_env_sweep_runs_each_run_in_its_own_process_and_resumes(tmp_path)
     lines = []
     sweep(config, tmp_path, jobs=2, progress=False, echo=lines.append)
     assert policy.stat().st_mtime_ns == before and "4 of 4 runs finished" in lines[0]
+    # the fall-rates figure: one bar per algorithm and level, the mean of its seeds' rates and lengths
+    from rewardrisk.experiments import plots
+
+    assert "fall-rates" in plots.kinds_for(store.make_env())
+    fig = plots.fall_rates(store)
+    rates, lengths = (sorted(p.get_height() for p in ax.patches) for ax in fig.axes)
+    assert rates == [1.0, 1.0] and "forward_velocity" not in index  # CartPole reports no velocity
+    assert lengths == sorted(index.groupby("algo").episode_length.mean().tolist())
 
 
 def test_bundled_robot_configs_carry_the_papers_settings():

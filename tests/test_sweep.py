@@ -450,6 +450,13 @@ def test_grid_figures_show_every_fixed_policy(env_name, policies):
     plt.close(fig)
 
 
+def test_the_robots_figure_is_refused_where_no_episode_ends_early(tiny_sweep):
+    from rewardrisk.experiments import plots
+
+    with pytest.raises(RewardRiskError, match="'fall-rates' is for an env whose episodes can end early"):
+        plots.plot("fall-rates", tiny_sweep[0])
+
+
 def test_the_cli_offers_every_figure_and_numbers_read_plainly():
     from rewardrisk import cli
     from rewardrisk.experiments import plots

@@ -186,7 +186,7 @@ def test_policy_checkpoint_roundtrip(tmp_path):
 def test_evaluation_and_bootstrap_interval_cover_the_truth():
     env = envs.make("bandit")
     act = lambda key, obs: jnp.array([0.4])  # noqa: E731  (reward mean 0.6)
-    rewards, lengths, terminated, _ = rollout_episodes(env, act, jax.random.PRNGKey(0), 4000)
+    rewards, lengths, terminated, *_ = rollout_episodes(env, act, jax.random.PRNGKey(0), 4000)
     assert rewards.shape == (4000, 1) and np.all(np.asarray(lengths) == 1) and not np.any(terminated)
     ev = evaluate_episodes(np.asarray(rewards), np.asarray(lengths), 0.99, horizon=1, n_bootstrap=300)
     lo, hi = ev["ci"]["expected_reward"]

@@ -160,6 +160,8 @@ class Agent:
         out = evaluate_episodes(np.asarray(eps.rewards), np.asarray(eps.lengths), self.trainer.gamma,
                                 horizon=self.env.horizon, absorbing_reward=tail, objective=objective, **kwargs)  # fmt: skip
         out["termination_rate"] = float(np.mean(np.asarray(eps.terminated)))
+        out["episode_length"] = float(np.mean(np.asarray(eps.lengths)))
+        out.update(eps.step_means())  # a robot's mean forward velocity
         out["episodes"] = int(np.asarray(eps.lengths).shape[0])
         return out
 

@@ -46,7 +46,7 @@ def cli(ctx, no_cache, devices):
 
 TRAINING_COMMANDS = {"train", "sweep", "reproduce"}
 FIGURES = ("learning-curves", "comparison", "frontier", "rcvar-alpha", "histograms", "optimal-action", "criteria",
-           "fixed-policies", "layout", "action-map")  # rewardrisk.experiments.plots.ALL_KINDS, without loading it  # fmt: skip
+           "fixed-policies", "layout", "action-map", "fall-rates")  # rewardrisk.experiments.plots.ALL_KINDS, without loading it  # fmt: skip
 
 
 def compile_cache_dir():
@@ -152,8 +152,9 @@ def _risk_levels(algo_name: str, lam, alpha, beta):
 
 
 _ENV_HELP = ("Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge (JAX); trading-spy, "
-             "trading-eurusd, or trading:PATH for a price file (real prices); hopper, walker, hopper-mujoco, "
-             "walker-mujoco (noisy robots); or gym:ID for any installed gymnasium id.")
+             "trading-eurusd, or trading:PATH for a price file (real prices); hopper-brax, walker-brax (noisy "
+             "robots in JAX, --env-kwargs '{\"backend\": \"mjx\"}' for another Brax backend); hopper, walker, "
+             "hopper-mujoco, walker-mujoco (noisy robots on the host); or gym:ID for any installed gymnasium id.")
 _ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "
               "objective x optimiser, e.g. mean-sqrt-semi-volatility-ppo.")
 
@@ -175,7 +176,7 @@ _ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo,
 @click.option("--normalize-obs", is_flag=True, help="gymnasium envs: running mean/std observation normalisation.")
 @click.option("--async-envs", is_flag=True, help="gymnasium envs: step each env in its own subprocess.")
 @click.option("--eval-episodes", type=int, default=None,
-              help="Validation episodes per policy. [default: 2000; 20 on gymnasium envs]")
+              help="Validation episodes per policy. [default: 2000; the Brax robots 50; 20 on gymnasium envs]")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--json", "as_json", is_flag=True, help="Print the evaluation as one JSON document (progress: stderr).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
@@ -197,7 +198,8 @@ def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_env
     if seeds < 1:
         raise RewardRiskError(f"--seeds must be >= 1, got {seeds}")
     host = envs.is_host(env_name)
-    eval_episodes = eval_episodes if eval_episodes is not None else (20 if host else 2000)
+    default_episodes = 20 if host else getattr(envs.ENVS.get(env_name), "validation_episodes", 2000)
+    eval_episodes = eval_episodes if eval_episodes is not None else default_episodes
     if eval_episodes < 1:
         raise RewardRiskError(f"--eval-episodes must be >= 1, got {eval_episodes}")
     overrides = {k: v for k, v in dict(total_steps=steps, batch_size=batch_size, n_envs=n_envs,
@@ -373,13 +375,15 @@ def _print_summary(index, title: str) -> None:
 
     table = Table(title=title, title_justify="left")
     frame = summary(index)
-    flat = "flat_share" in frame  # the trading task: the share of flat positions on the validation days
-    for column in ("algo", "param", "level", "seeds", "trained", "std", "optimum", "gap") + (("flat",) if flat else ()):
+    # the env's own columns: trading's share of flat positions, a robot's fall rate and forward velocity
+    extra = [(label, column) for label, column in (("flat", "flat_share"), ("falls", "termination_rate"),
+                                                   ("velocity", "forward_velocity")) if column in frame]  # fmt: skip
+    for column in ("algo", "param", "level", "seeds", "trained", "std", "optimum", "gap") + tuple(l for l, _ in extra):
         table.add_column(column, justify="left" if column in ("algo", "param") else "right")
     for _, row in frame.iterrows():
         table.add_row(row.algo, row.risk_param if isinstance(row.risk_param, str) else "-", f"{row.level:g}", str(row.seeds), _number(row.trained),
                       _number(row.trained_std), _number(row.optimum), _number(row.gap),
-                      *((_number(row.flat_share),) if flat else ()))  # fmt: skip
+                      *(_number(row[column]) for _, column in extra))  # fmt: skip
     _console().print(table)
 
 

@@ -1,7 +1,8 @@
 """Environments: JAX functional envs (docs/math.md §5), also registered with gymnasium.
 
 bandit, point-reacher, noisy-point-reacher (continuous actions); garden, bridge
-(tabular grid-worlds with discrete actions, `envs.grid`); and on the host, any
+(tabular grid-worlds with discrete actions, `envs.grid`); hopper-brax, walker-brax
+(the paper's noisy robots simulated by Brax, `envs.brax_robots`); and on the host, any
 gymnasium env (`envs.host`: `gym:ID`, a user's env, the noisy robots hopper, walker,
 hopper-mujoco, walker-mujoco) with the wrappers of `envs.wrappers`.
 
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 from rewardrisk.envs import gym_adapter
 from rewardrisk.envs.bandit import Bandit
+from rewardrisk.envs.brax_robots import BraxRobot, HopperBrax, WalkerBrax
 from rewardrisk.envs.base import Box, Discrete, EnvState, FunctionalEnv, PolicyFamily, TabularModel
 from rewardrisk.envs.grid import Bridge, Garden, GridWorld
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
@@ -23,6 +25,6 @@ from rewardrisk.envs.registry import ALIASES, ENVS, as_env, canonical, is_host, 
 
 gym_adapter.register()
 
-__all__ = ["ALIASES", "ENVS", "ROBOTS", "Bandit", "Box", "Bridge", "Discrete", "EnvState", "FunctionalEnv", "Garden",
-           "GridWorld", "HostEnv", "NoisyPointReacher", "PointReacher", "PolicyFamily", "TabularModel", "as_env", "canonical",
-           "is_host", "make"]
+__all__ = ["ALIASES", "ENVS", "ROBOTS", "Bandit", "Box", "BraxRobot", "Bridge", "Discrete", "EnvState", "FunctionalEnv", "Garden",
+           "GridWorld", "HopperBrax", "HostEnv", "NoisyPointReacher", "PointReacher", "PolicyFamily", "TabularModel", "WalkerBrax", "as_env",
+           "canonical", "is_host", "make"]

@@ -19,7 +19,9 @@ Capabilities (each None / False / empty unless an env has it):
   - `tabular_model()`: an exact model (P, R, start, named fixed policies), evaluated by DP;
   - `closed_form(action, objective)`: the exact objective of a fixed action, and
     `closed_form_measures(action)` its exact J, RMAD and volatility;
-  - `evaluation_columns`: what its evaluations add to a sweep's index;
+  - `evaluation_columns`: what its evaluations add to a sweep's index (a robot's
+    `termination_rate`, `episode_length` and the mean of each of its `step_metrics`,
+    per-step quantities of `step_info` such as the forward velocity);
   - `evaluation_params`, `evaluation_episode_count`, `evaluation_starts`: the episodes
     it is evaluated on (by default fresh resets of the training distribution; the
     trading task visits each of its validation days once).
@@ -91,6 +93,7 @@ class FunctionalEnv:
     gamma: float
     absorbing_reward: float = 0.0  # paid a step after a termination, until the horizon (docs/math.md §1.2)
     absorbing_termination: bool = True  # False: episodes end only at the horizon (no tails to count)
+    step_metrics: tuple[str, ...] = ()  # the entries of `step_info`, averaged over evaluation episodes' steps
     default_params: Any = None
 
     def tail_reward(self, state: EnvState, params=None):
@@ -136,7 +139,11 @@ class FunctionalEnv:
         time = state.time + 1
         truncated = jnp.logical_and(time >= self.horizon, jnp.logical_not(terminated))
         new_state = EnvState(inner=inner, time=time)
-        return self.observe(new_state, params), new_state, reward, terminated, truncated, {}
+        return self.observe(new_state, params), new_state, reward, terminated, truncated, self.step_info(new_state, params)
+
+    def step_info(self, state: EnvState, params=None) -> dict:
+        """Per-step quantities evaluation reports (`step_metrics`), read off the state a step reached."""
+        return {}
 
     def observe(self, state: EnvState, params=None):
         params = self.default_params if params is None else params

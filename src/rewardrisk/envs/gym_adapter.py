@@ -1,7 +1,9 @@
 """gymnasium adapter: the very same JAX dynamics behind the gymnasium.Env API.
 
 `import rewardrisk.envs` registers `rewardrisk/Bandit-v0`, `rewardrisk/PointReacher-v0`,
-`rewardrisk/NoisyPointReacher-v0`, `rewardrisk/Garden-v0` and `rewardrisk/Bridge-v0`, so
+`rewardrisk/NoisyPointReacher-v0`, `rewardrisk/Garden-v0`, `rewardrisk/Bridge-v0`,
+`rewardrisk/HopperBrax-v0` and `rewardrisk/WalkerBrax-v0` (keyword arguments such as `backend=`
+go to the env), so
 peers (SB3, ...) run our dynamics; `gymnasium.make("rewardrisk.envs:rewardrisk/Bandit-v0")`
 does the import itself. (gymnasium 1.x loads no plugin entry points.)
 
@@ -29,6 +31,8 @@ GYM_IDS = {
     "noisy-point-reacher": "rewardrisk/NoisyPointReacher-v0",
     "garden": "rewardrisk/Garden-v0",
     "bridge": "rewardrisk/Bridge-v0",
+    "hopper-brax": "rewardrisk/HopperBrax-v0",
+    "walker-brax": "rewardrisk/WalkerBrax-v0",
 }
 
 
@@ -37,8 +41,8 @@ class GymnasiumEnv(gymnasium.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, env: str):
-        self.env = make(env)
+    def __init__(self, env: str, **kwargs):
+        self.env = make(env, **kwargs)
         space = self.env.action_space
         if isinstance(space, Box):
             self.action_space = spaces.Box(space.low, space.high, space.shape, np.float32)

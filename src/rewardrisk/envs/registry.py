@@ -1,6 +1,8 @@
 """The environments by name; aliases are resolved here and nowhere else.
 
-- the JAX-native envs (`ENVS`): bandit, point-reacher, noisy-point-reacher, garden, bridge;
+- the JAX-native envs (`ENVS`): bandit, point-reacher, noisy-point-reacher, garden, bridge,
+  and the paper's noisy robots simulated by Brax, hopper-brax and walker-brax (the `brax`
+  extra; `backend=` positional, generalized or mjx);
 - the paper's noisy robots (`ROBOTS`, gymnasium envs on the host): hopper, walker
   (PyBullet), hopper-mujoco, walker-mujoco;
 - the trading task on real prices (`envs.trading`, JAX-native): trading-spy, trading-eurusd,
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 from rewardrisk.envs.bandit import Bandit
 from rewardrisk.envs.base import FunctionalEnv
+from rewardrisk.envs.brax_robots import HopperBrax, WalkerBrax
 from rewardrisk.envs.grid import Bridge, Garden
 import gymnasium
 
@@ -21,7 +24,7 @@ from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
 from rewardrisk.envs.trading import PACKAGED as TRADING, TRADING_PREFIX, make_trading
 from rewardrisk.errors import RewardRiskError
 
-ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garden, Bridge)}
+ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garden, Bridge, HopperBrax, WalkerBrax)}
 ALIASES = {"mab": "bandit"}
 
 

@@ -34,12 +34,19 @@ def policy_actor(policy, params, deterministic: bool = True) -> Actor:
 
 class Episodes(NamedTuple):
     """Complete episodes: rewards [N, T] (0 after an episode's end), lengths [N],
-    terminated [N], and tail_reward [N], paid per step after an absorbing termination."""
+    terminated [N], tail_reward [N], paid per step after an absorbing termination, and
+    step_sums: each of the env's `step_metrics` summed over an episode's steps [N]."""
 
     rewards: jax.Array
     lengths: jax.Array
     terminated: jax.Array
     tail_reward: jax.Array
+    step_sums: dict | None = None
+
+    def step_means(self) -> dict:
+        """Each step metric averaged over every step of every episode (a float each)."""
+        steps = max(float(np.sum(self.lengths)), 1.0)
+        return {k: float(np.sum(v)) / steps for k, v in (self.step_sums or {}).items()}
 
 
 
@@ -58,21 +65,25 @@ def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None, sta
     else:
         carry = EnvCarry(state=starts[1], obs=starts[0], discounted_return=jnp.zeros(n_episodes, jnp.float32))
     alive = jnp.ones(n_episodes, bool)
+    metrics = tuple(getattr(env, "step_metrics", ()))
 
     def one_step(state, key):
-        carry, alive, tail_reward = state
+        carry, alive, tail_reward, sums = state
         k_act, k_env = jax.random.split(key)
         action = jax.vmap(act)(jax.random.split(k_act, n_episodes), carry.obs)
-        carry, reward, terminated, truncated, _, _, tail = step_envs(env, k_env, carry, action, 1.0, env_params)
+        carry, reward, terminated, truncated, _, _, tail, info = step_envs(env, k_env, carry, action, 1.0,
+                                                                           env_params)  # fmt: skip
         ends_here = alive & terminated
         out = (jnp.where(alive, reward, 0.0), alive, ends_here)
         tail_reward = jnp.where(ends_here, tail, tail_reward)
-        return (carry, alive & ~(terminated | truncated), tail_reward), out
+        sums = {k: sums[k] + jnp.where(alive, info[k], 0.0) for k in metrics}
+        return (carry, alive & ~(terminated | truncated), tail_reward, sums), out
 
-    init = (carry, alive, jnp.zeros(n_episodes, jnp.float32))
-    (_, _, tail_reward), (rewards, alive_steps, terminated) = jax.lax.scan(one_step, init,
-                                                                           jax.random.split(k_run, env.horizon))
-    return Episodes(rewards.T, alive_steps.sum(0), terminated.any(0), tail_reward)
+    zeros = jnp.zeros(n_episodes, jnp.float32)
+    init = (carry, alive, zeros, {k: zeros for k in metrics})
+    (_, _, tail_reward, sums), (rewards, alive_steps, terminated) = jax.lax.scan(
+        one_step, init, jax.random.split(k_run, env.horizon))  # fmt: skip
+    return Episodes(rewards.T, alive_steps.sum(0), terminated.any(0), tail_reward, sums or None)
 
 
 def evaluation_rollout(env, act: Actor, key, requested: int) -> Episodes:
@@ -145,22 +156,34 @@ def occupancy_samples(env, act: Actor, key, n_samples: int, gamma: float, n_envs
 
     Each env restarts from the initial distribution with probability 1 - gamma
     after every step (and at the horizon), so a visited step's in-episode time
-    is k with probability proportional to gamma^k, k < T. The first T steps of
-    each env are a burn-in and are not returned.
+    is k with probability proportional to gamma^k, k < T. An absorbing termination
+    at step k is followed by its tail: up to T - k - 1 steps paying the tail reward,
+    each followed by a restart with probability 1 - gamma, while the env's next
+    episode waits. The first T steps of each env are a burn-in and are not returned.
     """
     n_steps = -(-n_samples // n_envs) + env.horizon
     k_reset, k_run = jax.random.split(key)
     carry = reset_envs(env, k_reset, n_envs, env_params)
+    absorbing = env.absorbing_termination
+    where = lambda c, a, b: jnp.where(c.reshape(c.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
 
-    def one_step(carry, key):
+    def one_step(state, key):
+        carry, tail_left, tail_reward = state
         k_act, k_env, k_restart, k_fresh = jax.random.split(key, 4)
         action = jax.vmap(act)(jax.random.split(k_act, n_envs), carry.obs)
-        carry, reward, *_ = step_envs(env, k_env, carry, action, 1.0, env_params)
+        stepped, reward, terminated, _, time, _, tail, _ = step_envs(env, k_env, carry, action, 1.0, env_params)
+        in_tail = tail_left > 0
+        reward = jnp.where(in_tail, tail_reward, reward)
+        carry = jax.tree.map(lambda old, new: where(in_tail, old, new), carry, stepped)  # the next episode waits
+        starts_tail = ~in_tail & terminated & absorbing
+        tail_left = jnp.where(in_tail, tail_left - 1, jnp.where(starts_tail, env.horizon - time - 1, 0))
+        tail_reward = jnp.where(starts_tail, tail, tail_reward)
         restart = jax.random.bernoulli(k_restart, 1.0 - gamma, (n_envs,))
         fresh = reset_envs(env, k_fresh, n_envs, env_params)
-        pick = lambda a, b: jnp.where(restart.reshape(restart.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
-        return jax.tree.map(pick, fresh, carry), reward
+        carry = jax.tree.map(lambda a, b: where(restart, a, b), fresh, carry)
+        return (carry, jnp.where(restart, 0, tail_left), tail_reward), reward
 
-    _, rewards = jax.lax.scan(one_step, carry, jax.random.split(k_run, n_steps))
+    init = (carry, jnp.zeros(n_envs, jnp.int32), jnp.zeros(n_envs, jnp.float32))
+    _, rewards = jax.lax.scan(one_step, init, jax.random.split(k_run, n_steps))
     out = rewards[env.horizon :].reshape(-1)[:n_samples]
     return np.asarray(out) if as_numpy else out

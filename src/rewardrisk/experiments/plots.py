@@ -21,6 +21,8 @@ lists them next to the paper's.
     layout           (Garden, Bridge) the grid, its key, and the fixed policies' routes
     action-map       (trading) the position of each level's first seed on every validation
                      day (rows) at every time of day (columns): short, flat or long
+    fall-rates       (robots) per algorithm and level, how often the trained policy falls,
+                     its episode length and mean forward velocity
 Each is written as FIGURES/<kind>.png and .pdf, atomically.
 """
 
@@ -79,6 +81,9 @@ CAPTIONS = {
     "layout": "The grid, its key, and each fixed policy's intended route from the start.",
     "action-map": "Short, flat or long: the trained deterministic policy's position on each validation day at "
                   "each decision time.",
+    "fall-rates": "How often each trained deterministic policy falls (its episode terminates before the horizon) "
+                  "on the validation episodes, how long the episodes last and how fast it moves forward; bars: the "
+                  "mean over seeds, dots: the seeds. A fall is absorbing with reward 0 (docs/math.md §1.2, §5).",
 }  # fmt: skip
 
 
@@ -567,17 +572,53 @@ def action_map(store: ResultsStore):
     return fig
 
 
+FALL_PANELS = (("termination_rate", "fall rate (episodes that terminate)"), ("episode_length", "episode length (steps)"),
+               ("forward_velocity", "mean forward velocity"))  # fmt: skip
+
+
+def fall_rates(store: ResultsStore):
+    """Per algorithm and level: how often the trained deterministic policy falls (terminates), how long its
+    episodes last and (where the env reports it) how fast it moves forward; bars the mean over seeds, dots
+    the seeds."""
+    groups = _by_algo(_finished(store))
+    bars = [(algo, level, [store.evaluation(r) for r in runs if r.level == level])
+            for algo, runs in groups.items() for level in _levels(runs)]  # fmt: skip
+    if "termination_rate" not in bars[0][2][0]:
+        raise RewardRiskError(f"figure 'fall-rates' is for {NEEDS['fall-rates']}, not {store.config()['config']['env']}")
+    panels = [(key, label) for key, label in FALL_PANELS if key in bars[0][2][0]]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(max(6.0, 0.45 * len(bars) + 2), 2.4 * len(panels)),
+                             squeeze=False, layout="constrained", sharex=True)  # fmt: skip
+    colours = {algo: plt.cm.tab10(i % 10) for i, algo in enumerate(groups)}
+    x = np.arange(len(bars))
+    for ax, (key, label) in zip(axes[:, 0], panels):
+        for i, (algo, _, evs) in enumerate(bars):
+            values = [ev[key] for ev in evs]
+            ax.bar(i, np.mean(values), color=colours[algo], alpha=0.6)
+            ax.plot(np.full(len(values), i), values, "k.", ms=4)
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].set_ylim(0, 1.05)
+    names = [f"{algo}\n{_label(groups[algo][0], level)}" for algo, level, _ in bars]
+    axes[-1, 0].set_xticks(x, names, rotation=60, ha="right", fontsize=7)
+    fig.suptitle(f"falls of the trained deterministic policies on the validation episodes ({store.root.name})",
+                 fontsize=10)  # fmt: skip
+    return fig
+
+
 DRAW = {"learning-curves": learning_curves, "comparison": comparison, "frontier": frontier,
         "rcvar-alpha": rcvar_alpha, "histograms": histograms}  # fmt: skip
 FAMILY_DRAW = {"optimal-action": optimal_action, "criteria": criteria}
 GRID_DRAW = {"fixed-policies": fixed_policies, "layout": layout}
 TRADING_DRAW = {"action-map": action_map}
-ALL_KINDS = (*DRAW, *FAMILY_DRAW, *GRID_DRAW, *TRADING_DRAW)
+ROBOT_DRAW = {"fall-rates": fall_rates}
+ALL_KINDS = (*DRAW, *FAMILY_DRAW, *GRID_DRAW, *TRADING_DRAW, *ROBOT_DRAW)
 NEEDS = {"optimal-action": "an env with a one-parameter family of fixed policies (bandit, point-reacher, "
                            "noisy-point-reacher)",
          "criteria": "an env with fixed policies (bandit, point reachers, garden, bridge)",
          "fixed-policies": "the tabular grid-worlds (garden, bridge)", "layout": "the tabular grid-worlds (garden, bridge)",
-         "action-map": "the trading task"}  # what the figures beyond KINDS need  # fmt: skip
+         "action-map": "the trading task",
+         "fall-rates": "an env whose episodes can end early (the robots: hopper-brax, walker-brax, hopper, walker, "
+                       "...)"}  # what the figures beyond KINDS need  # fmt: skip
 
 
 def kinds_for(env) -> tuple[str, ...]:
@@ -585,8 +626,10 @@ def kinds_for(env) -> tuple[str, ...]:
     numeric = env.policy_family() is not None
     grid = env.tabular_model() is not None
     trading = "flat_share" in env.evaluation_columns
+    robot = "termination_rate" in env.evaluation_columns
     return (KINDS + (tuple(FAMILY_DRAW) if numeric else ()) + (("criteria",) if grid else ())
-            + (tuple(GRID_DRAW) if grid else ()) + (tuple(TRADING_DRAW) if trading else ()))  # fmt: skip
+            + (tuple(GRID_DRAW) if grid else ()) + (tuple(TRADING_DRAW) if trading else ())
+            + (tuple(ROBOT_DRAW) if robot else ()))  # fmt: skip
 
 
 def plot(kind: str, results_dir, out_dir=None) -> list[Path]:
@@ -602,6 +645,7 @@ def plot(kind: str, results_dir, out_dir=None) -> list[Path]:
         raise RewardRiskError(f"figure {kind!r} is for {NEEDS[kind]}, not {env_name}")
     paths = []
     for name in names if kind == "all" else (kind,):
-        figure = GRID_DRAW[name](env_name) if name in GRID_DRAW else {**DRAW, **FAMILY_DRAW, **TRADING_DRAW}[name](store)
+        figure = GRID_DRAW[name](env_name) if name in GRID_DRAW else {**DRAW, **FAMILY_DRAW, **TRADING_DRAW,
+                                                                      **ROBOT_DRAW}[name](store)  # fmt: skip
         paths += _save(figure, directory, name)
     return paths

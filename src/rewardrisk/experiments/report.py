@@ -66,6 +66,7 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
             columns += ["mean_action", "optimal_action"]
         if "behaviours" in table:
             columns += ["optimal_action", "behaviours", "bad_rate"]
+        columns += [c for c in ("flat_share", "trades_per_day", "termination_rate", "forward_velocity") if c in table]
         parts += ["<h2>Trained objective next to the optimum</h2>",
                   f"<p>trained: the deterministic policy's objective (exact where the environment has a closed "
                   f"form), mean over seeds; gap = optimum &minus; trained; green: gap &le; {tolerance:g}.</p>",

@@ -22,7 +22,7 @@ import pandas as pd
 
 from rewardrisk import interrupts
 from rewardrisk.errors import RewardRiskError, quiet_coherence
-from rewardrisk.evaluation.episodes import (Episodes, episodes_sample, evaluate_episodes, evaluation_rollout,
+from rewardrisk.evaluation.episodes import (episodes_sample, evaluate_episodes, evaluation_rollout,
                                             occupancy_samples, policy_actor)  # fmt: skip
 from rewardrisk.evaluation.host import batch_actor, host_episodes, host_occupancy_samples
 from rewardrisk.evaluation.exact import exact_evaluations
@@ -119,9 +119,11 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
                "histogram": {"edges": edges.tolist(), "density": density.tolist()},
                "measures": ev}  # fmt: skip
         row.update(exact[i])
-        if trainer.host:
-            row["termination_rate"] = float(np.mean(np.asarray(det.terminated[i])))
-            row["episode_length"] = float(np.mean(np.asarray(det.lengths[i])))
+        if "termination_rate" in env.evaluation_columns:  # a robot's falls, and how long its episodes last
+            run_det = jax.tree.map(lambda x: np.asarray(x[i]), det)
+            row["termination_rate"] = float(np.mean(run_det.terminated))
+            row["episode_length"] = float(np.mean(run_det.lengths))
+            row.update(run_det.step_means())  # e.g. the mean forward velocity
         rows.append(row)
     return rows
 
@@ -137,7 +139,7 @@ def _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogra
         det.append(host_episodes(trainer.env, act(True), episodes, seed + i))
         sto.append(host_episodes(trainer.env, act(False), episodes, seed + n_runs + i))
         samples.append(host_occupancy_samples(trainer.env, act(True), histogram_samples, trainer.gamma, seed + i))
-    stack = lambda eps: Episodes(*(np.stack(field) for field in zip(*eps)))  # noqa: E731
+    stack = lambda eps: jax.tree.map(lambda *xs: np.stack(xs), *eps)  # noqa: E731
     return stack(det), stack(sto), np.stack(samples)
 
 

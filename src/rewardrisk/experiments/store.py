@@ -223,7 +223,7 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
         extra["mean_action"] = ("mean_action", "mean")
     if "optimal_action" in frame:
         extra["optimal_action"] = ("optimal_action", "first")
-    for column in ("flat_share", "trades_per_day"):  # the trading task
+    for column in ("flat_share", "trades_per_day", "termination_rate", "forward_velocity"):  # trading, the robots
         if column in frame:
             extra[column] = (column, "mean")
     out = grouped.agg(risk_param=("risk_param", "first"), seeds=("seed", "count"), trained=("objective", "mean"),

@@ -47,14 +47,15 @@ def reset_envs(env, key, n_envs, env_params=None) -> EnvCarry:
 def step_envs(env, key, carry: EnvCarry, action, gamma, env_params=None):
     """One vectorised step with automatic reset.
 
-    Returns (carry, reward, terminated, truncated, k, episode_return, tail_reward):
+    Returns (carry, reward, terminated, truncated, k, episode_return, tail_reward, info):
     episode_return is the discounted return of each episode that ends here, the
-    absorbing tail paid until the horizon included (0 for running episodes).
+    absorbing tail paid until the horizon included (0 for running episodes); info
+    holds the env's `step_info` of the step (before any reset).
     """
     n_envs = carry.obs.shape[0]
     k_step, k_reset = jax.random.split(key)
     time = carry.state.time
-    obs, state, reward, terminated, truncated, _ = jax.vmap(lambda k, s, a: env.step(k, s, a, env_params))(
+    obs, state, reward, terminated, truncated, info = jax.vmap(lambda k, s, a: env.step(k, s, a, env_params))(
         jax.random.split(k_step, n_envs), carry.state, env.clip_action(action)
     )
     ret = carry.discounted_return + gamma**time * reward
@@ -68,7 +69,7 @@ def step_envs(env, key, carry: EnvCarry, action, gamma, env_params=None):
     obs = pick(reset_obs, obs)
     running = jnp.where(done, 0.0, ret).astype(carry.discounted_return.dtype)
     new = EnvCarry(state=state, obs=obs, discounted_return=running)
-    return new, reward, terminated, truncated, time, jnp.where(done, ret, 0.0), tail
+    return new, reward, terminated, truncated, time, jnp.where(done, ret, 0.0), tail, info
 
 
 def rollout(env, policy, policy_params, critic_params, carry: EnvCarry, key, n_steps, gamma, env_params=None):
@@ -80,8 +81,8 @@ def rollout(env, policy, policy_params, critic_params, carry: EnvCarry, key, n_s
         action = policy.sample(k_act, dist)
         log_prob = policy.log_prob(dist, action)
         value = critic(critic_params, carry.obs)
-        new, reward, terminated, truncated, time, ep_return, tail = step_envs(env, k_env, carry, action, gamma,
-                                                                               env_params)
+        new, reward, terminated, truncated, time, ep_return, tail, _ = step_envs(env, k_env, carry, action, gamma,
+                                                                                  env_params)
         return new, Transition(carry.obs, action, log_prob, reward, time, terminated, truncated, value, ep_return,
                                tail)  # fmt: skip
 

@@ -32,6 +32,9 @@ PAPER = {
                            vf_iters=5, ppo_ent=0.0),
 }  # fmt: skip
 PAPER["hopper-mujoco"], PAPER["walker-mujoco"] = PAPER["hopper"], PAPER["walker"]
+# the same robots in JAX; the simulator backend is written into every config, so results record it
+PAPER["hopper-brax"] = dict(PAPER["hopper"], env_kwargs={"backend": "positional"})
+PAPER["walker-brax"] = dict(PAPER["walker"], env_kwargs={"backend": "positional"})
 PAPER_FVP_SUBSAMPLE = 5
 
 PAPER_LEVELS = {
@@ -50,6 +53,7 @@ PAPER_LEVELS = {
     "trading-eurusd": {"lam": [0.05], "alpha": [0.98], "beta": [250.0]},
 }  # fmt: skip
 PAPER_LEVELS["hopper-mujoco"], PAPER_LEVELS["walker-mujoco"] = PAPER_LEVELS["hopper"], PAPER_LEVELS["walker"]
+PAPER_LEVELS["hopper-brax"], PAPER_LEVELS["walker-brax"] = PAPER_LEVELS["hopper"], PAPER_LEVELS["walker"]
 
 
 def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
@@ -61,4 +65,6 @@ def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
     # does: the gaps to the optimum stay those of all samples, at about half the cost (docs/math.md §4)
     trpo = TRPOConfig(max_kl=p.pop("max_kl", 0.01), ent_coef=p.pop("trpo_ent", 0.0), vf_iters=p.pop("vf_iters", 10),
                       fvp_subsample=p.pop("fvp_subsample", PAPER_FVP_SUBSAMPLE))  # fmt: skip
+    if "env_kwargs" in overrides:  # the user's keyword arguments over the env's defaults
+        overrides = {**overrides, "env_kwargs": {**p.pop("env_kwargs", {}), **overrides["env_kwargs"]}}
     return TrainConfig(env=env, algo=algo, ppo=ppo, trpo=trpo, **p).replace(**overrides)

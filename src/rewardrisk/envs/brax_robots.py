@@ -1,0 +1,148 @@
+"""The paper's noisy Hopper and Walker2d as JAX functional envs, simulated by Brax
+(docs/math.md §5), so that the robots, the risk levels and the seeds train in one
+compiled program.
+
+    env = envs.make("hopper-brax")                        # backend "positional"
+    env = envs.make("walker-brax", backend="generalized")   # or "mjx"
+
+The paper's modifications are written once here, as pure functions shared by both
+robots, and mirror the host wrappers of `envs.wrappers`:
+  - `noisy_action`: the env receives a + Normal(0, a^6) per component, clipped to [-1, 1];
+  - `reward_noise`: +x or -x with probability 1/2, x = min(cap, cap mean(a^6)), a the
+    agent's action (before the action noise);
+  - `hopper_reward`: Hopper's reward re-weighted from Brax's own components, clipped
+    below at 0.5 (§5 maps them to PyBullet's);
+  - a fall (Brax's unhealthy termination) is absorbing with reward 0 until the horizon
+    (§1.2), horizon 500, gamma 0.999, the time remaining in the observation.
+
+Brax is the `brax` extra (`pip install 'rewardrisk[brax]'`); it is imported when a
+robot is built, not with `rewardrisk.envs`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+import warnings
+
+import jax
+import jax.numpy as jnp
+
+from rewardrisk.envs.base import Box, EnvState, FunctionalEnv
+from rewardrisk.errors import RewardRiskError
+
+BACKENDS = ("positional", "generalized", "mjx")
+HORIZON = 500
+GAMMA = 0.999
+REWARD_NOISE_CAP = 0.5
+HOPPER_FLOOR = 0.5
+
+
+# --- the paper's modifications (docs/math.md §5), shared by both robots ----------------------
+
+def noisy_action(key, action):
+    """a + eps, eps ~ Normal(0, a^6) per component (std |a|^3), clipped to [-1, 1]; `action` in [-1, 1]."""
+    eps = jnp.abs(action) ** 3 * jax.random.normal(key, action.shape, action.dtype)
+    return jnp.clip(action + eps, -1.0, 1.0)
+
+
+def reward_noise(key, action, cap=REWARD_NOISE_CAP):
+    """s x with s = +-1 with probability 1/2 and x = min(cap, cap mean(a^6)), a the agent's action."""
+    x = jnp.minimum(cap, cap * jnp.mean(action**6))
+    return jnp.where(jax.random.bernoulli(key), x, -x)
+
+
+def hopper_reward(healthy, forward, ctrl, floor=HOPPER_FLOOR):
+    """max(floor, 2 healthy + 1.5 forward + 0.5 ctrl) from Brax's reward components (ctrl <= 0 is
+    its control cost): PyBullet's re-weighting of alive, progress and the stall-torque cost (§5)."""
+    return jnp.maximum(floor, 2.0 * healthy + 1.5 * forward + 0.5 * ctrl)
+
+
+# --- the envs ---------------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def _quiet_brax():
+    """Brax warns on every model load that it is unmaintained, and MJX prints (to stdout, which
+    `--json` owns) that an optional GPU package is missing; neither concerns a user of these envs."""
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.filterwarnings("ignore", message="Brax System, piplines and environments")
+        yield
+
+
+@functools.lru_cache(maxsize=None)
+def _brax_env(brax_name: str, backend: str):
+    """Brax's env, built once per process: loading its model takes seconds, and the env object is
+    stateless (pure reset and step functions of a fixed system)."""
+    if backend not in BACKENDS:
+        raise RewardRiskError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    try:
+        with _quiet_brax():
+            import brax.envs
+    except ImportError:
+        raise RewardRiskError("the Brax robots need the brax extra: pip install 'rewardrisk[brax]'") from None
+    with _quiet_brax():
+        return brax.envs.get_environment(brax_name, backend=backend)
+
+
+class BraxRobot(FunctionalEnv):
+    """A Brax robot with the paper's noise (see the module docstring). The inner state is Brax's
+    own `State` (physics, observation, reward components); `forward_velocity` is reported per step."""
+
+    brax_name: str
+    reweight: bool  # Hopper's non-negative reward (docs/math.md §5)
+    horizon = HORIZON
+    gamma = GAMMA
+    absorbing_reward = 0.0  # a fall
+    evaluation_columns = ("termination_rate", "episode_length", "forward_velocity")
+    step_metrics = ("forward_velocity",)  # averaged over the evaluation episodes' steps
+    validation_episodes = 50  # the paper's; `rewardrisk train`'s default for the robots
+
+    def __init__(self, backend: str = "positional", noise: bool = True, reward_noise_cap: float = REWARD_NOISE_CAP):
+        self.backend = backend
+        self.noise = bool(noise)
+        self.reward_noise_cap = float(reward_noise_cap)
+        self.brax = _brax_env(self.brax_name, backend)
+        n_actions = self.brax.action_size
+        self.action_space = Box(-1.0, 1.0, (n_actions,))
+        n_obs = self.brax.observation_size
+        self.observation_size = n_obs + 1
+        inf = float("inf")
+        self.observation_bounds = ((-inf,) * n_obs + (0.0,), (inf,) * n_obs + (1.0,))
+
+    def _reset(self, key, params):
+        return self.brax.reset(key)
+
+    def _step(self, key, inner, action, params):
+        k_action, k_reward = jax.random.split(key)
+        a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+        received = noisy_action(k_action, a) if self.noise else a
+        nxt = self.brax.step(inner, received)
+        reward = self._reward(nxt)
+        if self.noise:
+            reward = reward + reward_noise(k_reward, a, self.reward_noise_cap)
+        return nxt, reward, nxt.done > 0.5
+
+    def _reward(self, state):
+        if not self.reweight:
+            return state.reward
+        metrics = state.metrics
+        return hopper_reward(metrics["reward_healthy"], metrics["reward_forward"], metrics["reward_ctrl"])
+
+    def _observe(self, inner, params):
+        return inner.obs
+
+    def step_info(self, state: EnvState, params=None) -> dict:
+        return {"forward_velocity": state.inner.metrics["x_velocity"]}
+
+
+class HopperBrax(BraxRobot):
+    name = "hopper-brax"
+    brax_name = "hopper"
+    reweight = True
+
+
+class WalkerBrax(BraxRobot):
+    name = "walker-brax"
+    brax_name = "walker2d"
+    reweight = False
