@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 
 from rewardrisk.experiments.plots import CAPTIONS, KINDS, plot
-from rewardrisk.experiments.store import ResultsStore, summary
+from rewardrisk.experiments.store import ENV_MEAN_COLUMNS, ResultsStore, summary
 from rewardrisk.io import atomic_write_text
 
 STYLE = """
@@ -66,7 +66,7 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
             columns += ["mean_action", "optimal_action"]
         if "behaviours" in table:
             columns += ["optimal_action", "behaviours", "bad_rate"]
-        columns += [c for c in ("flat_share", "trades_per_day", "termination_rate", "forward_velocity") if c in table]
+        columns += [c for c in ENV_MEAN_COLUMNS if c in table]
         parts += ["<h2>Trained objective next to the optimum</h2>",
                   f"<p>trained: the deterministic policy's objective (exact where the environment has a closed "
                   f"form), mean over seeds; gap = optimum &minus; trained; green: gap &le; {tolerance:g}.</p>",

@@ -32,6 +32,8 @@ SWEEP_FILE = "sweep.json"
 INDEX_COLUMNS = ["run", "algo", "risk_param", "level", "seed", "status", "objective", "optimum", "gap", "J", "rmad",
                  "volatility", "rcvar_alpha", "rcvar", "stochastic_objective", "return_mean"]  # fmt: skip
 # ... then the columns the env's evaluations add (`evaluation_columns`: the bandit's mean action, a grid's behaviour)
+# env columns the summary averages over seeds: trading's positions and trades, the robots' falls and speed
+ENV_MEAN_COLUMNS = ("flat_share", "trades_per_day", "termination_rate", "forward_velocity")
 STORE_ENTRIES = (SWEEP_FILE, "index.csv", "index.parquet", "optimum", "groups", "runs", "figures", "report.html")
 
 
@@ -223,7 +225,7 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
         extra["mean_action"] = ("mean_action", "mean")
     if "optimal_action" in frame:
         extra["optimal_action"] = ("optimal_action", "first")
-    for column in ("flat_share", "trades_per_day", "termination_rate", "forward_velocity"):  # trading, the robots
+    for column in ENV_MEAN_COLUMNS:
         if column in frame:
             extra[column] = (column, "mean")
     out = grouped.agg(risk_param=("risk_param", "first"), seeds=("seed", "count"), trained=("objective", "mean"),
