@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-slow mutate bench clean
+.PHONY: run lint test test-slow mutate bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -15,7 +15,12 @@ $(STAMP): pyproject.toml constraints.txt
 run: $(STAMP)
 	$(VENV)/bin/rewardrisk reproduce bandit --quick
 
-test: $(STAMP)
+# The formatter, the linter and the type checker (configured in pyproject.toml), then the suite.
+lint: $(STAMP)
+	$(VENV)/bin/ruff format --check --quiet .
+	$(VENV)/bin/ruff check --quiet .
+
+test: lint
 	$(PY) -m pytest -n 2 -q
 
 # The slow checks; the report's browser test needs Chromium (Debian's package), installed here if missing.

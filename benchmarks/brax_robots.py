@@ -28,8 +28,8 @@ from rewardrisk.training import use_cpu_devices
 DEVICES = use_cpu_devices()  # before JAX computes anything: one device per core
 
 import jax  # noqa: E402
-
 from common import fmt_rate, machine, prepare, side_by_side, table  # noqa: E402
+
 from rewardrisk import envs  # noqa: E402
 from rewardrisk.rl.rollout import reset_envs, step_envs  # noqa: E402
 from rewardrisk.training import paper_config, train_runs  # noqa: E402
@@ -95,8 +95,18 @@ def sb3_rate(total_steps: int, repeats: int) -> dict:
     env.reset(seed=0)
     env.step(env.action_space.sample())  # compiles the adapter's reset and step
     net = dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=torch.nn.Tanh, log_std_init=0.0)
-    kwargs = dict(n_steps=BATCH, batch_size=64, n_epochs=10, learning_rate=3e-4, clip_range=0.2, ent_coef=0.0,
-                  gae_lambda=0.95, gamma=0.999, max_grad_norm=0.5, policy_kwargs=net)  # fmt: skip
+    kwargs = dict(
+        n_steps=BATCH,
+        batch_size=64,
+        n_epochs=10,
+        learning_rate=3e-4,
+        clip_range=0.2,
+        ent_coef=0.0,
+        gae_lambda=0.95,
+        gamma=0.999,
+        max_grad_norm=0.5,
+        policy_kwargs=net,
+    )
     rates = []
     for r in range(repeats):
         model = PPO("MlpPolicy", env, seed=r, device="cpu", verbose=0, **kwargs)
@@ -140,8 +150,10 @@ def main() -> None:
     raw_sweep, raw_single = ours["raw stepping, 25 x 16 envs"], ours["raw stepping, 16 envs"]
     overhead = {"25 runs": raw_sweep["rate"] / sweep["rate"] - 1, "1 run": raw_single["rate"] / single["rate"] - 1}
     rows = [[name, fmt_rate(r), f"{r['compile_s']:.0f}"] for name, r in ours.items()]
-    rows += [["PyBullet `hopper`, host path, 1 run", f"{host['rate']:,.0f}", "-"],
-             ["SB3 PPO on `rewardrisk/HopperBrax-v0`", fmt_rate(sb3), "-"]]  # fmt: skip
+    rows += [
+        ["PyBullet `hopper`, host path, 1 run", f"{host['rate']:,.0f}", "-"],
+        ["SB3 PPO on `rewardrisk/HopperBrax-v0`", fmt_rate(sb3), "-"],
+    ]
     print(table(["program", "env steps/s", "compile s"], rows))
     ratios = {
         "25 runs / PyBullet host (1 process)": sweep["rate"] / host["rate"],
@@ -156,9 +168,20 @@ def main() -> None:
         print(f"learner overhead over raw stepping, {name}: {value:.0%}")
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "brax_robots.json").write_text(json.dumps(
-            {"machine": machine(), "devices": DEVICES, "ours": ours, "host": host, "sb3": sb3, "ratios": ratios,
-             "learner_overhead": overhead}, indent=2))  # fmt: skip
+        (args.out / "brax_robots.json").write_text(
+            json.dumps(
+                {
+                    "machine": machine(),
+                    "devices": DEVICES,
+                    "ours": ours,
+                    "host": host,
+                    "sb3": sb3,
+                    "ratios": ratios,
+                    "learner_overhead": overhead,
+                },
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -105,8 +105,12 @@ def sb3(algo: str, env_id: str, total_steps: int, repeats: int = 3, seed: int = 
         model.learn(total_timesteps=steps)
         if r:
             rates.append(steps / (time.perf_counter() - t0))
-    return {"rate": statistics.median(rates), "min": min(rates), "max": max(rates),
-            "torch_threads": torch.get_num_threads()}  # fmt: skip
+    return {
+        "rate": statistics.median(rates),
+        "min": min(rates),
+        "max": max(rates),
+        "torch_threads": torch.get_num_threads(),
+    }
 
 
 def sb3_kwargs(algo: str, env: str) -> dict:
@@ -117,11 +121,30 @@ def sb3_kwargs(algo: str, env: str) -> dict:
     gamma = Trainer(paper_config(env, "ppo")).gamma
     net = dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=torch.nn.Tanh, log_std_init=-2.0)
     if algo == "ppo":
-        return dict(n_steps=batch, batch_size=64, n_epochs=10, learning_rate=3e-4, clip_range=0.2, ent_coef=0.0,
-                    gae_lambda=0.95, gamma=gamma, max_grad_norm=0.5, policy_kwargs=net)  # fmt: skip
+        return dict(
+            n_steps=batch,
+            batch_size=64,
+            n_epochs=10,
+            learning_rate=3e-4,
+            clip_range=0.2,
+            ent_coef=0.0,
+            gae_lambda=0.95,
+            gamma=gamma,
+            max_grad_norm=0.5,
+            policy_kwargs=net,
+        )
     max_kl = paper_config(env, "trpo").trpo.max_kl
-    return dict(n_steps=batch, batch_size=64, n_critic_updates=10, cg_max_steps=15, cg_damping=0.1, target_kl=max_kl,
-                gae_lambda=0.95, gamma=gamma, policy_kwargs=net)  # fmt: skip
+    return dict(
+        n_steps=batch,
+        batch_size=64,
+        n_critic_updates=10,
+        cg_max_steps=15,
+        cg_damping=0.1,
+        target_kl=max_kl,
+        gae_lambda=0.95,
+        gamma=gamma,
+        policy_kwargs=net,
+    )
 
 
 def fmt_rate(r: dict) -> str:

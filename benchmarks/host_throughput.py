@@ -62,8 +62,9 @@ def steady_rate(name, n_envs, mode, iterations=4):
         start = time.perf_counter()
         key, k_roll, k_update = jax.random.split(state.key, 3)
         seg = host.collect(state.policy_params, state.critic_params, k_roll, trainer.n_steps)
-        state, metrics = update(state._replace(key=key), seg.transitions, seg.last_value, jnp.float32(0.5), k_update,
-                                seg.cut, seg.cut_value)  # fmt: skip
+        state, metrics = update(
+            state._replace(key=key), seg.transitions, seg.last_value, jnp.float32(0.5), k_update, seg.cut, seg.cut_value
+        )
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - start)
     host.close()
@@ -86,10 +87,24 @@ def sb3_e2e(name, n_envs, mode, steps):
     config = config_for(name, n_envs, mode, steps)
     vec_cls = SubprocVecEnv if mode == "async" else DummyVecEnv
     vec = vec_cls([env.make_env] * n_envs, **({"start_method": "spawn"} if mode == "async" else {}))
-    model = PPO("MlpPolicy", vec, n_steps=config.batch_size // n_envs, batch_size=64, n_epochs=10, learning_rate=3e-4,
-                clip_range=0.2, gae_lambda=0.95, gamma=0.999, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5,
-                policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=torch.nn.Tanh,
-                                   log_std_init=0.0), seed=0, device="cpu", verbose=0)  # fmt: skip
+    model = PPO(
+        "MlpPolicy",
+        vec,
+        n_steps=config.batch_size // n_envs,
+        batch_size=64,
+        n_epochs=10,
+        learning_rate=3e-4,
+        clip_range=0.2,
+        gae_lambda=0.95,
+        gamma=0.999,
+        ent_coef=0.0,
+        vf_coef=0.5,
+        max_grad_norm=0.5,
+        policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=torch.nn.Tanh, log_std_init=0.0),
+        seed=0,
+        device="cpu",
+        verbose=0,
+    )
     start = time.perf_counter()
     model.learn(steps)
     elapsed = time.perf_counter() - start
@@ -107,8 +122,12 @@ def main():
     env = envs.make(args.env)
     rows = []
     for n_envs, mode in SETTINGS:
-        row = {"envs": n_envs, "mode": mode, "raw": raw_rate(env, n_envs, mode, 8000),
-               "ours": steady_rate(args.env, n_envs, mode)}  # fmt: skip
+        row = {
+            "envs": n_envs,
+            "mode": mode,
+            "raw": raw_rate(env, n_envs, mode, 8000),
+            "ours": steady_rate(args.env, n_envs, mode),
+        }
         row["overhead"] = 1 - row["ours"] / row["raw"]
         row["ours_e2e_s"] = ours_e2e(args.env, n_envs, mode, args.steps)
         if not args.no_sb3:
@@ -119,11 +138,16 @@ def main():
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / f"host-{args.env}.json").write_text(json.dumps(rows, indent=2))
-    lines = [f"| envs | vector | raw steps/s | ours steps/s (steady) | learner overhead | ours e2e s ({args.steps:,} steps) "
-             "| SB3 PPO e2e s | ours vs SB3 |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"| envs | vector | raw steps/s | ours steps/s (steady) | learner overhead | ours e2e s ({args.steps:,} steps) "
+        "| SB3 PPO e2e s | ours vs SB3 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['envs']} | {r['mode']} | {r['raw']:,.0f} | {r['ours']:,.0f} | {100 * r['overhead']:.0f} % | "
-                     f"{r['ours_e2e_s']:.1f} | {r.get('sb3_e2e_s', float('nan')):.1f} | {r.get('vs_sb3', float('nan')):.2f}x |")
+        lines.append(
+            f"| {r['envs']} | {r['mode']} | {r['raw']:,.0f} | {r['ours']:,.0f} | {100 * r['overhead']:.0f} % | "
+            f"{r['ours_e2e_s']:.1f} | {r.get('sb3_e2e_s', float('nan')):.1f} | {r.get('vs_sb3', float('nan')):.2f}x |"
+        )
     table = "\n".join(lines)
     (out / f"host-{args.env}.md").write_text(table + "\n")
     print(table)

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+from common import fmt_rate, machine, prepare, side_by_side, table
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from common import fmt_rate, machine, prepare, side_by_side, table
 from rewardrisk import envs
 from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.training import use_cpu_devices
@@ -43,7 +43,9 @@ class GymnaxBandit(environment.Environment):
         return Params(max_steps_in_episode=self.env.horizon)
 
     def step_env(self, key, state, action, params):
-        obs, state, reward, terminated, truncated, _ = self.env.step(key, state, jnp.atleast_1d(action))  # rejax squeezes it
+        obs, state, reward, terminated, truncated, _ = self.env.step(
+            key, state, jnp.atleast_1d(action)
+        )  # rejax squeezes it
         return obs, state, reward, terminated | truncated, {}
 
     def reset_env(self, key, params):
@@ -60,9 +62,22 @@ def prepare_rejax(steps: int, n_seeds: int):
     """rejax's PPO at our settings, compiled and run once: (run, env steps, compile seconds)."""
     from rejax import PPO
 
-    algo = PPO.create(env=GymnaxBandit(), num_envs=400, num_steps=1, num_epochs=10, num_minibatches=5,
-                      learning_rate=3e-4, max_grad_norm=0.5, clip_eps=0.2, gae_lambda=0.95, gamma=0.99, ent_coef=0.0,
-                      total_timesteps=steps, eval_freq=steps, agent_kwargs={"activation": "tanh"})  # fmt: skip
+    algo = PPO.create(
+        env=GymnaxBandit(),
+        num_envs=400,
+        num_steps=1,
+        num_epochs=10,
+        num_minibatches=5,
+        learning_rate=3e-4,
+        max_grad_norm=0.5,
+        clip_eps=0.2,
+        gae_lambda=0.95,
+        gamma=0.99,
+        ent_coef=0.0,
+        total_timesteps=steps,
+        eval_freq=steps,
+        agent_kwargs={"activation": "tanh"},
+    )
     keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
     train = jax.jit(jax.vmap(algo.train)) if n_seeds > 1 else jax.jit(algo.train)
     arg = keys if n_seeds > 1 else keys[0]
@@ -90,16 +105,25 @@ def main():
     print(machine(), f"devices {cores}", flush=True)
     rows, results = [], {}
     for n in (1, 25):
-        programs = {"rejax": prepare_rejax(args.steps, n),
-                    "ours": prepare("bandit", "ppo", n, args.steps // 400, 1, **IDENTICAL)}  # fmt: skip
+        programs = {
+            "rejax": prepare_rejax(args.steps, n),
+            "ours": prepare("bandit", "ppo", n, args.steps // 400, 1, **IDENTICAL),
+        }
         if n > 1 and cores > 1:
             programs[f"ours, {cores} devices"] = prepare("bandit", "ppo", n, args.steps // 400, cores, **IDENTICAL)
         timed = side_by_side(programs)
         results[n] = timed
         for name in programs:
             if name != "rejax":
-                rows.append([n, name, fmt_rate(timed[name]), fmt_rate(timed["rejax"]),
-                             f"{timed[name]['rate'] / timed['rejax']['rate']:.2f}x"])  # fmt: skip
+                rows.append(
+                    [
+                        n,
+                        name,
+                        fmt_rate(timed[name]),
+                        fmt_rate(timed["rejax"]),
+                        f"{timed[name]['rate'] / timed['rejax']['rate']:.2f}x",
+                    ]
+                )
                 print(rows[-1], flush=True)
     print(table(["runs", "ours", "ours steps/s", "rejax PPO steps/s", "ours / rejax"], rows))
     if args.out:

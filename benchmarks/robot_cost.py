@@ -40,11 +40,19 @@ def main() -> None:
         short, long = (n * batch for n in args.iterations)
         t_short, t_long = seconds(env, short, **ROBOTS[env]), seconds(env, long, **ROBOTS[env])
         per_million = (t_long - t_short) / (long - short) * 1e6
-        results[env] = {"batch_size": batch, "n_envs": ROBOTS[env]["n_envs"], "steps": [short, long],
-                        "seconds": [t_short, t_long], "seconds_per_million_steps": per_million,
-                        "steps_per_second": 1e6 / per_million}  # fmt: skip
-        print(f"{env}: {per_million:,.0f} s per million steps ({1e6 / per_million:,.0f} steps/s; "
-              f"{short:,} steps in {t_short:.1f} s, {long:,} in {t_long:.1f} s)", flush=True)
+        results[env] = {
+            "batch_size": batch,
+            "n_envs": ROBOTS[env]["n_envs"],
+            "steps": [short, long],
+            "seconds": [t_short, t_long],
+            "seconds_per_million_steps": per_million,
+            "steps_per_second": 1e6 / per_million,
+        }
+        print(
+            f"{env}: {per_million:,.0f} s per million steps ({1e6 / per_million:,.0f} steps/s; "
+            f"{short:,} steps in {t_short:.1f} s, {long:,} in {t_long:.1f} s)",
+            flush=True,
+        )
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))

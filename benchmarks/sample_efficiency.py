@@ -84,8 +84,7 @@ def main():
     parser.add_argument("--every", type=int, default=10_000)
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--devices", type=int, default=None,
-                        help="JAX devices per process [default: the cores / jobs]")
+    parser.add_argument("--devices", type=int, default=None, help="JAX devices per process [default: the cores / jobs]")
     parser.add_argument("--algos", nargs="*", default=ALGOS)
     parser.add_argument("--out", default="results/bench")
     args = parser.parse_args()
@@ -107,14 +106,26 @@ def main():
     for res in results:
         for i, level in enumerate(res["levels"]):
             steps, stays, final_gap = first_within(res, i)
-            rows.append([res["algo"], f"{level:g}", f"{res['optimum'][i]:.4f}", "never" if steps is None else f"{steps:,}",
-                         "yes" if stays else "no", f"{final_gap:.4f}"])  # fmt: skip
+            rows.append(
+                [
+                    res["algo"],
+                    f"{level:g}",
+                    f"{res['optimum'][i]:.4f}",
+                    "never" if steps is None else f"{steps:,}",
+                    "yes" if stays else "no",
+                    f"{final_gap:.4f}",
+                ]
+            )
     per_algo = ", ".join(f"{r['algo']} {r['seconds']:.0f} s" for r in results)
-    text = (f"machine: {machine()}\n\nwhole sweep: {len(args.algos)} algorithms x {len(results[0]['levels'])} levels x "
-            f"{args.seeds} seeds x {args.steps:,} steps, --jobs {args.jobs} x {devices} device(s): {total:.0f} s wall "
-            f"(per algorithm: {per_algo})\n\n"
-            + table(["algorithm", "level", "optimum", f"env steps to gap <= {TOLERANCE}", "stays within",
-                     "final gap"], rows) + "\n")  # fmt: skip
+    text = (
+        f"machine: {machine()}\n\nwhole sweep: {len(args.algos)} algorithms x {len(results[0]['levels'])} levels x "
+        f"{args.seeds} seeds x {args.steps:,} steps, --jobs {args.jobs} x {devices} device(s): {total:.0f} s wall "
+        f"(per algorithm: {per_algo})\n\n"
+        + table(
+            ["algorithm", "level", "optimum", f"env steps to gap <= {TOLERANCE}", "stays within", "final gap"], rows
+        )
+        + "\n"
+    )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sample-efficiency.md").write_text(text)

@@ -36,9 +36,22 @@ def sb3_run(args):
     with quiet_coherence():
         objective = get_algorithm(algo).make_objective(level)
     env = gym.make("rewardrisk/Bandit-v0")
-    model = RiskPPO("MlpPolicy", env, objective=objective, n_steps=400, batch_size=64, n_epochs=10, gamma=0.99,
-                    seed=0, device="cpu", policy_kwargs={"log_std_init": -2.0, "activation_fn": torch.nn.Tanh,
-                                                         "net_arch": {"pi": [64, 64], "vf": [64, 64]}})  # fmt: skip
+    model = RiskPPO(
+        "MlpPolicy",
+        env,
+        objective=objective,
+        n_steps=400,
+        batch_size=64,
+        n_epochs=10,
+        gamma=0.99,
+        seed=0,
+        device="cpu",
+        policy_kwargs={
+            "log_std_init": -2.0,
+            "activation_fn": torch.nn.Tanh,
+            "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+        },
+    )
     model.policy.log_std.requires_grad_(False)
     with torch.no_grad():
         model.policy.action_net.bias.fill_(0.8)
@@ -93,13 +106,38 @@ def main():
             objective = get_algorithm(algo).make_objective(level)
             best = exact_optimum("bandit", algo, level)["exact_value"]
         gap = lambda a: best - float(env.closed_form(np.asarray([a]), objective)[0])  # noqa: E731
-        results.append({"algo": algo, "level": level, "optimum": best, "sb3_action": a_sb3, "ours_action": a_ours,
-                        "sb3_gap": gap(a_sb3), "ours_gap": gap(a_ours), "sb3_s": wall_sb3, "ours_s": wall_ours})
-        rows.append([algo, f"{level:g}", f"{best:.4f}", f"{gap(a_sb3):.4f}", f"{gap(a_ours):.4f}", f"{wall_sb3:.1f}",
-                     f"{wall_ours:.1f}", f"{wall_sb3 / wall_ours:.0f}x"])  # fmt: skip
-    text = (f"machine: {machine()}\n\nbandit, seed 0, {args.steps:,} steps per run, the paper's settings\n\n"
-            + table(["algorithm", "level", "optimum", "RiskPPO gap", "ours gap", "RiskPPO s", "ours s",
-                     "ours faster"], rows) + "\n")  # fmt: skip
+        results.append(
+            {
+                "algo": algo,
+                "level": level,
+                "optimum": best,
+                "sb3_action": a_sb3,
+                "ours_action": a_ours,
+                "sb3_gap": gap(a_sb3),
+                "ours_gap": gap(a_ours),
+                "sb3_s": wall_sb3,
+                "ours_s": wall_ours,
+            }
+        )
+        rows.append(
+            [
+                algo,
+                f"{level:g}",
+                f"{best:.4f}",
+                f"{gap(a_sb3):.4f}",
+                f"{gap(a_ours):.4f}",
+                f"{wall_sb3:.1f}",
+                f"{wall_ours:.1f}",
+                f"{wall_sb3 / wall_ours:.0f}x",
+            ]
+        )
+    text = (
+        f"machine: {machine()}\n\nbandit, seed 0, {args.steps:,} steps per run, the paper's settings\n\n"
+        + table(
+            ["algorithm", "level", "optimum", "RiskPPO gap", "ours gap", "RiskPPO s", "ours s", "ours faster"], rows
+        )
+        + "\n"
+    )
     print(text)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -48,7 +48,9 @@ def trpo_cost(repeats: int) -> tuple[list, dict]:
             rows.append([n_runs, name, fmt_rate(r), f"{r['rate'] / ppo:.2f}"])
         trpo = statistics.mean(timed[a]["rate"] for a in TRPO_FAMILY)
         full = statistics.mean(timed[f"{a}, all samples"]["rate"] for a in TRPO_FAMILY)
-        rows.append([n_runs, "**TRPO family / PPO family**", "", f"**{trpo / ppo:.2f}** (all samples: {full / ppo:.2f})"])
+        rows.append(
+            [n_runs, "**TRPO family / PPO family**", "", f"**{trpo / ppo:.2f}** (all samples: {full / ppo:.2f})"]
+        )
         print(rows[-1], flush=True)
     return rows, results
 
@@ -67,8 +69,15 @@ def devices_speedup(cores: int, repeats: int) -> tuple[list, dict]:
             for devices in walls:
                 walls[devices].append(train(config, levels, range(5), progress=False, devices=devices).wall_time)
     median = {d: statistics.median(w) for d, w in walls.items()}
-    rows = [[d, f"{median[d]:.1f} ({min(w):.1f}-{max(w):.1f})", f"{25 * 100_000 / median[d]:,.0f}",
-             f"{median[1] / median[d]:.2f}x"] for d, w in walls.items()]  # fmt: skip
+    rows = [
+        [
+            d,
+            f"{median[d]:.1f} ({min(w):.1f}-{max(w):.1f})",
+            f"{25 * 100_000 / median[d]:,.0f}",
+            f"{median[1] / median[d]:.2f}x",
+        ]
+        for d, w in walls.items()
+    ]
     print(rows, flush=True)
     return rows, {"walls": {str(d): w for d, w in walls.items()}}
 

@@ -59,22 +59,54 @@ def report(res) -> str:
     rows = []
     for algo in OURS:
         one, many, peer = res["ours"][f"{algo}/1"], res["ours"][f"{algo}/25"], sb[PEER[algo]]
-        rows.append([algo, fmt_rate(one), f"{one['rate'] / peer['rate']:.1f}x", fmt_rate(many),
-                     f"{many['rate'] / peer['rate']:.1f}x", f"{one['compile_s']:.1f} / {many['compile_s']:.1f}"])
-    rows += [[f"SB3 {'PPO' if k == 'ppo' else 'TRPO (sb3-contrib)'}", fmt_rate(v), "1x", "(25 runs: same rate, "
-              "extrapolated)", "1x", "-"] for k, v in sb.items()]  # fmt: skip
-    t1 = table(["algorithm", "1 run: steps/s", "vs SB3", "25 vmapped runs: steps/s (all runs)", "vs 25 SB3 runs",
-                "compile s (1 / 25)"], rows)  # fmt: skip
+        rows.append(
+            [
+                algo,
+                fmt_rate(one),
+                f"{one['rate'] / peer['rate']:.1f}x",
+                fmt_rate(many),
+                f"{many['rate'] / peer['rate']:.1f}x",
+                f"{one['compile_s']:.1f} / {many['compile_s']:.1f}",
+            ]
+        )
+    rows += [
+        [
+            f"SB3 {'PPO' if k == 'ppo' else 'TRPO (sb3-contrib)'}",
+            fmt_rate(v),
+            "1x",
+            "(25 runs: same rate, extrapolated)",
+            "1x",
+            "-",
+        ]
+        for k, v in sb.items()
+    ]
+    t1 = table(
+        [
+            "algorithm",
+            "1 run: steps/s",
+            "vs SB3",
+            "25 vmapped runs: steps/s (all runs)",
+            "vs 25 SB3 runs",
+            "compile s (1 / 25)",
+        ],
+        rows,
+    )
     over = []
     for algo, base in (("rmad-ppo", "ppo"), ("rcvar-ppo", "ppo"), ("rmad-trpo", "trpo"), ("trvo", "trpo")):
-        over.append([algo, base] + [f"{res['ours'][f'{algo}/{n}']['rate'] / res['ours'][f'{base}/{n}']['rate']:.3f}"
-                                    for n in (1, 25)])  # fmt: skip
+        over.append(
+            [algo, base]
+            + [f"{res['ours'][f'{algo}/{n}']['rate'] / res['ours'][f'{base}/{n}']['rate']:.3f}" for n in (1, 25)]
+        )
     t2 = table(["algorithm", "optimiser", "rate ratio, 1 run", "rate ratio, 25 runs"], over)
-    t3 = table(["vmapped runs", "steps/s (all runs)", "per run"],
-               [[n, fmt_rate(r), f"{r['rate'] / int(n):,.0f}"] for n, r in res["scaling_runs"].items()])  # fmt: skip
+    t3 = table(
+        ["vmapped runs", "steps/s (all runs)", "per run"],
+        [[n, fmt_rate(r), f"{r['rate'] / int(n):,.0f}"] for n, r in res["scaling_runs"].items()],
+    )
     t4 = table(["parallel envs (1 run)", "steps/s"], [[n, fmt_rate(r)] for n, r in res["scaling_envs"].items()])
-    return (f"machine: {res['machine']}; env {res['env']}; SB3 with {sb['ppo']['torch_threads']} torch thread(s)\n\n"
-            f"{t1}\n\n{t2}\n\n{t3}\n\n{t4}\n")  # fmt: skip
+    return (
+        f"machine: {res['machine']}; env {res['env']}; SB3 with {sb['ppo']['torch_threads']} torch thread(s)\n\n"
+        f"{t1}\n\n{t2}\n\n{t3}\n\n{t4}\n"
+    )
 
 
 if __name__ == "__main__":

@@ -18,9 +18,11 @@ from PIL import Image
 from rewardrisk.experiments import plots
 from rewardrisk.experiments.store import ResultsStore
 
-SHOWN = {"bandit-quick": ("comparison", "frontier", "optimal-action", "criteria", "histograms"),
-         "noisy-point-reacher-quick": ("comparison", "optimal-action"),
-         "bridge-quick": ("comparison", "criteria", "layout", "learning-curves")}  # fmt: skip
+SHOWN = {
+    "bandit-quick": ("comparison", "frontier", "optimal-action", "criteria", "histograms"),
+    "noisy-point-reacher-quick": ("comparison", "optimal-action"),
+    "bridge-quick": ("comparison", "criteria", "layout", "learning-curves"),
+}
 OUT = Path(__file__).resolve().parents[1] / "docs" / "figures"
 
 
@@ -30,8 +32,11 @@ def main(results: Path) -> None:
         store = ResultsStore(results / sweep)
         env_name = store.config()["config"]["env"]
         for kind in kinds:
-            fig = plots.GRID_DRAW[kind](env_name) if kind in plots.GRID_DRAW else \
-                {**plots.DRAW, **plots.FAMILY_DRAW}[kind](store)  # fmt: skip
+            fig = (
+                plots.GRID_DRAW[kind](env_name)
+                if kind in plots.GRID_DRAW
+                else {**plots.DRAW, **plots.FAMILY_DRAW}[kind](store)
+            )
             buffer = io.BytesIO()
             fig.savefig(buffer, format="png", dpi=72, bbox_inches="tight")
             plt.close(fig)

@@ -54,9 +54,11 @@ def main() -> int:
     killed = stats["killed"] + stats["timeout"]
     survived = stats["survived"] + stats["suspicious"] + stats["segfault"] - len(judged)
     not_checked = sum(1 for s in status.values() if s == "not checked")
-    print(f"mutants: {stats['total']}  killed: {stats['killed']}  timeout: {stats['timeout']}  "
-          f"survived: {stats['survived']} ({len(judged)} judged equivalent)  suspicious: {stats['suspicious']}  "
-          f"no tests: {stats['no_tests']}  skipped: {stats['skipped']}  not checked: {not_checked}")  # fmt: skip
+    print(
+        f"mutants: {stats['total']}  killed: {stats['killed']}  timeout: {stats['timeout']}  "
+        f"survived: {stats['survived']} ({len(judged)} judged equivalent)  suspicious: {stats['suspicious']}  "
+        f"no tests: {stats['no_tests']}  skipped: {stats['skipped']}  not checked: {not_checked}"
+    )
     print(f"mutation score: {killed} / {killed + survived} = {killed / max(killed + survived, 1):.1%}")
     for name in survivors:
         if name not in equivalent:

@@ -5,13 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rewardrisk.errors import RewardRiskError
 from rewardrisk.risk import objectives as o
 from rewardrisk.rl.advantages import gae, tail_value
 from rewardrisk.rl.algorithms import ALGORITHMS, get_algorithm
+from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy
 from rewardrisk.rl.ppo import Batch
 from rewardrisk.rl.trpo import TRPOConfig, conjugate_gradient, trpo_policy_step
-from rewardrisk.errors import RewardRiskError
-from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -49,7 +49,9 @@ def test_gae_cut_bootstraps_from_its_own_value_and_stops_the_trace():
     np.testing.assert_allclose(adv[:, 0, 0], [1 + 0.5 * 32, 32.0, -7.0])
     np.testing.assert_allclose(targets[:, 0, 0], [27.0, 52.0, 23.0])
     plain, _ = gae(rewards, values, last, no, no, jnp.zeros_like(rewards), 0.5, 1.0)
-    np.testing.assert_allclose(plain[:, 0, 0], [1 + 0.5 * (2 + 0.5 * 30 - 20 + 0.5 * -7), 2 + 0.5 * 30 - 20 + 0.5 * -7, -7])
+    np.testing.assert_allclose(
+        plain[:, 0, 0], [1 + 0.5 * (2 + 0.5 * 30 - 20 + 0.5 * -7), 2 + 0.5 * 30 - 20 + 0.5 * -7, -7]
+    )
 
 
 def test_gae_channels_and_envs_are_independent():
@@ -63,8 +65,16 @@ def test_gae_channels_and_envs_are_independent():
     adv, _ = gae(r, v, last, term, trunc, tails, 0.9, 0.95)
     for e in range(3):
         for c in range(2):
-            single, _ = gae(r[:, e : e + 1, c : c + 1], v[:, e : e + 1, c : c + 1], last[e : e + 1, c : c + 1],
-                            term[:, e : e + 1], trunc[:, e : e + 1], tails[:, e : e + 1, c : c + 1], 0.9, 0.95)  # fmt: skip
+            single, _ = gae(
+                r[:, e : e + 1, c : c + 1],
+                v[:, e : e + 1, c : c + 1],
+                last[e : e + 1, c : c + 1],
+                term[:, e : e + 1],
+                trunc[:, e : e + 1],
+                tails[:, e : e + 1, c : c + 1],
+                0.9,
+                0.95,
+            )
             np.testing.assert_allclose(adv[:, e, c], single[:, 0, 0], rtol=1e-12)
 
 
@@ -92,7 +102,9 @@ def _batch(policy, params, key, n=256, scale=100.0):
     return Batch(obs, action, policy.log_prob(dist, action), adv, adv[:, None], jnp.zeros((n, 1)))
 
 
-@pytest.mark.parametrize("policy", [GaussianPolicy(2, log_std_init=-0.5), CategoricalPolicy(4)], ids=["gaussian", "categorical"])
+@pytest.mark.parametrize(
+    "policy", [GaussianPolicy(2, log_std_init=-0.5), CategoricalPolicy(4)], ids=["gaussian", "categorical"]
+)
 @pytest.mark.parametrize("seed", range(4))
 def test_line_search_never_exceeds_max_kl(policy, seed):
     key = jax.random.PRNGKey(seed)
@@ -166,15 +178,20 @@ def test_rmad_trpo_first_order_line_search_accepts_what_the_bound_rejects():
     ones = jnp.ones(2)
     for d in (0.05, -0.05):
         ratio = 1.0 + d * jnp.array([1.0, -1.0])
-        np.testing.assert_allclose(bound.surrogate(ratio, adv, stats) - bound.surrogate(ones, adv, stats),
-                                   0.6 * d - 1.2 * abs(d), rtol=1e-5)  # fmt: skip
-        np.testing.assert_allclose(first.surrogate(ratio, adv, stats) - first.surrogate(ones, adv, stats), 0.6 * d,
-                                   rtol=1e-5)  # fmt: skip
+        np.testing.assert_allclose(
+            bound.surrogate(ratio, adv, stats) - bound.surrogate(ones, adv, stats), 0.6 * d - 1.2 * abs(d), rtol=1e-5
+        )
+        np.testing.assert_allclose(
+            first.surrogate(ratio, adv, stats) - first.surrogate(ones, adv, stats), 0.6 * d, rtol=1e-5
+        )
     # with psi != 0 the first-order estimate adds lam psi Delta J
     ratio = 1.0 + 0.05 * jnp.array([1.0, -1.0])
-    np.testing.assert_allclose(first.surrogate(ratio, adv, {"psi": jnp.asarray(-0.5)})
-                               - first.surrogate(ones, adv, {"psi": jnp.asarray(-0.5)}),
-                               0.6 * 0.05 - 1.2 * 0.5 * 0.05, rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        first.surrogate(ratio, adv, {"psi": jnp.asarray(-0.5)})
+        - first.surrogate(ones, adv, {"psi": jnp.asarray(-0.5)}),
+        0.6 * 0.05 - 1.2 * 0.5 * 0.05,
+        rtol=1e-5,
+    )
     with pytest.raises(RewardRiskError, match="line_search must be one of bound, first-order"):
         get_algorithm("rmad-trpo").make_objective(0.5, line_search="linear")
 
@@ -202,11 +219,22 @@ def test_the_algorithm_table_is_every_objective_times_every_optimiser():
     from rewardrisk.rl import OPTIMISERS
 
     assert len(ALGORITHMS) == len(OBJECTIVES) * len(OPTIMISERS)
-    assert list(ALGORITHMS)[:8] == ["ppo", "trpo", "rmad-ppo", "rmad-trpo", "rcvar-ppo", "rcvar-trpo", "trvo",
-                                    "mvpi-ppo"]  # fmt: skip
+    assert list(ALGORITHMS)[:8] == [
+        "ppo",
+        "trpo",
+        "rmad-ppo",
+        "rmad-trpo",
+        "rcvar-ppo",
+        "rcvar-trpo",
+        "trvo",
+        "mvpi-ppo",
+    ]
     semi = ALGORITHMS["mean-sqrt-semi-volatility-trpo"]
     assert (semi.optimiser, semi.risk_param, type(semi.make_objective(0.3)).__name__) == (
-        "trpo", "beta", "MeanSqrtSemiVolatility")
+        "trpo",
+        "beta",
+        "MeanSqrtSemiVolatility",
+    )
     assert ALGORITHMS["trvo"].objective_name == "mean_volatility"
 
 

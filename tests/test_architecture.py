@@ -20,8 +20,22 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "rewardrisk"
-LAYERS = {"errors": 0, "io": 0, "interrupts": 0, "risk": 1, "envs": 2, "rl": 3, "training": 4, "evaluation": 5, "experiments": 6, "agent": 6, "sb3": 6,
-          "cli": 7, "__main__": 8, "__init__": 8}  # fmt: skip
+LAYERS = {
+    "errors": 0,
+    "io": 0,
+    "interrupts": 0,
+    "risk": 1,
+    "envs": 2,
+    "rl": 3,
+    "training": 4,
+    "evaluation": 5,
+    "experiments": 6,
+    "agent": 6,
+    "sb3": 6,
+    "cli": 7,
+    "__main__": 8,
+    "__init__": 8,
+}
 
 
 def module_name(path: Path) -> str:
@@ -45,7 +59,9 @@ def imports(path: Path):
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
             if node.level:
-                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else []))
+                base = ".".join(
+                    package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else [])
+                )
             # `from package import module` imports the module; `from module import name`, the module
             names = [n for n in (f"{base}.{a.name}" for a in node.names) if _is_module(n)] or [base]
         else:
@@ -75,8 +91,12 @@ def test_every_module_belongs_to_a_layer():
 
 
 def test_imports_never_run_up_the_layers():
-    wrong = [f"{m} -> {target} (line {line})" for m, targets in graph().items() for target, line, _ in targets
-             if target != "rewardrisk" and layer(target) > layer(m)]  # fmt: skip
+    wrong = [
+        f"{m} -> {target} (line {line})"
+        for m, targets in graph().items()
+        for target, line, _ in targets
+        if target != "rewardrisk" and layer(target) > layer(m)
+    ]
     assert not wrong, "\n".join(wrong)
 
 
@@ -93,7 +113,7 @@ def test_no_import_cycles():
             if nxt.startswith(node + "."):
                 continue
             if state.get(nxt) == "open":
-                raise AssertionError("import cycle: " + " -> ".join(path[path.index(nxt):] + [nxt]))
+                raise AssertionError("import cycle: " + " -> ".join(path[path.index(nxt) :] + [nxt]))
             if nxt not in state:
                 visit(nxt)
         path.pop()
@@ -108,35 +128,50 @@ def test_internal_imports_sit_at_the_top_of_modules():
     # the exceptions: the CLI imports each command's layer inside the command; the package's
     # `__getattr__` imports `rewardrisk.Agent` (JAX, gymnasium) only when asked for
     lazy = {"rewardrisk.cli": None, "rewardrisk": "rewardrisk.agent"}
-    inside = [f"{m}: {target} (line {line})" for m, targets in graph().items()
-              for target, line, at_top in targets
-              if not at_top and m not in lazy or (m in lazy and lazy[m] not in (None, target) and not at_top)]  # fmt: skip
+    inside = [
+        f"{m}: {target} (line {line})"
+        for m, targets in graph().items()
+        for target, line, at_top in targets
+        if not at_top and m not in lazy or (m in lazy and lazy[m] not in (None, target) and not at_top)
+    ]
     assert not inside, "\n".join(inside)
 
 
-@pytest.mark.parametrize("module, forbidden", [
-    ("rewardrisk.risk.measures", ("gymnasium", "scipy", "rewardrisk.envs", "optax")),
-    ("rewardrisk.risk", ("gymnasium", "rewardrisk.envs", "rewardrisk.rl")),
-    ("rewardrisk", ("gymnasium", "rewardrisk.envs", "matplotlib")),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "module, forbidden",
+    [
+        ("rewardrisk.risk.measures", ("gymnasium", "scipy", "rewardrisk.envs", "optax")),
+        ("rewardrisk.risk", ("gymnasium", "rewardrisk.envs", "rewardrisk.rl")),
+        ("rewardrisk", ("gymnasium", "rewardrisk.envs", "matplotlib")),
+    ],
+)
 def test_importing_the_measures_loads_no_environment(module, forbidden):
     code = f"import sys, {module}; print(' '.join(sorted(sys.modules)))"
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert not [m for m in loaded if m.split(".")[0] in forbidden or any(m.startswith(f + ".") or m == f
-                                                                          for f in forbidden)]  # fmt: skip
+    assert not [
+        m for m in loaded if m.split(".")[0] in forbidden or any(m.startswith(f + ".") or m == f for f in forbidden)
+    ]
 
 
 def test_every_cited_section_of_the_math_exists():
     """Code, tests and docs cite `docs/math.md §n` (or §n.m); each section must be there."""
     headings = set(re.findall(r"^#{2,3} (\d+(?:\.\d+)?)[. ]", (ROOT / "docs" / "math.md").read_text(), flags=re.M))
     cited = {}
-    files = [*PACKAGE.rglob("*.py"), *(ROOT / "tests").glob("*.py"), *(ROOT / "docs").glob("*.md"), ROOT / "README.md",
-             *(ROOT / "benchmarks").glob("*.py"), *(ROOT / "experiments").rglob("*.py"), *(ROOT / "scripts").glob("*.py"),
-             *PACKAGE.rglob("*.toml")]  # fmt: skip
+    files = [
+        *PACKAGE.rglob("*.py"),
+        *(ROOT / "tests").glob("*.py"),
+        *(ROOT / "docs").glob("*.md"),
+        ROOT / "README.md",
+        *(ROOT / "benchmarks").glob("*.py"),
+        *(ROOT / "experiments").rglob("*.py"),
+        *(ROOT / "scripts").glob("*.py"),
+        *PACKAGE.rglob("*.toml"),
+    ]
     for path in files:
         text = path.read_text()
         for section in re.findall(r"math\.md §(\d+(?:\.\d+)?)", text) + (
-                re.findall(r"(?<![\w/])§(\d+(?:\.\d+)?)", text) if path.name == "math.md" else []):  # fmt: skip
+            re.findall(r"(?<![\w/])§(\d+(?:\.\d+)?)", text) if path.name == "math.md" else []
+        ):
             cited.setdefault(section, path)
     assert len(cited) >= 6
     missing = {s: str(p.relative_to(ROOT)) for s, p in cited.items() if s not in headings}
@@ -145,9 +180,17 @@ def test_every_cited_section_of_the_math_exists():
 
 def test_nothing_points_outside_the_repository():
     """A clone has neither the notes beside the repository nor its tracker: nothing refers to them."""
-    files = [p for p in ROOT.rglob("*") if p.is_file() and p.suffix in (".py", ".md", ".toml", ".txt", ".cfg")
-             and not any(part in (".venv", "mutants", "results", ".git", ".pytest_cache", ".hypothesis", "build")
-                         or part.endswith(".egg-info") for part in p.relative_to(ROOT).parts)]  # fmt: skip
+    files = [
+        p
+        for p in ROOT.rglob("*")
+        if p.is_file()
+        and p.suffix in (".py", ".md", ".toml", ".txt", ".cfg")
+        and not any(
+            part in (".venv", "mutants", "results", ".git", ".pytest_cache", ".hypothesis", "build")
+            or part.endswith(".egg-info")
+            for part in p.relative_to(ROOT).parts
+        )
+    ]
     bad = []
     for path in files:
         for i, line in enumerate(path.read_text().splitlines(), 1):

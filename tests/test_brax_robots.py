@@ -15,7 +15,7 @@ from rewardrisk import envs
 from rewardrisk.envs import brax_robots as br
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.episodes import rollout_episodes
-from rewardrisk.rl.rollout import reset_envs, rollout
+from rewardrisk.rl.rollout import rollout
 from rewardrisk.training import Trainer, checkpoint, paper_config, train
 
 T, GAMMA = 500, 0.999
@@ -37,6 +37,7 @@ def random_episodes(hopper):
 
 
 # --- the paper's modifications, by hand ----------------------------------------------------------
+
 
 def test_action_noise_by_hand_at_a_fixed_key():
     key = jax.random.PRNGKey(3)
@@ -73,6 +74,7 @@ def test_hoppers_reweighted_reward_and_its_floor():
 
 
 # --- the env -------------------------------------------------------------------------------------
+
 
 def test_a_step_is_brax_with_the_papers_noise_by_hand(hopper):
     """One step at a fixed key against Brax stepped directly: the action the robot received, the
@@ -115,9 +117,11 @@ def test_a_fall_is_absorbing_with_reward_zero_in_statistics_and_advantages(hoppe
     is R~(r_k) + gamma R~(0) (1 - gamma^(T-k-1)) / (1 - gamma), nothing bootstrapped."""
     trainer = Trainer(paper_config("hopper-brax", "rmad-ppo", batch_size=1000, total_steps=1000))
     state = trainer.init(jax.random.PRNGKey(0))
-    trans, _, last_value = jax.jit(lambda s: rollout(trainer.env, trainer.policy, s.policy_params,
-                                                     s.critic_params, s.env, s.key, trainer.n_steps,
-                                                     trainer.gamma))(state)  # fmt: skip
+    trans, _, last_value = jax.jit(
+        lambda s: rollout(
+            trainer.env, trainer.policy, s.policy_params, s.critic_params, s.env, s.key, trainer.n_steps, trainer.gamma
+        )
+    )(state)
     r, w, tail_length = trainer.weighted_sample(trans)
     n = trainer.batch_size
     fell = np.asarray(trans.terminated).reshape(-1)
@@ -125,8 +129,9 @@ def test_a_fall_is_absorbing_with_reward_zero_in_statistics_and_advantages(hoppe
     assert fell.sum() >= 2
     step_w, tail_w = np.asarray(w, np.float64)[:n], np.asarray(w, np.float64)[n:]
     assert np.all(tail_w[~fell] == 0.0)
-    np.testing.assert_allclose(tail_w[fell] / step_w[fell], GAMMA * (1 - GAMMA ** (T - k[fell] - 1)) / (1 - GAMMA),
-                               rtol=1e-4)  # fmt: skip
+    np.testing.assert_allclose(
+        tail_w[fell] / step_w[fell], GAMMA * (1 - GAMMA ** (T - k[fell] - 1)) / (1 - GAMMA), rtol=1e-4
+    )
     assert np.all(np.asarray(r)[n:][fell] == 0.0)
     objective = trainer.objective(0.5, 0)
     adv, targets, stats = trainer.advantages(objective, trans, last_value, r, w, tail_length)
@@ -145,8 +150,10 @@ def test_backends_and_options_are_checked_and_recorded():
     assert (walker.backend, walker.noise, walker.reward_noise_cap) == ("positional", False, 0.5)
     # the backend is in every run's config, given or not
     assert paper_config("walker-brax", "ppo").env_kwargs == {"backend": "positional"}
-    assert paper_config("walker-brax", "ppo", env_kwargs={"noise": False}).env_kwargs == {"backend": "positional",
-                                                                                        "noise": False}  # fmt: skip
+    assert paper_config("walker-brax", "ppo", env_kwargs={"noise": False}).env_kwargs == {
+        "backend": "positional",
+        "noise": False,
+    }
     assert (walker.observation_size, walker.action_space.shape, walker.reweight) == (18, (6,), False)
 
 
@@ -157,8 +164,9 @@ SWEEP_CONFIG = dict(batch_size=1000, total_steps=2000)  # 2 envs x 500 steps, 2 
 
 def test_a_vmapped_sweep_of_two_levels_and_two_seeds_trains_end_to_end():
     """RMAD-PPO at lam 0 and 0.5 x seeds 0, 1 on the Brax Hopper in one compiled program."""
-    result = train(paper_config("hopper-brax", "rmad-ppo", **SWEEP_CONFIG), [0.0, 0.5], [0, 1], progress=False,
-                   chunks=1)  # fmt: skip
+    result = train(
+        paper_config("hopper-brax", "rmad-ppo", **SWEEP_CONFIG), [0.0, 0.5], [0, 1], progress=False, chunks=1
+    )
     assert result.metrics["J"].shape == (2, 2, 2) and np.isfinite(result.metrics["objective"]).all()
     assert np.all(result.metrics["env_steps"][..., -1] == 2000)
     assert not np.allclose(result.metrics["J"][:, 0], result.metrics["J"][:, 1])  # the seeds differ
@@ -197,19 +205,39 @@ def test_bundled_brax_configs_carry_the_papers_settings():
     hopper = {g.algo: g for g in load_config("hopper-brax").algorithms}
     h = hopper["rcvar-trpo"]
     assert h.levels == (0.9999, 0.8, 0.6, 0.4, 0.2) and hopper["rmad-trpo"].levels == (0.0, 0.37, 0.5)
-    assert hopper["trvo"].levels == (0.5,) and set(hopper) == {"ppo", "trpo", "rmad-ppo", "rmad-trpo", "rcvar-ppo",
-                                                               "rcvar-trpo", "trvo"}  # fmt: skip
+    assert hopper["trvo"].levels == (0.5,) and set(hopper) == {
+        "ppo",
+        "trpo",
+        "rmad-ppo",
+        "rmad-trpo",
+        "rcvar-ppo",
+        "rcvar-trpo",
+        "trvo",
+    }
     assert (h.config.total_steps, h.config.batch_size, h.config.log_std_init, h.config.trainable_std) == (
-        12_000_000, 8000, 0.0, True)  # variance 1, trainable
-    assert h.config.trpo.max_kl == 0.005 and h.config.trpo.vf_iters == 10 and h.config.env_kwargs == {"backend": "positional"}
+        12_000_000,
+        8000,
+        0.0,
+        True,
+    )  # variance 1, trainable
+    assert (
+        h.config.trpo.max_kl == 0.005
+        and h.config.trpo.vf_iters == 10
+        and h.config.env_kwargs == {"backend": "positional"}
+    )
     trainer = Trainer(h.config)
     assert trainer.curriculum_tau(0.4) == pytest.approx(200 * 0.6) and trainer.n_envs == 16  # 16 x 500 steps
     walker = {g.algo: g for g in load_config("walker-brax").algorithms}
     w = walker["rmad-trpo"]
     assert (w.config.total_steps, w.config.batch_size, w.config.log_std_init, w.config.trainable_std) == (
-        48_000_000, 4000, -1.0, False)  # fixed std, variance e^-2
+        48_000_000,
+        4000,
+        -1.0,
+        False,
+    )  # fixed std, variance e^-2
     assert w.config.trpo.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
     quick = load_config("hopper-brax", "quick")
     assert quick.seeds == (0, 1) and {g.algo: g.levels for g in quick.algorithms} == {
-        g.algo: g.levels for g in hopper.values()}  # every paper level, 2 seeds
+        g.algo: g.levels for g in hopper.values()
+    }  # every paper level, 2 seeds
     assert load_config("hopper-brax").evaluation.episodes == 50  # the paper's validation episodes

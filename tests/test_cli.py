@@ -30,7 +30,9 @@ def run(capsys, *args):
 
 
 def test_json_has_every_measure_and_right_values(capsys, reward_csv):
-    code, out, err = run(capsys, "measure", str(reward_csv), "--gamma", "0.9", "--alpha", "0.1", "--alpha", "0.5", "--json")
+    code, out, err = run(
+        capsys, "measure", str(reward_csv), "--gamma", "0.9", "--alpha", "0.1", "--alpha", "0.5", "--json"
+    )
     assert code == 0, err
     data = json.loads(out)
     assert set(REWARD_MEASURES + RETURN_MEASURES) <= set(data)
@@ -75,7 +77,9 @@ def test_example_and_parquet(capsys, tmp_path):
     assert code == 0 and json.loads(out)["parameters"]["episodes"] == 40
     path = tmp_path / "r.parquet"
     pd.DataFrame({"episode": [0, 0, 1], "step": [0, 1, 0], "reward": [1.0, 2.0, 3.0]}).to_parquet(path)
-    code, out, _ = run(capsys, "measure", str(path), "--gamma", "0.5", "--horizon", "2", "--absorbing-reward", "0", "--json")
+    code, out, _ = run(
+        capsys, "measure", str(path), "--gamma", "0.5", "--horizon", "2", "--absorbing-reward", "0", "--json"
+    )
     assert code == 0
     # episode 1 terminated after step 0 and pays 0 at step 1: weights 1, .5, 1, .5 on rewards 1, 2, 3, 0
     assert json.loads(out)["expected_reward"] == pytest.approx((1 + 1 + 3 + 0) / 3.0)
@@ -150,7 +154,9 @@ def test_lam_above_half_warns(capsys, reward_csv):
 def test_entry_point_no_traceback(reward_csv):
     proc = subprocess.run(
         [sys.executable, "-m", "rewardrisk.cli", "measure", str(reward_csv), "--gamma", "0.9", "--alpha", "2"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and proc.stdout == ""

@@ -60,10 +60,14 @@ def test_bandit_closed_form_against_samples():
     from rewardrisk.risk import objectives as o
 
     with quiet_coherence():
-        cases = [(o.MeanRMAD(0.7), m.mean_rmad(z, w, 0.7)), (o.RCVaR(0.2), m.rcvar(z, w, 0.2)),
-                 (o.MeanVolatility(2.0), m.mean_volatility(z, w, 2.0)), (o.Neutral(), m.expected_reward(z, w)),
-                 (o.MeanSqrtVolatility(0.8), m.mean_sqrt_volatility(z, w, 0.8)),
-                 (o.MeanSqrtSemiVolatility(0.8), m.mean_sqrt_semi_volatility(z, w, 0.8))]  # fmt: skip
+        cases = [
+            (o.MeanRMAD(0.7), m.mean_rmad(z, w, 0.7)),
+            (o.RCVaR(0.2), m.rcvar(z, w, 0.2)),
+            (o.MeanVolatility(2.0), m.mean_volatility(z, w, 2.0)),
+            (o.Neutral(), m.expected_reward(z, w)),
+            (o.MeanSqrtVolatility(0.8), m.mean_sqrt_volatility(z, w, 0.8)),
+            (o.MeanSqrtSemiVolatility(0.8), m.mean_sqrt_semi_volatility(z, w, 0.8)),
+        ]
     for objective, sample_value in cases:
         assert abs(closed_form_objective(a, objective) - float(sample_value)) < 5e-3, objective
 
@@ -113,8 +117,9 @@ def test_point_reacher_reset_and_horizon():
 BRAX_ROBOTS = ("hopper-brax", "walker-brax")  # each compiles Brax's step for the adapter: slow
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in BRAX_ROBOTS else n
-                                  for n in sorted(GYM_IDS)])  # fmt: skip
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in BRAX_ROBOTS else n for n in sorted(GYM_IDS)]
+)
 def test_gymnasium_registration_and_checker(name):
     env = gymnasium.make(GYM_IDS[name])
     check_env(env.unwrapped, skip_render_check=True)
@@ -138,7 +143,10 @@ def test_gymnasium_registration_and_checker(name):
 
 
 def test_unknown_env_lists_valid_ones():
-    with pytest.raises(RewardRiskError, match="valid: bandit, bridge, garden, hopper-brax, noisy-point-reacher, point-reacher, walker-brax"):
+    with pytest.raises(
+        RewardRiskError,
+        match="valid: bandit, bridge, garden, hopper-brax, noisy-point-reacher, point-reacher, walker-brax",
+    ):
         envs.make("hopper-v9")
 
 
@@ -147,8 +155,10 @@ def test_gymnasium_make_imports_the_envs_itself():
     import subprocess
     import sys
 
-    code = ("import gymnasium, rewardrisk; assert 'rewardrisk/Bandit-v0' not in gymnasium.registry; "
-            "env = gymnasium.make('rewardrisk.envs:rewardrisk/Garden-v0'); print(env.reset(seed=0)[0].shape)")
+    code = (
+        "import gymnasium, rewardrisk; assert 'rewardrisk/Bandit-v0' not in gymnasium.registry; "
+        "env = gymnasium.make('rewardrisk.envs:rewardrisk/Garden-v0'); print(env.reset(seed=0)[0].shape)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "(101,)"  # one-hot of 100 cells and the time remaining

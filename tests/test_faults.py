@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_sweep import TINY as TINY_SWEEP
 
 from rewardrisk import io
 from rewardrisk.cli import main
@@ -25,11 +26,23 @@ from rewardrisk.experiments.config import load_config
 from rewardrisk.experiments.sweep import sweep
 from rewardrisk.io import DamagedFile, DirectoryLock
 
-from test_sweep import TINY as TINY_SWEEP
-
 TINY = TINY_SWEEP.replace("total_steps = 2000", "total_steps = 4000")  # 10 iterations: room for moments
-TRAIN = ["train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.3", "--seeds", "2", "--steps", "16000",
-         "--eval-episodes", "200", "--no-progress"]  # fmt: skip
+TRAIN = [
+    "train",
+    "--env",
+    "bandit",
+    "--algo",
+    "rmad-ppo",
+    "--lam",
+    "0.3",
+    "--seeds",
+    "2",
+    "--steps",
+    "16000",
+    "--eval-episodes",
+    "200",
+    "--no-progress",
+]
 INTERRUPTED = "interrupted; the same command resumes"
 
 
@@ -43,8 +56,9 @@ def reference(tmp_path_factory):
 
 
 def start(*args):
-    return subprocess.Popen([sys.executable, "-m", "rewardrisk", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "rewardrisk", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def started(proc) -> str:
@@ -72,12 +86,15 @@ def finished_runs(out: Path) -> dict[str, int]:
 
 def assert_same_sweep(out: Path, reference: Path):
     """The index and every run's metrics bit for bit, nothing temporary left, the lock released."""
-    pd.testing.assert_frame_equal(pd.read_csv(out / "index.csv"), pd.read_csv(reference / "index.csv"), check_exact=True)
+    pd.testing.assert_frame_equal(
+        pd.read_csv(out / "index.csv"), pd.read_csv(reference / "index.csv"), check_exact=True
+    )
     ref_metrics = sorted(reference.glob("runs/**/metrics.parquet"))
     assert len(ref_metrics) == 6
     for path in ref_metrics:
-        pd.testing.assert_frame_equal(pd.read_parquet(out / path.relative_to(reference)), pd.read_parquet(path),
-                                      check_exact=True)  # fmt: skip
+        pd.testing.assert_frame_equal(
+            pd.read_parquet(out / path.relative_to(reference)), pd.read_parquet(path), check_exact=True
+        )
     assert not list(out.rglob(f"*{io.TEMP_SUFFIX}")) and not (out / DirectoryLock.NAME).exists()
 
 
@@ -126,8 +143,9 @@ def test_sigint_and_sigterm_at_random_moments_exit_130_143_and_resume_exactly(tm
     work = sweep_seconds(tmp_path)  # each run resumes the last: its moment falls in its share of the work
     moments = np.random.default_rng(13).uniform(0.1, 1.0, n) * work / n
     signals = [signal.SIGINT, signal.SIGTERM] * per_signal
-    outcomes = chained_faults(tmp_path, reference, moments, signals,
-                              {signal.SIGINT: (0, 130), signal.SIGTERM: (0, 143)})  # fmt: skip
+    outcomes = chained_faults(
+        tmp_path, reference, moments, signals, {signal.SIGINT: (0, 130), signal.SIGTERM: (0, 143)}
+    )
     assert sum(1 for c in outcomes if c) >= n // 2  # most moments fell inside the work
 
 
@@ -135,8 +153,9 @@ def test_sigint_and_sigterm_at_random_moments_exit_130_143_and_resume_exactly(tm
 def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_sweep(tmp_path, reference, n_moments):
     work = sweep_seconds(tmp_path)
     moments = np.random.default_rng(n_moments).uniform(0.1, 1.0, n_moments) * work / n_moments
-    outcomes = chained_faults(tmp_path, reference, moments, [signal.SIGKILL] * n_moments,
-                              {signal.SIGKILL: (0, -signal.SIGKILL)})  # fmt: skip
+    outcomes = chained_faults(
+        tmp_path, reference, moments, [signal.SIGKILL] * n_moments, {signal.SIGKILL: (0, -signal.SIGKILL)}
+    )
     assert -signal.SIGKILL in outcomes
 
 
@@ -203,7 +222,9 @@ def test_train_interrupted_then_resumed_says_so_and_equals_an_uninterrupted_trai
     capsys.readouterr()
     assert main([*TRAIN, "--out", str(cut)]) == 0
     said = capsys.readouterr().err  # stopped mid-training, or after it, before the evaluation
-    assert ("resuming from iteration" in said and " of 40" in said) or "training already finished (40 iterations)" in said
+    assert (
+        "resuming from iteration" in said and " of 40" in said
+    ) or "training already finished (40 iterations)" in said
     runs = lambda d: json.loads((d / "evaluation.json").read_text())["runs"]  # noqa: E731
     assert runs(cut) == runs(whole)
     pd.testing.assert_frame_equal(pd.read_parquet(cut / "metrics.parquet"), pd.read_parquet(whole / "metrics.parquet"))
@@ -237,8 +258,13 @@ def test_read_only_out_fails_fast_before_compiling(tmp_path):
     (out / "keep.txt").write_text("old")
     out.chmod(0o555)
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "rewardrisk", *TRAIN, "--out", str(out)], capture_output=True,
-                          text=True, preexec_fn=_without_permission_override, env={**os.environ, "REWARDRISK_CACHE_DIR": str(out)})  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "rewardrisk", *TRAIN, "--out", str(out)],
+        capture_output=True,
+        text=True,
+        preexec_fn=_without_permission_override,
+        env={**os.environ, "REWARDRISK_CACHE_DIR": str(out)},
+    )
     assert time.monotonic() - t0 < 5
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip() == f"error: {out}: cannot write: permission denied"
@@ -272,8 +298,10 @@ def test_a_full_disk_mid_training_fails_in_one_line_and_keeps_the_last_checkpoin
     monkeypatch.setattr(io.os, "fsync", fsync_then_full)
     assert main([*TRAIN, "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.strip().splitlines()[-1] == (f"error: {out / 'training.npz'}: cannot write: no space left on the device; "
-                                            "the files already there are unchanged")  # fmt: skip
+    assert err.strip().splitlines()[-1] == (
+        f"error: {out / 'training.npz'}: cannot write: no space left on the device; "
+        "the files already there are unchanged"
+    )
     leaves, meta = io.load_arrays(out / "training.npz")  # the last complete checkpoint, intact
     assert meta["iterations_done"] == 4
     assert not list(out.rglob(f"*{io.TEMP_SUFFIX}")) and not (out / DirectoryLock.NAME).exists()
@@ -299,17 +327,29 @@ def _copy(src: Path, dst: Path) -> Path:
     return dst
 
 
-@pytest.mark.parametrize("damage", ["truncate-evaluation", "truncate-policy",
-                                    pytest.param("garble-evaluation", marks=pytest.mark.slow),
-                                    pytest.param("empty-metrics", marks=pytest.mark.slow)])  # fmt: skip
+@pytest.mark.parametrize(
+    "damage",
+    [
+        "truncate-evaluation",
+        "truncate-policy",
+        pytest.param("garble-evaluation", marks=pytest.mark.slow),
+        pytest.param("empty-metrics", marks=pytest.mark.slow),
+    ],
+)
 def test_a_damaged_run_is_redone(tmp_path, reference, damage):
     out = _copy(reference, tmp_path / "out")
     run = out / "runs" / "rmad-ppo" / "lam=0.4" / "seed=1"
-    target = run / ("evaluation.json" if "evaluation" in damage else "policy.npz" if "policy" in damage
-                    else "metrics.parquet")  # fmt: skip
+    target = run / (
+        "evaluation.json" if "evaluation" in damage else "policy.npz" if "policy" in damage else "metrics.parquet"
+    )
     data = target.read_bytes()
-    target.write_bytes(data[: len(data) // 2] if "truncate" in damage else b"" if "empty" in damage
-                       else data.replace(b'"objective"', b'"obj\xff\xfective"'))  # fmt: skip
+    target.write_bytes(
+        data[: len(data) // 2]
+        if "truncate" in damage
+        else b""
+        if "empty" in damage
+        else data.replace(b'"objective"', b'"obj\xff\xfective"')
+    )
     kept = {p: p.stat().st_mtime_ns for p in out.glob("runs/rcvar-ppo/**/evaluation.json")}
     lines = []
     sweep(load_config(_tiny(tmp_path)), out, progress=False, echo=lines.append)
@@ -343,7 +383,12 @@ def test_damaged_sweep_json_index_and_train_checkpoint(tmp_path, reference, caps
     assert_same_sweep(out, reference)
     (out / "sweep.json").write_text('{"name": "tiny", "fing')
     assert main(["sweep", str(_tiny(tmp_path)), "--out", str(out), "--no-progress"]) == 2
-    assert capsys.readouterr().err.strip().splitlines()[-1].startswith(f"error: {out / 'sweep.json'}: damaged (not valid JSON")
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .splitlines()[-1]
+        .startswith(f"error: {out / 'sweep.json'}: damaged (not valid JSON")
+    )
     assert main(["report", str(out)]) == 2
     assert "sweep.json: damaged" in capsys.readouterr().err
     train_out = tmp_path / "train"
@@ -351,8 +396,10 @@ def test_damaged_sweep_json_index_and_train_checkpoint(tmp_path, reference, caps
     (train_out / "training.npz").write_bytes(b"PK\x03\x04 not really a zip")
     assert main([*TRAIN, "--out", str(train_out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1] == (f"error: {train_out / 'training.npz'}: damaged or not a rewardrisk checkpoint (BadZipFile); "
-                       "delete it to start afresh (or run with --force)")  # fmt: skip
+    assert err[-1] == (
+        f"error: {train_out / 'training.npz'}: damaged or not a rewardrisk checkpoint (BadZipFile); "
+        "delete it to start afresh (or run with --force)"
+    )
 
 
 def test_checkpoints_carry_a_checksum(tmp_path):
@@ -372,15 +419,24 @@ def test_checkpoints_carry_a_checksum(tmp_path):
 def test_a_second_command_on_a_locked_directory_is_refused(tmp_path, capsys):
     out = tmp_path / "out"
     out.mkdir()
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from rewardrisk.io import DirectoryLock; "
-                               f"DirectoryLock({str(out)!r}).acquire(); print('held', flush=True); time.sleep(60)"],
-                              stdout=subprocess.PIPE, text=True)  # fmt: skip
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from rewardrisk.io import DirectoryLock; "
+            f"DirectoryLock({str(out)!r}).acquire(); print('held', flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         assert main([*TRAIN, "--out", str(out)]) == 2
         err = capsys.readouterr().err.strip()
-        assert err == (f"error: {out}: in use by process {holder.pid} on {os.uname().nodename}; wait for it to finish "
-                       "or stop it, or use another directory")  # fmt: skip
+        assert err == (
+            f"error: {out}: in use by process {holder.pid} on {os.uname().nodename}; wait for it to finish "
+            "or stop it, or use another directory"
+        )
         assert main(["sweep", str(_tiny(tmp_path)), "--out", str(out), "--no-progress"]) == 2
         assert f"in use by process {holder.pid}" in capsys.readouterr().err
     finally:
@@ -394,13 +450,18 @@ def test_a_second_command_on_a_locked_directory_is_refused(tmp_path, capsys):
 
 # --- malformed input from hypothesis -------------------------------------------------------------------
 
-CSV_CELLS = st.one_of(st.integers(-3, 5).map(str), st.floats(allow_nan=True).map(str),
-                      st.sampled_from(["", "x", "nan", "inf", "1e400", " 2", '"'])) # fmt: skip
+CSV_CELLS = st.one_of(
+    st.integers(-3, 5).map(str),
+    st.floats(allow_nan=True).map(str),
+    st.sampled_from(["", "x", "nan", "inf", "1e400", " 2", '"']),
+)
 
 
 @settings(max_examples=40)
-@given(header=st.lists(st.sampled_from(["episode", "step", "reward", "other", ""]), min_size=0, max_size=4),
-       rows=st.lists(st.lists(CSV_CELLS, min_size=0, max_size=4), max_size=6))  # fmt: skip
+@given(
+    header=st.lists(st.sampled_from(["episode", "step", "reward", "other", ""]), min_size=0, max_size=4),
+    rows=st.lists(st.lists(CSV_CELLS, min_size=0, max_size=4), max_size=6),
+)
 def test_malformed_reward_files_never_raise(tmp_path_factory, header, rows):
     path = tmp_path_factory.mktemp("rewards") / "r.csv"
     path.write_text("\n".join([",".join(header), *(",".join(r) for r in rows)]))
@@ -411,20 +472,39 @@ def test_malformed_reward_files_never_raise(tmp_path_factory, header, rows):
     assert code in (0, 2)
 
 
-TOML_VALUES = st.one_of(st.integers(-2, 10**7), st.floats(allow_nan=False, allow_infinity=False), st.booleans(),
-                        st.sampled_from(['"bandit"', '"moon"', '"rmad-ppo"', "[]", "[0.5]", "[-1]", '"x"', "{}"]))  # fmt: skip
-TOML_KEYS = st.sampled_from(["name", "env", "seeds", "total_steps", "train.batch_size", "train.gamma", "train.colour",
-                             "evaluation.episodes", "evaluation.alphas", "algorithms.rmad-ppo.lam",
-                             "algorithms.rcvar-ppo.alpha", "algorithms.moon", "profiles.quick.seeds",
-                             "profiles.quick.train.n_envs"])  # fmt: skip
+TOML_VALUES = st.one_of(
+    st.integers(-2, 10**7),
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.booleans(),
+    st.sampled_from(['"bandit"', '"moon"', '"rmad-ppo"', "[]", "[0.5]", "[-1]", '"x"', "{}"]),
+)
+TOML_KEYS = st.sampled_from(
+    [
+        "name",
+        "env",
+        "seeds",
+        "total_steps",
+        "train.batch_size",
+        "train.gamma",
+        "train.colour",
+        "evaluation.episodes",
+        "evaluation.alphas",
+        "algorithms.rmad-ppo.lam",
+        "algorithms.rcvar-ppo.alpha",
+        "algorithms.moon",
+        "profiles.quick.seeds",
+        "profiles.quick.train.n_envs",
+    ]
+)
 
 
 @settings(max_examples=60)
 @given(entries=st.dictionaries(TOML_KEYS, TOML_VALUES, max_size=8), junk=st.sampled_from(["", "[", "= 1", "x ="]))
 def test_malformed_configs_raise_only_clear_errors(tmp_path_factory, entries, junk):
     base = {"env": '"bandit"', "total_steps": 800, "algorithms.rmad-ppo.lam": "[0.5]"}  # valid unless changed
-    lines = [f"{key} = {value if isinstance(value, str) else json.dumps(value)}"
-             for key, value in (base | entries).items()]  # fmt: skip
+    lines = [
+        f"{key} = {value if isinstance(value, str) else json.dumps(value)}" for key, value in (base | entries).items()
+    ]
     path = tmp_path_factory.mktemp("configs") / "c.toml"
     path.write_text("\n".join(lines + [junk]))
     try:
@@ -443,8 +523,12 @@ def test_measure_reports_a_missing_file_before_a_missing_gamma_and_reads_stdin(c
     path.write_text("episode,step,reward\n0,0,1\n0,1,2\n")
     assert main(["measure", str(path)]) == 2
     assert capsys.readouterr().err.strip() == "error: missing option --gamma: the discount, in (0, 1)"
-    proc = subprocess.run([sys.executable, "-m", "rewardrisk", "measure", "-", "--gamma", "0.5", "--json"],
-                          input=path.read_text(), capture_output=True, text=True)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "rewardrisk", "measure", "-", "--gamma", "0.5", "--json"],
+        input=path.read_text(),
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["expected_reward"] == pytest.approx((1 + 0.5 * 2) / 1.5)
 
@@ -460,18 +544,30 @@ def test_messages_show_values_as_written(capsys, tmp_path):
         measure_episodes([[1.0, 2.0], [3.0]], 0.9)
 
 
-@pytest.mark.parametrize("text, message", [
-    ("[train]\ncolour = 1\n[algorithms.rcvar-ppo]\nalpha = [0.5]", "unknown key in [train] 'colour'"),
-    ("[algorithms.rcvar-ppo]\nalpha = []", "algorithms.rcvar-ppo needs one or more levels, e.g. alpha = [0.5]"),
-    ("[algorithms.ppo]\n[profiles.quick]\nseeds = 2\n[profiles.other]\ncolour = 3",
-     "profile 'other': unknown key in profiles.other 'colour'"),
-    ("[algorithms.rmad-ppo]\nlam = [0.2, 0.5]\n[comparison]\nlam = 0.3",
-     "comparison.lam = 0.3 is not a level of algorithms.rmad-ppo (0.2, 0.5)"),
-    ("[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\nalpha = 0.3",
-     "comparison.alpha: no algorithm in [algorithms] takes alpha"),
-    ("[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\ntheta = 0.3", "unknown key in [comparison] 'theta'; valid: lam"),
-    ("[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\nlam = \"high\"", "comparison.lam must be a number"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[train]\ncolour = 1\n[algorithms.rcvar-ppo]\nalpha = [0.5]", "unknown key in [train] 'colour'"),
+        ("[algorithms.rcvar-ppo]\nalpha = []", "algorithms.rcvar-ppo needs one or more levels, e.g. alpha = [0.5]"),
+        (
+            "[algorithms.ppo]\n[profiles.quick]\nseeds = 2\n[profiles.other]\ncolour = 3",
+            "profile 'other': unknown key in profiles.other 'colour'",
+        ),
+        (
+            "[algorithms.rmad-ppo]\nlam = [0.2, 0.5]\n[comparison]\nlam = 0.3",
+            "comparison.lam = 0.3 is not a level of algorithms.rmad-ppo (0.2, 0.5)",
+        ),
+        (
+            "[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\nalpha = 0.3",
+            "comparison.alpha: no algorithm in [algorithms] takes alpha",
+        ),
+        (
+            "[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\ntheta = 0.3",
+            "unknown key in [comparison] 'theta'; valid: lam",
+        ),
+        ('[algorithms.rmad-ppo]\nlam = [0.2]\n[comparison]\nlam = "high"', "comparison.lam must be a number"),
+    ],
+)
 def test_config_mistakes_are_reported_where_they_are(tmp_path, text, message):
     path = tmp_path / "c.toml"
     path.write_text('env = "bandit"\n' + text)
@@ -481,8 +577,27 @@ def test_config_mistakes_are_reported_where_they_are(tmp_path, text, message):
 
 
 def test_train_warns_once_says_how_it_rounded_and_tables_are_not_cut(capsys, tmp_path):
-    assert main(["train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.7", "--steps", "100", "--eval-episodes",
-                 "50", "--no-progress", "--out", str(tmp_path / "out")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "bandit",
+                "--algo",
+                "rmad-ppo",
+                "--lam",
+                "0.7",
+                "--steps",
+                "100",
+                "--eval-episodes",
+                "50",
+                "--no-progress",
+                "--out",
+                str(tmp_path / "out"),
+            ]
+        )
+        == 0
+    )
     out, err = capsys.readouterr()
     assert err.count("no longer coherent") == 1
     assert "note: 100 steps a run rounded to 400 (1 iteration of 400 steps: 400 envs x 1)" in err

@@ -103,15 +103,18 @@ def test_both_occupancy_samplers_draw_the_absorbing_tail():
     jax_env = FunctionalQuitOrStay()
     jax_samples = occupancy_samples(jax_env, lambda key, obs: jnp.int32(0), jax.random.PRNGKey(0), 40_000, GAMMA)
     host_env = rewardrisk.envs.as_env(QuitOrStay, horizon=T, gamma=GAMMA)
-    host_samples = host_occupancy_samples(host_env, lambda key, obs: np.zeros(len(obs), np.int64), 20_000, GAMMA, seed=0)
+    host_samples = host_occupancy_samples(
+        host_env, lambda key, obs: np.zeros(len(obs), np.int64), 20_000, GAMMA, seed=0
+    )
     for samples in (jax_samples, host_samples):
         assert set(np.unique(samples)) == {0.0, QUIT}
         assert abs(np.mean(samples == QUIT) - p) < 4 * np.sqrt(p * (1 - p) / (len(samples) / 10))
 
 
-@pytest.mark.parametrize("path, algo, lam, weights", [("host", "ppo", None, "uniform"),
-                                                      ("jax", "rmad-ppo", 0.25, "uniform"),
-                                                      ("jax", "rmad-trpo", 0.25, "occupancy")])  # fmt: skip
+@pytest.mark.parametrize(
+    "path, algo, lam, weights",
+    [("host", "ppo", None, "uniform"), ("jax", "rmad-ppo", 0.25, "uniform"), ("jax", "rmad-trpo", 0.25, "occupancy")],
+)
 def test_training_climbs_the_reported_objective_to_the_exact_optimum(path, algo, lam, weights):
     """PPO on the host (a gymnasium env with no declaration), RMAD-PPO and RMAD-TRPO (its line search,
     gamma^t-weighted surrogates) on the JAX path (a functional env with none): the training batch's
@@ -121,8 +124,9 @@ def test_training_climbs_the_reported_objective_to_the_exact_optimum(path, algo,
     0.25 keeps the optimum clear.)"""
     env = QuitOrStay if path == "host" else FunctionalQuitOrStay()
     level = {"lam": lam} if lam is not None else {}
-    agent = rewardrisk.Agent(algo, env, horizon=T, gamma=GAMMA, batch_size=200, n_envs=8, seed=0,
-                             surrogate_weights=weights, **level)  # fmt: skip
+    agent = rewardrisk.Agent(
+        algo, env, horizon=T, gamma=GAMMA, batch_size=200, n_envs=8, seed=0, surrogate_weights=weights, **level
+    )
     agent.learn(20_000, progress=False)
     J = np.asarray(agent.metrics["J"])
     assert J[-3:].mean() > J[:3].mean() + 0.1, J

@@ -12,12 +12,12 @@ from gymnasium.utils.env_checker import check_env
 
 import rewardrisk.envs  # noqa: F401  (gymnasium registration)
 from rewardrisk import envs
-from rewardrisk.risk import measures as m
 from rewardrisk.cli import main
 from rewardrisk.errors import quiet_coherence
 from rewardrisk.evaluation.episodes import evaluate_episodes, rollout_episodes
 from rewardrisk.evaluation.optimum import exact_policy_atoms, exact_policy_values
 from rewardrisk.evaluation.tabular import classify, exact_measures, occupancy_distribution
+from rewardrisk.risk import measures as m
 
 GARDEN, BRIDGE = envs.make("garden"), envs.make("bridge")
 
@@ -118,12 +118,25 @@ def test_monte_carlo_agrees_with_the_exact_evaluation(env_name, absorbing_termin
         lengths = np.asarray(episodes.lengths)
         assert (lengths.min() < env.horizon) == absorbing_termination
         tails = np.asarray(episodes.tail_reward) if absorbing_termination else None
-        mc = evaluate_episodes(np.asarray(episodes.rewards), lengths, env.gamma, horizon=env.horizon,
-                               absorbing_reward=tails, alphas=alphas, n_bootstrap=100, confidence=0.999)  # fmt: skip
-        exact = exact_measures(*occupancy_distribution(env.P, env.R, env.start, pi, env.gamma, env.horizon),
-                               alphas=alphas)  # fmt: skip
-        checks = {"expected_reward": exact["J"], "rmad": exact["rmad"], "volatility": exact["volatility"],
-                  **{f"rcvar@{a:g}": exact["rcvar"][f"{a:g}"] for a in alphas}}  # fmt: skip
+        mc = evaluate_episodes(
+            np.asarray(episodes.rewards),
+            lengths,
+            env.gamma,
+            horizon=env.horizon,
+            absorbing_reward=tails,
+            alphas=alphas,
+            n_bootstrap=100,
+            confidence=0.999,
+        )
+        exact = exact_measures(
+            *occupancy_distribution(env.P, env.R, env.start, pi, env.gamma, env.horizon), alphas=alphas
+        )
+        checks = {
+            "expected_reward": exact["J"],
+            "rmad": exact["rmad"],
+            "volatility": exact["volatility"],
+            **{f"rcvar@{a:g}": exact["rcvar"][f"{a:g}"] for a in alphas},
+        }
         for key, value in checks.items():
             lo, hi = mc["ci"][key]
             slack = 1e-9 + 1e-3 * (hi - lo)  # an interval of a constant (quit's RCVaR) has width 0
@@ -138,10 +151,13 @@ def values(env_name, algo, grid):
     return dict(zip(names, table.T))
 
 
-@pytest.mark.parametrize("env_name, fast, safe, quit_, lam, alpha", [
-    ("garden", "go-fast", "go-slow", "quit", 0.55, 0.6),
-    ("bridge", "short-bridge", "long-bridge", "fall", 0.5, 0.6),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "env_name, fast, safe, quit_, lam, alpha",
+    [
+        ("garden", "go-fast", "go-slow", "quit", 0.55, 0.6),
+        ("bridge", "short-bridge", "long-bridge", "fall", 0.5, 0.6),
+    ],
+)
 def test_the_claims_of_spec_5(env_name, fast, safe, quit_, lam, alpha):
     neutral = values(env_name, "rmad-ppo", [0.0])
     assert max(neutral, key=lambda k: neutral[k][0]) == fast  # risk-neutral optimum: fast / short
@@ -172,12 +188,29 @@ def test_the_claims_of_spec_5(env_name, fast, safe, quit_, lam, alpha):
     assert won.size and won.min() > 0.5  # and so does Mean-RMAD, once lam is large (incoherent)
 
 
-@pytest.mark.parametrize("env_name, lam, quoted", [
-    ("garden", 0.55, {"go-fast": (1.0637, 0.4720, 0.1719), "go-slow": (0.8661, 0.5255, 0.4522),
-                      "quit": (-0.9661, -1.0025, -1.0000)}),
-    ("bridge", 0.5, {"short-bridge": (0.5084, -0.0450, -0.3516), "long-bridge": (0.3727, 0.0615, -0.0573),
-                     "fall": (-0.9925, -0.9999, -1.0000)}),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "env_name, lam, quoted",
+    [
+        (
+            "garden",
+            0.55,
+            {
+                "go-fast": (1.0637, 0.4720, 0.1719),
+                "go-slow": (0.8661, 0.5255, 0.4522),
+                "quit": (-0.9661, -1.0025, -1.0000),
+            },
+        ),
+        (
+            "bridge",
+            0.5,
+            {
+                "short-bridge": (0.5084, -0.0450, -0.3516),
+                "long-bridge": (0.3727, 0.0615, -0.0573),
+                "fall": (-0.9925, -0.9999, -1.0000),
+            },
+        ),
+    ],
+)
 def test_exact_values_at_the_papers_levels(env_name, lam, quoted):
     """The numbers quoted in docs/grids.md: J, Mean-RMAD(lam), RCVaR(0.6), 4 decimals."""
     with quiet_coherence():
@@ -212,8 +245,9 @@ def test_gymnasium_registration_and_checker(gym_id):
 
 
 def test_optimum_cli_reports_every_fixed_policy_exactly(capsys):
-    assert main(["optimum", "--env", "bridge", "--algo", "rcvar-ppo", "--alpha", "0.6", "--alpha", "0.95",
-                 "--json"]) == 0  # fmt: skip
+    assert (
+        main(["optimum", "--env", "bridge", "--algo", "rcvar-ppo", "--alpha", "0.6", "--alpha", "0.95", "--json"]) == 0
+    )
     out = json.loads(capsys.readouterr().out)
     rows = out["optimum"]
     assert [row["policy"] for row in rows] == ["long-bridge", "short-bridge"]

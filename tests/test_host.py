@@ -15,8 +15,15 @@ import rewardrisk
 from rewardrisk import envs
 from rewardrisk.cli import main
 from rewardrisk.envs.host import HostEnv, noisy_robot
-from rewardrisk.envs.wrappers import (AbsorbingTermination, ActionNoise, HopperReward, MujocoHopperReward,
-                                      OccupancySampler, RewardNoise, TimeRemaining)  # fmt: skip
+from rewardrisk.envs.wrappers import (
+    AbsorbingTermination,
+    ActionNoise,
+    HopperReward,
+    MujocoHopperReward,
+    OccupancySampler,
+    RewardNoise,
+    TimeRemaining,
+)
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.host import host_episodes, host_occupancy_samples
 from rewardrisk.rl.host_rollout import HostRollout, init_obs_norm, normalise_obs, update_obs_norm
@@ -208,8 +215,9 @@ def test_a_fall_yields_the_analytic_tail_in_statistics_and_advantages():
     config = TrainConfig(env=env.name, algo="ppo", batch_size=4, n_envs=1, gae_lambda=1.0)
     trainer = Trainer(config, env=env)
     state = trainer.init(jax.random.PRNGKey(0))
-    seg = HostRollout(env, trainer.policy, 1, gamma, seed=0).collect(state.policy_params, state.critic_params,
-                                                                     jax.random.PRNGKey(1), 4)  # fmt: skip
+    seg = HostRollout(env, trainer.policy, 1, gamma, seed=0).collect(
+        state.policy_params, state.critic_params, jax.random.PRNGKey(1), 4
+    )
     t = seg.transitions
     assert np.asarray(t.terminated)[:, 0].tolist() == [False, True, False, True]
     tail_steps = T - 1 - 1  # k_e = 1: steps 2..T-1 of the tail
@@ -242,8 +250,9 @@ def test_an_envs_own_truncation_bootstraps_from_the_final_observation():
     env = HostEnv(ShortCut, name="user:cut", gamma=0.9, horizon=5)
     trainer = Trainer(TrainConfig(env=env.name, algo="ppo", batch_size=3, n_envs=1, gae_lambda=1.0), env=env)
     state = trainer.init(jax.random.PRNGKey(0))
-    seg = HostRollout(env, trainer.policy, 1, 0.9, seed=0).collect(state.policy_params, state.critic_params,
-                                                                   jax.random.PRNGKey(1), 3)  # fmt: skip
+    seg = HostRollout(env, trainer.policy, 1, 0.9, seed=0).collect(
+        state.policy_params, state.critic_params, jax.random.PRNGKey(1), 3
+    )
     t = seg.transitions
     assert np.asarray(seg.cut)[:, 0].tolist() == [False, True, False]
     assert not np.asarray(t.truncated).any()
@@ -254,8 +263,9 @@ def test_an_envs_own_truncation_bootstraps_from_the_final_observation():
     expected = np.asarray(critic(state.critic_params, final_obs))[0]
     assert np.asarray(seg.cut_value)[1, 0] == pytest.approx(expected, abs=1e-5)
     r, w, tail_length = trainer.weighted_sample(t)
-    adv, _, _ = trainer.advantages(trainer.objective(0.0, 0), t, seg.last_value, r, w, tail_length, seg.cut,
-                                   seg.cut_value)  # fmt: skip
+    adv, _, _ = trainer.advantages(
+        trainer.objective(0.0, 0), t, seg.last_value, r, w, tail_length, seg.cut, seg.cut_value
+    )
     v = np.asarray(t.value)[:, 0, 0]
     assert float(adv[1, 0, 0]) == pytest.approx(2.0 + 0.9 * expected[0] - v[1], rel=1e-5)  # no carry past the cut
 
@@ -297,17 +307,28 @@ def test_the_host_path_makes_the_same_update_on_the_same_batch(algo):
     host_trainer = Trainer(TrainConfig(env=twin.name, **base), env=twin)
     assert host_trainer.host and not jax_trainer.host
     state = jax_trainer.init(jax.random.PRNGKey(0))
-    trans, _, last_value = rollout(jax_trainer.env, jax_trainer.policy, state.policy_params, state.critic_params,
-                                   state.env, jax.random.PRNGKey(1), 1, 0.9)  # fmt: skip
+    trans, _, last_value = rollout(
+        jax_trainer.env,
+        jax_trainer.policy,
+        state.policy_params,
+        state.critic_params,
+        state.env,
+        jax.random.PRNGKey(1),
+        1,
+        0.9,
+    )
     key = jax.random.PRNGKey(2)
     a, metrics_a = jax_trainer.update(state, trans, last_value, jnp.float32(level), key)
     host_state = host_trainer.init(jax.random.PRNGKey(0))
     b, metrics_b = host_trainer.update(host_state, trans, last_value, jnp.float32(level), key)
-    for x, y in zip(jax.tree.leaves((a.policy_params, a.critic_params)), jax.tree.leaves((b.policy_params, b.critic_params))):
+    for x, y in zip(
+        jax.tree.leaves((a.policy_params, a.critic_params)), jax.tree.leaves((b.policy_params, b.critic_params))
+    ):
         assert np.array_equal(np.asarray(x), np.asarray(y))
     assert float(metrics_a["objective"]) == float(metrics_b["objective"])
-    assert not np.array_equal(np.asarray(jax.tree.leaves(a.policy_params)[0]),
-                              np.asarray(jax.tree.leaves(state.policy_params)[0]))  # it did update
+    assert not np.array_equal(
+        np.asarray(jax.tree.leaves(a.policy_params)[0]), np.asarray(jax.tree.leaves(state.policy_params)[0])
+    )  # it did update
 
 
 # --- training end to end -------------------------------------------------------------------
@@ -319,13 +340,34 @@ def run(capsys, *args):
     return code, out, err
 
 
-@pytest.mark.parametrize("env_id, algo, level", [("gym:CartPole-v1", "rmad-ppo", "0.3"),
-                                                ("gym:Pendulum-v1", "rcvar-trpo", "0.5")])  # fmt: skip
+@pytest.mark.parametrize(
+    "env_id, algo, level", [("gym:CartPole-v1", "rmad-ppo", "0.3"), ("gym:Pendulum-v1", "rcvar-trpo", "0.5")]
+)
 def test_cli_trains_gymnasium_ids_end_to_end(capsys, tmp_path, env_id, algo, level):
     flag = "--lam" if algo.startswith("rmad") else "--alpha"
-    code, out, err = run(capsys, "train", "--env", env_id, "--algo", algo, flag, level, "--steps", "2000",
-                         "--batch-size", "1000", "--n-envs", "4", "--normalize-obs", "--eval-episodes", "3",
-                         "--out", str(tmp_path), "--json", "--no-progress")  # fmt: skip
+    code, out, err = run(
+        capsys,
+        "train",
+        "--env",
+        env_id,
+        "--algo",
+        algo,
+        flag,
+        level,
+        "--steps",
+        "2000",
+        "--batch-size",
+        "1000",
+        "--n-envs",
+        "4",
+        "--normalize-obs",
+        "--eval-episodes",
+        "3",
+        "--out",
+        str(tmp_path),
+        "--json",
+        "--no-progress",
+    )
     assert code == 0, err
     (row,) = json.loads(out)
     assert row["level"] == float(level) and np.isfinite(row["objective"])
@@ -344,8 +386,9 @@ def test_cli_trains_gymnasium_ids_end_to_end(capsys, tmp_path, env_id, algo, lev
 
 
 def test_agent_learns_saves_and_loads_with_identical_actions(tmp_path):
-    agent = rewardrisk.Agent("rmad-ppo", "gym:Pendulum-v1", lam=0.5, seed=0, batch_size=400, n_envs=2,
-                             normalize_obs=True, learning_rate=1e-3)  # fmt: skip
+    agent = rewardrisk.Agent(
+        "rmad-ppo", "gym:Pendulum-v1", lam=0.5, seed=0, batch_size=400, n_envs=2, normalize_obs=True, learning_rate=1e-3
+    )
     assert agent.config.ppo.learning_rate == 1e-3 and agent.config.normalize_obs
     agent.learn(800, progress=False)
     assert agent.num_timesteps == 800 and agent.obs_norm.count > 800
@@ -409,15 +452,18 @@ class MultiBinaryActions(BanditTwin):
 gymnasium.register("rewardrisk-test/MultiBinary-v0", entry_point=MultiBinaryActions, max_episode_steps=5)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--env", "gym:NoSuchEnv-v0"], "unknown gymnasium id 'NoSuchEnv-v0'"),
-    (["--env", "gym:rewardrisk-test/MultiBinary-v0"], "unsupported action space MultiBinary"),
-    (["--env", "gym:Pendulum-v1", "--env-kwargs", "{bad"], "--env-kwargs must be a JSON object"),
-    (["--env", "gym:Pendulum-v1", "--env-kwargs", "[1]"], "--env-kwargs must be a JSON object, got list"),
-    (["--env", "gym:Pendulum-v1", "--env-kwargs", '{"nope": 1}'], "does not take these arguments"),
-    (["--env", "gym:"], "needs an id"),
-    (["--env", "bandit", "--normalize-obs"], "normalize_obs applies to gymnasium envs"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--env", "gym:NoSuchEnv-v0"], "unknown gymnasium id 'NoSuchEnv-v0'"),
+        (["--env", "gym:rewardrisk-test/MultiBinary-v0"], "unsupported action space MultiBinary"),
+        (["--env", "gym:Pendulum-v1", "--env-kwargs", "{bad"], "--env-kwargs must be a JSON object"),
+        (["--env", "gym:Pendulum-v1", "--env-kwargs", "[1]"], "--env-kwargs must be a JSON object, got list"),
+        (["--env", "gym:Pendulum-v1", "--env-kwargs", '{"nope": 1}'], "does not take these arguments"),
+        (["--env", "gym:"], "needs an id"),
+        (["--env", "bandit", "--normalize-obs"], "normalize_obs applies to gymnasium envs"),
+    ],
+)
 def test_cli_bad_host_input_is_one_line_and_exit_2(capsys, tmp_path, args, message):
     code, out, err = run(capsys, "train", *args, "--algo", "ppo", "--steps", "100", "--out", str(tmp_path / "o"))
     assert code == 2 and message in err and err.count("\n") == 1 and "Traceback" not in err
@@ -450,10 +496,15 @@ def test_a_host_env_sweep_runs_each_run_in_its_own_process_and_resumes(tmp_path)
     from rewardrisk.experiments.store import ResultsStore
     from rewardrisk.experiments.sweep import sweep, work_units
 
-    raw = {"name": "cart", "env": "gym:CartPole-v1", "seeds": 2, "total_steps": 400,
-           "train": {"batch_size": 200, "n_envs": 2},
-           "evaluation": {"episodes": 2, "histogram_samples": 200, "bootstrap": 10},
-           "algorithms": {"ppo": {}, "rmad-ppo": {"lam": [0.4]}}}  # fmt: skip
+    raw = {
+        "name": "cart",
+        "env": "gym:CartPole-v1",
+        "seeds": 2,
+        "total_steps": 400,
+        "train": {"batch_size": 200, "n_envs": 2},
+        "evaluation": {"episodes": 2, "histogram_samples": 200, "bootstrap": 10},
+        "algorithms": {"ppo": {}, "rmad-ppo": {"lam": [0.4]}},
+    }
     config = parse_config(raw)
     store = ResultsStore(tmp_path)
     assert work_units(config, store) == [("ppo", 0), ("ppo", 1), ("rmad-ppo", 0), ("rmad-ppo", 1)]
@@ -484,12 +535,20 @@ def test_bundled_robot_configs_carry_the_papers_settings():
     h = hopper["rcvar-trpo"]
     assert h.levels == (0.9999, 0.8, 0.6, 0.4, 0.2) and hopper["rmad-ppo"].levels == (0.0, 0.37, 0.5)
     assert (h.config.total_steps, h.config.batch_size, h.config.log_std_init, h.config.trainable_std) == (
-        12_000_000, 8000, 0.0, True)
+        12_000_000,
+        8000,
+        0.0,
+        True,
+    )
     assert h.config.trpo.max_kl == 0.005 and h.config.trpo.vf_iters == 10 and h.config.curriculum_scale == 200.0
     walker = {g.algo: g for g in load_config("walker").algorithms}
     w = walker["rmad-trpo"]
     assert (w.config.total_steps, w.config.batch_size, w.config.log_std_init, w.config.trainable_std) == (
-        48_000_000, 4000, -1.0, False)  # fixed std, variance e^-2
+        48_000_000,
+        4000,
+        -1.0,
+        False,
+    )  # fixed std, variance e^-2
     assert w.config.trpo.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
     quick = {g.algo: g for g in load_config("hopper", "quick").algorithms}
     assert quick["rcvar-ppo"].levels == (0.2,) and quick["rmad-ppo"].levels == (0.5,)

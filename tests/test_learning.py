@@ -44,15 +44,25 @@ def trained_mean_actions(result):
     return np.abs(np.asarray(mode)).reshape(len(result.levels), len(result.seeds))
 
 
-@pytest.mark.parametrize("algo, level", [("rmad-ppo", 0.58), ("rmad-trpo", 0.73), ("rcvar-ppo", 0.44),
-                                         ("rcvar-trpo", 0.62), ("trvo", 0.6), ("mvpi-ppo", 2.0)])  # fmt: skip
+@pytest.mark.parametrize(
+    "algo, level",
+    [
+        ("rmad-ppo", 0.58),
+        ("rmad-trpo", 0.73),
+        ("rcvar-ppo", 0.44),
+        ("rcvar-trpo", 0.62),
+        ("trvo", 0.6),
+        ("mvpi-ppo", 2.0),
+    ],
+)
 def test_bandit_algorithms_reach_the_exact_optimum(algo, level):
     """From the initial mean action 0.8, 40k steps (a tenth of the paper's budget), two seeds.
     RMAD-TRPO with its first-order line search: the paper's bound rejects nearly every step above
     lam = 1/2 on the bandit's symmetric rewards (docs/math.md §4.1)."""
     line_search = {"rmad_line_search": "first-order"} if algo == "rmad-trpo" else {}
-    result = train(paper_config("bandit", algo, total_steps=40_000, **line_search), [level], seeds=[0, 1],
-                   progress=False)  # fmt: skip
+    result = train(
+        paper_config("bandit", algo, total_steps=40_000, **line_search), [level], seeds=[0, 1], progress=False
+    )
     best_action, best_value = bandit_optimum(algo, level)
     assert 0.15 < best_action < 0.75  # an interior optimum, away from the start 0.8
     for a in trained_mean_actions(result)[0]:
@@ -70,8 +80,9 @@ def test_risk_neutral_ppo_and_trpo_go_to_the_zero_action():
 @pytest.mark.slow  # a monotone sweep of levels; each level's optimum is checked in the default suite
 def test_more_risk_aversion_means_a_safer_bandit_action():
     """rmad-ppo at lam 0, 0.58, 1.2 and 10 in one vmapped program: the mean action rises with lam."""
-    result = train(paper_config("bandit", "rmad-ppo", total_steps=40_000), [0.0, 0.58, 1.2, 10.0], seeds=[0],
-                   progress=False)  # fmt: skip
+    result = train(
+        paper_config("bandit", "rmad-ppo", total_steps=40_000), [0.0, 0.58, 1.2, 10.0], seeds=[0], progress=False
+    )
     actions = trained_mean_actions(result)[:, 0]
     assert np.all(np.diff(actions) > 0.05), actions
 

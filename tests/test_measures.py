@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rewardrisk.risk import measures as m
 from rewardrisk.errors import CoherenceWarning, RewardRiskError
+from rewardrisk.risk import measures as m
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -97,8 +97,11 @@ def test_entropic():
     close(m.entropic(r, jnp.ones(2), 1.0), -math.log(0.75))
     # a batch of two samples: each row on its own, -log mean(exp(-r))
     batch = jnp.array([[0.0, math.log(2.0)], [1.0, 3.0]])
-    np.testing.assert_allclose(m.entropic(batch, jnp.ones((2, 2)), 1.0),
-                               [-math.log(0.75), -math.log((math.exp(-1) + math.exp(-3)) / 2)], rtol=1e-6)
+    np.testing.assert_allclose(
+        m.entropic(batch, jnp.ones((2, 2)), 1.0),
+        [-math.log(0.75), -math.log((math.exp(-1) + math.exp(-3)) / 2)],
+        rtol=1e-6,
+    )
     # large theta tends to the minimum, small theta to the mean; stable for huge theta
     close(m.entropic(R4, U4, 1e4), 1.0 + math.log(4) / 1e4, tol=1e-9)
     close(m.entropic(R4, U4, 1e-6), 2.5, tol=1e-5)

@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rewardrisk.errors import CoherenceWarning, RewardRiskError
 from rewardrisk.risk import measures as m
 from rewardrisk.risk import objectives as o
-from rewardrisk.errors import CoherenceWarning, RewardRiskError
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -61,7 +61,9 @@ def test_rcvar_offset_variants_differ_by_rho():
     rho = m.rvar(r, w, 0.4)
     diff = with_offset.transform(r, with_offset.stats(r, w)) - without.transform(r, without.stats(r, w))
     np.testing.assert_allclose(diff, jnp.full_like(r, rho), rtol=1e-14)
-    np.testing.assert_allclose(without.transform_autodiff(r, w) - rho, without.transform(r, without.stats(r, w)), atol=1e-12)
+    np.testing.assert_allclose(
+        without.transform_autodiff(r, w) - rho, without.transform(r, without.stats(r, w)), atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("obj", all_objectives(), ids=lambda ob: f"{ob.name}{ob.params}")
@@ -80,7 +82,9 @@ def test_custom_measure_from_library_matches_closed_form():
         (o.Custom(m.mean_volatility, (2.0,)), o.MeanVolatility(2.0)),
     ]:
         np.testing.assert_allclose(custom.value(r, w), closed.value(r, w), rtol=1e-14)
-        np.testing.assert_allclose(custom.transform(r, custom.stats(r, w)), closed.transform(r, closed.stats(r, w)), atol=1e-12)
+        np.testing.assert_allclose(
+            custom.transform(r, custom.stats(r, w)), closed.transform(r, closed.stats(r, w)), atol=1e-12
+        )
 
 
 def test_custom_user_measure_normalising_itself_is_right_up_to_a_constant():

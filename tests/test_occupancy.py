@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rewardrisk.risk import measures as m
 from rewardrisk.errors import RewardRiskError
+from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import discount_sum, episode_sample, long_format_sample, occupancy_weights, pad_episodes
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -32,7 +32,9 @@ def test_absorbing_tail_weight():
 
 
 def test_valid_mask_and_batched_gamma():
-    w = occupancy_weights(jnp.array([[0, 1, 2], [0, 1, 2]]), jnp.array([0.5, 0.9]), valid=jnp.array([True, True, False]))
+    w = occupancy_weights(
+        jnp.array([[0, 1, 2], [0, 1, 2]]), jnp.array([0.5, 0.9]), valid=jnp.array([True, True, False])
+    )
     np.testing.assert_allclose(w[0], [2 / 3, 1 / 3, 0.0], rtol=1e-14)
     np.testing.assert_allclose(w[1], [1 / 1.9, 0.9 / 1.9, 0.0], rtol=1e-14)
 
@@ -82,8 +84,9 @@ def test_long_format_sample_equals_matrix_sample():
     episode, step = [1, 0, 0, 1, 0], [1, 1, 0, 0, 2]
     reward = [4.0, 2.0, 1.0, 3.0, 5.0]
     r, w = long_format_sample(episode, step, reward, 0.5, horizon=3, absorbing_reward=-1.0)
-    r2, w2 = episode_sample(np.array([[1.0, 2.0, 5.0], [3.0, 4.0, 0.0]]), 0.5, lengths=np.array([3, 2]), horizon=3,
-                            absorbing_reward=-1.0)  # fmt: skip
+    r2, w2 = episode_sample(
+        np.array([[1.0, 2.0, 5.0], [3.0, 4.0, 0.0]]), 0.5, lengths=np.array([3, 2]), horizon=3, absorbing_reward=-1.0
+    )
     np.testing.assert_allclose(r, r2)
     np.testing.assert_allclose(w, w2, rtol=1e-14)
     # episode 1 pays -1 at step 2 with weight 0.25: J = (1 + 1 + 1.25 + 3 + 2 - 0.25) / 3.5

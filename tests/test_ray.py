@@ -10,14 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_faults import assert_same_sweep, finished_runs, started
+from test_sweep import TINY
 
 from rewardrisk import io
 from rewardrisk.cli import main
 from rewardrisk.experiments.config import load_config
 from rewardrisk.experiments.sweep import sweep
-
-from test_faults import assert_same_sweep, finished_runs, started
-from test_sweep import TINY
 
 ray = pytest.importorskip("ray")  # a pinned dependency: installed by `make test`
 
@@ -58,9 +57,23 @@ def test_ray_backend_writes_the_same_store_as_the_local_one(tiny, local, tmp_pat
 
 
 def _ray_sweep(config, out):
-    return subprocess.Popen([sys.executable, "-m", "rewardrisk", "sweep", str(config), "--out", str(out),
-                             "--backend", "ray", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rewardrisk",
+            "sweep",
+            str(config),
+            "--out",
+            str(out),
+            "--backend",
+            "ray",
+            "--no-progress",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _task_workers() -> list[int]:
@@ -130,17 +143,49 @@ def test_a_killed_driver_resumes_without_redoing_a_finished_run(tiny, local, tmp
 
 def test_ray_missing_or_unreachable_one_line_exit_2(tiny, tmp_path, capsys, monkeypatch):
     t0 = time.monotonic()
-    assert main(["sweep", str(tiny), "--out", str(tmp_path / "a"), "--backend", "ray", "--address", "127.0.0.1:9",
-                 "--no-progress"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "sweep",
+                str(tiny),
+                "--out",
+                str(tmp_path / "a"),
+                "--backend",
+                "ray",
+                "--address",
+                "127.0.0.1:9",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert time.monotonic() - t0 < 10
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == "error: cannot connect to the Ray cluster at '127.0.0.1:9': Connection refused"
-    assert main(["sweep", str(tiny), "--out", str(tmp_path / "b"), "--backend", "ray", "--address", "nowhere",
-                 "--no-progress"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "sweep",
+                str(tiny),
+                "--out",
+                str(tmp_path / "b"),
+                "--backend",
+                "ray",
+                "--address",
+                "nowhere",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert capsys.readouterr().err.strip().endswith("--address must be auto or HOST:PORT, got 'nowhere'")
     assert main(["sweep", str(tiny), "--out", str(tmp_path / "c"), "--address", "auto", "--no-progress"]) == 2
     assert "--address and --max-parallel apply to --backend ray" in capsys.readouterr().err
     monkeypatch.setitem(sys.modules, "ray", None)  # an environment without Ray: its import fails
     assert main(["sweep", str(tiny), "--out", str(tmp_path / "d"), "--backend", "ray", "--no-progress"]) == 2
-    assert capsys.readouterr().err.strip().endswith("error: --backend ray needs the ray package (pip install 'ray==2.61.0')")
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .endswith("error: --backend ray needs the ray package (pip install 'ray==2.61.0')")
+    )
     assert not any((tmp_path / name).exists() for name in "abcd")  # nothing written

@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 
 from rewardrisk import envs
-from rewardrisk.rl.minibatches import minibatch_epochs
-from rewardrisk.rl.ppo import Batch, PPOConfig, make_optimizer, ppo_loss, ppo_update
-from rewardrisk.rl.trpo import TRPOConfig, fisher_indices, fit_critic, make_critic_optimizer, trpo_policy_step
 from rewardrisk.envs.base import Box, FunctionalEnv
-from rewardrisk.rl.rollout import reset_envs, rollout
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.risk.occupancy import occupancy_weights
+from rewardrisk.rl.minibatches import minibatch_epochs
+from rewardrisk.rl.ppo import Batch, PPOConfig, make_optimizer, ppo_loss, ppo_update
+from rewardrisk.rl.rollout import reset_envs, rollout
+from rewardrisk.rl.trpo import TRPOConfig, fisher_indices, fit_critic, make_critic_optimizer, trpo_policy_step
 from rewardrisk.training import Trainer, paper_config
 
 pytestmark = pytest.mark.usefixtures("x64")
@@ -63,8 +63,14 @@ TARGETS = np.array([1.0, 0.0, 0.5, 2.0])
 def hand_batch():
     n = len(RATIOS)
     adv = jnp.asarray(ADVANTAGES)
-    return Batch(obs=jnp.arange(n, dtype=jnp.float64)[:, None], action=jnp.zeros(n), log_prob=jnp.zeros(n),
-                 advantage=adv, advantages=adv[:, None], targets=jnp.asarray(TARGETS)[:, None])  # fmt: skip
+    return Batch(
+        obs=jnp.arange(n, dtype=jnp.float64)[:, None],
+        action=jnp.zeros(n),
+        log_prob=jnp.zeros(n),
+        advantage=adv,
+        advantages=adv[:, None],
+        targets=jnp.asarray(TARGETS)[:, None],
+    )
 
 
 def hand_params(ratios=RATIOS, value=0.5):
@@ -99,7 +105,9 @@ def test_occupancy_weighted_surrogates_by_hand():
     a = 1.0 / math.sqrt(2.5)
     terms = np.array([1.2 * 1 * a, 1.5 * -1 * a, 0.5 * 2 * a, 0.9 * -2 * a])
     np.testing.assert_allclose(float(info["policy_loss"]), -np.mean(weight * terms), rtol=1e-7)
-    trainer = Trainer(paper_config("noisy-point-reacher", "ppo", batch_size=20, n_envs=2, surrogate_weights="occupancy"))
+    trainer = Trainer(
+        paper_config("noisy-point-reacher", "ppo", batch_size=20, n_envs=2, surrogate_weights="occupancy")
+    )
     k = np.tile(np.arange(10), 2)
     w = occupancy_weights(jnp.asarray(k), 0.9)
     np.testing.assert_allclose(np.asarray(trainer.surrogate_weights(w)), 0.9**k / np.mean(0.9**k), rtol=1e-6)
@@ -140,8 +148,9 @@ def test_ppo_update_first_adam_step_follows_the_clipped_gradient():
     cfg = PPOConfig(learning_rate=lr, n_epochs=1, minibatch_size=4, ent_coef=0.0)
     optimizer = make_optimizer(cfg, n_updates=1, batch_size=4)
     params = hand_params()
-    new, _, info = ppo_update(params, optimizer.init(params), optimizer, TablePolicy(), hand_batch(),
-                              jax.random.PRNGKey(0), cfg)  # fmt: skip
+    new, _, info = ppo_update(
+        params, optimizer.init(params), optimizer, TablePolicy(), hand_batch(), jax.random.PRNGKey(0), cfg
+    )
     step = np.asarray(new["policy"]["log_prob"] - params["policy"]["log_prob"])
     # d loss / d log_prob_i = -ratio_i a_i / 4 on the unclipped samples 1, 2, 3
     np.testing.assert_allclose(step, [0.0, -lr, lr, -lr], rtol=1e-3, atol=1e-12)
@@ -206,9 +215,14 @@ def log_std_case():
     actions = np.array([-2.0, -0.3, 0.1, 0.5, 1.7, -0.8, 2.5, 0.05])
     adv = np.where(np.abs(actions) < 1.0, 1.0, -1.0)
     n = len(actions)
-    batch = Batch(obs=jnp.zeros((n, 1)), action=jnp.asarray(actions),
-                  log_prob=jnp.asarray(-0.5 * actions**2 - 0.5 * LOG_2PI), advantage=jnp.asarray(adv),
-                  advantages=jnp.asarray(adv)[:, None], targets=jnp.zeros((n, 1)))  # fmt: skip
+    batch = Batch(
+        obs=jnp.zeros((n, 1)),
+        action=jnp.asarray(actions),
+        log_prob=jnp.asarray(-0.5 * actions**2 - 0.5 * LOG_2PI),
+        advantage=jnp.asarray(adv),
+        advantages=jnp.asarray(adv)[:, None],
+        targets=jnp.zeros((n, 1)),
+    )
     return actions, adv, batch
 
 
@@ -240,8 +254,9 @@ def test_line_search_backtracks_when_the_full_step_exceeds_max_kl():
     np.testing.assert_allclose(float(info["step_fraction"]), 0.8, rtol=1e-12)
     assert float(info["step_accepted"]) == 1.0
     np.testing.assert_allclose(float(info["kl"]), kl(fractions[first] * full), rtol=1e-6)
-    np.testing.assert_allclose(float(info["policy_loss"]), -numpy_surrogate(fractions[first] * full, actions, adv),
-                               rtol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        float(info["policy_loss"]), -numpy_surrogate(fractions[first] * full, actions, adv), rtol=1e-6
+    )
     np.testing.assert_allclose(float(info["entropy"]), 0.5 * (LOG_2PI + 1.0), rtol=1e-12)  # of the old policy
 
 
@@ -249,8 +264,9 @@ def test_line_search_takes_the_full_step_when_it_is_allowed():
     """Damping 0.5 shortens the full step to -sqrt(2 max_kl / 2.5), whose KL (0.0086) is allowed."""
     actions, adv, batch = log_std_case()
     cfg = TRPOConfig(max_kl=0.01, cg_damping=0.5)
-    new, info = trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg,
-                                 lambda ratio, advs: jnp.mean(ratio * advs[..., 0]))  # fmt: skip
+    new, info = trpo_policy_step(
+        LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg, lambda ratio, advs: jnp.mean(ratio * advs[..., 0])
+    )
     np.testing.assert_allclose(float(new["s"]), -math.sqrt(2 * 0.01 / 2.5), rtol=1e-6)
     assert float(info["step_fraction"]) == 1.0
 
@@ -360,8 +376,7 @@ def test_episode_return_counts_the_absorbing_tail():
 
 
 def bridge_trainer(algo="rmad-ppo"):
-    return Trainer(paper_config("bridge", algo, batch_size=14, n_envs=2,
-                                env_kwargs={"absorbing_termination": True}))  # fmt: skip
+    return Trainer(paper_config("bridge", algo, batch_size=14, n_envs=2, env_kwargs={"absorbing_termination": True}))
 
 
 def bridge_transitions(trainer):
@@ -383,10 +398,18 @@ def bridge_transitions(trainer):
     obs = jnp.zeros((n_steps, n_envs, trainer.env.observation_size))
     from rewardrisk.rl.rollout import Transition
 
-    return Transition(obs=obs, action=jnp.zeros((n_steps, n_envs), jnp.int32), log_prob=jnp.zeros((n_steps, n_envs)),
-                      reward=jnp.asarray(reward), time=jnp.asarray(time), terminated=jnp.asarray(terminated),
-                      truncated=jnp.asarray(truncated), value=jnp.zeros((n_steps, n_envs, 1)),
-                      episode_return=jnp.zeros((n_steps, n_envs)), tail_reward=jnp.asarray(tail_reward))  # fmt: skip
+    return Transition(
+        obs=obs,
+        action=jnp.zeros((n_steps, n_envs), jnp.int32),
+        log_prob=jnp.zeros((n_steps, n_envs)),
+        reward=jnp.asarray(reward),
+        time=jnp.asarray(time),
+        terminated=jnp.asarray(terminated),
+        truncated=jnp.asarray(truncated),
+        value=jnp.zeros((n_steps, n_envs, 1)),
+        episode_return=jnp.zeros((n_steps, n_envs)),
+        tail_reward=jnp.asarray(tail_reward),
+    )
 
 
 def test_absorbing_tail_length_and_weights_in_training_by_hand():
@@ -431,16 +454,24 @@ def test_training_batches_of_the_terminating_bridge_match_the_exact_occupancy():
     Bridge has the J and RMAD that dynamic programming gives the same policy on the ordinary
     Bridge (the one that holds the agent in the ravine). The fourth rollout of long-running envs
     is taken, as in training: the first one, all episodes started together, is not yet stationary."""
-    from rewardrisk.risk import measures as m
     from rewardrisk.evaluation.tabular import occupancy_distribution, policy_table
+    from rewardrisk.risk import measures as m
 
     config = paper_config("bridge", "ppo", batch_size=28_000, env_kwargs={"absorbing_termination": True})
     trainer = Trainer(config)
     state = trainer.init(jax.random.PRNGKey(0))
     carry = state.env
     for i in range(4):
-        trans, carry, _ = rollout(trainer.env, trainer.policy, state.policy_params, state.critic_params, carry,
-                                  jax.random.PRNGKey(1 + i), trainer.n_steps, trainer.gamma)  # fmt: skip
+        trans, carry, _ = rollout(
+            trainer.env,
+            trainer.policy,
+            state.policy_params,
+            state.critic_params,
+            carry,
+            jax.random.PRNGKey(1 + i),
+            trainer.n_steps,
+            trainer.gamma,
+        )
     assert float(trans.terminated.mean()) > 0.02  # the untrained policy falls often
     r, w, _ = trainer.weighted_sample(trans)
     held = envs.make("bridge")
@@ -504,8 +535,9 @@ def test_rollout_records_what_the_policy_and_critic_saw_and_passes_env_params():
     params = BanditParams(noise_floor=1.0)
     carry = reset_envs(env, jax.random.PRNGKey(2), 256, params)
     noisy, *_ = rollout(env, saturated, pi_sat, vf, carry, jax.random.PRNGKey(4), 2, 0.9, params)
-    quiet, *_ = rollout(env, saturated, pi_sat, vf, reset_envs(env, jax.random.PRNGKey(2), 256), jax.random.PRNGKey(4), 2,
-                        0.9)  # fmt: skip
+    quiet, *_ = rollout(
+        env, saturated, pi_sat, vf, reset_envs(env, jax.random.PRNGKey(2), 256), jax.random.PRNGKey(4), 2, 0.9
+    )
     assert float(jnp.std(noisy.reward)) == pytest.approx(math.sqrt(2.0), rel=0.15)  # 512 draws, fixed seed
     assert float(jnp.std(quiet.reward)) < 1e-3
 
@@ -565,11 +597,18 @@ def test_fisher_vector_products_on_every_kth_sample_by_hand(every, fisher):
     step is sqrt(2 max_kl / (F + damping)); the line search's KL, on every state, is step^2 (F = 2)."""
     x = np.array([2.0, 0.0] * 4)
     adv = np.where(x > 0, 1.0, -1.0)
-    batch = Batch(obs=jnp.asarray(x)[:, None], action=jnp.asarray(x), log_prob=jnp.asarray(-0.5 * x**2 - 0.5 * LOG_2PI),
-                  advantage=jnp.asarray(adv), advantages=jnp.asarray(adv)[:, None], targets=jnp.zeros((8, 1)))  # fmt: skip
+    batch = Batch(
+        obs=jnp.asarray(x)[:, None],
+        action=jnp.asarray(x),
+        log_prob=jnp.asarray(-0.5 * x**2 - 0.5 * LOG_2PI),
+        advantage=jnp.asarray(adv),
+        advantages=jnp.asarray(adv)[:, None],
+        targets=jnp.zeros((8, 1)),
+    )
     cfg = TRPOConfig(max_kl=0.01, cg_iters=3, cg_damping=0.1, fvp_subsample=every)
-    new, info = trpo_policy_step(LinearMeanPolicy(), {"w": jnp.zeros(())}, batch, cfg,
-                                 lambda ratio, advs: jnp.mean(ratio * advs[..., 0]))  # fmt: skip
+    new, info = trpo_policy_step(
+        LinearMeanPolicy(), {"w": jnp.zeros(())}, batch, cfg, lambda ratio, advs: jnp.mean(ratio * advs[..., 0])
+    )
     step = math.sqrt(2 * cfg.max_kl / (fisher + cfg.cg_damping))
     np.testing.assert_allclose(float(new["w"]), step, rtol=1e-6)
     np.testing.assert_allclose(float(info["kl"]), step**2, rtol=1e-6)  # mean over all 8 states of 2 step^2 x^2/4
@@ -586,11 +625,23 @@ def test_fisher_states_are_drawn_at_random_not_by_a_stride_that_meets_the_env_la
     assert len(set(np.asarray(a).tolist())) == 40 and not np.array_equal(np.asarray(a), np.asarray(b))
     assert set((np.asarray(a) % n_envs).tolist()) == set(range(n_envs))
     adv = x - x.mean()  # correlated with x^2: the step goes to w > 0
-    batch = Batch(obs=jnp.asarray(x)[:, None], action=jnp.asarray(x), log_prob=jnp.asarray(-0.5 * x**2 - 0.5 * LOG_2PI),
-                  advantage=jnp.asarray(adv), advantages=jnp.asarray(adv)[:, None], targets=jnp.zeros((n, 1)))  # fmt: skip
+    batch = Batch(
+        obs=jnp.asarray(x)[:, None],
+        action=jnp.asarray(x),
+        log_prob=jnp.asarray(-0.5 * x**2 - 0.5 * LOG_2PI),
+        advantage=jnp.asarray(adv),
+        advantages=jnp.asarray(adv)[:, None],
+        targets=jnp.zeros((n, 1)),
+    )
     cfg = TRPOConfig(max_kl=0.01, cg_iters=3, cg_damping=0.1, fvp_subsample=5)
-    new, _ = trpo_policy_step(LinearMeanPolicy(), {"w": jnp.zeros(())}, batch, cfg,
-                              lambda ratio, advs: jnp.mean(ratio * advs[..., 0]), jax.random.PRNGKey(0))  # fmt: skip
+    new, _ = trpo_policy_step(
+        LinearMeanPolicy(),
+        {"w": jnp.zeros(())},
+        batch,
+        cfg,
+        lambda ratio, advs: jnp.mean(ratio * advs[..., 0]),
+        jax.random.PRNGKey(0),
+    )
     fisher = float(np.mean(x[np.asarray(a)] ** 2))
     step = math.sqrt(2 * cfg.max_kl / (fisher + cfg.cg_damping))
     # the line search's KL is on every state, 0.5 w^2 mean(x^2): the first fraction 0.8^i within max_kl
@@ -606,14 +657,24 @@ def test_the_line_search_of_vmapped_runs_stops_each_run_at_its_own_first_accepte
     alone = []
     for max_kl, damping, sign in runs:
         cfg = TRPOConfig(max_kl=max_kl, cg_iters=3, cg_damping=damping)
-        alone.append(trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg,
-                                      lambda ratio, advs, sign=sign: sign * jnp.mean(ratio * advs[..., 0])))  # fmt: skip
+        alone.append(
+            trpo_policy_step(
+                LogStdPolicy(),
+                {"s": jnp.zeros(())},
+                batch,
+                cfg,
+                lambda ratio, advs, sign=sign: sign * jnp.mean(ratio * advs[..., 0]),
+            )
+        )
     assert [float(info["step_fraction"]) for _, info in alone] == pytest.approx([0.8, 0.0, 1.0])
     # the same three in one vmapped call: the objective's sign and the batch differ per run, the config not
     cfg = TRPOConfig(max_kl=0.5, cg_iters=3, cg_damping=0.1)
     signs = jnp.asarray([1.0, -1.0, 1.0, 1.0])
-    together = jax.vmap(lambda sign: trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg,
-                                                      lambda ratio, advs: sign * jnp.mean(ratio * advs[..., 0])))(signs)  # fmt: skip
+    together = jax.vmap(
+        lambda sign: trpo_policy_step(
+            LogStdPolicy(), {"s": jnp.zeros(())}, batch, cfg, lambda ratio, advs: sign * jnp.mean(ratio * advs[..., 0])
+        )
+    )(signs)
     new, info = together
     np.testing.assert_array_equal(np.asarray(info["step_fraction"]), [0.8, 0.0, 0.8, 0.8])
     np.testing.assert_allclose(np.asarray(new["s"])[[0, 2, 3]], float(alone[0][0]["s"]), rtol=1e-12)
@@ -650,4 +711,3 @@ def test_shuffled_indices_are_uniform_permutations(n):
         assert stats.chisquare(counts).pvalue > 1e-3
     first = np.mean(np.argmax(draws == 0, axis=1) < np.argmax(draws == 1, axis=1))
     assert abs(first - 0.5) < 4 * 0.5 / math.sqrt(3000)
-

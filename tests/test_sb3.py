@@ -14,7 +14,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.risk.objectives import RCVaR, MeanRMAD, MeanVolatility
+from rewardrisk.risk.objectives import MeanRMAD, MeanVolatility, RCVaR
 from rewardrisk.sb3 import RiskPPO, RiskTRPO
 
 GAMMA = 0.9
@@ -65,9 +65,15 @@ class Recorder(BaseCallback):
         if self.final_obs is not None:
             with torch.no_grad():
                 final_value = float(self.model.policy.predict_values(torch.tensor([[self.final_obs]]))[0, 0])
-        self.rollouts.append({"obs": buffer.observations[..., 0].copy(), "actions": buffer.actions[..., 0].copy(),
-                              "rewards": buffer.rewards.copy(), "starts": buffer.episode_starts.copy(),
-                              "final_value": final_value})  # fmt: skip
+        self.rollouts.append(
+            {
+                "obs": buffer.observations[..., 0].copy(),
+                "actions": buffer.actions[..., 0].copy(),
+                "rewards": buffer.rewards.copy(),
+                "starts": buffer.episode_starts.copy(),
+                "final_value": final_value,
+            }
+        )
 
 
 def by_hand_mean_rmad(k, r, lam, tail_mass=()):
@@ -94,7 +100,9 @@ def expected_buffer_rewards(rollout, horizon, limit):
     T = np.inf if horizon is None else horizon
     tail_length = np.where(terminated, T - k - 1, 0)
     tail_sum = (1 - GAMMA**tail_length) / (1 - GAMMA)  # sum_{j<L} gamma^j
-    r_tilde, r_tilde_0 = by_hand_mean_rmad(k.reshape(-1), raw.reshape(-1), 0.4, (GAMMA ** (k + 1) * tail_sum)[terminated])
+    r_tilde, r_tilde_0 = by_hand_mean_rmad(
+        k.reshape(-1), raw.reshape(-1), 0.4, (GAMMA ** (k + 1) * tail_sum)[terminated]
+    )
     expected = r_tilde.reshape(raw.shape) + np.where(terminated, GAMMA * r_tilde_0 * tail_sum, 0.0)
     truncated = (k == (limit or 0) - 1) & ~terminated
     if limit is not None and horizon is None:  # a truncation that is not the horizon: SB3's bootstrap stays
@@ -111,10 +119,17 @@ def test_buffer_rewards_are_the_transform_of_the_rollout_with_occupancy_weights(
     4 is the horizon (nothing bootstrapped there) unless horizon='infinite' is given, when SB3's
     gamma V(s_4) stays."""
     for limit, horizon in ((None, "time-limit"), (4, "time-limit"), (4, "infinite")):
-        env = make_vec_env(TimedEnv, n_envs=3, seed=5, wrapper_class=gym.wrappers.TimeLimit if limit else None,
-                           wrapper_kwargs={"max_episode_steps": limit} if limit else None)  # fmt: skip
+        env = make_vec_env(
+            TimedEnv,
+            n_envs=3,
+            seed=5,
+            wrapper_class=gym.wrappers.TimeLimit if limit else None,
+            wrapper_kwargs={"max_episode_steps": limit} if limit else None,
+        )
         kwargs = {"n_steps": 7, "gamma": GAMMA, "seed": 0, "device": "cpu", "horizon": horizon}
-        kwargs |= {"batch_size": 21, "n_epochs": 1} if algorithm is RiskPPO else {"batch_size": 21, "n_critic_updates": 1}
+        kwargs |= (
+            {"batch_size": 21, "n_epochs": 1} if algorithm is RiskPPO else {"batch_size": 21, "n_critic_updates": 1}
+        )
         model = algorithm("MlpPolicy", env, objective=MeanRMAD(lam=0.4), **kwargs)
         T = limit if limit and horizon == "time-limit" else None
         assert model.task_horizon() == (T or np.inf)
@@ -139,11 +154,13 @@ def test_the_buffer_carries_the_jax_paths_statistics_and_tails():
     from rewardrisk.rl.rollout import Transition
     from rewardrisk.training import TrainConfig, Trainer
 
-    env = make_vec_env(TimedEnv, n_envs=2, seed=3, wrapper_class=gym.wrappers.TimeLimit,
-                       wrapper_kwargs={"max_episode_steps": 5})  # fmt: skip
+    env = make_vec_env(
+        TimedEnv, n_envs=2, seed=3, wrapper_class=gym.wrappers.TimeLimit, wrapper_kwargs={"max_episode_steps": 5}
+    )
     objective = MeanRMAD(lam=0.3)
-    model = RiskPPO("MlpPolicy", env, objective=objective, n_steps=12, batch_size=24, n_epochs=1, gamma=GAMMA, seed=1,
-                    device="cpu")  # fmt: skip
+    model = RiskPPO(
+        "MlpPolicy", env, objective=objective, n_steps=12, batch_size=24, n_epochs=1, gamma=GAMMA, seed=1, device="cpu"
+    )
     recorder = Recorder(final_obs=None)
     model.learn(24, callback=recorder)
     buffer = model.rollout_buffer
@@ -151,14 +168,24 @@ def test_the_buffer_carries_the_jax_paths_statistics_and_tails():
     trainer = Trainer(TrainConfig(env="bandit", algo="rmad-ppo", gamma=GAMMA))
     trainer.env = types.SimpleNamespace(horizon=5, absorbing_termination=True)  # TimedEnv's task, T = 5
     zeros = jnp.zeros(buffer.times.shape)
-    trans = Transition(obs=zeros, action=zeros, log_prob=zeros, reward=jnp.asarray(buffer.raw_rewards, jnp.float32),
-                       time=jnp.asarray(buffer.times), terminated=jnp.asarray(buffer.terminated),
-                       truncated=jnp.asarray(buffer.truncated), value=zeros[..., None], episode_return=zeros,
-                       tail_reward=zeros)  # fmt: skip
+    trans = Transition(
+        obs=zeros,
+        action=zeros,
+        log_prob=zeros,
+        reward=jnp.asarray(buffer.raw_rewards, jnp.float32),
+        time=jnp.asarray(buffer.times),
+        terminated=jnp.asarray(buffer.terminated),
+        truncated=jnp.asarray(buffer.truncated),
+        value=zeros[..., None],
+        episode_return=zeros,
+        tail_reward=zeros,
+    )
     r, w, tail_length = trainer.weighted_sample(trans)
     stats = objective.stats(r, w)
     tails = tail_value(objective.channel_rewards(trans.tail_reward, stats), GAMMA, tail_length[..., None])
-    expected = objective.channel_rewards(trans.reward, stats) + GAMMA * jnp.where(trans.terminated[..., None], tails, 0.0)
+    expected = objective.channel_rewards(trans.reward, stats) + GAMMA * jnp.where(
+        trans.terminated[..., None], tails, 0.0
+    )
     np.testing.assert_allclose(recorder.rollouts[0]["rewards"], np.asarray(expected[..., 0]), rtol=1e-5, atol=1e-5)
 
 
@@ -171,8 +198,17 @@ def test_on_the_noisy_hopper_a_fall_carries_its_tail():
     hopper = make_robot("hopper")
     env = make_vec_env(hopper.make_env, n_envs=2, seed=0)
     gamma, alpha = hopper.gamma, 0.2
-    model = RiskPPO("MlpPolicy", env, objective=RCVaR(alpha=alpha), n_steps=128, batch_size=64, n_epochs=1, gamma=gamma,
-                    seed=0, device="cpu")  # fmt: skip
+    model = RiskPPO(
+        "MlpPolicy",
+        env,
+        objective=RCVaR(alpha=alpha),
+        n_steps=128,
+        batch_size=64,
+        n_epochs=1,
+        gamma=gamma,
+        seed=0,
+        device="cpu",
+    )
     assert model.task_horizon() == 500 and model.absorbing_rewards().tolist() == [0.0, 0.0]
     recorder = Recorder(final_obs=None)
     model.learn(256, callback=recorder)
@@ -216,9 +252,22 @@ def stochastic_optimum(objective, n=200_000):
 def bandit_model(algorithm, **kwargs):
     """PPO at the paper's bandit settings: batch 400, 10 epochs of 64, fixed std e^-2, mean bias 0.8."""
     env = gym.make("rewardrisk/Bandit-v0")
-    model = algorithm("MlpPolicy", env, n_steps=400, batch_size=64, n_epochs=10, gamma=0.99, seed=0, device="cpu",
-                      policy_kwargs={"log_std_init": -2.0, "net_arch": {"pi": [64, 64], "vf": [64, 64]},
-                                     "activation_fn": torch.nn.Tanh}, **kwargs)  # fmt: skip
+    model = algorithm(
+        "MlpPolicy",
+        env,
+        n_steps=400,
+        batch_size=64,
+        n_epochs=10,
+        gamma=0.99,
+        seed=0,
+        device="cpu",
+        policy_kwargs={
+            "log_std_init": -2.0,
+            "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+            "activation_fn": torch.nn.Tanh,
+        },
+        **kwargs,
+    )
     model.policy.log_std.requires_grad_(False)  # fixed, as docs/math.md §6
     with torch.no_grad():
         model.policy.action_net.bias.fill_(0.8)
@@ -235,8 +284,9 @@ def test_risk_ppo_reaches_the_bandits_risk_averse_optimum_where_plain_ppo_does_n
     action of 0.8, Mean-RMAD lam 1.2 ends within 0.1 of its optimum mu* = 0.58 (for the fixed std
     e^-2) after 24k steps, where the same PPO on the raw reward heads for a = 0. Saved and loaded,
     the model keeps its objective and goes on training on R~."""
-    import rewardrisk.envs  # noqa: F401  (registers rewardrisk/Bandit-v0)
     from stable_baselines3 import PPO
+
+    import rewardrisk.envs  # noqa: F401  (registers rewardrisk/Bandit-v0)
 
     objective = MeanRMAD(lam=1.2)
     target = stochastic_optimum(objective)
@@ -256,15 +306,28 @@ def test_risk_ppo_reaches_the_bandits_risk_averse_optimum_where_plain_ppo_does_n
     loaded.learn(400, callback=recorder, reset_num_timesteps=False)
     (rollout,) = recorder.rollouts
     assert not np.allclose(rollout["rewards"], loaded.rollout_buffer.raw_rewards)  # still R~, not r
-    np.testing.assert_allclose(rollout["rewards"][:, 0],
-                               by_hand_mean_rmad(np.zeros(400), loaded.rollout_buffer.raw_rewards[:, 0], 1.2)[0],
-                               rtol=1e-5, atol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        rollout["rewards"][:, 0],
+        by_hand_mean_rmad(np.zeros(400), loaded.rollout_buffer.raw_rewards[:, 0], 1.2)[0],
+        rtol=1e-5,
+        atol=1e-5,
+    )
 
 
 def test_logger_records_the_measures_and_the_curriculum_moves_alpha():
     env = make_vec_env(TimedEnv, n_envs=2, seed=1)
-    model = RiskTRPO("MlpPolicy", env, objective=RCVaR(alpha=0.2), curriculum_tau=1.0, n_steps=16, batch_size=32,
-                     n_critic_updates=1, gamma=GAMMA, seed=0, device="cpu")  # fmt: skip
+    model = RiskTRPO(
+        "MlpPolicy",
+        env,
+        objective=RCVaR(alpha=0.2),
+        curriculum_tau=1.0,
+        n_steps=16,
+        batch_size=32,
+        n_critic_updates=1,
+        gamma=GAMMA,
+        seed=0,
+        device="cpu",
+    )
     seen = []
 
     class Peek(BaseCallback):

@@ -11,16 +11,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from test_learning import bandit_objective, bandit_optimum
 
 from rewardrisk import io
-from rewardrisk.training import checkpoint
 from rewardrisk.cli import main
-from rewardrisk.experiments.config import bundled_names, load_config, parse_config
 from rewardrisk.errors import RewardRiskError
+from rewardrisk.experiments.config import bundled_names, load_config, parse_config
 from rewardrisk.experiments.store import ResultsStore
 from rewardrisk.experiments.sweep import sweep
-
-from test_learning import bandit_objective, bandit_optimum
+from rewardrisk.training import checkpoint
 
 TINY = """
 name = "tiny"
@@ -81,10 +80,14 @@ def test_bundled_configs_load_with_the_papers_levels():
 
 
 def test_overrides_merge_per_algorithm_and_profile():
-    raw = {"env": "bandit", "seeds": [3, 7], "total_steps": 800, "train": {"batch_size": 400, "ppo": {"n_epochs": 3}},
-           "algorithms": {"rcvar-ppo": {"alpha": 0.5, "train": {"curriculum_tau": 5.0, "ppo": {"clip": 0.1}}},
-                          "ppo": {}},
-           "profiles": {"short": {"total_steps": 400, "algorithms": {"rcvar-ppo": {"alpha": [0.25, 0.5]}}}}}  # fmt: skip
+    raw = {
+        "env": "bandit",
+        "seeds": [3, 7],
+        "total_steps": 800,
+        "train": {"batch_size": 400, "ppo": {"n_epochs": 3}},
+        "algorithms": {"rcvar-ppo": {"alpha": 0.5, "train": {"curriculum_tau": 5.0, "ppo": {"clip": 0.1}}}, "ppo": {}},
+        "profiles": {"short": {"total_steps": 400, "algorithms": {"rcvar-ppo": {"alpha": [0.25, 0.5]}}}},
+    }
     base = parse_config(raw)
     rc = base.algorithms[0]
     assert base.seeds == (3, 7) and rc.levels == (0.5,) and rc.config.curriculum_tau == 5.0
@@ -159,8 +162,14 @@ def test_an_interrupted_write_leaves_the_old_file_and_no_temp_file(tmp_path):
 
 def test_sweep_writes_every_run_and_an_index(tiny_sweep):
     out, index = tiny_sweep
-    assert list(index.run) == ["rmad-ppo/lam=0/seed=0", "rmad-ppo/lam=0/seed=1", "rmad-ppo/lam=0.4/seed=0",
-                               "rmad-ppo/lam=0.4/seed=1", "rcvar-ppo/alpha=0.5/seed=0", "rcvar-ppo/alpha=0.5/seed=1"]
+    assert list(index.run) == [
+        "rmad-ppo/lam=0/seed=0",
+        "rmad-ppo/lam=0/seed=1",
+        "rmad-ppo/lam=0.4/seed=0",
+        "rmad-ppo/lam=0.4/seed=1",
+        "rcvar-ppo/alpha=0.5/seed=0",
+        "rcvar-ppo/alpha=0.5/seed=1",
+    ]
     assert (index.status == "done").all()
     assert pd.read_csv(out / "index.csv").run.tolist() == index.run.tolist()
     pd.testing.assert_frame_equal(pd.read_parquet(out / "index.parquet"), index)
@@ -207,8 +216,11 @@ def test_finished_sweep_started_again_redoes_nothing(tiny_sweep):
 
 
 def _start(config, out):
-    return subprocess.Popen([sys.executable, "-m", "rewardrisk.cli", "sweep", str(config), "--out", str(out),
-                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "rewardrisk.cli", "sweep", str(config), "--out", str(out), "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _kill_when(proc, condition, timeout=240):
@@ -269,7 +281,15 @@ def test_figures_are_drawn_from_a_sweep(tiny_sweep, capsys):
         assert (out / "figures" / f"{kind}.pdf").read_bytes()[:5] == b"%PDF-"
 
 
-BANDIT_FIGURES = ("learning-curves", "comparison", "frontier", "rcvar-alpha", "histograms", "optimal-action", "criteria")
+BANDIT_FIGURES = (
+    "learning-curves",
+    "comparison",
+    "frontier",
+    "rcvar-alpha",
+    "histograms",
+    "optimal-action",
+    "criteria",
+)
 
 
 def _visible_axes(fig):
@@ -307,7 +327,8 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
     assert all(len(ln.get_xdata()) == 5 for s in solid for ln in s)  # 5 iterations of 400 steps
     dashed = [ln for ln in axes[0].get_lines() if ln.get_linestyle() == "--"]
     assert sorted(ln.get_ydata()[0] for ln in dashed) == pytest.approx(
-        sorted(bandit_optimum("rmad", lam)[1] for lam in (0.0, 0.4)), abs=1e-6)  # the optima, dashed
+        sorted(bandit_optimum("rmad", lam)[1] for lam in (0.0, 0.4)), abs=1e-6
+    )  # the optima, dashed
     plt.close(fig)
 
     fig = plots.frontier(store)
@@ -376,9 +397,12 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
         sigmas = [np.sqrt(2) * ((1 - a) ** 2 + 1e-5) for a in actions]
         exact = {"J": [1 - a for a in actions], "rmad": [s * np.sqrt(2 / np.pi) for s in sigmas]}[column]
         assert ends == pytest.approx(sorted(exact), abs=1e-6)
-    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["rmad-ppo (lam=0.4)", "rcvar-ppo (alpha=0.5)",
-                                                                 "the trained deterministic policy (each seed)",
-                                                                 "its optimal fixed policy"]  # fmt: skip
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == [
+        "rmad-ppo (lam=0.4)",
+        "rcvar-ppo (alpha=0.5)",
+        "the trained deterministic policy (each seed)",
+        "its optimal fixed policy",
+    ]
     plt.close(fig)
     copy = tmp_path / "copy"  # without a [comparison], each algorithm's middle level
     shutil.copytree(tiny_sweep[0], copy)
@@ -415,8 +439,10 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
     plt.close(fig)
 
 
-@pytest.mark.parametrize("env_name, policies", [("bridge", ["short-bridge", "long-bridge", "fall"]),
-                                                ("garden", ["go-fast", "go-slow", "quit"])])  # fmt: skip
+@pytest.mark.parametrize(
+    "env_name, policies",
+    [("bridge", ["short-bridge", "long-bridge", "fall"]), ("garden", ["go-fast", "go-slow", "quit"])],
+)
 def test_grid_figures_show_every_fixed_policy(env_name, policies):
     import matplotlib.pyplot as plt
 
@@ -425,8 +451,11 @@ def test_grid_figures_show_every_fixed_policy(env_name, policies):
 
     fig = plots.fixed_policies(env_name)
     axes = _visible_axes(fig)
-    assert [ax.get_title() for ax in axes] == ["Mean-RMAD of the fixed policies", "RCVaR of the fixed policies",
-                                               "Mean-Volatility of the fixed policies"]  # fmt: skip
+    assert [ax.get_title() for ax in axes] == [
+        "Mean-RMAD of the fixed policies",
+        "RCVaR of the fixed policies",
+        "Mean-Volatility of the fixed policies",
+    ]
     assert all(map(_labelled, axes))
     for ax in axes:
         assert [ln.get_label() for ln in ax.get_lines()][:3] == policies
@@ -444,7 +473,7 @@ def test_grid_figures_show_every_fixed_policy(env_name, policies):
     key = [t.get_text() for t in fig.legends[0].get_texts()]
     cells = sorted(set(env.grid.flat))
     assert sorted(k.split()[0] for k in key[: len(cells)]) == cells  # every kind of cell has its entry in the key
-    assert any("goal (absorbing" in k for k in key) and key[len(cells):] == [f"route: {p}" for p in policies]
+    assert any("goal (absorbing" in k for k in key) and key[len(cells) :] == [f"route: {p}" for p in policies]
     assert _inside_canvas(fig)
     assert len(ax.texts) == env.n_states  # every cell is labelled with its character
     plt.close(fig)
@@ -464,7 +493,12 @@ def test_the_cli_offers_every_figure_and_numbers_read_plainly():
 
     assert cli.FIGURES == plots.ALL_KINDS
     assert [_fmt(-0.00001), _fmt(-0.00006), _fmt(0.0), _fmt(float("nan")), _fmt(None)] == [
-        "0.0000", "-0.0001", "0.0000", "&ndash;", "&ndash;"]  # fmt: skip
+        "0.0000",
+        "-0.0001",
+        "0.0000",
+        "&ndash;",
+        "&ndash;",
+    ]
 
 
 def test_a_sweep_started_again_keeps_its_results_and_takes_new_comparison_levels(tiny_sweep, tmp_path):
@@ -610,8 +644,9 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     from rewardrisk.experiments.report import write_report
 
     out = tmp_path / "out"
-    index = sweep(load_config(write_config(tmp_path, TINY_BRIDGE, "bridge.toml")), out, progress=False,
-                  echo=lambda _: None)  # fmt: skip
+    index = sweep(
+        load_config(write_config(tmp_path, TINY_BRIDGE, "bridge.toml")), out, progress=False, echo=lambda _: None
+    )
     assert index.status.eq("done").all() and len(index) == 2
     assert set(index.columns) >= {"behaviour", "bad_rate", "goal_rate", "optimal_action"}
     assert "mean_action" not in index.columns  # the bandit's column is the bandit's
@@ -624,8 +659,16 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     assert row.gap == pytest.approx(row.optimum - row.objective, abs=1e-12)
     assert 0.0 <= row.bad_rate <= 1.0 and 0.0 <= row.goal_rate <= 1.0
     page = write_report(out).read_text()
-    grid_figures = ("learning-curves", "comparison", "frontier", "rcvar-alpha", "histograms", "criteria",
-                    "fixed-policies", "layout")  # fmt: skip
+    grid_figures = (
+        "learning-curves",
+        "comparison",
+        "frontier",
+        "rcvar-alpha",
+        "histograms",
+        "criteria",
+        "fixed-policies",
+        "layout",
+    )
     assert "behaviours" in page and page.count("data:image/png;base64,") == len(grid_figures)
     assert {p.stem for p in (out / "figures").glob("*.png")} == set(grid_figures)
 
@@ -652,9 +695,12 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     with pytest.raises(RewardRiskError, match="'optimal-action' is for an env with a one-parameter family"):
         plots.plot("optimal-action", out)  # Bridge's fixed policies are named, not a parameter
     fig = plots.comparison(store)
-    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["ppo (risk-neutral)", "rcvar-ppo (alpha=0.6)",
-                                                                 "the trained deterministic policy (each seed)",
-                                                                 "its optimal fixed policy"]  # fmt: skip
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == [
+        "ppo (risk-neutral)",
+        "rcvar-ppo (alpha=0.6)",
+        "the trained deterministic policy (each seed)",
+        "its optimal fixed policy",
+    ]
     plt.close(fig)
 
 
@@ -707,6 +753,8 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
     (ax,) = _visible_axes(fig)
     assert [ln.get_label() for ln in ax.get_lines()] == ["brute force (201 speeds)"]  # no closed form here
     assert ax.get_ylabel() == "optimal speed" and _inside_canvas(fig)
-    assert np.asarray(ax.collections[0].get_offsets()).tolist() == [[0.0, index.mean_action[0]],
-                                                                    [0.26, index.mean_action[1]]]  # fmt: skip
+    assert np.asarray(ax.collections[0].get_offsets()).tolist() == [
+        [0.0, index.mean_action[0]],
+        [0.26, index.mean_action[1]],
+    ]
     plt.close(fig)

@@ -23,8 +23,12 @@ def minute_csv(path, days=("2020-03-02", "2020-03-03"), bars=8, start=100.0, see
     rng = np.random.default_rng(seed)
     times = [pd.Timestamp(f"{d} 09:30") + pd.Timedelta(minutes=i) for d in days for i in range(bars)]
     prices = start + np.cumsum(rng.normal(0, 0.1, len(times))).round(4)
-    frame = pd.DataFrame({columns.get("time", "timestamp"): [t.strftime("%Y-%m-%d %H:%M:%S") for t in times],
-                          columns.get("price", "close"): prices})  # fmt: skip
+    frame = pd.DataFrame(
+        {
+            columns.get("time", "timestamp"): [t.strftime("%Y-%m-%d %H:%M:%S") for t in times],
+            columns.get("price", "close"): prices,
+        }
+    )
     frame.to_csv(path, index=False)
     return times, prices
 
@@ -35,8 +39,14 @@ def series_env(prices, bars_per_day, window=2, fee=1e-3, normalize_prices=False,
     from rewardrisk.envs.prices import PriceSeries
 
     n_days = len(prices) // bars_per_day
-    times = np.array([np.datetime64("2021-01-04T10:00") + np.timedelta64(d, "D") + np.timedelta64(i, "m")
-                      for d in range(n_days) for i in range(bars_per_day)], "datetime64[s]")  # fmt: skip
+    times = np.array(
+        [
+            np.datetime64("2021-01-04T10:00") + np.timedelta64(d, "D") + np.timedelta64(i, "m")
+            for d in range(n_days)
+            for i in range(bars_per_day)
+        ],
+        "datetime64[s]",
+    )
     series = PriceSeries(times, np.asarray(prices, float), np.arange(len(prices)) + 2, "test")
     return TradingEnv(series, window=window, fee=fee, window_from="day", normalize_prices=normalize_prices, **kwargs)
 
@@ -46,9 +56,11 @@ def series_env(prices, bars_per_day, window=2, fee=1e-3, normalize_prices=False,
 
 def test_histdata_m1_ascii(tmp_path):
     path = tmp_path / "DAT_ASCII_EURUSD_M1_2017.csv"
-    path.write_text("20170102 170000;1.0520;1.0530;1.0510;1.0525;0\n"
-                    "20170102 170100;1.0525;1.0531;1.0520;1.0528;0\n"
-                    "20170102 170300;1.0528;1.0540;1.0527;1.0539;0\n")  # a gap: 17:02 is missing
+    path.write_text(
+        "20170102 170000;1.0520;1.0530;1.0510;1.0525;0\n"
+        "20170102 170100;1.0525;1.0531;1.0520;1.0528;0\n"
+        "20170102 170300;1.0528;1.0540;1.0527;1.0539;0\n"
+    )  # a gap: 17:02 is missing
     series = load_prices(path)
     assert series.prices.tolist() == [1.0525, 1.0528, 1.0539]  # the close
     assert series.times.astype(str).tolist() == ["2017-01-02T17:00:00", "2017-01-02T17:01:00", "2017-01-02T17:03:00"]
@@ -78,9 +90,20 @@ def test_days_with_gaps_and_the_window_inside_the_day():
     prices = [10, 11, 13, 12, 12, 20, 19, 22, 21.5]
     from rewardrisk.envs.prices import PriceSeries
 
-    times = np.array(["2021-01-04T10:00", "2021-01-04T10:01", "2021-01-04T10:05", "2021-01-04T10:06",
-                      "2021-01-04T10:30", "2021-01-05T09:00", "2021-01-05T09:02", "2021-01-05T09:03",
-                      "2021-01-05T11:00"], "datetime64[s]")  # fmt: skip
+    times = np.array(
+        [
+            "2021-01-04T10:00",
+            "2021-01-04T10:01",
+            "2021-01-04T10:05",
+            "2021-01-04T10:06",
+            "2021-01-04T10:30",
+            "2021-01-05T09:00",
+            "2021-01-05T09:02",
+            "2021-01-05T09:03",
+            "2021-01-05T11:00",
+        ],
+        "datetime64[s]",
+    )
     days = split_days(PriceSeries(times, np.array(prices, float), np.arange(9) + 2, "t"), window=2)
     assert days.window_from == "day"  # median 4.5 bars > window + 1
     assert days.steps.tolist() == [2, 1]  # bars - 1 - window
@@ -89,8 +112,9 @@ def test_days_with_gaps_and_the_window_inside_the_day():
     assert days.decision_times[0].astype(str).tolist() == ["2021-01-04T10:05:00", "2021-01-04T10:06:00"]
     np.testing.assert_allclose(days.first_prices, [13, 22])
     # the window reaching into earlier bars: trading from each day's first bar, the first day left out
-    series_mode = split_days(PriceSeries(times, np.array(prices, float), np.arange(9) + 2, "t"), window=2,
-                             window_from="series")  # fmt: skip
+    series_mode = split_days(
+        PriceSeries(times, np.array(prices, float), np.arange(9) + 2, "t"), window=2, window_from="series"
+    )
     assert series_mode.steps.tolist() == [3] and series_mode.dropped == {"no history": 1}
     np.testing.assert_allclose(series_mode.diffs[0], [0, 8, -1, 3, -0.5])  # 12 -> 12 -> 20 (overnight) ...
 
@@ -106,18 +130,30 @@ def test_forex_days_start_in_the_evening():
     assert days.decision_times[0, 0].astype(str) == "2021-01-04T21:00:00"
 
 
-@pytest.mark.parametrize("text, message", [
-    ("timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:29,2\n", r"row 3: timestamp .* is earlier than row 2"),
-    ("timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:30,2\n", r"row 3: timestamp .* repeats the timestamp of row 2"),
-    ("timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:31,abc\n", r"row 3: the price 'abc' in column 'close' is not"),
-    ("timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:31,\n", r"row 3: the price 'nan' .* is not a finite number"),
-    ("timestamp,close\n2020-01-02 09:30,1\nyesterday,2\n", r"row 3: cannot read the timestamp 'yesterday'"),
-    ("stamp,value\n2020-01-02 09:30,1\n", r"no time column \(looked for time, timestamp"),
-    ("timestamp,open\n2020-01-02 09:30,1\n", r"no price column \(looked for close, price"),
-    ("", r"the file is empty"),
-    ("timestamp,close\n", r"no prices"),
-    ("20170102 170000;1.0;1.0\n", r"HistData M1 rows have 6 fields"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:29,2\n", r"row 3: timestamp .* is earlier than row 2"),
+        (
+            "timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:30,2\n",
+            r"row 3: timestamp .* repeats the timestamp of row 2",
+        ),
+        (
+            "timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:31,abc\n",
+            r"row 3: the price 'abc' in column 'close' is not",
+        ),
+        (
+            "timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:31,\n",
+            r"row 3: the price 'nan' .* is not a finite number",
+        ),
+        ("timestamp,close\n2020-01-02 09:30,1\nyesterday,2\n", r"row 3: cannot read the timestamp 'yesterday'"),
+        ("stamp,value\n2020-01-02 09:30,1\n", r"no time column \(looked for time, timestamp"),
+        ("timestamp,open\n2020-01-02 09:30,1\n", r"no price column \(looked for close, price"),
+        ("", r"the file is empty"),
+        ("timestamp,close\n", r"no prices"),
+        ("20170102 170000;1.0;1.0\n", r"HistData M1 rows have 6 fields"),
+    ],
+)
 def test_bad_price_files(tmp_path, text, message):
     path = tmp_path / "bad.csv"
     path.write_text(text)
@@ -200,11 +236,21 @@ def test_a_half_day_is_followed_by_a_flat_zero_tail():
     assert env.days.steps.tolist() == [5, 5]
     short = np.array([5, 3])
     params = env.default_params
-    env.default_params = type(params)(params.diffs, jnp.asarray(short, jnp.int32), params.days, params.scale, params.fee)
+    env.default_params = type(params)(
+        params.diffs, jnp.asarray(short, jnp.int32), params.days, params.scale, params.fee
+    )
     trainer = Trainer(TrainConfig(env="trading", algo="ppo", batch_size=40, n_envs=4, gamma=0.9), env=env)
     state = trainer.init(jax.random.PRNGKey(0))
-    trans, _, _ = rollout(env, trainer.policy, state.policy_params, state.critic_params,
-                          reset_envs(env, jax.random.PRNGKey(1), 4), jax.random.PRNGKey(2), 10, 0.9)  # fmt: skip
+    trans, _, _ = rollout(
+        env,
+        trainer.policy,
+        state.policy_params,
+        state.critic_params,
+        reset_envs(env, jax.random.PRNGKey(1), 4),
+        jax.random.PRNGKey(2),
+        10,
+        0.9,
+    )
     r, w, tail_length = trainer.weighted_sample(trans)
     term = np.asarray(trans.terminated)
     assert term.any() and (np.asarray(trans.time)[term] == 2).all()  # the short day ends after decision k = 2
@@ -212,7 +258,7 @@ def test_a_half_day_is_followed_by_a_flat_zero_tail():
     k = np.asarray(trans.time).reshape(-1)
     mass = np.concatenate([0.9**k, np.where(term.reshape(-1), 0.9**3 + 0.9**4, 0.0)])
     np.testing.assert_allclose(np.asarray(w), mass / mass.sum(), rtol=1e-5)
-    assert (np.asarray(r)[k.size:][term.reshape(-1)] == 0.0).all()
+    assert (np.asarray(r)[k.size :][term.reshape(-1)] == 0.0).all()
 
 
 def test_rewards_are_relative_to_the_days_price_and_the_fee_in_basis_points():
@@ -233,8 +279,9 @@ def test_rewards_are_relative_to_the_days_price_and_the_fee_in_basis_points():
     moves = np.array([1 * -1.0, -1 * 2.0, -1 * 0.5, 0.0])  # a (p_{t+1} - p_t) for long, short, short, flat
     changes = np.array([1, 2, 0, 1])
     np.testing.assert_allclose(rewards(fee=None, normalize_prices=True), moves / 103 - 1e-6 * changes, rtol=1e-5)
-    np.testing.assert_allclose(rewards(fee=None, fee_bps=10.0, normalize_prices=True), moves / 103 - 1e-3 * changes,
-                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        rewards(fee=None, fee_bps=10.0, normalize_prices=True), moves / 103 - 1e-3 * changes, rtol=1e-5
+    )
     np.testing.assert_allclose(rewards(fee=0.5, normalize_prices=True), (moves - 0.5 * changes) / 103, rtol=1e-5)
     np.testing.assert_allclose(rewards(fee=None, fee_bps=10.0), moves - 1e-3 * 103 * changes, rtol=1e-5)
     with pytest.raises(RewardRiskError, match="give the fee once"):
@@ -250,14 +297,21 @@ def test_a_session_window_gives_the_papers_forex_day(tmp_path):
     rng = np.random.default_rng(0)
     minutes = np.arange(np.datetime64("2017-03-06T00:00"), np.datetime64("2017-03-09T00:00"), np.timedelta64(1, "m"))
     prices = 1.06 + np.cumsum(rng.normal(0, 1e-4, len(minutes)))
-    lines = [f"{str(t)[:10].replace('-', '')} {str(t)[11:13]}{str(t)[14:16]}00;{p:.5f};{p:.5f};{p:.5f};{p:.5f};0"
-             for t, p in zip(minutes, prices)]  # fmt: skip
+    lines = [
+        f"{str(t)[:10].replace('-', '')} {str(t)[11:13]}{str(t)[14:16]}00;{p:.5f};{p:.5f};{p:.5f};{p:.5f};0"
+        for t, p in zip(minutes, prices)
+    ]
     path.write_text("\n".join(lines) + "\n")
     env = envs.make(f"trading:{path}", session="01:00-21:29", validation_per_month=0)
     assert env.days.steps.tolist() == [1169] * 3 and env.horizon == 1169
-    assert str(env.days.decision_times[0, 0])[11:16] == "02:00" and str(env.days.decision_times[0, -1])[11:16] == "21:28"
-    for bad, message in (("21:29-01:00", "must start before it ends"), ("1-2", "must be 'HH:MM-HH:MM'"),
-                         ("01:00-24:30", "hours run 0-23")):  # fmt: skip
+    assert (
+        str(env.days.decision_times[0, 0])[11:16] == "02:00" and str(env.days.decision_times[0, -1])[11:16] == "21:28"
+    )
+    for bad, message in (
+        ("21:29-01:00", "must start before it ends"),
+        ("1-2", "must be 'HH:MM-HH:MM'"),
+        ("01:00-24:30", "hours run 0-23"),
+    ):
         with pytest.raises(RewardRiskError, match=message):
             envs.make(f"trading:{path}", session=bad)
 
@@ -305,18 +359,25 @@ def test_positions_on_validation_days_and_their_summary():
     np.testing.assert_array_equal((table != PAST_END).sum(1), steps)
     assert set(np.unique(table).tolist()) <= {1, PAST_END}
     summary = position_summary(np.array([[0, 1, 1, -1], [0, 0, PAST_END, PAST_END]]))
-    assert summary == {"flat_share": pytest.approx(3 / 6), "long_share": pytest.approx(2 / 6),
-                       "short_share": pytest.approx(1 / 6), "trades_per_day": 1.0}  # fmt: skip
+    assert summary == {
+        "flat_share": pytest.approx(3 / 6),
+        "long_share": pytest.approx(2 / 6),
+        "short_share": pytest.approx(1 / 6),
+        "trades_per_day": 1.0,
+    }
 
 
 # --- the CLI ----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("text, message", [
-    ("timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:29,2\n", "row 3: timestamp"),
-    ("time,open\n2020-01-02 09:30,1\n", "no price column"),
-    ("", "the file is empty"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("timestamp,close\n2020-01-02 09:30,1\n2020-01-02 09:29,2\n", "row 3: timestamp"),
+        ("time,open\n2020-01-02 09:30,1\n", "no price column"),
+        ("", "the file is empty"),
+    ],
+)
 def test_cli_bad_price_file_one_line_exit_2_nothing_written(capsys, tmp_path, text, message):
     path = tmp_path / "prices.csv"
     path.write_text(text)
@@ -330,8 +391,21 @@ def test_cli_bad_price_file_one_line_exit_2_nothing_written(capsys, tmp_path, te
 
 def test_cli_env_kwargs_reach_the_loader(capsys, tmp_path):
     minute_csv(tmp_path / "p.csv", bars=70, price="Last")
-    code = main(["train", "--env", f"trading:{tmp_path / 'p.csv'}", "--env-kwargs", '{"price_column": "Mid"}',
-                 "--algo", "ppo", "--steps", "1000", "--out", str(tmp_path / "out")])  # fmt: skip
+    code = main(
+        [
+            "train",
+            "--env",
+            f"trading:{tmp_path / 'p.csv'}",
+            "--env-kwargs",
+            '{"price_column": "Mid"}',
+            "--algo",
+            "ppo",
+            "--steps",
+            "1000",
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )
     assert code == 2 and "no price column 'Mid'; columns: timestamp, Last" in capsys.readouterr().err
 
 
@@ -342,7 +416,7 @@ def test_user_price_file_sweep_action_map_and_report(tmp_path, capsys):
     config = tmp_path / "trading.toml"
     config.write_text(f"""
 name = "mine"
-env = "trading:{tmp_path / 'prices.csv'}"
+env = "trading:{tmp_path / "prices.csv"}"
 seeds = 1
 total_steps = 4000
 [train]
@@ -378,7 +452,11 @@ def test_bundled_trading_configs_carry_the_papers_settings():
     trpo = by_algo["rmad-trpo"].config
     assert trpo.total_steps == 6_000_000 and trpo.batch_size == 9352 and trpo.gamma == 0.999
     assert (trpo.trpo.max_kl, trpo.trpo.ent_coef, trpo.trpo.vf_iters, by_algo["ppo"].config.ppo.ent_coef) == (
-        0.005, 0.01, 5, 0.0)  # fmt: skip
+        0.005,
+        0.01,
+        5,
+        0.0,
+    )
     assert by_algo["rmad-ppo"].levels == (0.05, 0.5) and by_algo["rcvar-ppo"].levels == (0.98, 0.6)
     assert by_algo["trvo"].levels == (250.0, 2500.0)
     assert load_config("trading-eurusd", "quick").algorithms[0].config.batch_size == 2300

@@ -8,17 +8,15 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from test_rl_by_hand import Clock
 
 from rewardrisk import envs
-from rewardrisk.training import checkpoint
 from rewardrisk.cli import main
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
 from rewardrisk.evaluation.optimum import optimum
-from rewardrisk.training import Trainer, paper_config, train
-
 from rewardrisk.rl.rollout import rollout
-from test_rl_by_hand import Clock
+from rewardrisk.training import Trainer, checkpoint, paper_config, train
 
 
 def bandit_mean_actions(result):
@@ -43,8 +41,12 @@ def test_determinism_and_vmapped_grid_matches_single_runs():
 def test_metrics_are_consistent():
     """rmad-trpo on the Noisy Point Reacher: the objective metric (the measure's own sum form)
     equals J - lam RMAD from the separately computed J and RMAD; the KL stays within max_kl."""
-    result = train(paper_config("noisy-point-reacher", "rmad-trpo", total_steps=6000, batch_size=2000), [0.3],
-                   seeds=[0], progress=False)  # fmt: skip
+    result = train(
+        paper_config("noisy-point-reacher", "rmad-trpo", total_steps=6000, batch_size=2000),
+        [0.3],
+        seeds=[0],
+        progress=False,
+    )
     mt = {k: v[0, 0] for k, v in result.metrics.items()}
     np.testing.assert_array_equal(mt["env_steps"], [2000, 4000, 6000])
     np.testing.assert_allclose(mt["objective"], mt["J"] - 0.3 * mt["rmad"], rtol=1e-5, atol=1e-6)
@@ -78,8 +80,16 @@ def test_rcvar_offset_shifts_the_advantages_by_rho_alone():
     with_offset = Trainer(paper_config("bandit", "rcvar-ppo", batch_size=400))
     without = Trainer(paper_config("bandit", "rcvar-ppo", batch_size=400, offset=False))
     state = with_offset.init(jax.random.PRNGKey(0))
-    trans, _, last = rollout(with_offset.env, with_offset.policy, state.policy_params, state.critic_params, state.env,
-                             jax.random.PRNGKey(1), with_offset.n_steps, with_offset.gamma)  # fmt: skip
+    trans, _, last = rollout(
+        with_offset.env,
+        with_offset.policy,
+        state.policy_params,
+        state.critic_params,
+        state.env,
+        jax.random.PRNGKey(1),
+        with_offset.n_steps,
+        with_offset.gamma,
+    )
     r, w, tails = with_offset.weighted_sample(trans)
     a_on, _, stats = with_offset.advantages(with_offset.objective(0.3, 0), trans, last, r, w, tails)
     a_off, _, _ = without.advantages(without.objective(0.3, 0), trans, last, r, w, tails)
@@ -160,14 +170,25 @@ def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
     flat = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), flat_optimizer=True)
     assert flat.optimiser.flat and not trainer.optimiser.flat
     state = trainer.init(jax.random.PRNGKey(0))
-    trans, _, last_value = rollout(trainer.env, trainer.policy, state.policy_params, state.critic_params, state.env,
-                                   jax.random.PRNGKey(1), trainer.n_steps, trainer.gamma)  # fmt: skip
+    trans, _, last_value = rollout(
+        trainer.env,
+        trainer.policy,
+        state.policy_params,
+        state.critic_params,
+        state.env,
+        jax.random.PRNGKey(1),
+        trainer.n_steps,
+        trainer.gamma,
+    )
     a, _ = trainer.update(state, trans, last_value, jnp.float32(0.6), jax.random.PRNGKey(2))
     b, _ = flat.update(flat.init(jax.random.PRNGKey(0)), trans, last_value, jnp.float32(0.6), jax.random.PRNGKey(2))
     moved = jax.tree.leaves(jax.tree.map(lambda x, y: float(np.abs(x - y).max()), a.policy_params, state.policy_params))
     assert max(moved) > 1e-3
-    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7), (a.policy_params, a.critic_params),
-                 (b.policy_params, b.critic_params))  # fmt: skip
+    jax.tree.map(
+        lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7),
+        (a.policy_params, a.critic_params),
+        (b.policy_params, b.critic_params),
+    )
 
 
 def test_policy_checkpoint_roundtrip(tmp_path):
@@ -226,13 +247,34 @@ def run(capsys, *args):
 
 
 def test_cli_train_json_and_files(capsys, tmp_path):
-    code, out, err = run(capsys, "train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.3", "--lam", "0.5",
-                         "--steps", "2000", "--seeds", "2", "--out", str(tmp_path), "--json", "--no-progress",
-                         "--eval-episodes", "200")  # fmt: skip
+    code, out, err = run(
+        capsys,
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "rmad-ppo",
+        "--lam",
+        "0.3",
+        "--lam",
+        "0.5",
+        "--steps",
+        "2000",
+        "--seeds",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--json",
+        "--no-progress",
+        "--eval-episodes",
+        "200",
+    )
     assert code == 0, err
     rows = json.loads(out)
     assert len(rows) == 4 and {r["seed"] for r in rows} == {0, 1}
-    assert all({"objective", "stochastic_objective", "J", "rmad", "mean_action", "exact_objective"} <= set(r) for r in rows)
+    assert all(
+        {"objective", "stochastic_objective", "J", "rmad", "mean_action", "exact_objective"} <= set(r) for r in rows
+    )
     frame = pd.read_parquet(tmp_path / "metrics.parquet")
     assert len(frame) == 4 * 5 and {"level", "seed", "iteration", "J", "kl"} <= set(frame.columns)
     assert len(list((tmp_path / "policies").glob("*.npz"))) == 4
@@ -240,7 +282,9 @@ def test_cli_train_json_and_files(capsys, tmp_path):
 
 
 def test_cli_optimum(capsys):
-    code, out, err = run(capsys, "optimum", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.58", "--episodes", "2000", "--json")
+    code, out, err = run(
+        capsys, "optimum", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.58", "--episodes", "2000", "--json"
+    )
     assert code == 0, err
     row = json.loads(out)["optimum"][0]
     assert row["exact_action"] == pytest.approx(0.236, abs=0.002)
@@ -251,14 +295,29 @@ def test_cli_optimum(capsys):
     [
         (["train", "--env", "moon", "--algo", "ppo", "--out", "x"], "valid: bandit"),
         (["train", "--env", "bandit", "--algo", "sac", "--out", "x"], "valid: ppo, trpo"),
-        (["train", "--env", "bandit", "--algo", "rmad-ppo", "--alpha", "0.5", "--out", "x"], "takes --lam, not --alpha"),
-        (["train", "--env", "bandit", "--algo", "ppo", "--lam", "0.5", "--out", "x"], "takes no risk parameter, not --lam"),
+        (
+            ["train", "--env", "bandit", "--algo", "rmad-ppo", "--alpha", "0.5", "--out", "x"],
+            "takes --lam, not --alpha",
+        ),
+        (
+            ["train", "--env", "bandit", "--algo", "ppo", "--lam", "0.5", "--out", "x"],
+            "takes no risk parameter, not --lam",
+        ),
         (["train", "--env", "bandit", "--algo", "rcvar-ppo", "--out", "x"], "needs --alpha"),
-        (["train", "--env", "bandit", "--algo", "rcvar-ppo", "--alpha", "1.5", "--out", "x"], r"alpha must lie in \(0, 1\]"),
+        (
+            ["train", "--env", "bandit", "--algo", "rcvar-ppo", "--alpha", "1.5", "--out", "x"],
+            r"alpha must lie in \(0, 1\]",
+        ),
         (["train", "--env", "bandit", "--algo", "trvo", "--beta", "-1", "--out", "x"], "beta must be >= 0"),
-        (["train", "--env", "bandit", "--algo", "trvo", "--beta", "1", "--seeds", "0", "--out", "x"], "--seeds must be >= 1"),
+        (
+            ["train", "--env", "bandit", "--algo", "trvo", "--beta", "1", "--seeds", "0", "--out", "x"],
+            "--seeds must be >= 1",
+        ),
         (["optimum", "--env", "garden2", "--algo", "trvo", "--beta", "1"], "valid: bandit"),
-        (["--devices", "0", "train", "--env", "bandit", "--algo", "ppo", "--out", "x"], r"--devices.*0 is not in the range x>=1"),
+        (
+            ["--devices", "0", "train", "--env", "bandit", "--algo", "ppo", "--out", "x"],
+            r"--devices.*0 is not in the range x>=1",
+        ),
         (["optimum", "--env", "bandit", "--algo", "rcvar-trpo", "--alpha", "0"], r"alpha must lie in \(0, 1\]"),
     ],
 )
@@ -275,9 +334,29 @@ def test_cli_bad_input(capsys, tmp_path, monkeypatch, args, message):
 def test_cli_train_curriculum_no_offset_and_n_envs_reach_training(capsys, tmp_path):
     """alpha_k = 0.5^(k / tau) (1 - alpha) + alpha with tau 2 and alpha 0.2, by hand; the batch of
     400 runs on 4 envs of 100 steps; the transformed reward has no rho offset."""
-    code, out, err = run(capsys, "train", "--env", "bandit", "--algo", "rcvar-trpo", "--alpha", "0.2", "--steps",
-                         "2000", "--curriculum-tau", "2", "--no-offset", "--n-envs", "4", "--out", str(tmp_path),
-                         "--json", "--no-progress", "--eval-episodes", "100")  # fmt: skip
+    code, out, err = run(
+        capsys,
+        "train",
+        "--env",
+        "bandit",
+        "--algo",
+        "rcvar-trpo",
+        "--alpha",
+        "0.2",
+        "--steps",
+        "2000",
+        "--curriculum-tau",
+        "2",
+        "--no-offset",
+        "--n-envs",
+        "4",
+        "--out",
+        str(tmp_path),
+        "--json",
+        "--no-progress",
+        "--eval-episodes",
+        "100",
+    )
     assert code == 0, err
     frame = pd.read_parquet(tmp_path / "metrics.parquet")
     by_hand = [1.0, 0.5**0.5 * 0.8 + 0.2, 0.6, 0.5**1.5 * 0.8 + 0.2, 0.4]
@@ -311,9 +390,30 @@ def test_cli_train_json_stdout_is_one_document_and_progress_goes_to_stderr(tmp_p
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "rewardrisk.cli", "train", "--env", "bandit", "--algo", "rcvar-ppo",
-                           "--alpha", "0.5", "--steps", "800", "--out", str(tmp_path), "--json", "--eval-episodes",
-                           "50"], capture_output=True, text=True, timeout=300)  # fmt: skip
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rewardrisk.cli",
+            "train",
+            "--env",
+            "bandit",
+            "--algo",
+            "rcvar-ppo",
+            "--alpha",
+            "0.5",
+            "--steps",
+            "800",
+            "--out",
+            str(tmp_path),
+            "--json",
+            "--eval-episodes",
+            "50",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = json.loads(proc.stdout)  # nothing but the JSON document
     assert [r["level"] for r in rows] == [0.5]

@@ -21,10 +21,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rewardrisk.rl.algorithms import get_algorithm
-from rewardrisk.io import atomic_write_text
 from rewardrisk import envs
 from rewardrisk.evaluation.optimum import exact_optimum
+from rewardrisk.io import atomic_write_text
+from rewardrisk.rl.algorithms import get_algorithm
 from rewardrisk.training import PAPER_LEVELS, Trainer, paper_config, train
 
 ALGOS = ["rmad-ppo", "rmad-trpo", "rcvar-ppo", "rcvar-trpo", "trvo"]
@@ -59,23 +59,40 @@ def main():
         for i, level in enumerate(levels):
             exact = exact_optimum("bandit", name, level)
             values = envs.make("bandit").closed_form(actions[i], algo.make_objective(level))
-            rows.append({"algo": name, "level": level, "optimum": exact["exact_value"],
-                         "optimal_action": exact["exact_action"], "trained_mean": float(values.mean()),
-                         "trained_min": float(values.min()), "gap": exact["exact_value"] - float(values.mean()),
-                         "mean_action": float(actions[i].mean()),
-                         "action_error": abs(float(actions[i].mean()) - exact["exact_action"]),
-                         "accepted": float(accepted[i].mean())})
+            rows.append(
+                {
+                    "algo": name,
+                    "level": level,
+                    "optimum": exact["exact_value"],
+                    "optimal_action": exact["exact_action"],
+                    "trained_mean": float(values.mean()),
+                    "trained_min": float(values.min()),
+                    "gap": exact["exact_value"] - float(values.mean()),
+                    "mean_action": float(actions[i].mean()),
+                    "action_error": abs(float(actions[i].mean()) - exact["exact_action"]),
+                    "accepted": float(accepted[i].mean()),
+                }
+            )
         print(f"{name}: {timings[name]:.1f} s (compile included)", flush=True)
     total = time.perf_counter() - start
-    print(f"\n{'algo':11s} {'level':>7s} {'optimum':>8s} {'trained':>8s} {'gap':>7s} {'a*':>6s} {'a':>6s} {'|da|':>6s} "
-          f"{'steps':>6s}")
+    print(
+        f"\n{'algo':11s} {'level':>7s} {'optimum':>8s} {'trained':>8s} {'gap':>7s} {'a*':>6s} {'a':>6s} {'|da|':>6s} "
+        f"{'steps':>6s}"
+    )
     for r in rows:
-        print(f"{r['algo']:11s} {r['level']:7g} {r['optimum']:8.4f} {r['trained_mean']:8.4f} {r['gap']:7.4f} "
-              f"{r['optimal_action']:6.3f} {r['mean_action']:6.3f} {r['action_error']:6.3f} {r['accepted']:6.2f}")
+        print(
+            f"{r['algo']:11s} {r['level']:7g} {r['optimum']:8.4f} {r['trained_mean']:8.4f} {r['gap']:7.4f} "
+            f"{r['optimal_action']:6.3f} {r['mean_action']:6.3f} {r['action_error']:6.3f} {r['accepted']:6.2f}"
+        )
     print(f"\nwhole sweep ({len(args.algos)} algorithms x 25 runs x {args.steps} steps): {total:.1f} s")
     out = Path(args.out)
-    atomic_write_text(out / "bandit.json", json.dumps({"rows": rows, "seconds": timings, "total_seconds": total,
-                                                       "steps": args.steps, "seeds": args.seeds}, indent=2))
+    atomic_write_text(
+        out / "bandit.json",
+        json.dumps(
+            {"rows": rows, "seconds": timings, "total_seconds": total, "steps": args.steps, "seeds": args.seeds},
+            indent=2,
+        ),
+    )
 
 
 if __name__ == "__main__":

@@ -12,9 +12,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rewardrisk.rl.algorithms import get_algorithm
 from rewardrisk.envs.bandit import reward_moments
 from rewardrisk.evaluation.optimum import exact_optimum
+from rewardrisk.rl.algorithms import get_algorithm
 from rewardrisk.training import PAPER_LEVELS
 
 N, STD = 400_000, float(np.exp(-2.0))
@@ -38,5 +38,8 @@ for name in ["rmad-ppo", "rcvar-ppo", "trvo"]:
     algo = get_algorithm(name)
     for level in PAPER_LEVELS["bandit"][algo.risk_param]:
         values = objective_values(name, level)
-        print(f"{name:10s} {level:7g} {exact_optimum('bandit', name, level)['exact_action']:9.3f} "
-              f"{float(mus[int(np.argmax(values))]):12.3f}", flush=True)
+        print(
+            f"{name:10s} {level:7g} {exact_optimum('bandit', name, level)['exact_action']:9.3f} "
+            f"{float(mus[int(np.argmax(values))]):12.3f}",
+            flush=True,
+        )

@@ -45,11 +45,22 @@ def summarise(out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
         ev = json.loads((run_dir / "evaluation.json").read_text())
         parts = run_dir.relative_to(Path(out, "runs")).parts
         last = metrics.tail(10)
-        rows.append({"algo": parts[0], "level": parts[1] if len(parts) == 3 else "-",
-                     "train J": last.J.mean(), "train RMAD": last.rmad.mean(), "J": ev["J"], "RMAD": ev["rmad"],
-                     "RCVaR": ev["rcvar"], "volatility": ev["volatility"], "fall rate": ev["termination_rate"],
-                     "length": ev["episode_length"], "velocity": ev["forward_velocity"],
-                     "fell": learned_to_fall(ev["termination_rate"], ev["episode_length"])})  # fmt: skip
+        rows.append(
+            {
+                "algo": parts[0],
+                "level": parts[1] if len(parts) == 3 else "-",
+                "train J": last.J.mean(),
+                "train RMAD": last.rmad.mean(),
+                "J": ev["J"],
+                "RMAD": ev["rmad"],
+                "RCVaR": ev["rcvar"],
+                "volatility": ev["volatility"],
+                "fall rate": ev["termination_rate"],
+                "length": ev["episode_length"],
+                "velocity": ev["forward_velocity"],
+                "fell": learned_to_fall(ev["termination_rate"], ev["episode_length"]),
+            }
+        )
     runs = pd.DataFrame(rows)
     table = runs.drop(columns="fell").groupby(["algo", "level"], sort=False).mean(numeric_only=True)
     table["seeds that fell"] = runs.groupby(["algo", "level"], sort=False).fell.sum().astype(int)
@@ -79,8 +90,9 @@ def main():
         print(f"  {row.algo} {row.level}: fall rate {row['fall rate']:.2f}")
     volatility = runs[runs.algo == "trvo"]
     print(f"Mean-Volatility (trvo) runs that learned to fall: {int(volatility.fell.sum())} of {len(volatility)}")
-    Path(out, "acceptance.json").write_text(json.dumps({"runs": runs.to_dict("records"),
-                                                        "table": table.to_dict("records")}, indent=2, default=float))
+    Path(out, "acceptance.json").write_text(
+        json.dumps({"runs": runs.to_dict("records"), "table": table.to_dict("records")}, indent=2, default=float)
+    )
 
 
 if __name__ == "__main__":

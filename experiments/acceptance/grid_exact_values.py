@@ -11,9 +11,11 @@ from rewardrisk.evaluation.optimum import exact_policy_atoms, exact_policy_value
 from rewardrisk.evaluation.tabular import exact_measures
 
 LEVELS = {"garden": {"lam": 0.55, "alpha": 0.6, "beta": 1.0}, "bridge": {"lam": 0.5, "alpha": 0.6, "beta": 1.0}}
-SWEEPS = {"lam": ("rmad-ppo", np.round(np.arange(0, 4.0001, 0.01), 2)),
-          "alpha": ("rcvar-ppo", np.round(np.arange(0.001, 1.0001, 0.001), 3)),
-          "beta": ("trvo", np.round(np.arange(0, 5.0001, 0.01), 2))}  # fmt: skip
+SWEEPS = {
+    "lam": ("rmad-ppo", np.round(np.arange(0, 4.0001, 0.01), 2)),
+    "alpha": ("rcvar-ppo", np.round(np.arange(0.001, 1.0001, 0.001), 3)),
+    "beta": ("trvo", np.round(np.arange(0, 5.0001, 0.01), 2)),
+}
 
 
 def switches(env, algo, grid):
@@ -31,8 +33,11 @@ def main():
         with quiet_coherence():
             for name, (r, w) in atoms.items():
                 ms = exact_measures(r, w, lam=lv["lam"], alphas=(lv["alpha"],), beta=lv["beta"])
-                print(f"| {name} | {ms['J']:.4f} | {ms['rmad']:.4f} | {ms['volatility']:.4f} | {w[r == -1].sum():.4f} | "
-                      f"{ms['mean_rmad']:.4f} | {ms['rcvar'][format(lv['alpha'], 'g')]:.4f} | {ms['mean_volatility']:.4f} |")
+                print(
+                    f"| {name} | {ms['J']:.4f} | {ms['rmad']:.4f} | {ms['volatility']:.4f} | "
+                    f"{w[r == -1].sum():.4f} | {ms['mean_rmad']:.4f} | "
+                    f"{ms['rcvar'][format(lv['alpha'], 'g')]:.4f} | {ms['mean_volatility']:.4f} |"
+                )
         print()
         for name, (algo, grid) in SWEEPS.items():
             print(f"- best fixed policy as {name} grows: {switches(env, algo, grid)}")

@@ -36,11 +36,19 @@ def main():
         metrics = pd.read_parquet(run_dir / "metrics.parquet")
         ev = json.loads((run_dir / "evaluation.json").read_text())
         last = metrics.tail(10)
-        rows.append({"run": str(run_dir.relative_to(Path(args.out, "runs"))),
-                     "train J (last 10 it.)": last.J.mean(), "train RMAD": last.rmad.mean(),
-                     "train return": last.episode_return.mean(),
-                     "eval J": ev["J"], "eval RMAD": ev["rmad"], "eval return": ev["return_mean"],
-                     "eval fall rate": ev["termination_rate"], "eval episode length": ev.get("episode_length")})  # fmt: skip
+        rows.append(
+            {
+                "run": str(run_dir.relative_to(Path(args.out, "runs"))),
+                "train J (last 10 it.)": last.J.mean(),
+                "train RMAD": last.rmad.mean(),
+                "train return": last.episode_return.mean(),
+                "eval J": ev["J"],
+                "eval RMAD": ev["rmad"],
+                "eval return": ev["return_mean"],
+                "eval fall rate": ev["termination_rate"],
+                "eval episode length": ev.get("episode_length"),
+            }
+        )
     table = pd.DataFrame(rows)
     print(table.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
     Path(args.out, "summary.json").write_text(json.dumps(rows, indent=2, default=float))

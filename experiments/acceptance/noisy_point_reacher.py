@@ -18,11 +18,11 @@ import jax
 import numpy as np
 
 from rewardrisk import envs
-from rewardrisk.rl.algorithms import get_algorithm
-from rewardrisk.io import atomic_write_text
 from rewardrisk.evaluation.episodes import policy_actor, rollout_episodes
-from rewardrisk.risk.occupancy import episode_sample
 from rewardrisk.evaluation.optimum import family, fixed_policy_values
+from rewardrisk.io import atomic_write_text
+from rewardrisk.risk.occupancy import episode_sample
+from rewardrisk.rl.algorithms import get_algorithm
 from rewardrisk.training import PAPER_LEVELS, Trainer, paper_config, train
 
 ENV = "noisy-point-reacher"
@@ -65,22 +65,35 @@ def main():
         brute = fixed_policy_values(ENV, name, levels, n_episodes=args.episodes, seed=EVAL_SEED)
         for i, level in enumerate(levels):
             best = int(np.argmax(brute[i]))
-            rows.append({"algo": name, "level": level, "optimum": float(brute[i, best]), "optimal_speed": float(grid[best]),
-                         "trained_mean": float(values[i].mean()), "trained_min": float(values[i].min()),
-                         "gap": float(brute[i, best] - values[i].mean())})
+            rows.append(
+                {
+                    "algo": name,
+                    "level": level,
+                    "optimum": float(brute[i, best]),
+                    "optimal_speed": float(grid[best]),
+                    "trained_mean": float(values[i].mean()),
+                    "trained_min": float(values[i].min()),
+                    "gap": float(brute[i, best] - values[i].mean()),
+                }
+            )
         print(f"{name}: {timings[name]:.1f} s", flush=True)
         print_rows([r for r in rows if r["algo"] == name])
         # after every algorithm, so a long run that is stopped keeps what it finished
-        atomic_write_text(Path(args.out) / "noisy_point_reacher.json",
-                          json.dumps({"rows": rows, "seconds": timings, "steps": args.steps, "seeds": args.seeds}, indent=2))
+        atomic_write_text(
+            Path(args.out) / "noisy_point_reacher.json",
+            json.dumps({"rows": rows, "seconds": timings, "steps": args.steps, "seeds": args.seeds}, indent=2),
+        )
     print_rows(rows)
 
 
 def print_rows(rows):
     print(f"\n{'algo':11s} {'level':>7s} {'optimum':>8s} {'v*':>5s} {'trained':>8s} {'worst':>8s} {'gap':>7s}")
     for r in rows:
-        print(f"{r['algo']:11s} {r['level']:7g} {r['optimum']:8.4f} {r['optimal_speed']:5.2f} {r['trained_mean']:8.4f} "
-              f"{r['trained_min']:8.4f} {r['gap']:7.4f}", flush=True)
+        print(
+            f"{r['algo']:11s} {r['level']:7g} {r['optimum']:8.4f} {r['optimal_speed']:5.2f} {r['trained_mean']:8.4f} "
+            f"{r['trained_min']:8.4f} {r['gap']:7.4f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

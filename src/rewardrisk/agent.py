@@ -20,8 +20,8 @@ loaded with `Agent.load(path, env=...)`.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import gymnasium
 import jax
@@ -41,16 +41,28 @@ from rewardrisk.rl.trpo import TRPOConfig
 from rewardrisk.training import TrainConfig, Trainer, paper_config, train_runs
 
 _TRAIN_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "total_steps"))
-_OPTIMISER_FIELDS = {"ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
-                     "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig))}  # fmt: skip
+_OPTIMISER_FIELDS = {
+    "ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
+    "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig)),
+}
 AGENT_FORMAT = 1
 
 
 class Agent:
     """See the module docstring."""
 
-    def __init__(self, algo: str, env, *, lam: float | None = None, alpha: float | None = None,
-                 beta: float | None = None, seed: int = 0, horizon: int | None = None, **hyperparameters):  # fmt: skip
+    def __init__(
+        self,
+        algo: str,
+        env,
+        *,
+        lam: float | None = None,
+        alpha: float | None = None,
+        beta: float | None = None,
+        seed: int = 0,
+        horizon: int | None = None,
+        **hyperparameters,
+    ):
         self.algorithm = get_algorithm(algo)
         self.level = self._level(lam, alpha, beta)
         self.seed = int(seed)
@@ -79,8 +91,9 @@ class Agent:
         param = self.algorithm.risk_param
         wrong = [k for k in given if k != param]
         if wrong:
-            raise RewardRiskError(f"algorithm {self.algorithm.name} takes {param or 'no risk parameter'}, "
-                                  f"not {', '.join(wrong)}")  # fmt: skip
+            raise RewardRiskError(
+                f"algorithm {self.algorithm.name} takes {param or 'no risk parameter'}, not {', '.join(wrong)}"
+            )
         if param is None:
             return None
         if param not in given:
@@ -104,13 +117,19 @@ class Agent:
         return base.replace(**top)
 
     # --- training -------------------------------------------------------------------------
-    def learn(self, total_steps: int, progress: bool = True) -> "Agent":
+    def learn(self, total_steps: int, progress: bool = True) -> Agent:
         if total_steps < 1:
             raise RewardRiskError(f"total_steps must be >= 1, got {total_steps}")
         config = self.config.replace(total_steps=int(total_steps))
         init = (self.policy_params, self.critic_params, self.obs_norm) if self._trained else None
-        result = train_runs(config, [self.level] if self.level is not None else [], [self.seed], progress=progress,
-                            env=self._env, init_params=init)  # fmt: skip
+        result = train_runs(
+            config,
+            [self.level] if self.level is not None else [],
+            [self.seed],
+            progress=progress,
+            env=self._env,
+            init_params=init,
+        )
         first = lambda tree: jax.tree.map(lambda x: np.asarray(x[0]), tree)  # noqa: E731
         self.policy_params, self.critic_params = first(result.state.policy_params), first(result.state.critic_params)
         if isinstance(result.state.env, ObsNorm):
@@ -150,15 +169,23 @@ class Agent:
             raise RewardRiskError(f"episodes must be >= 1, got {episodes}")
         objective = self.algorithm.make_objective(self.level)
         if self.trainer.host:
-            eps = host_episodes(self.env, batch_actor(self.policy, self.policy_params, deterministic, self.obs_norm),
-                                episodes, seed)  # fmt: skip
+            eps = host_episodes(
+                self.env, batch_actor(self.policy, self.policy_params, deterministic, self.obs_norm), episodes, seed
+            )
         else:
             act = policy_actor(self.policy, self.policy_params, deterministic)
             eps = jax.device_get(evaluation_rollout(self.env, act, jax.random.PRNGKey(seed), episodes))
         tail = np.asarray(eps.tail_reward) if self.env.absorbing_termination else None
         kwargs = {"alphas": alphas} if alphas is not None else {}
-        out = evaluate_episodes(np.asarray(eps.rewards), np.asarray(eps.lengths), self.trainer.gamma,
-                                horizon=self.env.horizon, absorbing_reward=tail, objective=objective, **kwargs)  # fmt: skip
+        out = evaluate_episodes(
+            np.asarray(eps.rewards),
+            np.asarray(eps.lengths),
+            self.trainer.gamma,
+            horizon=self.env.horizon,
+            absorbing_reward=tail,
+            objective=objective,
+            **kwargs,
+        )
         out["termination_rate"] = float(np.mean(np.asarray(eps.terminated)))
         out["episode_length"] = float(np.mean(np.asarray(eps.lengths)))
         out.update(eps.step_means())  # a robot's mean forward velocity
@@ -169,30 +196,45 @@ class Agent:
     def save(self, path) -> Path:
         """Parameters, critic and observation statistics (arrays) with the config (JSON), atomically."""
         path = Path(path)
-        meta = {"format": AGENT_FORMAT, "algo": self.algorithm.name, "level": self.level, "seed": self.seed,
-                "config": self.config.to_dict(), "num_timesteps": self.num_timesteps,
-                "obs_norm": self.obs_norm is not None, "trained": self._trained,
-                "env_spec": getattr(self.env, "spec", None) if self.trainer.host else None,
-                "horizon": self.env.horizon}  # fmt: skip
+        meta = {
+            "format": AGENT_FORMAT,
+            "algo": self.algorithm.name,
+            "level": self.level,
+            "seed": self.seed,
+            "config": self.config.to_dict(),
+            "num_timesteps": self.num_timesteps,
+            "obs_norm": self.obs_norm is not None,
+            "trained": self._trained,
+            "env_spec": getattr(self.env, "spec", None) if self.trainer.host else None,
+            "horizon": self.env.horizon,
+        }
         save_arrays(path, (self.policy_params, self.critic_params, self.obs_norm), meta)
         return path
 
     @classmethod
-    def load(cls, path, env: gymnasium.Env | Callable | str | None = None) -> "Agent":
+    def load(cls, path, env: gymnasium.Env | Callable | str | None = None) -> Agent:
         leaves, meta = load_arrays(path)
         if meta.get("format") != AGENT_FORMAT:
-            raise RewardRiskError(f"{path}: not a rewardrisk Agent checkpoint (use checkpoint.load_policy for a policy file)")
+            raise RewardRiskError(
+                f"{path}: not a rewardrisk Agent checkpoint (use checkpoint.load_policy for a policy file)"
+            )
         config = TrainConfig.from_dict(meta["config"])
         named = not config.env.startswith(USER_PREFIX)
         if env is None and not named:
-            raise RewardRiskError(f"{path}: the agent was trained on a user's env ({config.env}); "
-                                  "pass it: Agent.load(path, env=...)")  # fmt: skip
+            raise RewardRiskError(
+                f"{path}: the agent was trained on a user's env ({config.env}); pass it: Agent.load(path, env=...)"
+            )
         hyper = {k: getattr(config, k) for k in _TRAIN_FIELDS if k not in ("ppo", "trpo")}
         hyper.update(dataclasses.asdict(getattr(config, get_algorithm(meta["algo"]).optimiser)))
         level_kw = {get_algorithm(meta["algo"]).risk_param: meta["level"]} if meta["level"] is not None else {}
-        agent = cls(meta["algo"], env if env is not None else config.env, seed=meta["seed"],
-                    horizon=meta["horizon"] if env is not None and not isinstance(env, str) else None,
-                    **level_kw, **hyper)  # fmt: skip
+        agent = cls(
+            meta["algo"],
+            env if env is not None else config.env,
+            seed=meta["seed"],
+            horizon=meta["horizon"] if env is not None and not isinstance(env, str) else None,
+            **level_kw,
+            **hyper,
+        )
         template = (agent.policy_params, agent.critic_params, agent.obs_norm)
         agent.policy_params, agent.critic_params, norm = restore_tree(template, leaves, str(path))
         agent.obs_norm = None if norm is None else ObsNorm(*(np.asarray(x, np.float64) for x in norm))

@@ -27,12 +27,19 @@ def _alpha(ctx, param, values):
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="rewardrisk")
-@click.option("--no-cache", is_flag=True,
-              help="Compile afresh: bypass the on-disk cache of compiled programs (REWARDRISK_CACHE_DIR, "
-                   "default ~/.cache/rewardrisk/jax).")  # fmt: skip
-@click.option("--devices", type=click.IntRange(min=1), default=None,
-              help="JAX devices to split the CPU into; the runs of one training are spread over them. "
-                   "[default: one per available core]")  # fmt: skip
+@click.option(
+    "--no-cache",
+    is_flag=True,
+    help="Compile afresh: bypass the on-disk cache of compiled programs (REWARDRISK_CACHE_DIR, "
+    "default ~/.cache/rewardrisk/jax).",
+)
+@click.option(
+    "--devices",
+    type=click.IntRange(min=1),
+    default=None,
+    help="JAX devices to split the CPU into; the runs of one training are spread over them. "
+    "[default: one per available core]",
+)
 @click.pass_context
 def cli(ctx, no_cache, devices):
     """Risk-averse RL with reward-based coherent risk measures."""
@@ -45,13 +52,24 @@ def cli(ctx, no_cache, devices):
 
 
 TRAINING_COMMANDS = {"train", "sweep", "reproduce"}
-FIGURES = ("learning-curves", "comparison", "frontier", "rcvar-alpha", "histograms", "optimal-action", "criteria",
-           "fixed-policies", "layout", "action-map", "fall-rates")  # rewardrisk.experiments.plots.ALL_KINDS, without loading it  # fmt: skip
+FIGURES = (
+    "learning-curves",
+    "comparison",
+    "frontier",
+    "rcvar-alpha",
+    "histograms",
+    "optimal-action",
+    "criteria",
+    "fixed-policies",
+    "layout",
+    "action-map",
+    "fall-rates",
+)  # rewardrisk.experiments.plots.ALL_KINDS, without loading it
 
 
 def compile_cache_dir():
-    from pathlib import Path
     import os
+    from pathlib import Path
 
     if os.environ.get("REWARDRISK_CACHE_DIR"):
         return Path(os.environ["REWARDRISK_CACHE_DIR"])
@@ -84,14 +102,28 @@ def _enable_compile_cache() -> None:
 @click.argument("file", required=False, type=click.Path(dir_okay=False, allow_dash=True))
 @click.option("--example", is_flag=True, help="Use the bundled example reward file instead of FILE.")
 @click.option("--gamma", type=float, default=None, help="Discount in (0, 1). [required]")
-@click.option("--alpha", "alphas", type=float, multiple=True, callback=_alpha,
-              help="Risk level(s) for RVaR/RCVaR, in (0, 1]; repeat for several. [default: 0.05 0.1 0.25 0.5 1]")
-@click.option("--lam", type=float, default=0.5, show_default=True, help="Mean-RMAD / Mean-MAD weight, >= 0 (coherent up to 1/2).")
+@click.option(
+    "--alpha",
+    "alphas",
+    type=float,
+    multiple=True,
+    callback=_alpha,
+    help="Risk level(s) for RVaR/RCVaR, in (0, 1]; repeat for several. [default: 0.05 0.1 0.25 0.5 1]",
+)
+@click.option(
+    "--lam", type=float, default=0.5, show_default=True, help="Mean-RMAD / Mean-MAD weight, >= 0 (coherent up to 1/2)."
+)
 @click.option("--beta", type=float, default=1.0, show_default=True, help="Volatility / variance weight, >= 0.")
 @click.option("--theta", type=float, default=1.0, show_default=True, help="Entropic risk aversion, > 0.")
-@click.option("--horizon", type=int, default=None, help="Task horizon T; shorter episodes terminated. [default: longest episode]")
-@click.option("--absorbing-reward", type=float, default=None,
-              help="Reward paid after termination until the horizon (docs/math.md §1 absorbing tail).")
+@click.option(
+    "--horizon", type=int, default=None, help="Task horizon T; shorter episodes terminated. [default: longest episode]"
+)
+@click.option(
+    "--absorbing-reward",
+    type=float,
+    default=None,
+    help="Reward paid after termination until the horizon (docs/math.md §1 absorbing tail).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
 def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_reward, as_json):
     """Every reward- and return-based risk measure of FILE.
@@ -115,17 +147,33 @@ def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_r
     if gamma is None:
         raise RewardRiskError("missing option --gamma: the discount, in (0, 1)")
     alphas = alphas or DEFAULT_ALPHAS
-    out = measure_episodes(batch.rewards, gamma, lengths=batch.lengths, horizon=horizon,
-                           absorbing_reward=absorbing_reward, alphas=alphas, lam=lam, beta=beta, theta=theta)
-    info = {"file": str(path), "episodes": batch.n_episodes, "steps": batch.n_steps, "gamma": gamma,
-            "lam": lam, "beta": beta, "theta": theta, "alphas": list(alphas),
-            "horizon": horizon if horizon is not None else int(batch.rewards.shape[1]),
-            "absorbing_reward": absorbing_reward}
+    out = measure_episodes(
+        batch.rewards,
+        gamma,
+        lengths=batch.lengths,
+        horizon=horizon,
+        absorbing_reward=absorbing_reward,
+        alphas=alphas,
+        lam=lam,
+        beta=beta,
+        theta=theta,
+    )
+    info = {
+        "file": str(path),
+        "episodes": batch.n_episodes,
+        "steps": batch.n_steps,
+        "gamma": gamma,
+        "lam": lam,
+        "beta": beta,
+        "theta": theta,
+        "alphas": list(alphas),
+        "horizon": horizon if horizon is not None else int(batch.rewards.shape[1]),
+        "absorbing_reward": absorbing_reward,
+    }
     if as_json:
         click.echo(json.dumps({**out, "parameters": info}, indent=2))
     else:
         _print_table(out, info)
-
 
 
 def _json_object(text: str, option: str) -> dict:
@@ -151,12 +199,16 @@ def _risk_levels(algo_name: str, lam, alpha, beta):
     return algo, given.get(algo.risk_param) if algo.risk_param else None
 
 
-_ENV_HELP = ("Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge (JAX); trading-spy, "
-             "trading-eurusd, or trading:PATH for a price file (real prices); hopper-brax, walker-brax (noisy "
-             "robots in JAX, --env-kwargs '{\"backend\": \"mjx\"}' for another Brax backend); hopper, walker, "
-             "hopper-mujoco, walker-mujoco (noisy robots on the host); or gym:ID for any installed gymnasium id.")
-_ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "
-              "objective x optimiser, e.g. mean-sqrt-semi-volatility-ppo.")
+_ENV_HELP = (
+    "Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge (JAX); trading-spy, "
+    "trading-eurusd, or trading:PATH for a price file (real prices); hopper-brax, walker-brax (noisy "
+    'robots in JAX, --env-kwargs \'{"backend": "mjx"}\' for another Brax backend); hopper, walker, '
+    "hopper-mujoco, walker-mujoco (noisy robots on the host); or gym:ID for any installed gymnasium id."
+)
+_ALGO_HELP = (
+    "Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "
+    "objective x optimiser, e.g. mean-sqrt-semi-volatility-ppo."
+)
 
 
 @cli.command()
@@ -165,24 +217,57 @@ _ALGO_HELP = ("Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo,
 @click.option("--lam", type=float, multiple=True, help="Mean-RMAD level(s) (rmad-*); several make one vmapped sweep.")
 @click.option("--alpha", type=float, multiple=True, help="RCVaR level(s) in (0, 1] (rcvar-*).")
 @click.option("--beta", type=float, multiple=True, help="Mean-Volatility level(s) (trvo, mvpi-ppo, mean-sqrt-*).")
-@click.option("--steps", type=int, default=None, help="Env steps per run. [default: the paper's budget, docs/math.md §6]")
+@click.option(
+    "--steps", type=int, default=None, help="Env steps per run. [default: the paper's budget, docs/math.md §6]"
+)
 @click.option("--seeds", type=int, default=1, show_default=True, help="Seeds 0..K-1 per risk level.")
 @click.option("--batch-size", type=int, default=None, help="Steps per iteration. [default: the paper's]")
 @click.option("--n-envs", type=int, default=None, help="Parallel envs per run. [default: batch / horizon]")
 @click.option("--no-offset", is_flag=True, help="RCVaR: transformed reward without the rho offset.")
-@click.option("--curriculum-tau", type=float, default=None,
-              help="RCVaR alpha curriculum half-life, fixed. [default: the env's scale x (1 - alpha), docs/math.md §3.3]")
-@click.option("--env-kwargs", default=None, help='Keyword arguments of the env as a JSON object, e.g. \'{"max_episode_steps": 100}\'.')
+@click.option(
+    "--curriculum-tau",
+    type=float,
+    default=None,
+    help="RCVaR alpha curriculum half-life, fixed. [default: the env's scale x (1 - alpha), docs/math.md §3.3]",
+)
+@click.option(
+    "--env-kwargs",
+    default=None,
+    help="Keyword arguments of the env as a JSON object, e.g. '{\"max_episode_steps\": 100}'.",
+)
 @click.option("--normalize-obs", is_flag=True, help="gymnasium envs: running mean/std observation normalisation.")
 @click.option("--async-envs", is_flag=True, help="gymnasium envs: step each env in its own subprocess.")
-@click.option("--eval-episodes", type=int, default=None,
-              help="Validation episodes per policy. [default: 2000; the Brax robots 50; 20 on gymnasium envs]")
+@click.option(
+    "--eval-episodes",
+    type=int,
+    default=None,
+    help="Validation episodes per policy. [default: 2000; the Brax robots 50; 20 on gymnasium envs]",
+)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Output directory.")
 @click.option("--json", "as_json", is_flag=True, help="Print the evaluation as one JSON document (progress: stderr).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @click.option("--force", is_flag=True, help="Start afresh: replace the training already in --out.")
-def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_envs, no_offset, curriculum_tau,
-          env_kwargs, normalize_obs, async_envs, eval_episodes, out_dir, as_json, no_progress, force):
+def train(
+    env_name,
+    algo_name,
+    lam,
+    alpha,
+    beta,
+    steps,
+    seeds,
+    batch_size,
+    n_envs,
+    no_offset,
+    curriculum_tau,
+    env_kwargs,
+    normalize_obs,
+    async_envs,
+    eval_episodes,
+    out_dir,
+    as_json,
+    no_progress,
+    force,
+):
     """Train ALGO on ENV at every risk level x seed, in one vmapped program.
 
     Writes to --out: metrics.parquet (per iteration, level and seed),
@@ -202,8 +287,11 @@ def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_env
     eval_episodes = eval_episodes if eval_episodes is not None else default_episodes
     if eval_episodes < 1:
         raise RewardRiskError(f"--eval-episodes must be >= 1, got {eval_episodes}")
-    overrides = {k: v for k, v in dict(total_steps=steps, batch_size=batch_size, n_envs=n_envs,
-                                         curriculum_tau=curriculum_tau).items() if v is not None}
+    overrides = {
+        k: v
+        for k, v in dict(total_steps=steps, batch_size=batch_size, n_envs=n_envs, curriculum_tau=curriculum_tau).items()
+        if v is not None
+    }
     if no_offset:
         overrides["offset"] = False
     if env_kwargs is not None:
@@ -212,9 +300,18 @@ def train(env_name, algo_name, lam, alpha, beta, steps, seeds, batch_size, n_env
         overrides["normalize_obs"] = True
     if async_envs:
         overrides["vectorization"] = "async"
-    rows = train_and_evaluate(env_name, algo.name, levels, range(seeds), out_dir, overrides=overrides,
-                              eval_episodes=eval_episodes, progress=not no_progress, force=force,
-                              echo=lambda line: click.echo(line, err=True))  # fmt: skip
+    rows = train_and_evaluate(
+        env_name,
+        algo.name,
+        levels,
+        range(seeds),
+        out_dir,
+        overrides=overrides,
+        eval_episodes=eval_episodes,
+        progress=not no_progress,
+        force=force,
+        echo=lambda line: click.echo(line, err=True),
+    )
     if as_json:
         click.echo(json.dumps(rows, indent=2))
     else:
@@ -243,16 +340,18 @@ def optimum(env_name, algo_name, lam, alpha, beta, episodes, as_json):
     if as_json:
         click.echo(json.dumps({k: v for k, v in result.items() if k != "values"} | {"values": result["values"]}))
     else:
-        _print_rows(result["optimum"], algo.risk_param,
-                    f"optimum of {algo.objective_name} on {env_name} over fixed policies")  # fmt: skip
+        _print_rows(
+            result["optimum"], algo.risk_param, f"optimum of {algo.objective_name} on {env_name} over fixed policies"
+        )
 
 
 def _default_out(config) -> str:
     return f"results/{config.name}" + (f"-{config.profile}" if config.profile else "")
 
 
-def _run_sweep(config_name, profile, out_dir, jobs, force, no_progress, backend="local", address=None,
-               max_parallel=None):  # fmt: skip
+def _run_sweep(
+    config_name, profile, out_dir, jobs, force, no_progress, backend="local", address=None, max_parallel=None
+):
     from rewardrisk.experiments.config import load_config
     from rewardrisk.experiments.sweep import sweep as run_sweep
 
@@ -261,22 +360,44 @@ def _run_sweep(config_name, profile, out_dir, jobs, force, no_progress, backend=
         raise RewardRiskError(f"--jobs must be >= 1, got {jobs}")
     out_dir = out_dir or _default_out(config)
     n_runs = sum(max(len(g.levels), 1) for g in config.algorithms) * len(config.seeds)
-    click.echo(f"sweep {config.name}" + (f" (profile {config.profile})" if config.profile else "")
-               + f": {len(config.algorithms)} algorithms, {n_runs} runs on {config.env} -> {out_dir}", err=True)
-    index = run_sweep(config, out_dir, jobs=jobs, force=force, progress=not no_progress,
-                      echo=lambda line: click.echo(line, err=True), backend=backend, address=address,
-                      max_parallel=max_parallel)  # fmt: skip
+    click.echo(
+        f"sweep {config.name}"
+        + (f" (profile {config.profile})" if config.profile else "")
+        + f": {len(config.algorithms)} algorithms, {n_runs} runs on {config.env} -> {out_dir}",
+        err=True,
+    )
+    index = run_sweep(
+        config,
+        out_dir,
+        jobs=jobs,
+        force=force,
+        progress=not no_progress,
+        echo=lambda line: click.echo(line, err=True),
+        backend=backend,
+        address=address,
+        max_parallel=max_parallel,
+    )
     return out_dir, index
 
 
 _SWEEP_OPTIONS = [
-    click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-                 help="Results directory. [default: results/NAME[-PROFILE]]"),
-    click.option("--jobs", type=int, default=1, show_default=True,
-                 help="Algorithm groups trained in parallel processes (one core each)."),
+    click.option(
+        "--out",
+        "out_dir",
+        type=click.Path(file_okay=False),
+        default=None,
+        help="Results directory. [default: results/NAME[-PROFILE]]",
+    ),
+    click.option(
+        "--jobs",
+        type=int,
+        default=1,
+        show_default=True,
+        help="Algorithm groups trained in parallel processes (one core each).",
+    ),
     click.option("--force", is_flag=True, help="Start afresh: replace the results directory's sweep."),
     click.option("--no-progress", is_flag=True, help="No progress display."),
-]  # fmt: skip
+]
 
 
 def _sweep_options(f):
@@ -289,20 +410,28 @@ def _sweep_options(f):
 @click.argument("config_name", metavar="CONFIG")
 @click.option("--profile", default=None, help="A profile of the config (e.g. quick).")
 @_sweep_options
-@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
-              help="local: this machine's processes (--jobs); ray: one Ray task per unit of work (docs/cluster.md).")
-@click.option("--address", default=None,
-              help="--backend ray: the cluster to join (auto, or HOST:PORT). [default: a local Ray on this machine]")
-@click.option("--max-parallel", type=int, default=None,
-              help="--backend ray: tasks running at once. [default: the cluster's CPUs]")
+@click.option(
+    "--backend",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="local: this machine's processes (--jobs); ray: one Ray task per unit of work (docs/cluster.md).",
+)
+@click.option(
+    "--address",
+    default=None,
+    help="--backend ray: the cluster to join (auto, or HOST:PORT). [default: a local Ray on this machine]",
+)
+@click.option(
+    "--max-parallel", type=int, default=None, help="--backend ray: tasks running at once. [default: the cluster's CPUs]"
+)
 def sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel):
     """Run every (algorithm, risk level, seed) of CONFIG (a .toml file or a bundled name).
 
     Resumes an interrupted sweep in the same --out: finished runs are kept, an
     unfinished group restarts from its last checkpoint.
     """
-    out_dir, index = _run_sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address,
-                                max_parallel)  # fmt: skip
+    out_dir, index = _run_sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel)
     _print_summary(index, f"sweep results ({out_dir}/index.csv)")
 
 
@@ -376,14 +505,27 @@ def _print_summary(index, title: str) -> None:
     table = Table(title=title, title_justify="left")
     frame = summary(index)
     # the env's own columns: trading's share of flat positions, a robot's fall rate and forward velocity
-    extra = [(label, column) for label, column in (("flat", "flat_share"), ("falls", "termination_rate"),
-                                                   ("velocity", "forward_velocity")) if column in frame]  # fmt: skip
-    for column in ("algo", "param", "level", "seeds", "trained", "std", "optimum", "gap") + tuple(l for l, _ in extra):
+    extra = [
+        (label, column)
+        for label, column in (("flat", "flat_share"), ("falls", "termination_rate"), ("velocity", "forward_velocity"))
+        if column in frame
+    ]
+    for column in ("algo", "param", "level", "seeds", "trained", "std", "optimum", "gap") + tuple(
+        label for label, _ in extra
+    ):
         table.add_column(column, justify="left" if column in ("algo", "param") else "right")
     for _, row in frame.iterrows():
-        table.add_row(row.algo, row.risk_param if isinstance(row.risk_param, str) else "-", f"{row.level:g}", str(row.seeds), _number(row.trained),
-                      _number(row.trained_std), _number(row.optimum), _number(row.gap),
-                      *(_number(row[column]) for _, column in extra))  # fmt: skip
+        table.add_row(
+            row.algo,
+            row.risk_param if isinstance(row.risk_param, str) else "-",
+            f"{row.level:g}",
+            str(row.seeds),
+            _number(row.trained),
+            _number(row.trained_std),
+            _number(row.optimum),
+            _number(row.gap),
+            *(_number(row[column]) for _, column in extra),
+        )
     _console().print(table)
 
 
@@ -416,14 +558,18 @@ def _print_rows(rows: list[dict], risk_param, title: str) -> None:
 def _print_table(out: dict, info: dict) -> None:
     from rich.table import Table
 
-    from rewardrisk.risk.summary import REWARD_MEASURES, RETURN_MEASURES
+    from rewardrisk.risk.summary import RETURN_MEASURES, REWARD_MEASURES
 
     console = _console()
-    console.print(f"[bold]{info['file']}[/]: {info['episodes']} episodes, {info['steps']} steps, "
-                  f"gamma={info['gamma']:g}, horizon={info['horizon']}, lam={info['lam']:g}, "
-                  f"beta={info['beta']:g}, theta={info['theta']:g}")
-    for title, names in (("reward-based, occupancy-weighted", REWARD_MEASURES),
-                         ("return-based, per episode", RETURN_MEASURES)):
+    console.print(
+        f"[bold]{info['file']}[/]: {info['episodes']} episodes, {info['steps']} steps, "
+        f"gamma={info['gamma']:g}, horizon={info['horizon']}, lam={info['lam']:g}, "
+        f"beta={info['beta']:g}, theta={info['theta']:g}"
+    )
+    for title, names in (
+        ("reward-based, occupancy-weighted", REWARD_MEASURES),
+        ("return-based, per episode", RETURN_MEASURES),
+    ):
         table = Table(title=title, title_justify="left")
         table.add_column("measure")
         table.add_column("value", justify="right")

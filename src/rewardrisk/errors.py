@@ -6,9 +6,9 @@ a tracer and is passed through unchecked (validate at the boundary instead).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import numbers
-import contextlib
 import warnings
 
 import jax

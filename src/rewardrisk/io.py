@@ -41,9 +41,13 @@ MIN_FREE_BYTES = 1 << 20  # an output location with less free space is refused b
 def write_error(path, err: OSError, replaced: bool = True) -> RewardRiskError:
     """One line for a failed write: the path and why (and, for a file it would have replaced,
     that the old one is unchanged)."""
-    reason = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
-              errno.EACCES: "permission denied", errno.EPERM: "permission denied",
-              errno.EROFS: "read-only file system"}.get(err.errno, err.strerror or str(err))  # fmt: skip
+    reason = {
+        errno.ENOSPC: "no space left on the device",
+        errno.EDQUOT: "disk quota exceeded",
+        errno.EACCES: "permission denied",
+        errno.EPERM: "permission denied",
+        errno.EROFS: "read-only file system",
+    }.get(err.errno, err.strerror or str(err))
     kept = "; the files already there are unchanged" if replaced else ""
     return RewardRiskError(f"{path}: cannot write: {reason}{kept}")
 
@@ -101,8 +105,10 @@ def ensure_writable(directory: str | Path, what: str = "--out") -> Path:
         raise write_error(directory, err, replaced=False) from None
     free = stat.f_bavail * stat.f_frsize
     if free < MIN_FREE_BYTES:
-        raise RewardRiskError(f"{directory}: cannot write: only {free // 1024} KiB free on the device "
-                              f"(at least {MIN_FREE_BYTES >> 20} MiB needed)")  # fmt: skip
+        raise RewardRiskError(
+            f"{directory}: cannot write: only {free // 1024} KiB free on the device "
+            f"(at least {MIN_FREE_BYTES >> 20} MiB needed)"
+        )
     return directory
 
 
@@ -116,7 +122,7 @@ class DirectoryLock:
         self.path = Path(directory) / self.NAME
         self._fd: int | None = None
 
-    def acquire(self) -> "DirectoryLock":
+    def acquire(self) -> DirectoryLock:
         while True:
             try:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -127,8 +133,10 @@ class DirectoryLock:
             except BlockingIOError:
                 holder = os.read(fd, 200).decode(errors="replace").strip() or "another process"
                 os.close(fd)
-                raise RewardRiskError(f"{self.path.parent}: in use by {holder}; wait for it to finish or stop it, "
-                                      "or use another directory") from None  # fmt: skip
+                raise RewardRiskError(
+                    f"{self.path.parent}: in use by {holder}; wait for it to finish or stop it, "
+                    "or use another directory"
+                ) from None
             try:  # the file may have been released and removed between open and flock: lock the current one
                 same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
             except FileNotFoundError:
@@ -189,8 +197,9 @@ def load_arrays(path: str | Path) -> tuple[list[np.ndarray], dict]:
     except FileNotFoundError:
         raise RewardRiskError(f"{path}: no such file") from None
     except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile, UnicodeDecodeError) as err:
-        raise DamagedFile(f"{path}: damaged or not a rewardrisk checkpoint ({type(err).__name__}); "
-                          "delete it to start afresh") from None  # fmt: skip
+        raise DamagedFile(
+            f"{path}: damaged or not a rewardrisk checkpoint ({type(err).__name__}); delete it to start afresh"
+        ) from None
     if "sha256" in meta and checksum(leaves) != meta["sha256"]:
         raise DamagedFile(f"{path}: damaged (its checksum does not match its arrays); delete it to start afresh")
     return leaves, meta

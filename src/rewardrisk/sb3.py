@@ -121,9 +121,18 @@ class RiskRolloutBuffer(RolloutBuffer):
 class _RiskAlgorithm:
     """What RiskPPO and RiskTRPO add to their SB3 parent: the objective, and R~ in the buffer."""
 
-    def __init__(self, policy, env, objective: o.Objective | None = None, *, curriculum_tau: float | None = None,
-                 metric_alpha: float = 0.1, horizon: int | str = TIME_LIMIT, _init_setup_model: bool = True,
-                 **kwargs):  # fmt: skip
+    def __init__(
+        self,
+        policy,
+        env,
+        objective: o.Objective | None = None,
+        *,
+        curriculum_tau: float | None = None,
+        metric_alpha: float = 0.1,
+        horizon: int | str = TIME_LIMIT,
+        _init_setup_model: bool = True,
+        **kwargs,
+    ):
         if _init_setup_model:  # (SB3's `load` builds the model empty, then restores these)
             _check_objective(objective, curriculum_tau)
             check_alpha(metric_alpha, "metric_alpha")
@@ -191,8 +200,10 @@ class _RiskAlgorithm:
         objective = self.current_objective()
         T, k, gamma = self.task_horizon(), buffer.times, float(self.gamma)
         if (k >= T).any():
-            raise RewardRiskError(f"an episode ran past the horizon {int(T)}: end it there (gymnasium's TimeLimit), "
-                                  "or give horizon='infinite'")  # fmt: skip
+            raise RewardRiskError(
+                f"an episode ran past the horizon {int(T)}: end it there (gymnasium's TimeLimit), "
+                "or give horizon='infinite'"
+            )
         terminated = buffer.terminated
         tail_length = np.where(terminated, T - k - 1.0, 0.0)
         r_abs = np.broadcast_to(self.absorbing_rewards(), k.shape)
@@ -200,8 +211,10 @@ class _RiskAlgorithm:
         r = jnp.asarray(np.concatenate([buffer.raw_rewards.reshape(-1), tail_reward.reshape(-1)]), jnp.float32)
         w = occupancy_weights(jnp.asarray(k.reshape(-1)), gamma, absorbing_tail=jnp.asarray(tail_length.reshape(-1)))
         stats = objective.stats(r, w)
-        transformed = lambda x: np.asarray(objective.channel_rewards(jnp.asarray(x, jnp.float32), stats)[..., 0],
-                                           np.float64)  # noqa: E731
+
+        def transformed(x):
+            return np.asarray(objective.channel_rewards(jnp.asarray(x, jnp.float32), stats)[..., 0], np.float64)
+
         tail = np.where(terminated, np.asarray(tail_value(transformed(r_abs), gamma, tail_length), np.float64), 0.0)
         sb3_bootstrap = np.where(buffer.truncated & (k + 1 < T), buffer.rewards - buffer.raw_rewards, 0.0)
         new = transformed(buffer.raw_rewards) + gamma * tail + sb3_bootstrap
@@ -227,18 +240,25 @@ def _check_horizon(horizon) -> None:
     if horizon in (TIME_LIMIT, INFINITE):
         return
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise RewardRiskError(f"horizon must be an integer >= 1, {TIME_LIMIT!r} (the env's time limit) or "
-                              f"{INFINITE!r}, got {horizon!r}")  # fmt: skip
+        raise RewardRiskError(
+            f"horizon must be an integer >= 1, {TIME_LIMIT!r} (the env's time limit) or {INFINITE!r}, got {horizon!r}"
+        )
 
 
 def _check_objective(objective, curriculum_tau) -> None:
     if objective is None:
-        raise RewardRiskError("objective is required: a rewardrisk objective, e.g. MeanRMAD(lam=0.5) or RCVaR(alpha=0.2)")
+        raise RewardRiskError(
+            "objective is required: a rewardrisk objective, e.g. MeanRMAD(lam=0.5) or RCVaR(alpha=0.2)"
+        )
     if not isinstance(objective, o.Objective):
-        raise RewardRiskError(f"objective must be a rewardrisk.risk.objectives objective, got {type(objective).__name__}")
+        raise RewardRiskError(
+            f"objective must be a rewardrisk.risk.objectives objective, got {type(objective).__name__}"
+        )
     if objective.n_channels != 1:
-        raise RewardRiskError("SB3's algorithms learn one value; this objective has "
-                              f"{objective.n_channels} advantage channels (two_channels=False gives one)")  # fmt: skip
+        raise RewardRiskError(
+            "SB3's algorithms learn one value; this objective has "
+            f"{objective.n_channels} advantage channels (two_channels=False gives one)"
+        )
     if curriculum_tau is not None:
         if not hasattr(objective, "alpha"):
             raise RewardRiskError(f"curriculum_tau applies to RCVaR, not {type(objective).__name__}")

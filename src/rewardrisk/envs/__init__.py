@@ -16,15 +16,37 @@ from __future__ import annotations
 
 from rewardrisk.envs import gym_adapter
 from rewardrisk.envs.bandit import Bandit
-from rewardrisk.envs.brax_robots import BraxRobot, HopperBrax, WalkerBrax
 from rewardrisk.envs.base import Box, Discrete, EnvState, FunctionalEnv, PolicyFamily, TabularModel
+from rewardrisk.envs.brax_robots import BraxRobot, HopperBrax, WalkerBrax
 from rewardrisk.envs.grid import Bridge, Garden, GridWorld
-from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
 from rewardrisk.envs.host import ROBOTS, HostEnv
+from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
 from rewardrisk.envs.registry import ALIASES, ENVS, as_env, canonical, is_host, make
 
 gym_adapter.register()
 
-__all__ = ["ALIASES", "ENVS", "ROBOTS", "Bandit", "Box", "BraxRobot", "Bridge", "Discrete", "EnvState", "FunctionalEnv", "Garden",
-           "GridWorld", "HopperBrax", "HostEnv", "NoisyPointReacher", "PointReacher", "PolicyFamily", "TabularModel", "WalkerBrax", "as_env",
-           "canonical", "is_host", "make"]
+__all__ = [
+    "ALIASES",
+    "ENVS",
+    "ROBOTS",
+    "Bandit",
+    "Box",
+    "BraxRobot",
+    "Bridge",
+    "Discrete",
+    "EnvState",
+    "FunctionalEnv",
+    "Garden",
+    "GridWorld",
+    "HopperBrax",
+    "HostEnv",
+    "NoisyPointReacher",
+    "PointReacher",
+    "PolicyFamily",
+    "TabularModel",
+    "WalkerBrax",
+    "as_env",
+    "canonical",
+    "is_host",
+    "make",
+]

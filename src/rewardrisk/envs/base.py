@@ -30,7 +30,8 @@ Capabilities (each None / False / empty unless an env has it):
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -139,7 +140,14 @@ class FunctionalEnv:
         time = state.time + 1
         truncated = jnp.logical_and(time >= self.horizon, jnp.logical_not(terminated))
         new_state = EnvState(inner=inner, time=time)
-        return self.observe(new_state, params), new_state, reward, terminated, truncated, self.step_info(new_state, params)
+        return (
+            self.observe(new_state, params),
+            new_state,
+            reward,
+            terminated,
+            truncated,
+            self.step_info(new_state, params),
+        )
 
     def step_info(self, state: EnvState, params=None) -> dict:
         """Per-step quantities evaluation reports (`step_metrics`), read off the state a step reached."""
@@ -148,7 +156,9 @@ class FunctionalEnv:
     def observe(self, state: EnvState, params=None):
         params = self.default_params if params is None else params
         remaining = (self.horizon - state.time).astype(jnp.float32) / self.horizon
-        return jnp.concatenate([jnp.atleast_1d(self._observe(state.inner, params)).astype(jnp.float32), remaining[None]])
+        return jnp.concatenate(
+            [jnp.atleast_1d(self._observe(state.inner, params)).astype(jnp.float32), remaining[None]]
+        )
 
     # Subclass hooks --------------------------------------------------------------------
     def _reset(self, key, params):

@@ -41,6 +41,7 @@ HOPPER_FLOOR = 0.5
 
 # --- the paper's modifications (docs/math.md §5), shared by both robots ----------------------
 
+
 def noisy_action(key, action):
     """a + eps, eps ~ Normal(0, a^6) per component (std |a|^3), clipped to [-1, 1]; `action` in [-1, 1]."""
     eps = jnp.abs(action) ** 3 * jax.random.normal(key, action.shape, action.dtype)
@@ -61,6 +62,7 @@ def hopper_reward(healthy, forward, ctrl, floor=HOPPER_FLOOR):
 
 # --- the envs ---------------------------------------------------------------------------------
 
+
 @contextlib.contextmanager
 def _quiet_brax():
     """Brax warns on every model load that it is unmaintained, and MJX prints (to stdout, which
@@ -70,7 +72,7 @@ def _quiet_brax():
         yield
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _brax_env(brax_name: str, backend: str):
     """Brax's env, built once per process: loading its model takes seconds, and the env object is
     stateless (pure reset and step functions of a fixed system)."""

@@ -33,9 +33,15 @@ from rewardrisk.envs.base import Discrete, FunctionalEnv, TabularModel
 
 DIRECTIONS = {"up": (-1, 0), "right": (0, 1), "down": (1, 0), "left": (0, -1)}
 ABSORBING = {"G": 2.5, "#": -1.0, "~": -1.0}
-CELL_NAMES = {"S": "start", "G": "goal (absorbing, +2.5 a step)", "#": "grass (absorbing, -1 a step)",
-              "~": "ravine (absorbing, -1 a step)", ".": "ground", "=": "short bridge (slippery, p = 0.7)",
-              "-": "long bridge (ground, p = 0.97)"}  # fmt: skip
+CELL_NAMES = {
+    "S": "start",
+    "G": "goal (absorbing, +2.5 a step)",
+    "#": "grass (absorbing, -1 a step)",
+    "~": "ravine (absorbing, -1 a step)",
+    ".": "ground",
+    "=": "short bridge (slippery, p = 0.7)",
+    "-": "long bridge (ground, p = 0.97)",
+}
 
 # Garden (10 x 10, horizon 14, gamma 0.92). The one shortest path runs along
 # row 7, two cells from the lawn below (and from the flower bed above its
@@ -105,9 +111,13 @@ class GridWorld(FunctionalEnv):
         cells = [self.cell(s) for s in range(self.n_states)]
         absorbing = np.array([self.absorbing(c) for c in cells])
         cell_reward = np.array([ABSORBING.get(self.char(c), 0.0) for c in cells])
-        self.default_params = GridParams(jnp.asarray(P, jnp.float32), jnp.asarray(R, jnp.float32),
-                                         jnp.asarray(start, jnp.float32), jnp.asarray(absorbing),
-                                         jnp.asarray(cell_reward, jnp.float32))  # fmt: skip
+        self.default_params = GridParams(
+            jnp.asarray(P, jnp.float32),
+            jnp.asarray(R, jnp.float32),
+            jnp.asarray(start, jnp.float32),
+            jnp.asarray(absorbing),
+            jnp.asarray(cell_reward, jnp.float32),
+        )
 
     @property
     def absorbing_termination(self) -> bool:
@@ -195,8 +205,12 @@ class GridWorld(FunctionalEnv):
         (in intended moves) to `targets` through cells in `allowed`; from cells off that
         route, the move closest through any non-absorbing cell."""
         moves = [a for a, (_, k) in enumerate(self.actions) if k == speed]
-        landing = np.array([[self.cell_index(self.move(self.cell(s), self.actions[a][0], speed)) for a in moves]
-                            for s in range(self.n_states)])  # fmt: skip
+        landing = np.array(
+            [
+                [self.cell_index(self.move(self.cell(s), self.actions[a][0], speed)) for a in moves]
+                for s in range(self.n_states)
+            ]
+        )
         targets = [self.cell_index(t) for t in targets]
         free = lambda rc: not self.absorbing(rc)  # noqa: E731
         near = self._distances(landing, targets, allowed or free)
@@ -232,12 +246,21 @@ class GridWorld(FunctionalEnv):
             T, S = self.horizon, self.n_states
             cells = np.eye(S, dtype=np.float32)
             remaining = ((T - np.arange(T)) / T).astype(np.float32)
-            observations = np.concatenate([np.repeat(cells[None], T, 0), np.broadcast_to(remaining[:, None, None],
-                                                                                       (T, S, 1))], -1)  # fmt: skip
+            observations = np.concatenate(
+                [np.repeat(cells[None], T, 0), np.broadcast_to(remaining[:, None, None], (T, S, 1))], -1
+            )
             chars = [self.char(self.cell(s)) for s in range(S)]
-            self._model = TabularModel(self.P, self.R, self.start, self.gamma, self.horizon, observations,
-                                       self.fixed_policies(), np.array([c in ABSORBING and c != "G" for c in chars]),
-                                       np.array([c == "G" for c in chars]))  # fmt: skip
+            self._model = TabularModel(
+                self.P,
+                self.R,
+                self.start,
+                self.gamma,
+                self.horizon,
+                observations,
+                self.fixed_policies(),
+                np.array([c in ABSORBING and c != "G" for c in chars]),
+                np.array([c == "G" for c in chars]),
+            )
         return self._model
 
     def routes(self) -> dict[str, list[tuple[int, int]]]:
@@ -271,8 +294,11 @@ class Garden(GridWorld):
         return 0.9 if speed == 1 else 0.86
 
     def fixed_policies(self):
-        return {"go-fast": self.towards([self.goal], 2), "go-slow": self.towards([self.goal], 1),
-                "quit": self.towards(self._find("#"), 2)}  # fmt: skip
+        return {
+            "go-fast": self.towards([self.goal], 2),
+            "go-slow": self.towards([self.goal], 1),
+            "quit": self.towards(self._find("#"), 2),
+        }
 
 
 class Bridge(GridWorld):
@@ -290,6 +316,8 @@ class Bridge(GridWorld):
     def fixed_policies(self):
         short = lambda rc: self.char(rc) in "S="  # noqa: E731
         long = lambda rc: self.char(rc) in "S-"  # noqa: E731
-        return {"short-bridge": self.towards([self.goal], 1, allowed=short),
-                "long-bridge": self.towards([self.goal], 1, allowed=long),
-                "fall": self.towards(self._find("~"), 1)}  # fmt: skip
+        return {
+            "short-bridge": self.towards([self.goal], 1, allowed=short),
+            "long-bridge": self.towards([self.goal], 1, allowed=long),
+            "fall": self.towards(self._find("~"), 1),
+        }

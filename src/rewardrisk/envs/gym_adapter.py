@@ -88,8 +88,13 @@ class GymnasiumEnv(gymnasium.Env):
 def register() -> None:
     for name, gym_id in GYM_IDS.items():
         if gym_id not in gymnasium.registry:
-            gymnasium.register(id=gym_id, entry_point=GymnasiumEnv, kwargs={"env": name}, disable_env_checker=True,
-                               max_episode_steps=ENVS[name].horizon)  # fmt: skip
+            gymnasium.register(
+                id=gym_id,
+                entry_point=GymnasiumEnv,
+                kwargs={"env": name},
+                disable_env_checker=True,
+                max_episode_steps=ENVS[name].horizon,
+            )
 
 
 assert set(GYM_IDS) == set(ENVS)

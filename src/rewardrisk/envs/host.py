@@ -22,7 +22,7 @@ import contextlib
 import dataclasses
 import os
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 import gymnasium
 import numpy as np
@@ -31,8 +31,14 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from rewardrisk import interrupts
 from rewardrisk.envs.base import Box, Discrete
-from rewardrisk.envs.wrappers import (AbsorbingTermination, ActionNoise, HopperReward, MujocoHopperReward,
-                                      RewardNoise, TimeRemaining)  # fmt: skip
+from rewardrisk.envs.wrappers import (
+    AbsorbingTermination,
+    ActionNoise,
+    HopperReward,
+    MujocoHopperReward,
+    RewardNoise,
+    TimeRemaining,
+)
 from rewardrisk.errors import RewardRiskError
 
 GYM_PREFIX = "gym:"
@@ -48,8 +54,10 @@ def _action_space(space, name) -> Box | Discrete:
     if isinstance(space, spaces.Box) and len(space.shape) == 1 and np.issubdtype(space.dtype, np.floating):
         low, high = np.broadcast_to(space.low, space.shape), np.broadcast_to(space.high, space.shape)
         return Box(tuple(float(x) for x in low), tuple(float(x) for x in high), tuple(space.shape))
-    raise RewardRiskError(f"environment {name!r}: unsupported action space {space}; "
-                          "supported: Box of one dimension (continuous), Discrete")  # fmt: skip
+    raise RewardRiskError(
+        f"environment {name!r}: unsupported action space {space}; "
+        "supported: Box of one dimension (continuous), Discrete"
+    )
 
 
 def _flat_observations(env, name):
@@ -115,24 +123,29 @@ class HostEnv:
 
     # --- constructors ------------------------------------------------------------------
     @classmethod
-    def from_id(cls, env_id: str, *, gamma: float = DEFAULT_GAMMA, horizon: int | None = None, **kwargs) -> "HostEnv":
+    def from_id(cls, env_id: str, *, gamma: float = DEFAULT_GAMMA, horizon: int | None = None, **kwargs) -> HostEnv:
         _import_env_packages(env_id)
         try:
             gymnasium.spec(env_id)
         except gymnasium.error.Error as err:
             raise RewardRiskError(f"unknown gymnasium id {env_id!r}: {err}") from None
+
         def make_raw():  # also in a subprocess of AsyncVectorEnv, where nothing is registered yet
             _import_env_packages(env_id)
             with quiet_stdout():
                 return gymnasium.make(env_id, **kwargs)
 
-        return cls(make_raw, name=GYM_PREFIX + env_id, gamma=gamma, horizon=horizon,
-                   spec={"id": env_id, "kwargs": kwargs})  # fmt: skip
+        return cls(
+            make_raw, name=GYM_PREFIX + env_id, gamma=gamma, horizon=horizon, spec={"id": env_id, "kwargs": kwargs}
+        )
 
     @classmethod
-    def from_instance(cls, env: gymnasium.Env, *, name: str | None = None, gamma: float = DEFAULT_GAMMA,
-                      horizon: int | None = None) -> "HostEnv":  # fmt: skip
-        return cls(lambda: env, name=name or USER_PREFIX + _env_name(env), gamma=gamma, horizon=horizon, single_instance=True)
+    def from_instance(
+        cls, env: gymnasium.Env, *, name: str | None = None, gamma: float = DEFAULT_GAMMA, horizon: int | None = None
+    ) -> HostEnv:
+        return cls(
+            lambda: env, name=name or USER_PREFIX + _env_name(env), gamma=gamma, horizon=horizon, single_instance=True
+        )
 
     # --- what the trainer sees ---------------------------------------------------------
     absorbing_termination = True  # a termination before the horizon is followed by its tail (§1.2)
@@ -145,8 +158,9 @@ class HostEnv:
 
     def vector_env(self, n_envs: int, asynchronous: bool = False):
         if self.single_instance and n_envs != 1:
-            raise RewardRiskError(f"environment {self.name!r} was given as one instance: n_envs must be 1, "
-                                  "or pass a constructor")  # fmt: skip
+            raise RewardRiskError(
+                f"environment {self.name!r} was given as one instance: n_envs must be 1, or pass a constructor"
+            )
         fns = [self.make_env] * n_envs
         mode = AutoresetMode.SAME_STEP
         if asynchronous and not self.single_instance:
@@ -162,8 +176,9 @@ class HostEnv:
         except TypeError as err:
             raise RewardRiskError(f"environment {self.name!r} does not take these arguments: {err}") from None
         if not isinstance(env, gymnasium.Env):
-            raise RewardRiskError(f"environment {self.name!r}: the constructor returned {type(env).__name__}, "
-                                  "not a gymnasium.Env")  # fmt: skip
+            raise RewardRiskError(
+                f"environment {self.name!r}: the constructor returned {type(env).__name__}, not a gymnasium.Env"
+            )
         return env
 
     def _wrap(self, env):

@@ -13,15 +13,16 @@
 
 from __future__ import annotations
 
+import gymnasium
+
 from rewardrisk.envs.bandit import Bandit
 from rewardrisk.envs.base import FunctionalEnv
 from rewardrisk.envs.brax_robots import HopperBrax, WalkerBrax
 from rewardrisk.envs.grid import Bridge, Garden
-import gymnasium
-
 from rewardrisk.envs.host import GYM_PREFIX, ROBOTS, USER_PREFIX, HostEnv, make_robot
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
-from rewardrisk.envs.trading import PACKAGED as TRADING, TRADING_PREFIX, make_trading
+from rewardrisk.envs.trading import PACKAGED as TRADING
+from rewardrisk.envs.trading import TRADING_PREFIX, make_trading
 from rewardrisk.errors import RewardRiskError
 
 ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garden, Bridge, HopperBrax, WalkerBrax)}
@@ -44,8 +45,10 @@ def canonical(name: str) -> str:
     key = ALIASES.get(name, name)
     if key not in ENVS and key not in ROBOTS and key not in TRADING:
         valid = ", ".join(sorted(ENVS) + sorted(TRADING) + sorted(ROBOTS))
-        raise RewardRiskError(f"unknown environment {name!r}; valid: {valid}, trading:PATH for a price file, "
-                              "or gym:ID for any gymnasium id")  # fmt: skip
+        raise RewardRiskError(
+            f"unknown environment {name!r}; valid: {valid}, trading:PATH for a price file, "
+            "or gym:ID for any gymnasium id"
+        )
     return key
 
 
@@ -54,7 +57,7 @@ def make(name: str, **kwargs) -> FunctionalEnv | HostEnv:
     key = canonical(name)
     try:
         if key.startswith(GYM_PREFIX):
-            return HostEnv.from_id(key[len(GYM_PREFIX):], **kwargs)
+            return HostEnv.from_id(key[len(GYM_PREFIX) :], **kwargs)
         if key in ROBOTS:
             return make_robot(key, **kwargs)
         if key in TRADING or key.startswith(TRADING_PREFIX):

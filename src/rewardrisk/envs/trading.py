@@ -68,25 +68,45 @@ class TradingEnv(FunctionalEnv):
     gamma = 0.999
     evaluation_columns = ("flat_share", "long_share", "short_share", "trades_per_day")
 
-    def __init__(self, series: PriceSeries, *, name: str = "trading", window: int = 60, fee_bps: float | None = None,
-                 fee: float | None = None, window_from: str = "auto", day_start: float = 0.0,
-                 session: str | None = None, min_day_bars: int | None = None, normalize_prices: bool = True,
-                 validation_per_month: int = 3, split_seed: int = 0):  # fmt: skip
+    def __init__(
+        self,
+        series: PriceSeries,
+        *,
+        name: str = "trading",
+        window: int = 60,
+        fee_bps: float | None = None,
+        fee: float | None = None,
+        window_from: str = "auto",
+        day_start: float = 0.0,
+        session: str | None = None,
+        min_day_bars: int | None = None,
+        normalize_prices: bool = True,
+        validation_per_month: int = 3,
+        split_seed: int = 0,
+    ):
         for what, value in (("fee_bps", fee_bps), ("fee", fee)):
             if value is not None and not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise RewardRiskError(f"{what} must be a finite number >= 0, got {value!r}")
         if fee is not None and fee_bps is not None:
             raise RewardRiskError("give the fee once: fee_bps (basis points of the price) or fee (price units)")
         self.name = name
-        self.days: TradingDays = split_days(series, window=window, window_from=window_from, day_start=day_start,
-                                            session=session, min_day_bars=min_day_bars)  # fmt: skip
+        self.days: TradingDays = split_days(
+            series,
+            window=window,
+            window_from=window_from,
+            day_start=day_start,
+            session=session,
+            min_day_bars=min_day_bars,
+        )
         diffs = self.days.diffs
         first = self.days.first_prices
         if normalize_prices or fee is None:  # both need the price to scale by
             if (first <= 0).any():
                 need = "normalize_prices" if normalize_prices else "a fee in basis points"
-                raise RewardRiskError(f"{series.source}: {need} needs positive prices; give fee in price units "
-                                      "with normalize_prices=False")  # fmt: skip
+                raise RewardRiskError(
+                    f"{series.source}: {need} needs positive prices; give fee in price units "
+                    "with normalize_prices=False"
+                )
         if fee is None:  # basis points of the day's price, in the reward's units
             day_fee = (DEFAULT_FEE_BPS if fee_bps is None else fee_bps) * 1e-4 * (1.0 if normalize_prices else first)
         else:
@@ -95,9 +115,11 @@ class TradingEnv(FunctionalEnv):
             diffs = diffs / first[:, None]
         self.validation = validation_mask(self.days.dates, validation_per_month, split_seed)
         if validation_per_month and not self.validation.any():
-            raise RewardRiskError(f"{series.source}: {len(self.validation)} trading days cannot be split into "
-                                  f"training and validation days ({validation_per_month} a month); "
-                                  "validation_per_month=0 evaluates on the training days")  # fmt: skip
+            raise RewardRiskError(
+                f"{series.source}: {len(self.validation)} trading days cannot be split into "
+                f"training and validation days ({validation_per_month} a month); "
+                "validation_per_month=0 evaluates on the training days"
+            )
         self.window = int(window)
         self.horizon = self.days.horizon
         self.observation_size = self.window + 2
@@ -106,8 +128,12 @@ class TradingEnv(FunctionalEnv):
         step_mask = np.arange(self.horizon)[None, :] < self.days.steps[train_days, None]
         traded = diffs[train_days][:, self.window :][step_mask]
         scale = float(np.std(traded)) or 1.0
-        common = dict(diffs=jnp.asarray(diffs, jnp.float32), steps=jnp.asarray(self.days.steps, jnp.int32),
-                      scale=jnp.float32(scale), fee=jnp.asarray(np.broadcast_to(day_fee, first.shape), jnp.float32))  # fmt: skip
+        common = dict(
+            diffs=jnp.asarray(diffs, jnp.float32),
+            steps=jnp.asarray(self.days.steps, jnp.int32),
+            scale=jnp.float32(scale),
+            fee=jnp.asarray(np.broadcast_to(day_fee, first.shape), jnp.float32),
+        )
         self.default_params = TradingParams(days=jnp.asarray(train_days, jnp.int32), **common)
         if not self.validation.any():  # validation_per_month=0: evaluated on the training days
             self.validation = ~self.validation
@@ -145,29 +171,35 @@ class TradingEnv(FunctionalEnv):
     def _observe(self, inner, params):
         day, k, last = inner
         window = jax.lax.dynamic_slice(params.diffs[day], (k,), (self.window,))
-        return jnp.concatenate([jnp.clip(window / params.scale, -OBS_CLIP, OBS_CLIP),
-                                (last - 1).astype(jnp.float32)[None]])  # fmt: skip
+        return jnp.concatenate(
+            [jnp.clip(window / params.scale, -OBS_CLIP, OBS_CLIP), (last - 1).astype(jnp.float32)[None]]
+        )
 
     def day_table(self) -> dict:
         """What the action map needs of the validation days: their dates and decision times."""
         val = np.flatnonzero(self.validation)
         longest = val[np.argmax(self.days.steps[val])]
-        return {"dates": [str(d) for d in self.days.dates[val]], "steps": self.days.steps[val].tolist(),
-                "times": [str(t)[11:16] for t in self.days.decision_times[longest, : self.days.steps[longest]]]}  # fmt: skip
+        return {
+            "dates": [str(d) for d in self.days.dates[val]],
+            "steps": self.days.steps[val].tolist(),
+            "times": [str(t)[11:16] for t in self.days.decision_times[longest, : self.days.steps[longest]]],
+        }
 
     def describe(self) -> str:
         d = self.days
         dropped = "".join(f", {n} left out ({why})" for why, n in d.dropped.items())
-        return (f"{self.name}: {len(d.steps)} trading days from {d.source} ({int(self.validation.sum())} for "
-                f"validation{dropped}), up to {self.horizon} decisions a day, window {self.window} "
-                f"({'inside the day' if d.window_from == 'day' else 'reaching into earlier bars'})")  # fmt: skip
+        return (
+            f"{self.name}: {len(d.steps)} trading days from {d.source} ({int(self.validation.sum())} for "
+            f"validation{dropped}), up to {self.horizon} decisions a day, window {self.window} "
+            f"({'inside the day' if d.window_from == 'day' else 'reaching into earlier bars'})"
+        )
 
 
 def make_trading(name: str, **kwargs) -> TradingEnv:
     """`trading-spy`, `trading-eurusd`, or `trading:PATH` with loader and env keyword arguments."""
     loader = {k: kwargs.pop(k) for k in LOADER_KEYS if k in kwargs}
     if name.startswith(TRADING_PREFIX):
-        path = name[len(TRADING_PREFIX):]
+        path = name[len(TRADING_PREFIX) :]
         if not path:
             raise RewardRiskError("environment 'trading:' needs a price file, e.g. trading:prices.csv")
         series = load_prices(path, **loader)

@@ -42,8 +42,11 @@ class TimeRemaining(gymnasium.Wrapper):
         if not (isinstance(space, spaces.Box) and len(space.shape) == 1):
             raise ValueError(f"TimeRemaining needs a flat Box observation, got {space}")
         self.horizon = int(horizon)
-        self.observation_space = spaces.Box(np.append(space.low, 0.0).astype(np.float32),
-                                            np.append(space.high, 1.0).astype(np.float32), dtype=np.float32)  # fmt: skip
+        self.observation_space = spaces.Box(
+            np.append(space.low, 0.0).astype(np.float32),
+            np.append(space.high, 1.0).astype(np.float32),
+            dtype=np.float32,
+        )
         self._time = 0
 
     def _observe(self, obs):

@@ -9,8 +9,8 @@ A policy here is any function `act(key, obs) -> action` for one observation;
 from __future__ import annotations
 
 import functools
-
-from typing import Callable, NamedTuple, Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,8 +18,8 @@ import numpy as np
 
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import episode_sample
-from rewardrisk.rl.rollout import EnvCarry, reset_envs, step_envs
 from rewardrisk.risk.summary import DEFAULT_ALPHAS, episode_returns, format_alpha, measure_episodes
+from rewardrisk.rl.rollout import EnvCarry, reset_envs, step_envs
 
 Actor = Callable[[jax.Array, jax.Array], jax.Array]
 
@@ -49,11 +49,15 @@ class Episodes(NamedTuple):
         return {k: float(np.sum(v)) / steps for k, v in (self.step_sums or {}).items()}
 
 
-
 def episodes_sample(env, episodes: Episodes, gamma):
     """The occupancy-weighted reward sample (r, w) of episodes of `env`, absorbing tails included."""
-    return episode_sample(episodes.rewards, gamma, lengths=episodes.lengths, horizon=env.horizon,
-                          absorbing_reward=episodes.tail_reward if env.absorbing_termination else None)  # fmt: skip
+    return episode_sample(
+        episodes.rewards,
+        gamma,
+        lengths=episodes.lengths,
+        horizon=env.horizon,
+        absorbing_reward=episodes.tail_reward if env.absorbing_termination else None,
+    )
 
 
 def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None, starts=None) -> Episodes:
@@ -71,8 +75,7 @@ def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None, sta
         carry, alive, tail_reward, sums = state
         k_act, k_env = jax.random.split(key)
         action = jax.vmap(act)(jax.random.split(k_act, n_episodes), carry.obs)
-        carry, reward, terminated, truncated, _, _, tail, info = step_envs(env, k_env, carry, action, 1.0,
-                                                                           env_params)  # fmt: skip
+        carry, reward, terminated, truncated, _, _, tail, info = step_envs(env, k_env, carry, action, 1.0, env_params)
         ends_here = alive & terminated
         out = (jnp.where(alive, reward, 0.0), alive, ends_here)
         tail_reward = jnp.where(ends_here, tail, tail_reward)
@@ -82,7 +85,8 @@ def rollout_episodes(env, act: Actor, key, n_episodes: int, env_params=None, sta
     zeros = jnp.zeros(n_episodes, jnp.float32)
     init = (carry, alive, zeros, {k: zeros for k in metrics})
     (_, _, tail_reward, sums), (rewards, alive_steps, terminated) = jax.lax.scan(
-        one_step, init, jax.random.split(k_run, env.horizon))  # fmt: skip
+        one_step, init, jax.random.split(k_run, env.horizon)
+    )
     return Episodes(rewards.T, alive_steps.sum(0), terminated.any(0), tail_reward, sums or None)
 
 
@@ -96,10 +100,20 @@ def evaluation_rollout(env, act: Actor, key, requested: int) -> Episodes:
 
 
 def evaluate_episodes(
-    rewards, lengths, gamma, *, horizon, absorbing_reward=None, objective=None,
-    alphas: Sequence[float] = DEFAULT_ALPHAS, lam=0.5, beta=1.0, n_bootstrap: int = 200, seed: int = 0,
+    rewards,
+    lengths,
+    gamma,
+    *,
+    horizon,
+    absorbing_reward=None,
+    objective=None,
+    alphas: Sequence[float] = DEFAULT_ALPHAS,
+    lam=0.5,
+    beta=1.0,
+    n_bootstrap: int = 200,
+    seed: int = 0,
     confidence: float = 0.95,
-) -> dict:  # fmt: skip
+) -> dict:
     """Every measure of docs/math.md §2 on evaluation episodes, plus bootstrap intervals.
 
     Bootstrap: resample episodes with replacement `n_bootstrap` times; the
@@ -107,14 +121,23 @@ def evaluate_episodes(
     percentile interval at `confidence`.
     """
     rewards = np.asarray(rewards, float)
-    out = measure_episodes(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward,
-                           alphas=alphas, lam=lam, beta=beta)  # fmt: skip
+    out = measure_episodes(
+        rewards,
+        gamma,
+        lengths=lengths,
+        horizon=horizon,
+        absorbing_reward=absorbing_reward,
+        alphas=alphas,
+        lam=lam,
+        beta=beta,
+    )
     r, w = episode_sample(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward)
     if objective is not None:
         out["objective"] = float(objective.value(r, w))
     if n_bootstrap:
-        out["ci"] = bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas,
-                                        n_bootstrap, seed, confidence)  # fmt: skip
+        out["ci"] = bootstrap_intervals(
+            rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas, n_bootstrap, seed, confidence
+        )
     return out
 
 
@@ -137,21 +160,30 @@ def _bootstrap_draws(rewards, lengths, absorbing_reward, objective, *, gamma, ho
     return draws
 
 
-def bootstrap_intervals(rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas, n_bootstrap, seed,
-                        confidence):  # fmt: skip
+def bootstrap_intervals(
+    rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas, n_bootstrap, seed, confidence
+):
     n = rewards.shape[0]
     idx = np.random.default_rng(seed).integers(0, n, size=(n_bootstrap, n))
     lengths = np.full(n, rewards.shape[1]) if lengths is None else np.asarray(lengths)
     if absorbing_reward is not None and np.ndim(absorbing_reward) > 0:  # one tail reward per episode
         absorbing_reward = jnp.asarray(np.asarray(absorbing_reward)[idx])
-    draws = _bootstrap_draws(jnp.asarray(rewards[idx]), jnp.asarray(lengths[idx]), absorbing_reward, objective,
-                             gamma=float(gamma), horizon=horizon, alphas=tuple(float(a) for a in alphas))  # fmt: skip
+    draws = _bootstrap_draws(
+        jnp.asarray(rewards[idx]),
+        jnp.asarray(lengths[idx]),
+        absorbing_reward,
+        objective,
+        gamma=float(gamma),
+        horizon=horizon,
+        alphas=tuple(float(a) for a in alphas),
+    )
     lo, hi = 100 * (1 - confidence) / 2, 100 * (1 + confidence) / 2
     return {k: [float(np.percentile(v, lo)), float(np.percentile(v, hi))] for k, v in draws.items()}
 
 
-def occupancy_samples(env, act: Actor, key, n_samples: int, gamma: float, n_envs: int = 256, env_params=None,
-                      as_numpy: bool = True):
+def occupancy_samples(
+    env, act: Actor, key, n_samples: int, gamma: float, n_envs: int = 256, env_params=None, as_numpy: bool = True
+):
     """Rewards of steps distributed as the discounted occupancy measure (docs/math.md §5).
 
     Each env restarts from the initial distribution with probability 1 - gamma

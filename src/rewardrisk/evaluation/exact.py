@@ -45,7 +45,16 @@ def tabular_evaluation(env, model, policy, params, objective) -> dict:
     measures = tabular.exact_measures(r, w, alphas=())
     kind = tabular.classify(env, table)
     stochastic = tabular.classify(env, tabular.policy_table(model, policy, params, deterministic=False))
-    return {"exact_objective": exact, "exact_J": measures["J"], "exact_rmad": measures["rmad"],
-            "exact_volatility": measures["volatility"], "behaviour": kind["behaviour"], "nearest_policy": kind["nearest"],
-            "signature_distance": kind["distance"], "goal_rate": kind["goal_rate"], "bad_rate": kind["bad_rate"],
-            "stochastic_behaviour": stochastic["behaviour"], "stochastic_bad_rate": stochastic["bad_rate"]}  # fmt: skip
+    return {
+        "exact_objective": exact,
+        "exact_J": measures["J"],
+        "exact_rmad": measures["rmad"],
+        "exact_volatility": measures["volatility"],
+        "behaviour": kind["behaviour"],
+        "nearest_policy": kind["nearest"],
+        "signature_distance": kind["distance"],
+        "goal_rate": kind["goal_rate"],
+        "bad_rate": kind["bad_rate"],
+        "stochastic_behaviour": stochastic["behaviour"],
+        "stochastic_bad_rate": stochastic["bad_rate"],
+    }

@@ -66,8 +66,10 @@ def host_occupancy_samples(env, act, n_samples: int, gamma: float, seed: int, n_
     too (its steps pay the absorbing reward, each followed by a restart with
     probability 1 - gamma). The first T steps of each env are a burn-in."""
     n_envs = 1 if env.single_instance else n_envs
-    vec = gymnasium.vector.SyncVectorEnv([lambda: OccupancySampler(env.make_env(), gamma)] * n_envs,
-                                         autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)  # fmt: skip
+    vec = gymnasium.vector.SyncVectorEnv(
+        [lambda: OccupancySampler(env.make_env(), gamma)] * n_envs,
+        autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
+    )
     rng = np.random.default_rng([seed, 7])
     T, out = env.horizon, []
     time = np.zeros(n_envs, np.int64)

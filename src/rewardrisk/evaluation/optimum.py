@@ -51,8 +51,10 @@ def exact_policy_values(env_name, algo_name, levels) -> tuple[list[str], np.ndar
     atoms = exact_policy_atoms(env_name)
     with jax.enable_x64(True):
         grid = jnp.asarray(np.asarray(_levels(algo, levels), np.float64))
-        values = [jax.vmap(lambda lv: algo.make_objective(lv).value(jnp.asarray(r), jnp.asarray(w)))(grid)
-                  for r, w in atoms.values()]  # fmt: skip
+        values = [
+            jax.vmap(lambda lv: algo.make_objective(lv).value(jnp.asarray(r), jnp.asarray(w)))(grid)
+            for r, w in atoms.values()
+        ]
     return list(atoms), np.asarray(values).T
 
 
@@ -81,8 +83,15 @@ def optimum(env_name, algo_name, levels, *, n_episodes=20_000, seed=0):
     head = {"env": env.name, "algo": algo_name, "risk_param": algo.risk_param}
     if env.tabular_model() is not None:
         names, values = exact_policy_values(env_name, algo_name, levels)
-        rows = [{"level": level, "policy": names[int(np.argmax(values[i]))], "value": float(values[i].max()),
-                 "values": dict(zip(names, values[i].tolist()))} for i, level in enumerate(out_levels)]  # fmt: skip
+        rows = [
+            {
+                "level": level,
+                "policy": names[int(np.argmax(values[i]))],
+                "value": float(values[i].max()),
+                "values": dict(zip(names, values[i].tolist())),
+            }
+            for i, level in enumerate(out_levels)
+        ]
         return {**head, "param": "policy", "grid": names, "values": values.tolist(), "optimum": rows, "exact": True}
     fam = family(env)
     values = fixed_policy_values(env_name, algo_name, levels, n_episodes=n_episodes, seed=seed)
@@ -117,10 +126,16 @@ def family_measures(env_name, alphas, *, n_episodes=20_000, seed=0, gamma=None) 
     env = envs.make(env_name)
     if env.tabular_model() is not None:
         ms = {k: exact_measures(r, w, alphas=alphas) for k, (r, w) in exact_policy_atoms(env_name).items()}
-        return {"param": "policy", "grid": list(ms), "J": [v["J"] for v in ms.values()],
-                "rmad": [v["rmad"] for v in ms.values()], "volatility": [v["volatility"] for v in ms.values()],
-                "alphas": [float(a) for a in alphas], "exact": True,
-                "rcvar": [[v["rcvar"][f"{a:g}"] for v in ms.values()] for a in alphas]}  # fmt: skip
+        return {
+            "param": "policy",
+            "grid": list(ms),
+            "J": [v["J"] for v in ms.values()],
+            "rmad": [v["rmad"] for v in ms.values()],
+            "volatility": [v["volatility"] for v in ms.values()],
+            "alphas": [float(a) for a in alphas],
+            "exact": True,
+            "rcvar": [[v["rcvar"][f"{a:g}"] for v in ms.values()] for a in alphas],
+        }
     fam = family(env)
     gamma = env.gamma if gamma is None else gamma
     key = jax.random.PRNGKey(seed)
@@ -132,6 +147,12 @@ def family_measures(env_name, alphas, *, n_episodes=20_000, seed=0, gamma=None) 
         return m.expected_reward(r, w), m.rmad(r, w), m.volatility(r, w), rcvar
 
     J, rmad, vol, rcvar = jax.lax.map(measures_of, jnp.asarray(fam.grid, jnp.float32))
-    return {"param": fam.param_name, "grid": fam.grid.tolist(), "J": np.asarray(J).tolist(),
-            "rmad": np.asarray(rmad).tolist(), "volatility": np.asarray(vol).tolist(),
-            "alphas": np.asarray(alphas).tolist(), "rcvar": np.asarray(rcvar).T.tolist()}  # fmt: skip
+    return {
+        "param": fam.param_name,
+        "grid": fam.grid.tolist(),
+        "J": np.asarray(J).tolist(),
+        "rmad": np.asarray(rmad).tolist(),
+        "volatility": np.asarray(vol).tolist(),
+        "alphas": np.asarray(alphas).tolist(),
+        "rcvar": np.asarray(rcvar).T.tolist(),
+    }

@@ -63,10 +63,14 @@ def exact_measures(r, w, *, lam=0.5, alphas=(0.1, 0.5, 1.0), beta=1.0) -> dict:
     """J, RMAD, volatility, Mean-RMAD(lam), Mean-Volatility(beta), RCVaR(alpha) of atoms (r, w)."""
     with jax.enable_x64(True):
         r_, w_ = np.asarray(r, np.float64), np.asarray(w, np.float64)
-        out = {"J": float(m.expected_reward(r_, w_)), "rmad": float(m.rmad(r_, w_)),
-               "volatility": float(m.volatility(r_, w_)), "mean_rmad": float(m.mean_rmad(r_, w_, lam)),
-               "mean_volatility": float(m.mean_volatility(r_, w_, beta)),
-               "rcvar": {f"{a:g}": float(m.rcvar(r_, w_, a)) for a in alphas}}  # fmt: skip
+        out = {
+            "J": float(m.expected_reward(r_, w_)),
+            "rmad": float(m.rmad(r_, w_)),
+            "volatility": float(m.volatility(r_, w_)),
+            "mean_rmad": float(m.mean_rmad(r_, w_, lam)),
+            "mean_volatility": float(m.mean_volatility(r_, w_, beta)),
+            "rcvar": {f"{a:g}": float(m.rcvar(r_, w_, a)) for a in alphas},
+        }
     return out
 
 
@@ -96,11 +100,15 @@ def signature(model: TabularModel, policy_tab) -> dict:
     """What a policy's behaviour looks like from outside: J, RMAD (exact), goal and bad-end rates."""
     r, w = model_distribution(model, policy_tab)
     ends = outcome(model, policy_tab)
-    return {"J": float(m.expected_reward(r, w)), "rmad": float(m.rmad(r, w)), "goal_rate": ends["goal_rate"],
-            "bad_rate": ends["bad_rate"]}  # fmt: skip
+    return {
+        "J": float(m.expected_reward(r, w)),
+        "rmad": float(m.rmad(r, w)),
+        "goal_rate": ends["goal_rate"],
+        "bad_rate": ends["bad_rate"],
+    }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _fixed_signatures(env_name: str) -> dict:
     """The fixed policies' signatures, once per env (classify compares every trained policy to them)."""
     model = envs.make(env_name).tabular_model()
@@ -116,12 +124,20 @@ def classify(env, policy_tab, max_distance: float = 0.25) -> dict:
     """
     mine = signature(env.tabular_model(), policy_tab)
     keys = ("J", "rmad", "bad_rate")
-    distances = {name: float(np.sqrt(sum((mine[k] - ref[k]) ** 2 for k in keys)))
-                 for name, ref in _fixed_signatures(env.name).items()}  # fmt: skip
+    distances = {
+        name: float(np.sqrt(sum((mine[k] - ref[k]) ** 2 for k in keys)))
+        for name, ref in _fixed_signatures(env.name).items()
+    }
     nearest = min(distances, key=distances.get)
     if mine["goal_rate"] < 0.05 and mine["bad_rate"] < 0.5:
         behaviour = "stall"
     else:
         behaviour = nearest if distances[nearest] <= max_distance else "other"
-    return {"behaviour": behaviour, "nearest": nearest, "distance": distances[nearest], "distances": distances,
-            "goal_rate": mine["goal_rate"], "bad_rate": mine["bad_rate"]}  # fmt: skip
+    return {
+        "behaviour": behaviour,
+        "nearest": nearest,
+        "distance": distances[nearest],
+        "distances": distances,
+        "goal_rate": mine["goal_rate"],
+        "bad_rate": mine["bad_rate"],
+    }

@@ -25,7 +25,8 @@ def day_positions(env: TradingEnv, act, key) -> jax.Array:
         k_act, k_env = jax.random.split(key)
         action = jax.vmap(act)(jax.random.split(k_act, n), obs)
         obs, state, _, terminated, truncated, _ = jax.vmap(lambda k, s, a: env.step(k, s, a, params))(
-            jax.random.split(k_env, n), state, action)  # fmt: skip
+            jax.random.split(k_env, n), state, action
+        )
         return (obs, state, alive & ~(terminated | truncated)), jnp.where(alive, action - 1, PAST_END)
 
     _, positions = jax.lax.scan(one_step, (obs, state, jnp.ones(n, bool)), jax.random.split(key, env.horizon))
@@ -39,10 +40,12 @@ def position_summary(positions: np.ndarray) -> dict:
     previous = np.concatenate([np.zeros((positions.shape[0], 1), positions.dtype), positions[:, :-1]], axis=1)
     trades = ((positions != previous) & valid).sum(1)
     n = valid.sum()
-    return {"flat_share": float(((positions == 0) & valid).sum() / n),
-            "long_share": float(((positions == 1) & valid).sum() / n),
-            "short_share": float(((positions == -1) & valid).sum() / n),
-            "trades_per_day": float(trades.mean())}  # fmt: skip
+    return {
+        "flat_share": float(((positions == 0) & valid).sum() / n),
+        "long_share": float(((positions == 1) & valid).sum() / n),
+        "short_share": float(((positions == -1) & valid).sum() / n),
+        "trades_per_day": float(trades.mean()),
+    }
 
 
 def position_evaluations(env, policy, policy_params, seed: int = 0) -> list[dict]:
@@ -58,7 +61,10 @@ def position_evaluations(env, policy, policy_params, seed: int = 0) -> list[dict
     rows = []
     for positions in table:
         row = position_summary(positions)
-        row["action_map"] = {"dates": days["dates"], "times": days["times"],
-                             "positions": [p[:n].tolist() for p, n in zip(positions, days["steps"])]}  # fmt: skip
+        row["action_map"] = {
+            "dates": days["dates"],
+            "times": days["times"],
+            "positions": [p[:n].tolist() for p, n in zip(positions, days["steps"])],
+        }
         rows.append(row)
     return rows

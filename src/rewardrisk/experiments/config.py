@@ -45,13 +45,25 @@ from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.trpo import TRPOConfig
 from rewardrisk.training import TrainConfig, paper_config, validate_config
 
-TOP_KEYS = ("name", "description", "env", "seeds", "total_steps", "train", "evaluation", "algorithms", "comparison",
-            "profiles")  # fmt: skip
+TOP_KEYS = (
+    "name",
+    "description",
+    "env",
+    "seeds",
+    "total_steps",
+    "train",
+    "evaluation",
+    "algorithms",
+    "comparison",
+    "profiles",
+)
 EVALUATION_KEYS = ("episodes", "alphas", "histogram_samples", "optimum_episodes", "bootstrap")
 ALGO_KEYS = ("lam", "alpha", "beta", "train")
 TRAIN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "total_steps"))
-NESTED = {"ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
-          "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig))}  # fmt: skip
+NESTED = {
+    "ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
+    "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig)),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,11 +99,18 @@ class ExperimentConfig:
     comparison: tuple[tuple[str, float], ...] = ()  # (risk parameter, level) drawn in the comparison figure
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "env": self.env, "seeds": list(self.seeds), "profile": self.profile,
-                "description": self.description, "comparison": dict(self.comparison),
-                "evaluation": dataclasses.asdict(self.evaluation),
-                "algorithms": [{"algo": a.algo, "levels": list(a.levels), "config": a.config.to_dict()}
-                               for a in self.algorithms]}  # fmt: skip
+        return {
+            "name": self.name,
+            "env": self.env,
+            "seeds": list(self.seeds),
+            "profile": self.profile,
+            "description": self.description,
+            "comparison": dict(self.comparison),
+            "evaluation": dataclasses.asdict(self.evaluation),
+            "algorithms": [
+                {"algo": a.algo, "levels": list(a.levels), "config": a.config.to_dict()} for a in self.algorithms
+            ],
+        }
 
     def fingerprint(self) -> str:
         """Identifies the sweep: everything that changes its results (not name, text or figures)."""
@@ -117,8 +136,10 @@ def resolve(path_or_name: str | Path) -> Path:
     bundled = bundled_dir() / f"{path_or_name}.toml"
     if bundled.is_file():
         return bundled
-    raise RewardRiskError(f"unknown experiment {str(path_or_name)!r}; bundled: {', '.join(bundled_names())} "
-                          "(or give a path to a .toml file)")  # fmt: skip
+    raise RewardRiskError(
+        f"unknown experiment {str(path_or_name)!r}; bundled: {', '.join(bundled_names())} "
+        "(or give a path to a .toml file)"
+    )
 
 
 def load_config(path_or_name: str | Path, profile: str | None = None) -> ExperimentConfig:
@@ -135,7 +156,9 @@ def load_config(path_or_name: str | Path, profile: str | None = None) -> Experim
         raise RewardRiskError(f"{path}: {err}") from None
 
 
-def parse_config(raw: dict, profile: str | None = None, source: str = "", check_profiles: bool = True) -> ExperimentConfig:
+def parse_config(
+    raw: dict, profile: str | None = None, source: str = "", check_profiles: bool = True
+) -> ExperimentConfig:
     """The config with `profile` merged; every other profile is checked too, so a mistake in one
     is found whichever is run."""
     _known(raw, TOP_KEYS, "top-level key")
@@ -196,8 +219,9 @@ def parse_config(raw: dict, profile: str | None = None, source: str = "", check_
     _known(evaluation, EVALUATION_KEYS, "key in [evaluation]")
     alphas = evaluation.get("alphas", Evaluation.alphas)
     alphas = [alphas] if isinstance(alphas, (int, float)) and not isinstance(alphas, bool) else alphas
-    if not isinstance(alphas, (list, tuple)) or not all(isinstance(a, (int, float)) and not isinstance(a, bool)
-                                                        for a in alphas):  # fmt: skip
+    if not isinstance(alphas, (list, tuple)) or not all(
+        isinstance(a, (int, float)) and not isinstance(a, bool) for a in alphas
+    ):
         raise RewardRiskError(f"evaluation.alphas must be a list of numbers in (0, 1], got {alphas!r}")
     ev = Evaluation(**{k: tuple(float(a) for a in alphas) if k == "alphas" else v for k, v in evaluation.items()})
     for key in ("episodes", "histogram_samples", "optimum_episodes"):
@@ -207,10 +231,17 @@ def parse_config(raw: dict, profile: str | None = None, source: str = "", check_
         raise RewardRiskError(f"evaluation.bootstrap must be an integer >= 0, got {ev.bootstrap!r}")
     if not ev.alphas or any(not 0 < a <= 1 for a in ev.alphas):
         raise RewardRiskError(f"evaluation.alphas must be values in (0, 1], got {list(ev.alphas)}")
-    return ExperimentConfig(name=_string(raw.get("name", Path(source).stem or env), "name"), env=env, seeds=seeds,
-                            algorithms=tuple(runs), evaluation=ev, description=str(raw.get("description", "")),
-                            profile=profile, source=source,
-                            comparison=_comparison(raw.get("comparison", {}), runs))  # fmt: skip
+    return ExperimentConfig(
+        name=_string(raw.get("name", Path(source).stem or env), "name"),
+        env=env,
+        seeds=seeds,
+        algorithms=tuple(runs),
+        evaluation=ev,
+        description=str(raw.get("description", "")),
+        profile=profile,
+        source=source,
+        comparison=_comparison(raw.get("comparison", {}), runs),
+    )
 
 
 def _comparison(table, runs) -> tuple[tuple[str, float], ...]:
@@ -226,8 +257,10 @@ def _comparison(table, runs) -> tuple[tuple[str, float], ...]:
             raise RewardRiskError(f"comparison.{param}: no algorithm in [algorithms] takes {param}")
         for r in users:
             if not any(abs(lv - level) <= 1e-12 for lv in r.levels):
-                raise RewardRiskError(f"comparison.{param} = {level:g} is not a level of algorithms.{r.algo} "
-                                      f"({', '.join(f'{lv:g}' for lv in r.levels)})")  # fmt: skip
+                raise RewardRiskError(
+                    f"comparison.{param} = {level:g} is not a level of algorithms.{r.algo} "
+                    f"({', '.join(f'{lv:g}' for lv in r.levels)})"
+                )
         out.append((param, float(level)))
     return tuple(out)
 
@@ -263,11 +296,17 @@ def _train_config(env, algo, total_steps, overrides: dict, where: str) -> TrainC
 def _check_type(where: str, value, default) -> None:
     """Config values must have the type of the field's default (ints pass for floats)."""
     is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    ok = (isinstance(value, bool) if isinstance(default, bool)
-          else is_number and isinstance(value, int) if isinstance(default, int)
-          else is_number)  # fmt: skip
+    ok = (
+        isinstance(value, bool)
+        if isinstance(default, bool)
+        else is_number and isinstance(value, int)
+        if isinstance(default, int)
+        else is_number
+    )
     if not ok:
-        kind = "true or false" if isinstance(default, bool) else "an integer" if isinstance(default, int) else "a number"
+        kind = (
+            "true or false" if isinstance(default, bool) else "an integer" if isinstance(default, int) else "a number"
+        )
         raise RewardRiskError(f"{where} must be {kind}, got {value!r}")
 
 

@@ -37,7 +37,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-
 from matplotlib.colors import ListedColormap, to_rgb  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
@@ -53,38 +52,45 @@ from rewardrisk.rl import get_algorithm  # noqa: E402
 
 KINDS = ("learning-curves", "comparison", "frontier", "rcvar-alpha", "histograms")
 HISTOGRAM_ALPHAS = (0.1, 0.5)  # the two RCVaR levels marked on every histogram
-CRITERIA = (("mean_rmad", "lam", "Mean-RMAD"), ("rcvar", "alpha", "RCVaR"), ("mean_volatility", "beta", "Mean-Volatility"))
-CRITERIA_LEVELS = {"lam": np.linspace(0.0, 5.0, 101), "alpha": np.linspace(0.02, 1.0, 50),
-                   "beta": np.linspace(0.0, 5.0, 51)}  # fmt: skip
+CRITERIA = (
+    ("mean_rmad", "lam", "Mean-RMAD"),
+    ("rcvar", "alpha", "RCVaR"),
+    ("mean_volatility", "beta", "Mean-Volatility"),
+)
+CRITERIA_LEVELS = {
+    "lam": np.linspace(0.0, 5.0, 101),
+    "alpha": np.linspace(0.02, 1.0, 50),
+    "beta": np.linspace(0.0, 5.0, 51),
+}
 
 
 CAPTIONS = {
     "learning-curves": "The training objective of each algorithm and risk level against env steps (mean and std "
-                       "over seeds); dashed: the optimum over fixed policies at that level.",
+    "over seeds); dashed: the optimum over fixed policies at that level.",
     "comparison": "Every algorithm at its comparison level on one plot: the expected reward J and the RMAD of the "
-                  "training batch, whose action noise adds risk; at the end (x) the same measures of each trained "
-                  "deterministic policy, and dashed those of each algorithm's optimal deterministic fixed policy.",
+    "training batch, whose action noise adds risk; at the end (x) the same measures of each trained "
+    "deterministic policy, and dashed those of each algorithm's optimal deterministic fixed policy.",
     "frontier": "Each trained deterministic policy on the J-RMAD and J-volatility planes, over the fixed-policy "
-                "family. Exact values where the env has a closed form or a tabular model; otherwise Monte Carlo "
-                "estimates with 95% bootstrap intervals.",
+    "family. Exact values where the env has a closed form or a tabular model; otherwise Monte Carlo "
+    "estimates with 95% bootstrap intervals.",
     "rcvar-alpha": "RCVaR at every alpha of the trained policies, next to the best fixed policy at each alpha.",
     "histograms": "Rewards sampled from the occupancy measure under each level's first trained seed, with RCVaR at "
-                  "alpha 0.1 and 0.5 and the expected reward marked.",
+    "alpha 0.1 and 0.5 and the expected reward marked.",
     "optimal-action": "The optimal fixed action (bandit) or speed (Point Reachers) against each criterion's risk "
-                      "level: brute force over the family, the closed form where there is one, and the trained "
-                      "policies' action at the start. Training optimises a Gaussian policy with a fixed std, whose "
-                      "best mean sits below the deterministic optimum at some levels (docs/math.md §6).",
+    "level: brute force over the family, the closed form where there is one, and the trained "
+    "policies' action at the start. Training optimises a Gaussian policy with a fixed std, whose "
+    "best mean sits below the deterministic optimum at some levels (docs/math.md §6).",
     "criteria": "The fixed policies on the J-RMAD and J-volatility planes; marked: the policies that Mean-RMAD, "
-                "RCVaR and Mean-Volatility choose at some level of their risk parameter.",
+    "RCVaR and Mean-Volatility choose at some level of their risk parameter.",
     "fixed-policies": "The exact Mean-RMAD, RCVaR and Mean-Volatility of each named fixed policy against the "
-                      "risk level.",
+    "risk level.",
     "layout": "The grid, its key, and each fixed policy's intended route from the start.",
     "action-map": "Short, flat or long: the trained deterministic policy's position on each validation day at "
-                  "each decision time.",
+    "each decision time.",
     "fall-rates": "How often each trained deterministic policy falls (its episode terminates before the horizon) "
-                  "on the validation episodes, how long the episodes last and how fast it moves forward; bars: the "
-                  "mean over seeds, dots: the seeds. A fall is absorbing with reward 0 (docs/math.md §1.2, §5).",
-}  # fmt: skip
+    "on the validation episodes, how long the episodes last and how fast it moves forward; bars: the "
+    "mean over seeds, dots: the seeds. A fall is absorbing with reward 0 (docs/math.md §1.2, §5).",
+}
 
 
 def _save(fig, directory: Path, name: str) -> list[Path]:
@@ -193,8 +199,9 @@ def _optimal_policy_measures(store: ResultsStore, env, algo: str, level) -> dict
     if not fam:
         return None
     grid = fam["grid"]
-    matches = [i for i, g in enumerate(grid) if (g == best["action"] if isinstance(g, str)
-                                                  else np.isclose(g, best["action"]))]  # fmt: skip
+    matches = [
+        i for i, g in enumerate(grid) if (g == best["action"] if isinstance(g, str) else np.isclose(g, best["action"]))
+    ]
     if not matches:
         return None
     return {k: fam[k][matches[0]] for k in ("J", "rmad", "volatility")}
@@ -217,8 +224,14 @@ def comparison(store: ResultsStore):
             steps, mean, std = _mean_std(store, chosen, column)
             ax.plot(steps, mean, color=f"C{i}", lw=1.3)
             ax.fill_between(steps, mean - std, mean + std, color=f"C{i}", alpha=0.15, lw=0)
-            ax.scatter(np.full(len(final), steps[-1] * 1.03), [f[column] for f in final], marker="x", s=22,
-                       color=f"C{i}", zorder=3)  # fmt: skip
+            ax.scatter(
+                np.full(len(final), steps[-1] * 1.03),
+                [f[column] for f in final],
+                marker="x",
+                s=22,
+                color=f"C{i}",
+                zorder=3,
+            )
             if best is not None:
                 ax.axhline(best[column], color=f"C{i}", ls="--", lw=0.8)
         handles.append(Line2D([], [], color=f"C{i}", lw=1.3, label=label))
@@ -231,9 +244,12 @@ def comparison(store: ResultsStore):
     handles.append(Line2D([], [], color="0.3", ls="--", lw=0.8, label="its optimal fixed policy"))
     fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8)
     source = "the config's comparison levels" if named else "each algorithm's middle level (the config names none)"
-    fig.suptitle(f"algorithms compared at {source} ({store.root.name}): the training batch of the stochastic policy, "
-                 "mean and std over seeds;\nat the end, x: the trained deterministic policy; dashed: the optimal "
-                 "deterministic fixed policy", fontsize=9)  # fmt: skip
+    fig.suptitle(
+        f"algorithms compared at {source} ({store.root.name}): the training batch of the stochastic policy, "
+        "mean and std over seeds;\nat the end, x: the trained deterministic policy; dashed: the optimal "
+        "deterministic fixed policy",
+        fontsize=9,
+    )
     return fig
 
 
@@ -269,25 +285,48 @@ def frontier(store: ResultsStore):
     for ax, x in zip(axes, ("rmad", "volatility")):
         if env.has_closed_form:
             curve = _exact_family(env)
-            ax.plot(curve[x], curve["J"], color="0.5", lw=1.5, label=f"fixed policies ({curve['param']}, exact)", zorder=1)
+            ax.plot(
+                curve[x], curve["J"], color="0.5", lw=1.5, label=f"fixed policies ({curve['param']}, exact)", zorder=1
+            )
         elif fam and fam.get("exact"):  # a few named policies, evaluated exactly
             ax.scatter(fam[x], fam["J"], marker="*", s=90, color="0.3", label="fixed policies (exact)", zorder=3)
             for name, xv, jv in zip(fam["grid"], fam[x], fam["J"]):
                 ax.annotate(name, (xv, jv), fontsize=7, xytext=(4, 4), textcoords="offset points")
         elif fam:
-            ax.plot(fam[x], fam["J"], color="0.5", lw=1.5, label=f"fixed policies ({fam['param']}, Monte Carlo)", zorder=1)
+            ax.plot(
+                fam[x], fam["J"], color="0.5", lw=1.5, label=f"fixed policies ({fam['param']}, Monte Carlo)", zorder=1
+            )
         for i, (algo, evs) in enumerate(evaluations.items()):
             if exact_points:
-                ax.scatter([p[x] for p in exact[algo]], [p["J"] for p in exact[algo]], s=18, color=f"C{i}", label=algo,
-                           zorder=2)  # fmt: skip
+                ax.scatter(
+                    [p[x] for p in exact[algo]],
+                    [p["J"] for p in exact[algo]],
+                    s=18,
+                    color=f"C{i}",
+                    label=algo,
+                    zorder=2,
+                )
                 continue
             xs, js = [e[x] for e in evs], [e["J"] for e in evs]
             ci = [e.get("measures", {}).get("ci", {}) for e in evs]  # 95% bootstrap intervals, if evaluated with them
-            ax.errorbar(xs, js, xerr=_errors(xs, [c.get(x) for c in ci]), yerr=_errors(js, [c.get("expected_reward")
-                        for c in ci]), fmt="o", ms=4, lw=0.7, color=f"C{i}", label=algo, zorder=2)  # fmt: skip
+            ax.errorbar(
+                xs,
+                js,
+                xerr=_errors(xs, [c.get(x) for c in ci]),
+                yerr=_errors(js, [c.get("expected_reward") for c in ci]),
+                fmt="o",
+                ms=4,
+                lw=0.7,
+                color=f"C{i}",
+                label=algo,
+                zorder=2,
+            )
         _axes(ax, None, "RMAD" if x == "rmad" else "volatility", "J (expected reward)")
-    how = ("exact values (closed form or dynamic programming)" if exact_points else
-           "Monte Carlo estimates\n(the same validation episodes for every algorithm; bars: 95% bootstrap intervals)")
+    how = (
+        "exact values (closed form or dynamic programming)"
+        if exact_points
+        else "Monte Carlo estimates\n(the same validation episodes for every algorithm; bars: 95% bootstrap intervals)"
+    )
     fig.suptitle(f"trained deterministic policies over the fixed-policy family: {how}", fontsize=9)
     return fig
 
@@ -310,8 +349,13 @@ def rcvar_alpha(store: ResultsStore):
             curves = [store.evaluation(r)["rcvar_curve"] for r in runs if r.level == level]
             alphas = sorted(float(a) for a in curves[0])
             keys = sorted(curves[0], key=float)
-            ax.plot(alphas, np.mean([[c[k] for k in keys] for c in curves], 0), color=color, marker=".",
-                    label=_label(runs[0], level))  # fmt: skip
+            ax.plot(
+                alphas,
+                np.mean([[c[k] for k in keys] for c in curves], 0),
+                color=color,
+                marker=".",
+                label=_label(runs[0], level),
+            )
         if fam:
             ax.plot(fam["alphas"], np.max(np.asarray(fam["rcvar"]), axis=1), "k--", lw=1, label="best fixed policy")
         _axes(ax, algo, "alpha", "RCVaR (mean over seeds)")
@@ -329,8 +373,9 @@ def _rcvar_at(ev, alpha):
 def histograms(store: ResultsStore):
     groups = _by_algo(_finished(store))
     n_cols = max(len(_levels(g)) for g in groups.values())
-    fig, axes = plt.subplots(len(groups), n_cols, figsize=(2.9 * n_cols, 2.3 * len(groups) + 0.6), squeeze=False,
-                             layout="constrained")  # fmt: skip
+    fig, axes = plt.subplots(
+        len(groups), n_cols, figsize=(2.9 * n_cols, 2.3 * len(groups) + 0.6), squeeze=False, layout="constrained"
+    )
     marks = {}
     for row, (algo, runs) in zip(axes, groups.items()):
         for ax in row[len(_levels(runs)) :]:
@@ -351,8 +396,13 @@ def histograms(store: ResultsStore):
             ax.set_ylabel("density", fontsize=7)
     marks["J (expected reward)"] = Line2D([], [], color="k", lw=0.9, ls=":")
     marks["occupancy-sampled rewards"] = Patch(facecolor="C0", alpha=0.6)
-    fig.legend(handles=list(marks.values()), labels=list(marks), loc="outside lower center",
-               ncols=len(marks) if n_cols >= 3 else 2, fontsize=8)  # fmt: skip
+    fig.legend(
+        handles=list(marks.values()),
+        labels=list(marks),
+        loc="outside lower center",
+        ncols=len(marks) if n_cols >= 3 else 2,
+        fontsize=8,
+    )
     fig.suptitle("occupancy-sampled rewards of each level's first seed (deterministic policy)", fontsize=10)
     return fig
 
@@ -364,8 +414,14 @@ def _readable_range(ax, edges) -> None:
     if high - low < 0.05:
         centre = 0.5 * (low + high)
         ax.set_xlim(centre - 0.05, centre + 0.05)
-        ax.text(0.03, 0.95, f"every reward within\n{high - low:.1g} of {centre:.3g}", transform=ax.transAxes, fontsize=7,
-                va="top")  # fmt: skip
+        ax.text(
+            0.03,
+            0.95,
+            f"every reward within\n{high - low:.1g} of {centre:.3g}",
+            transform=ax.transAxes,
+            fontsize=7,
+            va="top",
+        )
 
 
 # --- the optimal action and the criteria (envs with a one-parameter family) ----------------------
@@ -422,21 +478,35 @@ def optimal_action(store: ResultsStore):
             fine = np.linspace(0.01, 1.0, 100) if spec.risk_param == "alpha" else grid
             with warnings.catch_warnings():  # lam > 1/2 is the point of some of these levels
                 warnings.simplefilter("ignore", CoherenceWarning)
-                exact = [closed_form_optimum(env, spec.make_objective(float(lv)), resolution=20_001)["exact_action"]
-                         for lv in fine]  # fmt: skip
+                exact = [
+                    closed_form_optimum(env, spec.make_objective(float(lv)), resolution=20_001)["exact_action"]
+                    for lv in fine
+                ]
             ax.plot(fine, exact, color="k", ls="--", lw=1, label="closed form")
         for i, algo in enumerate(algos):
             points = [(r.level, store.evaluation(r).get("mean_action")) for r in groups[algo]]
             points = np.array([p for p in points if p[1] is not None], float).reshape(-1, 2)
-            ax.scatter(points[:, 0], points[:, 1], s=28, marker="os^v"[i % 4], facecolors="none", edgecolors=f"C{i}",
-                       lw=1.2, label=f"{algo} (trained, each seed)", zorder=3)  # fmt: skip
+            ax.scatter(
+                points[:, 0],
+                points[:, 1],
+                s=28,
+                marker="os^v"[i % 4],
+                facecolors="none",
+                edgecolors=f"C{i}",
+                lw=1.2,
+                label=f"{algo} (trained, each seed)",
+                zorder=3,
+            )
         _axes(ax, _criterion_title(objective_name), spec.risk_param, f"optimal {param}")
         if spec.risk_param != "alpha" and max(levels) >= 5:
             ax.set_xscale("symlog", linthresh=1.0)  # the interesting levels are below 1, the largest far above
             ticks = [t for t in (0, 0.25, 0.5, 1, 2, 5, 10, 20, 50, 100) if t <= max(levels)]
             ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
-    fig.suptitle(f"{env.name}: the optimal fixed {param} vs the risk level\n(trained: the deterministic policy's "
-                 f"{param} at the start)", fontsize=9)  # fmt: skip
+    fig.suptitle(
+        f"{env.name}: the optimal fixed {param} vs the risk level\n(trained: the deterministic policy's "
+        f"{param} at the start)",
+        fontsize=9,
+    )
     return fig
 
 
@@ -449,8 +519,12 @@ def _brute_force(store, fam, spec, objective_name, level):
 
 
 def _criterion_title(objective_name):
-    return {"mean_rmad": "Mean-RMAD", "rcvar": "RCVaR", "mean_volatility": "Mean-Volatility",
-            "mean_sqrt_volatility": "Mean-sqrt-Volatility"}.get(objective_name, objective_name)  # fmt: skip
+    return {
+        "mean_rmad": "Mean-RMAD",
+        "rcvar": "RCVaR",
+        "mean_volatility": "Mean-Volatility",
+        "mean_sqrt_volatility": "Mean-sqrt-Volatility",
+    }.get(objective_name, objective_name)
 
 
 def criteria(store: ResultsStore):
@@ -479,9 +553,17 @@ def criteria(store: ResultsStore):
             best = {int(np.argmax(v)) for lv in levels if (v := _criterion_values(fam, objective_name, lv)) is not None}
             best = sorted(best)
             size = 90 - 25 * i  # nested markers stay visible where criteria pick the same policy
-            ax.scatter([fam[x][b] for b in best], [fam["J"][b] for b in best], s=size, marker=markers[objective_name],
-                       facecolors="none", edgecolors=f"C{i}", lw=1.3, zorder=2 + i,
-                       label=f"{title} optimum, {param} in [{levels[0]:g}, {levels[-1]:g}]")  # fmt: skip
+            ax.scatter(
+                [fam[x][b] for b in best],
+                [fam["J"][b] for b in best],
+                s=size,
+                marker=markers[objective_name],
+                facecolors="none",
+                edgecolors=f"C{i}",
+                lw=1.3,
+                zorder=2 + i,
+                label=f"{title} optimum, {param} in [{levels[0]:g}, {levels[-1]:g}]",
+            )
         _axes(ax, None, "RMAD" if x == "rmad" else "volatility", "J (expected reward)")
     how = "exact" if env.has_closed_form or named else "Monte Carlo"
     fig.suptitle(f"{env.name}: which fixed policies each criterion can choose ({how} values)", fontsize=10)
@@ -494,9 +576,11 @@ def criteria(store: ResultsStore):
 def fixed_policies(env_name: str):
     """An env with named fixed policies (Garden, Bridge): each one's exact Mean-RMAD vs lam,
     RCVaR vs alpha, Mean-Volatility vs beta."""
-    sweeps = (("lam", np.linspace(0, 4, 161), "rmad-ppo", "Mean-RMAD"),
-              ("alpha", np.linspace(0.005, 1, 200), "rcvar-ppo", "RCVaR"),
-              ("beta", np.linspace(0, 5, 101), "trvo", "Mean-Volatility"))  # fmt: skip
+    sweeps = (
+        ("lam", np.linspace(0, 4, 161), "rmad-ppo", "Mean-RMAD"),
+        ("alpha", np.linspace(0.005, 1, 200), "rcvar-ppo", "RCVaR"),
+        ("beta", np.linspace(0, 5, 101), "trvo", "Mean-Volatility"),
+    )
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), layout="constrained")
     for ax, (param, grid, algo, title) in zip(axes, sweeps):
         names, values = exact_policy_values(env_name, algo, grid)
@@ -509,8 +593,15 @@ def fixed_policies(env_name: str):
     return fig
 
 
-COLOURS = {".": "#f4f1e8", "-": "#c8a27a", "=": "#e0b050", "S": "#9ec5e8", "G": "#6cc070", "#": "#3c8d3c",
-           "~": "#50607a"}  # fmt: skip
+COLOURS = {
+    ".": "#f4f1e8",
+    "-": "#c8a27a",
+    "=": "#e0b050",
+    "S": "#9ec5e8",
+    "G": "#6cc070",
+    "#": "#3c8d3c",
+    "~": "#50607a",
+}
 
 
 def layout(env_name: str):
@@ -524,14 +615,26 @@ def layout(env_name: str):
     routes = []
     for i, (name, cells) in enumerate(env.routes().items()):
         shift = 0.12 * (i - 1)  # side by side where routes share cells
-        routes += ax.plot([c + shift for _, c in cells], [r + shift for r, _ in cells], marker="o", ms=3, lw=1.5,
-                          color=f"C{i}", label=f"route: {name}")  # fmt: skip
-    cells = [Patch(facecolor=COLOURS[ch], edgecolor="0.5", label=f"{ch}  {CELL_NAMES[ch]}")
-             for ch in COLOURS if ch in env.grid]  # fmt: skip
+        routes += ax.plot(
+            [c + shift for _, c in cells],
+            [r + shift for r, _ in cells],
+            marker="o",
+            ms=3,
+            lw=1.5,
+            color=f"C{i}",
+            label=f"route: {name}",
+        )
+    cells = [
+        Patch(facecolor=COLOURS[ch], edgecolor="0.5", label=f"{ch}  {CELL_NAMES[ch]}")
+        for ch in COLOURS
+        if ch in env.grid
+    ]
     ax.set_xticks([])
     ax.set_yticks([])
     fig.legend(handles=cells + routes, fontsize=8, loc="outside lower center", ncols=2)
-    fig.suptitle(f"{env_name}: layout and the fixed policies' intended routes\n(a move stops at the border)", fontsize=9)
+    fig.suptitle(
+        f"{env_name}: layout and the fixed policies' intended routes\n(a move stops at the border)", fontsize=9
+    )
     return fig
 
 
@@ -542,12 +645,14 @@ def action_map(store: ResultsStore):
     """Validation days x time of day, coloured by the deterministic policy's position; one panel
     per algorithm and risk level (its first seed), with the share of flat decisions."""
     panels = []
-    for algo, runs in _by_algo(_finished(store)).items():
+    for runs in _by_algo(_finished(store)).values():
         for level in _levels(runs):
             run = next(r for r in runs if r.level == level)
             panels.append((run, level, store.evaluation(run)))
     if "action_map" not in panels[0][2]:
-        raise RewardRiskError(f"figure 'action-map' is for {NEEDS['action-map']}, not {store.config()['config']['env']}")
+        raise RewardRiskError(
+            f"figure 'action-map' is for {NEEDS['action-map']}, not {store.config()['config']['env']}"
+        )
     table = panels[0][2]["action_map"]
     n_days, n_times = len(table["dates"]), len(table["times"])
     fig, axes = _grid(len(panels), width=4.4, height=max(2.6, 0.07 * n_days + 1.2))
@@ -565,15 +670,23 @@ def action_map(store: ResultsStore):
         ax.set_title(f"{run.algo} {_label(run, level)}: flat {ev['flat_share']:.0%}", fontsize=8)
         ax.set_xlabel("time of day (decision)", fontsize=8)
         ax.set_ylabel("validation day", fontsize=8)
-    fig.legend(handles=[Patch(facecolor=c, edgecolor="0.5", label=n) for n, c in POSITION_COLOURS], loc="outside lower center",
-               ncols=3, fontsize=8)  # fmt: skip
-    fig.suptitle(f"positions of the trained deterministic policies on the validation days ({store.root.name})",
-                 fontsize=10)  # fmt: skip
+    fig.legend(
+        handles=[Patch(facecolor=c, edgecolor="0.5", label=n) for n, c in POSITION_COLOURS],
+        loc="outside lower center",
+        ncols=3,
+        fontsize=8,
+    )
+    fig.suptitle(
+        f"positions of the trained deterministic policies on the validation days ({store.root.name})", fontsize=10
+    )
     return fig
 
 
-FALL_PANELS = (("termination_rate", "fall rate (episodes that terminate)"), ("episode_length", "episode length (steps)"),
-               ("forward_velocity", "mean forward velocity"))  # fmt: skip
+FALL_PANELS = (
+    ("termination_rate", "fall rate (episodes that terminate)"),
+    ("episode_length", "episode length (steps)"),
+    ("forward_velocity", "mean forward velocity"),
+)
 
 
 def fall_rates(store: ResultsStore):
@@ -581,13 +694,24 @@ def fall_rates(store: ResultsStore):
     episodes last and (where the env reports it) how fast it moves forward; bars the mean over seeds, dots
     the seeds."""
     groups = _by_algo(_finished(store))
-    bars = [(algo, level, [store.evaluation(r) for r in runs if r.level == level])
-            for algo, runs in groups.items() for level in _levels(runs)]  # fmt: skip
+    bars = [
+        (algo, level, [store.evaluation(r) for r in runs if r.level == level])
+        for algo, runs in groups.items()
+        for level in _levels(runs)
+    ]
     if "termination_rate" not in bars[0][2][0]:
-        raise RewardRiskError(f"figure 'fall-rates' is for {NEEDS['fall-rates']}, not {store.config()['config']['env']}")
+        raise RewardRiskError(
+            f"figure 'fall-rates' is for {NEEDS['fall-rates']}, not {store.config()['config']['env']}"
+        )
     panels = [(key, label) for key, label in FALL_PANELS if key in bars[0][2][0]]
-    fig, axes = plt.subplots(len(panels), 1, figsize=(max(6.0, 0.45 * len(bars) + 2), 2.4 * len(panels)),
-                             squeeze=False, layout="constrained", sharex=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        len(panels),
+        1,
+        figsize=(max(6.0, 0.45 * len(bars) + 2), 2.4 * len(panels)),
+        squeeze=False,
+        layout="constrained",
+        sharex=True,
+    )
     colours = {algo: plt.cm.tab10(i % 10) for i, algo in enumerate(groups)}
     x = np.arange(len(bars))
     for ax, (key, label) in zip(axes[:, 0], panels):
@@ -600,25 +724,33 @@ def fall_rates(store: ResultsStore):
     axes[0, 0].set_ylim(0, 1.05)
     names = [f"{algo}\n{_label(groups[algo][0], level)}" for algo, level, _ in bars]
     axes[-1, 0].set_xticks(x, names, rotation=60, ha="right", fontsize=7)
-    fig.suptitle(f"falls of the trained deterministic policies on the validation episodes ({store.root.name})",
-                 fontsize=10)  # fmt: skip
+    fig.suptitle(
+        f"falls of the trained deterministic policies on the validation episodes ({store.root.name})", fontsize=10
+    )
     return fig
 
 
-DRAW = {"learning-curves": learning_curves, "comparison": comparison, "frontier": frontier,
-        "rcvar-alpha": rcvar_alpha, "histograms": histograms}  # fmt: skip
+DRAW = {
+    "learning-curves": learning_curves,
+    "comparison": comparison,
+    "frontier": frontier,
+    "rcvar-alpha": rcvar_alpha,
+    "histograms": histograms,
+}
 FAMILY_DRAW = {"optimal-action": optimal_action, "criteria": criteria}
 GRID_DRAW = {"fixed-policies": fixed_policies, "layout": layout}
 TRADING_DRAW = {"action-map": action_map}
 ROBOT_DRAW = {"fall-rates": fall_rates}
 ALL_KINDS = (*DRAW, *FAMILY_DRAW, *GRID_DRAW, *TRADING_DRAW, *ROBOT_DRAW)
-NEEDS = {"optimal-action": "an env with a one-parameter family of fixed policies (bandit, point-reacher, "
-                           "noisy-point-reacher)",
-         "criteria": "an env with fixed policies (bandit, point reachers, garden, bridge)",
-         "fixed-policies": "the tabular grid-worlds (garden, bridge)", "layout": "the tabular grid-worlds (garden, bridge)",
-         "action-map": "the trading task",
-         "fall-rates": "an env whose episodes can end early (the robots: hopper-brax, walker-brax, hopper, walker, "
-                       "...)"}  # what the figures beyond KINDS need  # fmt: skip
+NEEDS = {
+    "optimal-action": "an env with a one-parameter family of fixed policies (bandit, point-reacher, "
+    "noisy-point-reacher)",
+    "criteria": "an env with fixed policies (bandit, point reachers, garden, bridge)",
+    "fixed-policies": "the tabular grid-worlds (garden, bridge)",
+    "layout": "the tabular grid-worlds (garden, bridge)",
+    "action-map": "the trading task",
+    "fall-rates": "an env whose episodes can end early (the robots: hopper-brax, walker-brax, hopper, walker, ...)",
+}  # what the figures beyond KINDS need
 
 
 def kinds_for(env) -> tuple[str, ...]:
@@ -627,9 +759,14 @@ def kinds_for(env) -> tuple[str, ...]:
     grid = env.tabular_model() is not None
     trading = "flat_share" in env.evaluation_columns
     robot = "termination_rate" in env.evaluation_columns
-    return (KINDS + (tuple(FAMILY_DRAW) if numeric else ()) + (("criteria",) if grid else ())
-            + (tuple(GRID_DRAW) if grid else ()) + (tuple(TRADING_DRAW) if trading else ())
-            + (tuple(ROBOT_DRAW) if robot else ()))  # fmt: skip
+    return (
+        KINDS
+        + (tuple(FAMILY_DRAW) if numeric else ())
+        + (("criteria",) if grid else ())
+        + (tuple(GRID_DRAW) if grid else ())
+        + (tuple(TRADING_DRAW) if trading else ())
+        + (tuple(ROBOT_DRAW) if robot else ())
+    )
 
 
 def plot(kind: str, results_dir, out_dir=None) -> list[Path]:
@@ -645,7 +782,10 @@ def plot(kind: str, results_dir, out_dir=None) -> list[Path]:
         raise RewardRiskError(f"figure {kind!r} is for {NEEDS[kind]}, not {env_name}")
     paths = []
     for name in names if kind == "all" else (kind,):
-        figure = GRID_DRAW[name](env_name) if name in GRID_DRAW else {**DRAW, **FAMILY_DRAW, **TRADING_DRAW,
-                                                                      **ROBOT_DRAW}[name](store)  # fmt: skip
+        figure = (
+            GRID_DRAW[name](env_name)
+            if name in GRID_DRAW
+            else {**DRAW, **FAMILY_DRAW, **TRADING_DRAW, **ROBOT_DRAW}[name](store)
+        )
         paths += _save(figure, directory, name)
     return paths

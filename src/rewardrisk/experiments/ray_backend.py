@@ -105,8 +105,18 @@ def _task(config, algo, only, pending, queue, cache_dir=None):
     return train_unit(config, algo, only, pending, report=report, echo=lambda line: None)
 
 
-def run_on_ray(store: ResultsStore, config, units, *, address: str | None = None, max_parallel: int | None = None,
-               cpus_per_task: float = 1, gpus_per_task: float = 0, bar=None, echo=print) -> dict:  # fmt: skip
+def run_on_ray(
+    store: ResultsStore,
+    config,
+    units,
+    *,
+    address: str | None = None,
+    max_parallel: int | None = None,
+    cpus_per_task: float = 1,
+    gpus_per_task: float = 0,
+    bar=None,
+    echo=print,
+) -> dict:
     """Run the units' pending runs as Ray tasks, storing each unit's runs as it returns.
     Returns throughput figures: units, env steps, wall seconds."""
     ray = import_ray()
@@ -126,7 +136,11 @@ def run_on_ray(store: ResultsStore, config, units, *, address: str | None = None
         while work or in_flight:
             while work and len(in_flight) < limit:
                 algo, only, pending = work.pop(0)
-                in_flight[remote.remote(config, algo, only, pending, queue, cache_dir)] = (algo, only, time.perf_counter())
+                in_flight[remote.remote(config, algo, only, pending, queue, cache_dir)] = (
+                    algo,
+                    only,
+                    time.perf_counter(),
+                )
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.2)
             while not queue.empty():
                 message = queue.get_nowait()
@@ -142,8 +156,10 @@ def run_on_ray(store: ResultsStore, config, units, *, address: str | None = None
                 steps += result.env_steps
                 if bar is not None:
                     bar.update(algo, 1, 1, result.n_runs, phase="done")
-                echo(f"ray: {algo}{'' if only is None else f' run {only}'} done, {len(result.runs)} runs in "
-                     f"{seconds:.1f} s ({result.env_steps / max(seconds, 1e-9):,.0f} env-steps/s)")  # fmt: skip
+                echo(
+                    f"ray: {algo}{'' if only is None else f' run {only}'} done, {len(result.runs)} runs in "
+                    f"{seconds:.1f} s ({result.env_steps / max(seconds, 1e-9):,.0f} env-steps/s)"
+                )
             if interrupts.requested():
                 for ref in in_flight:
                     ray.cancel(ref, force=True)

@@ -41,7 +41,7 @@ def _table(frame, columns, classes=None) -> str:
     rows = []
     for i, (_, row) in enumerate(frame.iterrows()):
         cls = f' class="{classes[i]}"' if classes and classes[i] else ""
-        cells = "".join(f'<td{" class=text" if isinstance(row[c], str) else ""}>{_fmt(row[c])}</td>' for c in columns)
+        cells = "".join(f"<td{' class=text' if isinstance(row[c], str) else ''}>{_fmt(row[c])}</td>" for c in columns)
         rows.append(f"<tr{cls}>{cells}</tr>")
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
 
@@ -53,12 +53,14 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
     index = store.index()
     figures = [p for p in plot("all", store.root) if p.suffix == ".png"]
     table = summary(index)
-    parts = [f"<h1>rewardrisk sweep: {html.escape(meta['name'])}</h1>",
-             f"<p class=meta>environment <b>{html.escape(meta['config']['env'])}</b>, "
-             + (f"profile {html.escape(str(meta['profile']))}, " if meta.get("profile") else "full config (no profile), ")
-             + f"seeds {meta['config']['seeds']}, "
-             f"{(index.status == 'done').sum()} of {len(index)} runs finished, fingerprint {meta['fingerprint']}; "
-             f"config {html.escape(meta['source'])}</p>"]  # fmt: skip
+    parts = [
+        f"<h1>rewardrisk sweep: {html.escape(meta['name'])}</h1>",
+        f"<p class=meta>environment <b>{html.escape(meta['config']['env'])}</b>, "
+        + (f"profile {html.escape(str(meta['profile']))}, " if meta.get("profile") else "full config (no profile), ")
+        + f"seeds {meta['config']['seeds']}, "
+        f"{(index.status == 'done').sum()} of {len(index)} runs finished, fingerprint {meta['fingerprint']}; "
+        f"config {html.escape(meta['source'])}</p>",
+    ]
     if len(table):
         classes = ["" if math.isnan(g) else "good" if g <= tolerance else "miss" for g in table["gap"]]
         columns = ["algo", "risk_param", "level", "seeds", "trained", "trained_std", "optimum", "gap"]
@@ -67,22 +69,45 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
         if "behaviours" in table:
             columns += ["optimal_action", "behaviours", "bad_rate"]
         columns += [c for c in ENV_MEAN_COLUMNS if c in table]
-        parts += ["<h2>Trained objective next to the optimum</h2>",
-                  f"<p>trained: the deterministic policy's objective (exact where the environment has a closed "
-                  f"form), mean over seeds; gap = optimum &minus; trained; green: gap &le; {tolerance:g}.</p>",
-                  _table(table, columns, classes)]  # fmt: skip
+        parts += [
+            "<h2>Trained objective next to the optimum</h2>",
+            f"<p>trained: the deterministic policy's objective (exact where the environment has a closed "
+            f"form), mean over seeds; gap = optimum &minus; trained; green: gap &le; {tolerance:g}.</p>",
+            _table(table, columns, classes),
+        ]
     for path in figures:
         data = base64.b64encode(path.read_bytes()).decode()
         title = path.stem.replace("-", " ")
         caption = f"<p>{html.escape(CAPTIONS[path.stem])}</p>" if path.stem in CAPTIONS else ""
-        parts.append(f"<h2>{html.escape(title)}</h2>{caption}<img alt='{html.escape(title)}' "
-                     f"src='data:image/png;base64,{data}'>")  # fmt: skip
-    run_cols = [c for c in ("run", "status", "objective", "optimum", "gap", "J", "rmad", "volatility", "rcvar_alpha",
-                            "rcvar", "stochastic_objective", "mean_action", "behaviour", "bad_rate", "goal_rate")
-                if c in index and index[c].notna().any()]  # fmt: skip
+        parts.append(
+            f"<h2>{html.escape(title)}</h2>{caption}<img alt='{html.escape(title)}' src='data:image/png;base64,{data}'>"
+        )
+    run_cols = [
+        c
+        for c in (
+            "run",
+            "status",
+            "objective",
+            "optimum",
+            "gap",
+            "J",
+            "rmad",
+            "volatility",
+            "rcvar_alpha",
+            "rcvar",
+            "stochastic_objective",
+            "mean_action",
+            "behaviour",
+            "bad_rate",
+            "goal_rate",
+        )
+        if c in index and index[c].notna().any()
+    ]
     parts += ["<h2>Every run</h2>", _table(index, run_cols)]
-    page = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>rewardrisk: {html.escape(meta['name'])}"
-            f"</title><style>{STYLE}</style></head><body>{''.join(parts)}</body></html>")  # fmt: skip
+    page = (
+        f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>rewardrisk: {html.escape(meta['name'])}"
+        f"</title><style>{STYLE}</style></head><body>{''.join(parts)}</body></html>"
+    )
     path = store.root / "report.html"
     atomic_write_text(path, page)
     return path

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -22,13 +22,25 @@ import pandas as pd
 
 from rewardrisk import interrupts
 from rewardrisk.errors import RewardRiskError, quiet_coherence
-from rewardrisk.evaluation.episodes import (episodes_sample, evaluate_episodes, evaluation_rollout,
-                                            occupancy_samples, policy_actor)  # fmt: skip
-from rewardrisk.evaluation.host import batch_actor, host_episodes, host_occupancy_samples
+from rewardrisk.evaluation.episodes import (
+    episodes_sample,
+    evaluate_episodes,
+    evaluation_rollout,
+    occupancy_samples,
+    policy_actor,
+)
 from rewardrisk.evaluation.exact import exact_evaluations
+from rewardrisk.evaluation.host import batch_actor, host_episodes, host_occupancy_samples
 from rewardrisk.evaluation.trading import position_evaluations
-from rewardrisk.io import (DamagedFile, DirectoryLock, atomic_write_text, ensure_writable, read_json,
-                           remove_stale_temporaries, write_parquet)  # fmt: skip
+from rewardrisk.io import (
+    DamagedFile,
+    DirectoryLock,
+    atomic_write_text,
+    ensure_writable,
+    read_json,
+    remove_stale_temporaries,
+    write_parquet,
+)
 from rewardrisk.risk.summary import format_alpha
 from rewardrisk.training import Trainer, checkpoint, paper_config, train
 
@@ -60,9 +72,20 @@ def start_actions(env, policy, policy_params, seed: int, n_starts: int = 256) ->
     return [float(v) for v in np.asarray(jax.jit(jax.vmap(mean_action))(policy_params))]
 
 
-def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int = 2000,
-                  alphas: Sequence[float] = EVAL_ALPHAS, histogram_samples: int = 20_000, seed: int = 12345,
-                  n_bootstrap: int = 200, obs_norms=None, env=None) -> list[dict]:  # fmt: skip
+def evaluate_runs(
+    config,
+    policy_params,
+    run_levels,
+    run_seeds,
+    *,
+    episodes: int = 2000,
+    alphas: Sequence[float] = EVAL_ALPHAS,
+    histogram_samples: int = 20_000,
+    seed: int = 12345,
+    n_bootstrap: int = 200,
+    obs_norms=None,
+    env=None,
+) -> list[dict]:
     """Every run's trained policy (leaves of `policy_params` stacked [n_runs, ...]).
 
     The deterministic policy (mean / most likely action) gets every measure of
@@ -76,8 +99,7 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
     env, algo, policy = trainer.env, trainer.algo, trainer.policy
     n_runs = len(run_seeds)
     if trainer.host:
-        det, sto, samples = _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogram_samples,
-                                           seed)  # fmt: skip
+        det, sto, samples = _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogram_samples, seed)
     else:
         keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
 
@@ -86,10 +108,19 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
 
         det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
         sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
-        samples = jax.jit(jax.vmap(lambda p, k: occupancy_samples(env, policy_actor(policy, p, True), k,
-                                                                  histogram_samples, trainer.gamma,
-                                                                  env_params=env.evaluation_params, as_numpy=False)))(
-            policy_params, keys)  # fmt: skip
+        samples = jax.jit(
+            jax.vmap(
+                lambda p, k: occupancy_samples(
+                    env,
+                    policy_actor(policy, p, True),
+                    k,
+                    histogram_samples,
+                    trainer.gamma,
+                    env_params=env.evaluation_params,
+                    as_numpy=False,
+                )
+            )
+        )(policy_params, keys)
     tails = env.absorbing_termination
     objectives = [algo.make_objective(float(level)) for level in run_levels]
     exact = exact_evaluations(env, policy, policy_params, objectives) if not trainer.host else [{} for _ in objectives]
@@ -104,20 +135,36 @@ def evaluate_runs(config, policy_params, run_levels, run_seeds, *, episodes: int
         objective = objectives[i]
         alpha = float(getattr(objective, "alpha", config.metric_alpha))
         grid = sorted({float(a) for a in alphas} | {alpha})
-        ev = evaluate_episodes(np.asarray(det.rewards[i]), np.asarray(det.lengths[i]), trainer.gamma,
-                               horizon=env.horizon, absorbing_reward=np.asarray(det.tail_reward[i]) if tails else None,
-                               objective=objective, alphas=grid, n_bootstrap=n_bootstrap)  # fmt: skip
+        ev = evaluate_episodes(
+            np.asarray(det.rewards[i]),
+            np.asarray(det.lengths[i]),
+            trainer.gamma,
+            horizon=env.horizon,
+            absorbing_reward=np.asarray(det.tail_reward[i]) if tails else None,
+            objective=objective,
+            alphas=grid,
+            n_bootstrap=n_bootstrap,
+        )
         sample = np.asarray(samples[i])
         density, edges = np.histogram(sample, bins=HISTOGRAM_BINS, density=True)
-        row = {"level": level if algo.risk_param else None, "seed": int(run_seeds[i]),
-               "objective": ev["objective"], "objective_ci": ev["ci"]["objective"],
-               "J": ev["expected_reward"], "rmad": ev["rmad"], "volatility": ev["volatility"],
-               "rcvar_alpha": alpha, "rcvar": ev["rcvar"][format_alpha(alpha)], "return_mean": ev["return_mean"],
-               "stochastic_objective": float(objective.value(*episodes_sample(
-                   env, jax.tree.map(lambda x: x[i], sto), trainer.gamma))),
-               "rcvar_curve": {format_alpha(a): ev["rcvar"][format_alpha(a)] for a in grid},
-               "histogram": {"edges": edges.tolist(), "density": density.tolist()},
-               "measures": ev}  # fmt: skip
+        row = {
+            "level": level if algo.risk_param else None,
+            "seed": int(run_seeds[i]),
+            "objective": ev["objective"],
+            "objective_ci": ev["ci"]["objective"],
+            "J": ev["expected_reward"],
+            "rmad": ev["rmad"],
+            "volatility": ev["volatility"],
+            "rcvar_alpha": alpha,
+            "rcvar": ev["rcvar"][format_alpha(alpha)],
+            "return_mean": ev["return_mean"],
+            "stochastic_objective": float(
+                objective.value(*episodes_sample(env, jax.tree.map(lambda x: x[i], sto), trainer.gamma))
+            ),
+            "rcvar_curve": {format_alpha(a): ev["rcvar"][format_alpha(a)] for a in grid},
+            "histogram": {"edges": edges.tolist(), "density": density.tolist()},
+            "measures": ev,
+        }
         row.update(exact[i])
         if "termination_rate" in env.evaluation_columns:  # a robot's falls, and how long its episodes last
             run_det = jax.tree.map(lambda x: np.asarray(x[i]), det)
@@ -146,9 +193,19 @@ def _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogra
 TRAIN_OUTPUTS = ("training.npz", "metrics.parquet", "evaluation.json", "policies")
 
 
-def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seeds: Sequence[int], out_dir,
-                       *, overrides: dict | None = None, eval_episodes: int = 2000, progress: bool = True,
-                       force: bool = False, echo=None) -> list[dict]:  # fmt: skip
+def train_and_evaluate(
+    env: str,
+    algo: str,
+    levels: Sequence[float] | None,
+    seeds: Sequence[int],
+    out_dir,
+    *,
+    overrides: dict | None = None,
+    eval_episodes: int = 2000,
+    progress: bool = True,
+    force: bool = False,
+    echo=None,
+) -> list[dict]:
     """`rewardrisk train`: train (resuming `out_dir`'s checkpoint), evaluate, write the files of the
     module docstring. The directory is checked and locked before any work; a finished training with
     the same settings is read back, not redone; `force` starts afresh. `echo(line)` reports
@@ -161,8 +218,10 @@ def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seed
     budget = trainer.n_iterations * trainer.batch_size
     if budget != config.total_steps:
         plural = "s" if trainer.n_iterations > 1 else ""
-        echo(f"note: {config.total_steps:,} steps a run rounded to {budget:,} ({trainer.n_iterations} iteration{plural} "
-             f"of {trainer.batch_size:,} steps: {trainer.n_envs} envs x {trainer.n_steps})")  # fmt: skip
+        echo(
+            f"note: {config.total_steps:,} steps a run rounded to {budget:,} ({trainer.n_iterations} iteration{plural} "
+            f"of {trainer.batch_size:,} steps: {trainer.n_envs} envs x {trainer.n_steps})"
+        )
     ensure_writable(out)
     with DirectoryLock(out):
         n_runs = len(levels) * len(seeds)
@@ -176,12 +235,21 @@ def train_and_evaluate(env: str, algo: str, levels: Sequence[float] | None, seed
             return previous
 
         def resumed(done, total):
-            echo(f"resuming from iteration {done} of {total}" if done < total else
-                 f"training already finished ({total} iterations); evaluating")  # fmt: skip
+            echo(
+                f"resuming from iteration {done} of {total}"
+                if done < total
+                else f"training already finished ({total} iterations); evaluating"
+            )
 
         try:
-            result = train(config, levels if trainer.algo.risk_param else None, list(seeds), progress=progress,
-                           checkpoint_dir=out, on_resume=resumed)  # fmt: skip
+            result = train(
+                config,
+                levels if trainer.algo.risk_param else None,
+                list(seeds),
+                progress=progress,
+                checkpoint_dir=out,
+                on_resume=resumed,
+            )
         except DamagedFile as err:
             raise RewardRiskError(f"{err} (or run with --force)") from None
         interrupts.check()
@@ -206,8 +274,12 @@ def _finished_evaluation(out: Path, config, levels, seeds, eval_episodes) -> lis
         return None
     try:
         stored = read_json(path)
-        same = (stored["config"] == json.loads(json.dumps(config.to_dict())) and stored["seeds"] == list(seeds)
-                and np.allclose(stored["levels"], levels) and stored.get("eval_episodes") == eval_episodes)  # fmt: skip
+        same = (
+            stored["config"] == json.loads(json.dumps(config.to_dict()))
+            and stored["seeds"] == list(seeds)
+            and np.allclose(stored["levels"], levels)
+            and stored.get("eval_episodes") == eval_episodes
+        )
         return stored["runs"] if same else None
     except (DamagedFile, KeyError, TypeError, ValueError):
         return None  # damaged or foreign: evaluated again, and rewritten
@@ -223,15 +295,28 @@ def _write_training(out: Path, config, algo: str, result, eval_episodes: int) ->
         for j, seed in enumerate(result.seeds):
             name = f"{algo}_level{level:g}_seed{seed}.npz"
             norm = None if obs_norms is None else jax.tree.map(lambda x: x[i * len(result.seeds) + j], obs_norms)
-            checkpoint.save_policy(out / "policies" / name, config, float(level), int(seed), result.policy_params(i, j),
-                                   norm)  # fmt: skip
+            checkpoint.save_policy(
+                out / "policies" / name, config, float(level), int(seed), result.policy_params(i, j), norm
+            )
     with quiet_coherence():  # train warned about these levels
-        rows = evaluate_runs(config, result.state.policy_params, run_levels, run_seeds, episodes=eval_episodes,
-                             obs_norms=obs_norms)  # fmt: skip
+        rows = evaluate_runs(
+            config, result.state.policy_params, run_levels, run_seeds, episodes=eval_episodes, obs_norms=obs_norms
+        )
     for row in rows:  # the CLI's JSON stays short: curves and histograms are in the sweep's files
         for key in ("rcvar_curve", "histogram", "measures", "action_map"):
             row.pop(key, None)
-    atomic_write_text(out / "evaluation.json", json.dumps(
-        {"config": config.to_dict(), "levels": result.levels.tolist(), "seeds": result.seeds.tolist(),
-         "eval_episodes": eval_episodes, "train_seconds": result.wall_time, "runs": rows}, indent=2))  # fmt: skip
+    atomic_write_text(
+        out / "evaluation.json",
+        json.dumps(
+            {
+                "config": config.to_dict(),
+                "levels": result.levels.tolist(),
+                "seeds": result.seeds.tolist(),
+                "eval_episodes": eval_episodes,
+                "train_seconds": result.wall_time,
+                "runs": rows,
+            },
+            indent=2,
+        ),
+    )
     return rows

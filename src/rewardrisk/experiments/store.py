@@ -29,8 +29,24 @@ from rewardrisk.io import DamagedFile, DirectoryLock, atomic_write_text, load_ar
 from rewardrisk.rl import get_algorithm
 
 SWEEP_FILE = "sweep.json"
-INDEX_COLUMNS = ["run", "algo", "risk_param", "level", "seed", "status", "objective", "optimum", "gap", "J", "rmad",
-                 "volatility", "rcvar_alpha", "rcvar", "stochastic_objective", "return_mean"]  # fmt: skip
+INDEX_COLUMNS = [
+    "run",
+    "algo",
+    "risk_param",
+    "level",
+    "seed",
+    "status",
+    "objective",
+    "optimum",
+    "gap",
+    "J",
+    "rmad",
+    "volatility",
+    "rcvar_alpha",
+    "rcvar",
+    "stochastic_objective",
+    "return_mean",
+]
 # ... then the columns the env's evaluations add (`evaluation_columns`: the bandit's mean action, a grid's behaviour)
 # env columns the summary averages over seeds: trading's positions and trades, the robots' falls and speed
 ENV_MEAN_COLUMNS = ("flat_share", "trades_per_day", "termination_rate", "forward_velocity")
@@ -90,15 +106,26 @@ class ResultsStore:
             self.clear()
         elif meta is not None and meta.get("fingerprint") != config.fingerprint():
             profile = f", profile {meta['profile']!r}" if meta.get("profile") else ""
-            raise RewardRiskError(f"{self.root} holds another sweep ({meta.get('name')!r}{profile}); use another --out, "
-                                  "or --force to replace it")  # fmt: skip
+            raise RewardRiskError(
+                f"{self.root} holds another sweep ({meta.get('name')!r}{profile}); use another --out, "
+                "or --force to replace it"
+            )
         elif meta is None and self.root.is_dir() and any(p.name != DirectoryLock.NAME for p in self.root.iterdir()):
-            raise RewardRiskError(f"{self.root} is not empty and holds no sweep; use another --out, "
-                                  "or --force to use it anyway")  # fmt: skip
+            raise RewardRiskError(
+                f"{self.root} is not empty and holds no sweep; use another --out, or --force to use it anyway"
+            )
         stale_figures = meta is not None and meta["config"].get("comparison") != dict(config.comparison)
         if meta is None or force or stale_figures:  # the same sweep may name other comparison levels
-            self.write_json(SWEEP_FILE, {"name": config.name, "profile": config.profile, "source": config.source,
-                                         "fingerprint": config.fingerprint(), "config": config.to_dict()})  # fmt: skip
+            self.write_json(
+                SWEEP_FILE,
+                {
+                    "name": config.name,
+                    "profile": config.profile,
+                    "source": config.source,
+                    "fingerprint": config.fingerprint(),
+                    "config": config.to_dict(),
+                },
+            )
 
     def clear(self) -> None:
         for name in STORE_ENTRIES:
@@ -180,8 +207,14 @@ class ResultsStore:
             if run.algo not in optima:
                 optima[run.algo] = optimum_by_level(self.optimum(run.algo))
             best = optima[run.algo].get(run.level if run.level is not None else 0.0)
-            row = {"run": run.id, "algo": run.algo, "risk_param": run.risk_param, "level": run.level,
-                   "seed": run.seed, "status": "done" if ev else "pending"}  # fmt: skip
+            row = {
+                "run": run.id,
+                "algo": run.algo,
+                "risk_param": run.risk_param,
+                "level": run.level,
+                "seed": run.seed,
+                "status": "done" if ev else "pending",
+            }
             if ev:
                 trained = ev.get("exact_objective", ev["objective"])
                 row.update({k: ev.get(k) for k in columns if k in ev and k not in ("level", "seed")})
@@ -228,10 +261,18 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
     for column in ENV_MEAN_COLUMNS:
         if column in frame:
             extra[column] = (column, "mean")
-    out = grouped.agg(risk_param=("risk_param", "first"), seeds=("seed", "count"), trained=("objective", "mean"),
-                      trained_std=("objective", "std"), optimum=("optimum", "first"), **extra).reset_index()  # fmt: skip
+    out = grouped.agg(
+        risk_param=("risk_param", "first"),
+        seeds=("seed", "count"),
+        trained=("objective", "mean"),
+        trained_std=("objective", "std"),
+        optimum=("optimum", "first"),
+        **extra,
+    ).reset_index()
     out["gap"] = out["optimum"] - out["trained"]
     if "behaviour" in frame and done["behaviour"].notna().any():  # grid-worlds: what the seeds learned
-        out["behaviours"] = grouped["behaviour"].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items())).values
+        out["behaviours"] = (
+            grouped["behaviour"].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items())).values
+        )
         out["bad_rate"] = grouped["bad_rate"].mean().values
     return out

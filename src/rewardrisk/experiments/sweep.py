@@ -4,7 +4,8 @@ results store (`experiments.store`) that loses nothing.
 Each algorithm's runs (its levels x seeds) are one *group*, trained as one
 vmapped program (`training.train_runs`); groups can run in parallel processes
 (`jobs`). On a host (gymnasium) env each run is its own unit of work instead,
-and `jobs` processes train that many runs at once, each on its own envs. Started again, a sweep keeps finished runs, resumes an unfinished
+and `jobs` processes train that many runs at once, each on its own envs.
+Started again, a sweep keeps finished runs, resumes an unfinished
 group from its checkpoint, and refuses a directory that holds another sweep
 unless `force` (which starts afresh).
 """
@@ -44,8 +45,9 @@ def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
         store.write_json("optimum/family.json", family_measures(config.env, ev.alphas, n_episodes=ev.optimum_episodes))
 
 
-def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: bool = False,
-              only: int | None = None, echo=print) -> dict:  # fmt: skip
+def run_group(
+    root, config: ExperimentConfig, algo: str, report=None, progress: bool = False, only: int | None = None, echo=print
+) -> dict:
     """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint;
     a damaged checkpoint is set aside and the group trained afresh), or only its run number
     `only` (a host env's unit of work)."""
@@ -54,24 +56,45 @@ def run_group(root, config: ExperimentConfig, algo: str, report=None, progress: 
     pending = pending_runs(store, config, algo, only)
     started = time.perf_counter()
     if pending:
-        result = train_unit(config, algo, only, pending, checkpoint_dir=store.group_dir(algo), report=report,
-                            progress=progress, echo=echo)  # fmt: skip
+        result = train_unit(
+            config,
+            algo,
+            only,
+            pending,
+            checkpoint_dir=store.group_dir(algo),
+            report=report,
+            progress=progress,
+            echo=echo,
+        )
         store_unit(store, config, result)
     if report:
         report(algo, 1, 1, len(runs), phase="optimum")
     write_optimum(store, config, group)
     if report:
         report(algo, 1, 1, len(runs), phase="done")
-    return {"algo": algo, "trained": len(pending), "kept": len(runs) - len(pending),
-            "seconds": time.perf_counter() - started}  # fmt: skip
+    return {
+        "algo": algo,
+        "trained": len(pending),
+        "kept": len(runs) - len(pending),
+        "seconds": time.perf_counter() - started,
+    }
 
 
 BACKENDS = ("local", "ray")
 
 
-def sweep(config: ExperimentConfig, out_dir, *, jobs: int = 1, force: bool = False, progress: bool = True,
-          echo=print, backend: str = "local", address: str | None = None,
-          max_parallel: int | None = None) -> pd.DataFrame:  # fmt: skip
+def sweep(
+    config: ExperimentConfig,
+    out_dir,
+    *,
+    jobs: int = 1,
+    force: bool = False,
+    progress: bool = True,
+    echo=print,
+    backend: str = "local",
+    address: str | None = None,
+    max_parallel: int | None = None,
+) -> pd.DataFrame:
     """Run (or resume) every run of `config` into `out_dir`; returns the index.
 
     The directory is checked for writing and locked (another sweep or train on it is
@@ -130,8 +153,12 @@ def work_units(config: ExperimentConfig, store: ResultsStore) -> list[tuple[str,
     unfinished run of a host env (its own vector of envs)."""
     if not envs.is_host(config.env):
         return [(g.algo, None) for g in config.algorithms]
-    return [(g.algo, i) for g in config.algorithms for i, run in enumerate(group_runs(g, config.seeds))
-            if not store.is_done(run)]  # fmt: skip
+    return [
+        (g.algo, i)
+        for g in config.algorithms
+        for i, run in enumerate(group_runs(g, config.seeds))
+        if not store.is_done(run)
+    ]
 
 
 def _run_parallel(store, config, units, jobs, bar, echo) -> None:
@@ -142,8 +169,9 @@ def _run_parallel(store, config, units, jobs, bar, echo) -> None:
     with ctx.Manager() as manager:
         messages = manager.Queue()
         per_worker = max(1, available_cores() // jobs)  # the cores shared out: each worker's own devices
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_start_worker,
-                                 initargs=(per_worker,)) as pool:  # fmt: skip
+        with ProcessPoolExecutor(
+            max_workers=jobs, mp_context=ctx, initializer=_start_worker, initargs=(per_worker,)
+        ) as pool:
             pending = {pool.submit(_worker, str(store.root), config, algo, only, messages) for algo, only in units}
             interrupts.kill_at_once([*getattr(pool, "_processes", {}), manager._process.pid])
             told = False
@@ -197,10 +225,16 @@ class _GroupProgress:
 
     def __enter__(self):
         if self.enabled:
-            self._bar = Progress(TextColumn("[bold]{task.description:12s}"), BarColumn(),
-                                 TextColumn("{task.fields[phase]:10s}"), TextColumn("{task.fields[rate]}"),
-                                 TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                                 console=Console(stderr=True))  # fmt: skip
+            self._bar = Progress(
+                TextColumn("[bold]{task.description:12s}"),
+                BarColumn(),
+                TextColumn("{task.fields[phase]:10s}"),
+                TextColumn("{task.fields[rate]}"),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                console=Console(stderr=True),
+            )
             self._bar.start()
             self._tasks = {a: self._bar.add_task(a, total=self.total[a], phase="waiting", rate="") for a in self.algos}
             self._start: dict[str, tuple[float, int]] = {}

@@ -49,16 +49,31 @@ def unit_runs(config: ExperimentConfig, algo: str, only: int | None = None):
     return group, (runs if only is None else runs[only : only + 1])
 
 
-def train_unit(config: ExperimentConfig, algo: str, only: int | None, pending: list[int], *, checkpoint_dir=None,
-               report=None, progress: bool = False, echo=print) -> UnitResult:  # fmt: skip
+def train_unit(
+    config: ExperimentConfig,
+    algo: str,
+    only: int | None,
+    pending: list[int],
+    *,
+    checkpoint_dir=None,
+    report=None,
+    progress: bool = False,
+    echo=print,
+) -> UnitResult:
     """Train and evaluate one unit (resuming `checkpoint_dir`'s checkpoint if given; a damaged one
     is set aside and the unit trained afresh); touches no other file."""
     group, runs = unit_runs(config, algo, only)
     levels = np.array([r.level if r.level is not None else 0.0 for r in runs])
     seeds = np.array([r.seed for r in runs])
     on_chunk = (lambda done, total: report(algo, done, total, len(runs))) if report else None
-    train = lambda: train_runs(group.config, levels if group.levels else [], seeds, progress=progress,  # noqa: E731
-                               checkpoint_dir=checkpoint_dir, on_chunk=on_chunk)  # fmt: skip
+    train = lambda: train_runs(  # noqa: E731
+        group.config,
+        levels if group.levels else [],
+        seeds,
+        progress=progress,  # noqa: E731
+        checkpoint_dir=checkpoint_dir,
+        on_chunk=on_chunk,
+    )
     with quiet_coherence():  # the config's levels were checked (and warned about) on loading
         try:
             result = train()
@@ -74,21 +89,42 @@ def train_unit(config: ExperimentConfig, algo: str, only: int | None, pending: l
     params = jax.tree.map(np.asarray, result.state.policy_params)
     norms = result.state.env if isinstance(result.state.env, ObsNorm) else None
     with quiet_coherence():
-        rows = evaluate_runs(group.config, params, levels, seeds, episodes=ev.episodes, alphas=ev.alphas,
-                             histogram_samples=ev.histogram_samples, n_bootstrap=ev.bootstrap,
-                             obs_norms=norms)  # fmt: skip
+        rows = evaluate_runs(
+            group.config,
+            params,
+            levels,
+            seeds,
+            episodes=ev.episodes,
+            alphas=ev.alphas,
+            histogram_samples=ev.histogram_samples,
+            n_bootstrap=ev.bootstrap,
+            obs_norms=norms,
+        )
     out = []
     for i in pending:
         run = runs[i]
-        out.append({"run": run, "level": float(levels[i]),
-                    "record": {"run": run.id, "algo": run.algo, "risk_param": run.risk_param, "level": run.level,
-                               "seed": run.seed, "train": group.config.to_dict(),
-                               "group_train_seconds": result.wall_time, "group_runs": len(runs)},
-                    "metrics": runs_frame({k: v[i : i + 1] for k, v in result.metrics.items()}, levels[i : i + 1],
-                                          seeds[i : i + 1]),
-                    "policy": jax.tree.map(lambda x: np.asarray(x[i]), params),
-                    "obs_norm": None if norms is None else jax.tree.map(lambda x: np.asarray(x[i]), norms),
-                    "evaluation": rows[i]})  # fmt: skip
+        out.append(
+            {
+                "run": run,
+                "level": float(levels[i]),
+                "record": {
+                    "run": run.id,
+                    "algo": run.algo,
+                    "risk_param": run.risk_param,
+                    "level": run.level,
+                    "seed": run.seed,
+                    "train": group.config.to_dict(),
+                    "group_train_seconds": result.wall_time,
+                    "group_runs": len(runs),
+                },
+                "metrics": runs_frame(
+                    {k: v[i : i + 1] for k, v in result.metrics.items()}, levels[i : i + 1], seeds[i : i + 1]
+                ),
+                "policy": jax.tree.map(lambda x: np.asarray(x[i]), params),
+                "obs_norm": None if norms is None else jax.tree.map(lambda x: np.asarray(x[i]), norms),
+                "evaluation": rows[i],
+            }
+        )
     steps = int(np.asarray(result.metrics["env_steps"])[:, -1].sum())  # every run's last iteration
     return UnitResult(algo, out, result.wall_time, len(runs), steps)
 
@@ -101,8 +137,9 @@ def store_unit(store: ResultsStore, config: ExperimentConfig, result: UnitResult
         relative = folder.relative_to(store.root)
         store.write_json(relative / "config.json", item["record"])
         write_parquet(folder / "metrics.parquet", item["metrics"])
-        checkpoint.save_policy(folder / "policy.npz", group.config, item["level"], item["run"].seed, item["policy"],
-                               item["obs_norm"])  # fmt: skip
+        checkpoint.save_policy(
+            folder / "policy.npz", group.config, item["level"], item["run"].seed, item["policy"], item["obs_norm"]
+        )
         store.write_json(relative / "evaluation.json", item["evaluation"])
 
 

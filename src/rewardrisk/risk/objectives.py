@@ -28,7 +28,8 @@ batch, then improve the policy on R~ with the statistics held fixed.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, ClassVar
+from collections.abc import Callable
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -37,7 +38,6 @@ from rewardrisk.errors import RewardRiskError, check_alpha, check_lam, check_non
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.measures import as_sample, negative_part
 from rewardrisk.risk.occupancy import normalise
-
 
 LINE_SEARCHES = ("bound", "first-order")  # RMAD-TRPO's line-search objectives (docs/math.md §4.1)
 

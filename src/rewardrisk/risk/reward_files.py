@@ -89,16 +89,21 @@ def episodes_from_frame(frame: pd.DataFrame, source: str = "data", horizon: int 
     dup = keys.duplicated()
     if dup.any():
         row = _first(dup.to_numpy())
-        raise RewardRiskError(f"{source}: episode {_plain(keys.episode.iloc[row - 2])} has step {int(step[row - 2])} twice "
-                              f"(row {row})")  # fmt: skip
+        raise RewardRiskError(
+            f"{source}: episode {_plain(keys.episode.iloc[row - 2])} has step {int(step[row - 2])} twice (row {row})"
+        )
     counts = keys.groupby("episode", sort=False)["step"].agg(["max", "size"])
     gappy = counts[counts["max"] != counts["size"] - 1]
     if len(gappy):
         ep = gappy.index[0]
-        raise RewardRiskError(f"{source}: episode {_plain(ep)} has gaps: its steps must run 0..L-1 (found "
-                              f"{int(gappy.loc[ep, 'size'])} steps, last {int(gappy.loc[ep, 'max'])})")  # fmt: skip
+        raise RewardRiskError(
+            f"{source}: episode {_plain(ep)} has gaps: its steps must run 0..L-1 (found "
+            f"{int(gappy.loc[ep, 'size'])} steps, last {int(gappy.loc[ep, 'max'])})"
+        )
     if horizon is not None and int(step.max()) >= horizon:
-        raise RewardRiskError(f"{source}: step {int(step.max())} is beyond --horizon {horizon} (steps run 0..{horizon - 1})")
+        raise RewardRiskError(
+            f"{source}: step {int(step.max())} is beyond --horizon {horizon} (steps run 0..{horizon - 1})"
+        )
     rewards, lengths, ids = pad_episodes(keys["episode"].to_numpy(), step, reward)
     return EpisodeBatch(rewards=rewards, lengths=lengths, episode_ids=ids)
 
@@ -108,7 +113,9 @@ def _numeric(column: pd.Series, name: str, source: str) -> np.ndarray:
     bad = values.isna() & column.notna()
     if bad.any():
         row = _first(bad.to_numpy())
-        raise RewardRiskError(f"{source}: column {name} must be numeric; got {_plain(column.iloc[row - 2])} at row {row}")
+        raise RewardRiskError(
+            f"{source}: column {name} must be numeric; got {_plain(column.iloc[row - 2])} at row {row}"
+        )
     return values.to_numpy(dtype=float)
 
 

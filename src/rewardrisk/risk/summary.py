@@ -15,25 +15,51 @@ are dicts keyed by alpha as written by `format_alpha`.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.errors import (
+    RewardRiskError,
+    check_alpha,
+    check_finite,
+    check_gamma,
+    check_lam,
+    check_nonnegative,
+    check_positive,
+)
 from rewardrisk.risk import measures as m
-from rewardrisk.errors import RewardRiskError, check_alpha, check_finite, check_gamma, check_lam, check_nonnegative, check_positive
 from rewardrisk.risk.occupancy import discount_sum, episode_sample
 
 DEFAULT_ALPHAS = (0.05, 0.1, 0.25, 0.5, 1.0)
 
 REWARD_MEASURES = (
-    "expected_reward", "rmad", "mean_rmad", "mean_sign_deviation", "volatility", "mean_volatility",
-    "rvar", "rcvar", "semi_rmad", "semi_volatility", "mean_sqrt_volatility", "mean_sqrt_semi_volatility", "entropic",
-)  # fmt: skip
+    "expected_reward",
+    "rmad",
+    "mean_rmad",
+    "mean_sign_deviation",
+    "volatility",
+    "mean_volatility",
+    "rvar",
+    "rcvar",
+    "semi_rmad",
+    "semi_volatility",
+    "mean_sqrt_volatility",
+    "mean_sqrt_semi_volatility",
+    "entropic",
+)
 RETURN_MEASURES = (
-    "return_mean", "return_mad", "return_mean_mad", "return_variance", "return_mean_variance",
-    "return_var", "return_cvar", "return_semi_variance", "return_std",
-)  # fmt: skip
+    "return_mean",
+    "return_mad",
+    "return_mean_mad",
+    "return_variance",
+    "return_mean_variance",
+    "return_var",
+    "return_cvar",
+    "return_semi_variance",
+    "return_std",
+)
 PER_ALPHA = ("rvar", "rcvar", "return_var", "return_cvar")
 
 
@@ -70,8 +96,10 @@ def measure_episodes(
     try:
         rewards = np.asarray(rewards, dtype=float)
     except (ValueError, TypeError):
-        raise RewardRiskError("rewards must be a rectangular [episodes, steps] array of numbers; pad ragged episodes "
-                              "(any value past an episode's end) and give their lengths=") from None  # fmt: skip
+        raise RewardRiskError(
+            "rewards must be a rectangular [episodes, steps] array of numbers; pad ragged episodes "
+            "(any value past an episode's end) and give their lengths="
+        ) from None
     if rewards.ndim != 2 or rewards.size == 0:
         raise RewardRiskError(f"rewards must be a non-empty [episodes, steps] matrix, got shape {rewards.shape}")
     check_finite(rewards, "rewards")

@@ -22,8 +22,7 @@ def tail_value(transformed_absorbing_reward, gamma, tail_length):
     return transformed_absorbing_reward * discount_sum(gamma, 0, tail_length)
 
 
-def gae(rewards, values, last_value, terminated, truncated, tail_values, gamma, gae_lambda, cut=None,
-        cut_values=None):  # fmt: skip
+def gae(rewards, values, last_value, terminated, truncated, tail_values, gamma, gae_lambda, cut=None, cut_values=None):
     """Advantages and value targets, all channels at once.
 
     Args:

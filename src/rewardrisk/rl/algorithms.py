@@ -13,7 +13,8 @@ every objective trains with either optimiser:
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -37,8 +38,9 @@ class Algorithm:
     def objective_name(self) -> str:
         return getattr(self.objective, "name", "custom")
 
-    def make_objective(self, level=None, *, iteration=0, curriculum_tau=None, offset: bool = True,
-                       line_search: str = "bound") -> o.Objective:  # fmt: skip
+    def make_objective(
+        self, level=None, *, iteration=0, curriculum_tau=None, offset: bool = True, line_search: str = "bound"
+    ) -> o.Objective:
         """The objective at risk level `level` (traced or not) in iteration `iteration`.
 
         RCVaR: the curriculum (docs/math.md §3.3) when `curriculum_tau` is given,

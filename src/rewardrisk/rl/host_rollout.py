@@ -85,11 +85,23 @@ class HostSegment(NamedTuple):
 class HostRollout:
     """A vector of wrapped envs of one HostEnv, kept running between segments."""
 
-    def __init__(self, env, policy, n_envs: int, gamma: float, seed: int, *, asynchronous: bool = False,
-                 normalize_obs: bool = False, obs_norm: ObsNorm | None = None):  # fmt: skip
+    def __init__(
+        self,
+        env,
+        policy,
+        n_envs: int,
+        gamma: float,
+        seed: int,
+        *,
+        asynchronous: bool = False,
+        normalize_obs: bool = False,
+        obs_norm: ObsNorm | None = None,
+    ):
         self.env, self.policy, self.n_envs, self.gamma = env, policy, n_envs, float(gamma)
         self.vec = env.vector_env(n_envs, asynchronous)
-        self.norm = (obs_norm if obs_norm is not None else init_obs_norm(env.observation_size)) if normalize_obs else None
+        self.norm = (
+            (obs_norm if obs_norm is not None else init_obs_norm(env.observation_size)) if normalize_obs else None
+        )
         raw, _ = self.vec.reset(seed=int(seed))
         self._raw = np.asarray(raw, np.float64)
         self._observe_raw(self._raw)
@@ -151,11 +163,17 @@ class HostRollout:
         episode_return = self._episode_returns(reward, time, terminated | truncated, terminated, tail)
         action = packed[..., :n_act] if self._continuous else packed[..., 0].astype(np.int32)
         trans = Transition(
-            obs=jnp.asarray(np.stack(obs_l)), action=jnp.asarray(action), log_prob=jnp.asarray(packed[..., n_act]),
-            reward=jnp.asarray(reward, jnp.float32), time=jnp.asarray(time, jnp.int32),
-            terminated=jnp.asarray(terminated), truncated=jnp.asarray(at_horizon),
-            value=jnp.asarray(packed[..., n_act + 1 :]), episode_return=jnp.asarray(episode_return, jnp.float32),
-            tail_reward=jnp.asarray(tail, jnp.float32))  # fmt: skip
+            obs=jnp.asarray(np.stack(obs_l)),
+            action=jnp.asarray(action),
+            log_prob=jnp.asarray(packed[..., n_act]),
+            reward=jnp.asarray(reward, jnp.float32),
+            time=jnp.asarray(time, jnp.int32),
+            terminated=jnp.asarray(terminated),
+            truncated=jnp.asarray(at_horizon),
+            value=jnp.asarray(packed[..., n_act + 1 :]),
+            episode_return=jnp.asarray(episode_return, jnp.float32),
+            tail_reward=jnp.asarray(tail, jnp.float32),
+        )
         last_value = self._values(critic_params, self.observation())
         if cut_value is None:
             cut_value = np.zeros(packed.shape[:2] + (packed.shape[-1] - n_act - 1,), np.float32)

@@ -75,8 +75,9 @@ def ppo_update(params, opt_state, optimizer, policy, batch: Batch, key, cfg: PPO
         return (optax.apply_updates(params, updates), opt_state), info
 
     n = batch.log_prob.shape[0]
-    (params, opt_state), info = minibatch_epochs(minibatch_step, (params, opt_state), key, n, cfg.minibatch_size,
-                                                 cfg.n_epochs)  # fmt: skip
+    (params, opt_state), info = minibatch_epochs(
+        minibatch_step, (params, opt_state), key, n, cfg.minibatch_size, cfg.n_epochs
+    )
     return params, opt_state, jax.tree.map(jnp.mean, info)
 
 

@@ -81,10 +81,10 @@ def rollout(env, policy, policy_params, critic_params, carry: EnvCarry, key, n_s
         action = policy.sample(k_act, dist)
         log_prob = policy.log_prob(dist, action)
         value = critic(critic_params, carry.obs)
-        new, reward, terminated, truncated, time, ep_return, tail, _ = step_envs(env, k_env, carry, action, gamma,
-                                                                                  env_params)
-        return new, Transition(carry.obs, action, log_prob, reward, time, terminated, truncated, value, ep_return,
-                               tail)  # fmt: skip
+        new, reward, terminated, truncated, time, ep_return, tail, _ = step_envs(
+            env, k_env, carry, action, gamma, env_params
+        )
+        return new, Transition(carry.obs, action, log_prob, reward, time, terminated, truncated, value, ep_return, tail)
 
     carry, transitions = jax.lax.scan(one_step, carry, jax.random.split(key, n_steps))
     return transitions, carry, critic(critic_params, carry.obs)

@@ -20,7 +20,8 @@ The direction's advantage and L come from the objective (RMAD-TRPO has its own).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -147,6 +148,7 @@ def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_
 
 def fit_critic(critic_params, opt_state, optimizer, obs, targets, key, cfg: TRPOConfig):
     """Step 5: vf_iters epochs of Adam on the squared error, minibatches of 64."""
+
     def loss(params, idx):
         return jnp.mean(jnp.sum((critic(params, obs[idx]) - targets[idx]) ** 2, axis=-1))
 
@@ -156,8 +158,9 @@ def fit_critic(critic_params, opt_state, optimizer, obs, targets, key, cfg: TRPO
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state), value
 
-    (critic_params, opt_state), losses = minibatch_epochs(minibatch_step, (critic_params, opt_state), key, obs.shape[0],
-                                                          cfg.minibatch_size, cfg.vf_iters)  # fmt: skip
+    (critic_params, opt_state), losses = minibatch_epochs(
+        minibatch_step, (critic_params, opt_state), key, obs.shape[0], cfg.minibatch_size, cfg.vf_iters
+    )
     return critic_params, opt_state, jnp.mean(losses)
 
 
@@ -181,6 +184,7 @@ class TRPO:
         k_critic, k_fisher = jax.random.split(key)
         line_search = lambda ratio, advantages: objective.surrogate(ratio, advantages, stats)  # noqa: E731
         policy_params, info = trpo_policy_step(self.policy, policy_params, batch, self.config, line_search, k_fisher)
-        critic_params, state, value_loss = fit_critic(critic_params, state, self._adam(),
-                                                      batch.obs, batch.targets, k_critic, self.config)  # fmt: skip
+        critic_params, state, value_loss = fit_critic(
+            critic_params, state, self._adam(), batch.obs, batch.targets, k_critic, self.config
+        )
         return policy_params, critic_params, state, {**info, "value_loss": value_loss}

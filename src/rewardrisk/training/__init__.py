@@ -7,6 +7,20 @@ from rewardrisk.training.presets import PAPER, PAPER_LEVELS, paper_config
 from rewardrisk.training.runner import RunsResult, TrainResult, train, train_runs
 from rewardrisk.training.trainer import RunnerState, Trainer, default_n_envs, make_policy
 
-__all__ = ["PAPER", "PAPER_LEVELS", "RunnerState", "RunsResult", "TrainConfig", "TrainResult", "Trainer",
-           "available_cores", "default_n_envs", "make_policy", "paper_config", "train", "train_runs", "use_cpu_devices",
-           "validate_config"]
+__all__ = [
+    "PAPER",
+    "PAPER_LEVELS",
+    "RunnerState",
+    "RunsResult",
+    "TrainConfig",
+    "TrainResult",
+    "Trainer",
+    "available_cores",
+    "default_n_envs",
+    "make_policy",
+    "paper_config",
+    "train",
+    "train_runs",
+    "use_cpu_devices",
+    "validate_config",
+]

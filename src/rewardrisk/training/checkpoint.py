@@ -24,12 +24,26 @@ TRAINING_FILE = "training.npz"
 # --- training state, between chunks --------------------------------------------------
 
 
-def save_training(directory, config, levels, seeds, state, iterations_done: int, history: list[dict],
-                  algorithm: str | None = None, file: str = TRAINING_FILE) -> None:  # fmt: skip
+def save_training(
+    directory,
+    config,
+    levels,
+    seeds,
+    state,
+    iterations_done: int,
+    history: list[dict],
+    algorithm: str | None = None,
+    file: str = TRAINING_FILE,
+) -> None:
     metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]} if history else {}
-    meta = {"config": config.to_dict(), "levels": np.asarray(levels).tolist(), "seeds": np.asarray(seeds).tolist(),
-            "iterations_done": iterations_done, "metric_names": sorted(metrics),
-            "algorithm": algorithm or config.algo}  # fmt: skip
+    meta = {
+        "config": config.to_dict(),
+        "levels": np.asarray(levels).tolist(),
+        "seeds": np.asarray(seeds).tolist(),
+        "iterations_done": iterations_done,
+        "metric_names": sorted(metrics),
+        "algorithm": algorithm or config.algo,
+    }
     save_arrays(Path(directory) / file, (state, [metrics[k] for k in sorted(metrics)]), meta)
 
 
@@ -39,9 +53,12 @@ def load_training(directory, config, levels, seeds, algorithm: str | None = None
     if not path.exists():
         return None
     leaves, meta = load_arrays(path)
-    same = (meta["config"] == json.loads(json.dumps(config.to_dict()))
-            and np.allclose(meta["levels"], levels) and meta["seeds"] == np.asarray(seeds).tolist()
-            and meta.get("algorithm", config.algo) == (algorithm or config.algo))  # fmt: skip
+    same = (
+        meta["config"] == json.loads(json.dumps(config.to_dict()))
+        and np.allclose(meta["levels"], levels)
+        and meta["seeds"] == np.asarray(seeds).tolist()
+        and meta.get("algorithm", config.algo) == (algorithm or config.algo)
+    )
     if not same:
         raise RewardRiskError(f"{path}: a checkpoint of another training is there; use another directory")
     return leaves, meta

@@ -6,10 +6,10 @@ import dataclasses
 
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError, check_alpha, check_gamma
+from rewardrisk.risk.objectives import LINE_SEARCHES
 from rewardrisk.rl import get_algorithm
 from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.trpo import TRPOConfig
-from rewardrisk.risk.objectives import LINE_SEARCHES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,14 +36,14 @@ class TrainConfig:
     normalize_obs: bool = False  # host envs: running mean/std observation normalisation
     vectorization: str = "sync"  # host envs: "sync" (this process) or "async" (one subprocess per env)
 
-    def replace(self, **changes) -> "TrainConfig":
+    def replace(self, **changes) -> TrainConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "TrainConfig":
+    def from_dict(cls, data: dict) -> TrainConfig:
         data = dict(data)
         data["ppo"] = PPOConfig(**data.get("ppo", {}))
         data["trpo"] = TRPOConfig(**data.get("trpo", {}))
@@ -60,13 +60,17 @@ def validate_config(config: TrainConfig, env=None) -> None:
     if config.vectorization not in VECTORIZATIONS:
         raise RewardRiskError(f"vectorization must be one of {', '.join(VECTORIZATIONS)}, got {config.vectorization!r}")
     if config.normalize_obs and not getattr(env, "host", False):
-        raise RewardRiskError(f"normalize_obs applies to gymnasium envs; {config.env} is a JAX env with bounded observations")
+        raise RewardRiskError(
+            f"normalize_obs applies to gymnasium envs; {config.env} is a JAX env with bounded observations"
+        )
     if config.surrogate_weights not in SURROGATE_WEIGHTS:
-        raise RewardRiskError(f"surrogate_weights must be one of {', '.join(SURROGATE_WEIGHTS)}, "
-                              f"got {config.surrogate_weights!r}")  # fmt: skip
+        raise RewardRiskError(
+            f"surrogate_weights must be one of {', '.join(SURROGATE_WEIGHTS)}, got {config.surrogate_weights!r}"
+        )
     if config.rmad_line_search not in LINE_SEARCHES:
-        raise RewardRiskError(f"rmad_line_search must be one of {', '.join(LINE_SEARCHES)}, "
-                              f"got {config.rmad_line_search!r}")  # fmt: skip
+        raise RewardRiskError(
+            f"rmad_line_search must be one of {', '.join(LINE_SEARCHES)}, got {config.rmad_line_search!r}"
+        )
     get_algorithm(config.algo)
     for name in ("total_steps", "batch_size"):
         if getattr(config, name) < 1:
@@ -79,8 +83,10 @@ def validate_config(config: TrainConfig, env=None) -> None:
         if getattr(config, name) is not None and getattr(config, name) <= 0:
             raise RewardRiskError(f"{name} must be > 0, got {getattr(config, name)}")
     check_alpha(config.metric_alpha, "metric_alpha")
-    for section, fields in (("ppo", ("n_epochs", "minibatch_size")),
-                            ("trpo", ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample"))):
+    for section, fields in (
+        ("ppo", ("n_epochs", "minibatch_size")),
+        ("trpo", ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample")),
+    ):
         for name in fields:
             value = getattr(getattr(config, section), name)
             if not isinstance(value, int) or value < 1:

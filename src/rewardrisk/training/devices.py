@@ -47,8 +47,11 @@ def use_cpu_devices(n: int | None = None) -> int:
     if _backends_started():
         have = jax.local_device_count()
         if have != n:
-            warnings.warn(f"JAX already started with {have} device(s); keeping them (use_cpu_devices({n}) "
-                          "must come before JAX's first computation)", stacklevel=2)  # fmt: skip
+            warnings.warn(
+                f"JAX already started with {have} device(s); keeping them (use_cpu_devices({n}) "
+                "must come before JAX's first computation)",
+                stacklevel=2,
+            )
         return have
     jax.config.update("jax_num_cpu_devices", n)  # the CPU platform's; an accelerator keeps its own
     return n
@@ -62,8 +65,9 @@ def training_devices(n_runs: int, devices: int | None = None) -> list:
         try:
             devices = int(os.environ[DEVICES_VARIABLE])
         except ValueError:
-            raise RewardRiskError(f"{DEVICES_VARIABLE} must be a whole number >= 1, got "
-                                  f"{os.environ[DEVICES_VARIABLE]!r}") from None  # fmt: skip
+            raise RewardRiskError(
+                f"{DEVICES_VARIABLE} must be a whole number >= 1, got {os.environ[DEVICES_VARIABLE]!r}"
+            ) from None
     if devices is not None and devices < 1:
         raise RewardRiskError(f"devices must be >= 1, got {devices}")
     count = len(local) if devices is None else min(devices, len(local))

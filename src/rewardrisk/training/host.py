@@ -34,8 +34,18 @@ def env_seed(seed: int, iteration: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0])
 
 
-def train_host_runs(trainer, run_levels, run_seeds, *, progress=True, chunks=20, checkpoint_dir=None, on_chunk=None,
-                    init_params=None, on_resume=None):  # fmt: skip
+def train_host_runs(
+    trainer,
+    run_levels,
+    run_seeds,
+    *,
+    progress=True,
+    chunks=20,
+    checkpoint_dir=None,
+    on_chunk=None,
+    init_params=None,
+    on_resume=None,
+):
     """-> (state with leaves stacked [n_runs, ...], metrics {name: [n_runs, iterations]}, wall seconds)."""
     config = trainer.config
     total, n_runs = trainer.n_iterations, len(run_seeds)
@@ -51,8 +61,9 @@ def train_host_runs(trainer, run_levels, run_seeds, *, progress=True, chunks=20,
             if checkpoint_dir is not None:
                 resumed = checkpoint.load_training(checkpoint_dir, config, [level], [seed], trainer.algo.name, file)
                 if resumed is not None:
-                    state, done, history = checkpoint.restore_state(trainer.init(jax.random.PRNGKey(int(seed))),
-                                                                    resumed)  # fmt: skip
+                    state, done, history = checkpoint.restore_state(
+                        trainer.init(jax.random.PRNGKey(int(seed))), resumed
+                    )
                     history = [{k: v[0] for k, v in h.items()} for h in history]  # stored [1, iterations]
                     if on_resume is not None:
                         on_resume(done, total)
@@ -62,8 +73,21 @@ def train_host_runs(trainer, run_levels, run_seeds, *, progress=True, chunks=20,
                     state = warm_start(state, init_params)
             bar.advance(done * trainer.batch_size)
             if done < total:
-                state, history = _train_one(trainer, update, state, float(level), int(seed), done, total, chunk,
-                                            history, bar, checkpoint_dir, file, on_chunk)  # fmt: skip
+                state, history = _train_one(
+                    trainer,
+                    update,
+                    state,
+                    float(level),
+                    int(seed),
+                    done,
+                    total,
+                    chunk,
+                    history,
+                    bar,
+                    checkpoint_dir,
+                    file,
+                    on_chunk,
+                )
             states.append(state)
             histories.append({k: np.concatenate([h[k] for h in history]) for k in history[0]})
     stacked = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *states)
@@ -73,9 +97,16 @@ def train_host_runs(trainer, run_levels, run_seeds, *, progress=True, chunks=20,
 
 def _train_one(trainer, update, state, level, seed, done, total, chunk, history, bar, checkpoint_dir, file, on_chunk):
     config = trainer.config
-    rollout = HostRollout(trainer.env, trainer.policy, trainer.n_envs, trainer.gamma, env_seed(seed, done),
-                          asynchronous=config.vectorization == "async", normalize_obs=config.normalize_obs,
-                          obs_norm=state.env)  # fmt: skip
+    rollout = HostRollout(
+        trainer.env,
+        trainer.policy,
+        trainer.n_envs,
+        trainer.gamma,
+        env_seed(seed, done),
+        asynchronous=config.vectorization == "async",
+        normalize_obs=config.normalize_obs,
+        obs_norm=state.env,
+    )
     level_arr = jnp.asarray(level, jnp.float32)
     try:
         while done < total:
@@ -83,8 +114,15 @@ def _train_one(trainer, update, state, level, seed, done, total, chunk, history,
             for _ in range(chunk):
                 key, k_roll, k_update = jax.random.split(state.key, 3)
                 segment = rollout.collect(state.policy_params, state.critic_params, k_roll, trainer.n_steps)
-                state, metrics = update(state._replace(key=key), segment.transitions, segment.last_value, level_arr,
-                                        k_update, segment.cut, segment.cut_value)  # fmt: skip
+                state, metrics = update(
+                    state._replace(key=key),
+                    segment.transitions,
+                    segment.last_value,
+                    level_arr,
+                    k_update,
+                    segment.cut,
+                    segment.cut_value,
+                )
                 state = state._replace(env=rollout.norm)
                 chunk_metrics.append(jax.device_get(metrics))
                 bar.advance(trainer.batch_size)
@@ -92,12 +130,12 @@ def _train_one(trainer, update, state, level, seed, done, total, chunk, history,
             history.append({k: np.stack([np.asarray(m[k]) for m in chunk_metrics]) for k in chunk_metrics[0]})
             if checkpoint_dir is not None:
                 stored = [{k: v[None] for k, v in h.items()} for h in history]
-                checkpoint.save_training(checkpoint_dir, config, [level], [seed], state, done, stored,
-                                         trainer.algo.name, file)  # fmt: skip
+                checkpoint.save_training(
+                    checkpoint_dir, config, [level], [seed], state, done, stored, trainer.algo.name, file
+                )
             if on_chunk is not None:
                 on_chunk(done * trainer.batch_size, total * trainer.batch_size)
             interrupts.check()
     finally:
         rollout.close()
     return state, history
-

@@ -8,29 +8,92 @@ from rewardrisk.rl.trpo import TRPOConfig
 from rewardrisk.training.config import TrainConfig
 
 PAPER = {
-    "bandit": dict(total_steps=500_000, batch_size=400, log_std_init=-2.0, trainable_std=False, mean_bias=0.8,
-                   max_kl=0.01, trpo_ent=0.0, vf_iters=10, ppo_ent=0.0),
-    "noisy-point-reacher": dict(total_steps=2_000_000, batch_size=2000, gamma=0.9, log_std_init=-2.0,
-                                trainable_std=False, max_kl=0.005, trpo_ent=0.0, vf_iters=10, ppo_ent=0.0),
-    "point-reacher": dict(total_steps=2_000_000, batch_size=2000, gamma=0.9, log_std_init=-2.0,
-                          trainable_std=False, max_kl=0.005, trpo_ent=0.0, vf_iters=10, ppo_ent=0.0),
+    "bandit": dict(
+        total_steps=500_000,
+        batch_size=400,
+        log_std_init=-2.0,
+        trainable_std=False,
+        mean_bias=0.8,
+        max_kl=0.01,
+        trpo_ent=0.0,
+        vf_iters=10,
+        ppo_ent=0.0,
+    ),
+    "noisy-point-reacher": dict(
+        total_steps=2_000_000,
+        batch_size=2000,
+        gamma=0.9,
+        log_std_init=-2.0,
+        trainable_std=False,
+        max_kl=0.005,
+        trpo_ent=0.0,
+        vf_iters=10,
+        ppo_ent=0.0,
+    ),
+    "point-reacher": dict(
+        total_steps=2_000_000,
+        batch_size=2000,
+        gamma=0.9,
+        log_std_init=-2.0,
+        trainable_std=False,
+        max_kl=0.005,
+        trpo_ent=0.0,
+        vf_iters=10,
+        ppo_ent=0.0,
+    ),
     # RCVaR curriculum: tau = scale (1 - alpha), so each target alpha gets its own schedule (§3.3)
-    "bridge": dict(total_steps=300_000, batch_size=1000, gamma=0.86, max_kl=0.005, trpo_ent=0.01, vf_iters=10,
-                   ppo_ent=0.01, curriculum_scale=10.0),
-    "garden": dict(total_steps=400_000, batch_size=1000, gamma=0.92, max_kl=0.005, trpo_ent=0.01, vf_iters=10,
-                   ppo_ent=0.01, curriculum_scale=40.0),
+    "bridge": dict(
+        total_steps=300_000,
+        batch_size=1000,
+        gamma=0.86,
+        max_kl=0.005,
+        trpo_ent=0.01,
+        vf_iters=10,
+        ppo_ent=0.01,
+        curriculum_scale=10.0,
+    ),
+    "garden": dict(
+        total_steps=400_000,
+        batch_size=1000,
+        gamma=0.92,
+        max_kl=0.005,
+        trpo_ent=0.01,
+        vf_iters=10,
+        ppo_ent=0.01,
+        curriculum_scale=40.0,
+    ),
     # noisy robots (host envs): gamma 0.999 and horizon 500 are the envs'; 16 / 8 envs give whole episodes
-    "hopper": dict(total_steps=12_000_000, batch_size=8000, log_std_init=0.0, trainable_std=True, max_kl=0.005,
-                   trpo_ent=0.0, vf_iters=10, ppo_ent=0.0, curriculum_scale=200.0),
-    "walker": dict(total_steps=48_000_000, batch_size=4000, log_std_init=-1.0, trainable_std=False, max_kl=0.01,
-                   trpo_ent=0.0, vf_iters=10, ppo_ent=0.0, curriculum_scale=200.0),
+    "hopper": dict(
+        total_steps=12_000_000,
+        batch_size=8000,
+        log_std_init=0.0,
+        trainable_std=True,
+        max_kl=0.005,
+        trpo_ent=0.0,
+        vf_iters=10,
+        ppo_ent=0.0,
+        curriculum_scale=200.0,
+    ),
+    "walker": dict(
+        total_steps=48_000_000,
+        batch_size=4000,
+        log_std_init=-1.0,
+        trainable_std=False,
+        max_kl=0.01,
+        trpo_ent=0.0,
+        vf_iters=10,
+        ppo_ent=0.0,
+        curriculum_scale=200.0,
+    ),
     # trading on SPY minute bars: the paper's batch 9352 (8 envs x 1169 steps), gamma 0.999, categorical policy
-    "trading-spy": dict(total_steps=6_000_000, batch_size=9352, gamma=0.999, max_kl=0.005, trpo_ent=0.01,
-                        vf_iters=5, ppo_ent=0.0),
+    "trading-spy": dict(
+        total_steps=6_000_000, batch_size=9352, gamma=0.999, max_kl=0.005, trpo_ent=0.01, vf_iters=5, ppo_ent=0.0
+    ),
     # hourly EUR/USD: 23 decisions a day, ~5k training steps in the whole year, so a smaller batch (ours)
-    "trading-eurusd": dict(total_steps=2_000_000, batch_size=2300, gamma=0.999, max_kl=0.005, trpo_ent=0.01,
-                           vf_iters=5, ppo_ent=0.0),
-}  # fmt: skip
+    "trading-eurusd": dict(
+        total_steps=2_000_000, batch_size=2300, gamma=0.999, max_kl=0.005, trpo_ent=0.01, vf_iters=5, ppo_ent=0.0
+    ),
+}
 PAPER["hopper-mujoco"], PAPER["walker-mujoco"] = PAPER["hopper"], PAPER["walker"]
 # the same robots in JAX; the simulator backend is written into every config, so results record it
 PAPER["hopper-brax"] = dict(PAPER["hopper"], env_kwargs={"backend": "positional"})
@@ -38,10 +101,16 @@ PAPER["walker-brax"] = dict(PAPER["walker"], env_kwargs={"backend": "positional"
 PAPER_FVP_SUBSAMPLE = 5
 
 PAPER_LEVELS = {
-    "bandit": {"lam": [0.0, 0.58, 0.73, 1.2, 10.0], "alpha": [0.9999, 0.75, 0.62, 0.44, 0.1],
-               "beta": [0.0, 0.25, 0.6, 2.0, 10.0]},
-    "noisy-point-reacher": {"lam": [0.0, 0.2, 0.26, 0.45, 1.5], "alpha": [0.9999, 0.95, 0.88, 0.78, 0.2],
-                            "beta": [0.0, 0.1, 0.2, 0.8, 2.0]},
+    "bandit": {
+        "lam": [0.0, 0.58, 0.73, 1.2, 10.0],
+        "alpha": [0.9999, 0.75, 0.62, 0.44, 0.1],
+        "beta": [0.0, 0.25, 0.6, 2.0, 10.0],
+    },
+    "noisy-point-reacher": {
+        "lam": [0.0, 0.2, 0.26, 0.45, 1.5],
+        "alpha": [0.9999, 0.95, 0.88, 0.78, 0.2],
+        "beta": [0.0, 0.1, 0.2, 0.8, 2.0],
+    },
     # grid-worlds: one level each; beta is ours (the paper gives none): inside the safe policy's range
     "bridge": {"lam": [0.5], "alpha": [0.6], "beta": [1.0]},
     "garden": {"lam": [0.55], "alpha": [0.6], "beta": [1.0]},
@@ -51,7 +120,7 @@ PAPER_LEVELS = {
     # trading: the paper's comparison levels
     "trading-spy": {"lam": [0.05], "alpha": [0.98], "beta": [250.0]},
     "trading-eurusd": {"lam": [0.05], "alpha": [0.98], "beta": [250.0]},
-}  # fmt: skip
+}
 PAPER_LEVELS["hopper-mujoco"], PAPER_LEVELS["walker-mujoco"] = PAPER_LEVELS["hopper"], PAPER_LEVELS["walker"]
 PAPER_LEVELS["hopper-brax"], PAPER_LEVELS["walker-brax"] = PAPER_LEVELS["hopper"], PAPER_LEVELS["walker"]
 
@@ -63,8 +132,12 @@ def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
     ppo = PPOConfig(ent_coef=p.pop("ppo_ent", 0.0))
     # Fisher-vector products on every 5th sample, as the TRPO of OpenAI baselines and Stable Baselines
     # does: the gaps to the optimum stay those of all samples, at about half the cost (docs/math.md §4)
-    trpo = TRPOConfig(max_kl=p.pop("max_kl", 0.01), ent_coef=p.pop("trpo_ent", 0.0), vf_iters=p.pop("vf_iters", 10),
-                      fvp_subsample=p.pop("fvp_subsample", PAPER_FVP_SUBSAMPLE))  # fmt: skip
+    trpo = TRPOConfig(
+        max_kl=p.pop("max_kl", 0.01),
+        ent_coef=p.pop("trpo_ent", 0.0),
+        vf_iters=p.pop("vf_iters", 10),
+        fvp_subsample=p.pop("fvp_subsample", PAPER_FVP_SUBSAMPLE),
+    )
     if "env_kwargs" in overrides:  # the user's keyword arguments over the env's defaults
         overrides = {**overrides, "env_kwargs": {**p.pop("env_kwargs", {}), **overrides["env_kwargs"]}}
     return TrainConfig(env=env, algo=algo, ppo=ppo, trpo=trpo, **p).replace(**overrides)

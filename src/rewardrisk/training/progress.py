@@ -25,11 +25,16 @@ class StepsProgress:
             return self
         n = self.n_runs
         self._bar = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
             TextColumn("x{task.fields[runs]} runs"),
-            TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+            TextColumn("{task.fields[rate]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
             console=Console(stderr=True),  # stdout is for results (`--json` prints one document there)
-        )  # fmt: skip
+        )
         self._bar.start()
         self._task = self._bar.add_task(self.label, total=self.total, runs=n, rate="")
         self._t0 = time.perf_counter()

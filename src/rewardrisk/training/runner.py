@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -69,9 +69,18 @@ def train(
     seeds = np.asarray(seeds, np.int64)
     if seeds.size == 0:
         raise RewardRiskError("seeds must not be empty")
-    runs = train_runs(config, np.repeat(levels, len(seeds)), np.tile(seeds, len(levels)), progress=progress,
-                      chunks=chunks, checkpoint_dir=checkpoint_dir, algorithm=algorithm, env=env,
-                      on_resume=on_resume, devices=devices)  # fmt: skip
+    runs = train_runs(
+        config,
+        np.repeat(levels, len(seeds)),
+        np.tile(seeds, len(levels)),
+        progress=progress,
+        chunks=chunks,
+        checkpoint_dir=checkpoint_dir,
+        algorithm=algorithm,
+        env=env,
+        on_resume=on_resume,
+        devices=devices,
+    )
     metrics = {k: v.reshape(len(levels), len(seeds), -1) for k, v in runs.metrics.items()}
     return TrainResult(config, levels, seeds, metrics, runs.state, runs.wall_time)
 
@@ -130,9 +139,17 @@ def train_runs(
     if len(run_levels) != len(run_seeds):
         raise RewardRiskError(f"{len(run_levels)} levels for {len(run_seeds)} seeds; give one level per run")
     if trainer.host:  # gymnasium envs: one run after another, each on its own vector of envs
-        state, metrics, wall = train_host_runs(trainer, run_levels, run_seeds, progress=progress, chunks=chunks,
-                                               checkpoint_dir=checkpoint_dir, on_chunk=on_chunk,
-                                               init_params=init_params, on_resume=on_resume)  # fmt: skip
+        state, metrics, wall = train_host_runs(
+            trainer,
+            run_levels,
+            run_seeds,
+            progress=progress,
+            chunks=chunks,
+            checkpoint_dir=checkpoint_dir,
+            on_chunk=on_chunk,
+            init_params=init_params,
+            on_resume=on_resume,
+        )
         return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
     levels_arr = np.asarray(run_levels, np.float32)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(run_seeds))
@@ -167,8 +184,9 @@ def train_runs(
             bar.advance(chunk * trainer.batch_size)
             if checkpoint_dir is not None:
                 state = join_runs(states, n_runs)
-                checkpoint.save_training(checkpoint_dir, config, run_levels, run_seeds, state, done, history,
-                                         trainer.algo.name)  # fmt: skip
+                checkpoint.save_training(
+                    checkpoint_dir, config, run_levels, run_seeds, state, done, history, trainer.algo.name
+                )
             if on_chunk is not None:
                 on_chunk(done * trainer.batch_size, total * trainer.batch_size)
             interrupts.check()
@@ -176,4 +194,3 @@ def train_runs(
     wall = time.perf_counter() - start
     metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]}
     return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
-

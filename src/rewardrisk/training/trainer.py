@@ -23,9 +23,9 @@ from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import occupancy_weights
 from rewardrisk.rl import OPTIMISERS, Algorithm, get_algorithm
 from rewardrisk.rl.advantages import gae, tail_value
+from rewardrisk.rl.host_rollout import init_obs_norm
 from rewardrisk.rl.minibatches import Batch
 from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy, init_critic
-from rewardrisk.rl.host_rollout import init_obs_norm
 from rewardrisk.rl.rollout import reset_envs, rollout
 from rewardrisk.training.config import TrainConfig, validate_config
 
@@ -54,8 +54,9 @@ def default_n_envs(batch_size: int, horizon: int) -> int:
 class Trainer:
     """The pure functions of one training run; see the module docstring."""
 
-    def __init__(self, config: TrainConfig, algorithm: Algorithm | None = None, env=None, *,
-                 flat_optimizer: bool = False):  # fmt: skip
+    def __init__(
+        self, config: TrainConfig, algorithm: Algorithm | None = None, env=None, *, flat_optimizer: bool = False
+    ):
         """`flat_optimizer`: Adam over one flat vector, for programs that train a single run
         (`rl.ppo.flat_adam`; `train_runs` decides)."""
         env = envs.as_env(env) if env is not None else None  # a user's gymnasium env or constructor
@@ -71,8 +72,9 @@ class Trainer:
         self.batch_size = self.n_steps * self.n_envs
         self.n_iterations = max(config.total_steps // self.batch_size, 1)
         settings = getattr(config, self.algo.optimiser)  # config.ppo or config.trpo
-        self.optimiser = OPTIMISERS[self.algo.optimiser](settings, self.policy, self.n_iterations, self.batch_size,
-                                                         flat_optimizer)  # fmt: skip
+        self.optimiser = OPTIMISERS[self.algo.optimiser](
+            settings, self.policy, self.n_iterations, self.batch_size, flat_optimizer
+        )
 
     def init(self, key) -> RunnerState:
         k_pi, k_v, k_env, key = jax.random.split(key, 4)
@@ -93,8 +95,13 @@ class Trainer:
         return None
 
     def objective(self, level, iteration):
-        return self.algo.make_objective(level, iteration=iteration, curriculum_tau=self.curriculum_tau(level),
-                                        offset=self.config.offset, line_search=self.config.rmad_line_search)  # fmt: skip
+        return self.algo.make_objective(
+            level,
+            iteration=iteration,
+            curriculum_tau=self.curriculum_tau(level),
+            offset=self.config.offset,
+            line_search=self.config.rmad_line_search,
+        )
 
     def weighted_sample(self, trans):
         """The batch's rewards and occupancy weights, absorbing tails included (docs/math.md §1.2).
@@ -117,15 +124,26 @@ class Trainer:
             tails = jnp.zeros_like(channels)
         else:
             tails = tail_value(objective.channel_rewards(trans.tail_reward, stats), self.gamma, tail_length[..., None])
-        adv, targets = gae(channels, trans.value, last_value, trans.terminated, trans.truncated, tails,
-                           self.gamma, self.config.gae_lambda, cut, cut_value)  # fmt: skip
+        adv, targets = gae(
+            channels,
+            trans.value,
+            last_value,
+            trans.terminated,
+            trans.truncated,
+            tails,
+            self.gamma,
+            self.config.gae_lambda,
+            cut,
+            cut_value,
+        )
         return adv, targets, stats
 
     def iteration(self, state: RunnerState, level):
         """One rollout on the JAX envs, then `update`."""
         key, k_roll, k_update = jax.random.split(state.key, 3)
-        trans, env_carry, last_value = rollout(self.env, self.policy, state.policy_params, state.critic_params,
-                                               state.env, k_roll, self.n_steps, self.gamma)  # fmt: skip
+        trans, env_carry, last_value = rollout(
+            self.env, self.policy, state.policy_params, state.critic_params, state.env, k_roll, self.n_steps, self.gamma
+        )
         return self.update(state._replace(env=env_carry, key=key), trans, last_value, level, k_update)
 
     def update(self, state: RunnerState, trans, last_value, level, key, cut=None, cut_value=None):
@@ -136,11 +154,18 @@ class Trainer:
         r, w, tail_length = self.weighted_sample(trans)
         adv, targets, stats = self.advantages(objective, trans, last_value, r, w, tail_length, cut, cut_value)
         flat = lambda x: x.reshape((self.batch_size,) + x.shape[2:])  # noqa: E731
-        batch = Batch(obs=flat(trans.obs), action=flat(trans.action), log_prob=flat(trans.log_prob),
-                      advantage=flat(objective.direction_advantage(adv, stats)),
-                      advantages=flat(adv), targets=flat(targets), weight=self.surrogate_weights(w))  # fmt: skip
-        pi, vf, opt_state, info = self.optimiser.update(state.opt_state, state.policy_params, state.critic_params,
-                                                        batch, key, objective, stats)  # fmt: skip
+        batch = Batch(
+            obs=flat(trans.obs),
+            action=flat(trans.action),
+            log_prob=flat(trans.log_prob),
+            advantage=flat(objective.direction_advantage(adv, stats)),
+            advantages=flat(adv),
+            targets=flat(targets),
+            weight=self.surrogate_weights(w),
+        )
+        pi, vf, opt_state, info = self.optimiser.update(
+            state.opt_state, state.policy_params, state.critic_params, batch, key, objective, stats
+        )
         new_state = RunnerState(pi, vf, opt_state, state.env, state.key, state.iteration + 1)
         return new_state, self.metrics(state, objective, trans, r, w, info)
 
@@ -180,6 +205,7 @@ def warm_start(state: RunnerState, init_params, n_runs: int | None = None) -> Ru
     given) replaced by `init_params`, broadcast to n_runs runs when n_runs is given."""
     policy_params, critic_params, obs_norm = init_params
     stack = (lambda x: jnp.broadcast_to(x, (n_runs,) + jnp.shape(x))) if n_runs is not None else (lambda x: x)  # noqa: E731
-    state = state._replace(policy_params=jax.tree.map(stack, policy_params),
-                           critic_params=jax.tree.map(stack, critic_params))  # fmt: skip
+    state = state._replace(
+        policy_params=jax.tree.map(stack, policy_params), critic_params=jax.tree.map(stack, critic_params)
+    )
     return state._replace(env=obs_norm) if obs_norm is not None else state
