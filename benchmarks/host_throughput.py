@@ -25,7 +25,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk import envs
-from rewardrisk.rl.host_rollout import HostRollout
 from rewardrisk.training import Trainer, paper_config, train_runs
 
 SETTINGS = [(1, "sync"), (2, "sync"), (8, "sync"), (8, "async")]
@@ -56,15 +55,12 @@ def steady_rate(name, n_envs, mode, iterations=4):
     trainer = Trainer(config)
     update = jax.jit(trainer.update)
     state = trainer.init(jax.random.PRNGKey(0))
-    host = HostRollout(trainer.env, trainer.policy, trainer.n_envs, trainer.gamma, 0, asynchronous=mode == "async")
+    host = trainer.rollout  # the trainer's HostRollout (config.vectorization picks sync or async)
+    state = state._replace(env=host.open(0, state.env))
     times = []
     for _ in range(iterations + 1):
         start = time.perf_counter()
-        key, k_roll, k_update = jax.random.split(state.key, 3)
-        seg = host.collect(state.policy_params, state.critic_params, k_roll, trainer.n_steps)
-        state, metrics = update(
-            state._replace(key=key), seg.transitions, seg.last_value, jnp.float32(0.5), k_update, seg.cut, seg.cut_value
-        )
+        state, metrics = trainer.iteration(state, jnp.float32(0.5), update)
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - start)
     host.close()

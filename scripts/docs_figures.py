@@ -12,10 +12,9 @@ import io
 import sys
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 from PIL import Image
 
-from rewardrisk.experiments import plots
+from rewardrisk.experiments import figures
 from rewardrisk.experiments.store import ResultsStore
 
 SHOWN = {
@@ -30,16 +29,11 @@ def main(results: Path) -> None:
     OUT.mkdir(exist_ok=True)
     for sweep, kinds in SHOWN.items():
         store = ResultsStore(results / sweep)
-        env_name = store.config()["config"]["env"]
         for kind in kinds:
-            fig = (
-                plots.GRID_DRAW[kind](env_name)
-                if kind in plots.GRID_DRAW
-                else {**plots.DRAW, **plots.FAMILY_DRAW}[kind](store)
-            )
+            spec = figures.FIGURES[kind]
+            fig = spec.drawing()(store.env if spec.of_env else store)
             buffer = io.BytesIO()
             fig.savefig(buffer, format="png", dpi=72, bbox_inches="tight")
-            plt.close(fig)
             path = OUT / f"{sweep.removesuffix('-quick')}-{kind}.png"
             Image.open(buffer).convert("RGB").quantize(colors=96).save(path, optimize=True)  # a third of the bytes
             print(path, f"{path.stat().st_size // 1024} KiB")

@@ -52,6 +52,9 @@ def imports(path: Path):
     """(imported rewardrisk module, line, at module level?) for every import in the file."""
     tree = ast.parse(path.read_text())
     top = {id(node) for node in tree.body}
+    for node in tree.body:  # `if TYPE_CHECKING:` imports: for annotations, never run
+        if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
+            top |= {id(n) for n in node.body}
     package = module_name(path) if path.name == "__init__.py" else module_name(path).rpartition(".")[0]
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -135,6 +138,51 @@ def test_internal_imports_sit_at_the_top_of_modules():
         if not at_top and m not in lazy or (m in lazy and lazy[m] not in (None, target) and not at_top)
     ]
     assert not inside, "\n".join(inside)
+
+
+# the modules that implement a rollout path (and the envs, which are built by type)
+ROLLOUT_IMPLEMENTATIONS = {
+    "rewardrisk.rl.rollout",
+    "rewardrisk.rl.host_rollout",
+    "rewardrisk.training.engines",
+    "rewardrisk.evaluation.episodes",
+    "rewardrisk.evaluation.host",
+}
+PATH_TYPES = {"HostEnv", "FunctionalEnv", "HostRollout", "ScanRollout", "ObsNorm", "EnvCarry"}
+
+
+def path_branches(path: Path):
+    """(line, what) for each place that tells the rollout paths apart by name or type."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Attribute) and node.attr in ("host", "is_host"):
+            yield node.lineno, f".{node.attr}"
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+            args = node.args
+            if node.func.id == "getattr" and len(args) > 1 and getattr(args[1], "value", None) == "host":
+                yield node.lineno, 'getattr(..., "host")'
+            elif node.func.id in ("isinstance", "issubclass") and len(args) > 1:
+                names = {n.id for n in ast.walk(args[1]) if isinstance(n, ast.Name)}
+                names |= {n.attr for n in ast.walk(args[1]) if isinstance(n, ast.Attribute)}
+                if names & PATH_TYPES:
+                    yield node.lineno, f"{node.func.id}(..., {', '.join(sorted(names & PATH_TYPES))})"
+
+
+def test_only_the_rollout_implementations_tell_the_paths_apart():
+    """Above the rollouts, code programs against `envs.Env` and `rl.Rollout`: no branch on
+    whether an env is a gymnasium (host) env, by attribute, name or type."""
+    found = [
+        f"{module_name(path)}:{line}: {what}"
+        for path in sorted(PACKAGE.rglob("*.py"))
+        if module_name(path) not in ROLLOUT_IMPLEMENTATIONS and not module_name(path).startswith("rewardrisk.envs")
+        for line, what in path_branches(path)
+    ]
+    assert not found, "\n".join(found)
+
+
+def test_the_branch_check_sees_a_branch(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("if trainer.host or isinstance(env, HostEnv) or getattr(env, 'host', False):\n    pass\n")
+    assert [what for _, what in path_branches(bad)] == [".host", "isinstance(..., HostEnv)", 'getattr(..., "host")']
 
 
 @pytest.mark.parametrize(

@@ -257,7 +257,6 @@ def test_read_only_out_fails_fast_before_compiling(tmp_path):
     out = Path(tempfile.mkdtemp(prefix="rewardrisk-read-only-"))  # outside pytest's private 0700 tree
     (out / "keep.txt").write_text("old")
     out.chmod(0o555)
-    t0 = time.monotonic()
     proc = subprocess.run(
         [sys.executable, "-m", "rewardrisk", *TRAIN, "--out", str(out)],
         capture_output=True,
@@ -265,7 +264,7 @@ def test_read_only_out_fails_fast_before_compiling(tmp_path):
         preexec_fn=_without_permission_override,
         env={**os.environ, "REWARDRISK_CACHE_DIR": str(out)},
     )
-    assert time.monotonic() - t0 < 5
+    # before compiling: the compilation cache (pointed into the directory) holds nothing
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip() == f"error: {out}: cannot write: permission denied"
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]

@@ -27,7 +27,7 @@ from rewardrisk.envs.wrappers import (
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.host import host_episodes, host_occupancy_samples
 from rewardrisk.rl.host_rollout import HostRollout, init_obs_norm, normalise_obs, update_obs_norm
-from rewardrisk.rl.rollout import rollout
+from rewardrisk.rl.rollout import Segment, rollout
 from rewardrisk.training import TrainConfig, Trainer, train_runs
 
 
@@ -188,12 +188,21 @@ def recorder_env(fall_at=None, horizon=4, absorbing=None):
     return HostEnv(make, name="user:recorder", gamma=0.9, horizon=horizon)
 
 
+def host_segment(env, trainer, state, n_envs, gamma, key, n_steps):
+    """One segment of a fresh host rollout whose envs were reset with seed 0."""
+    rollout = HostRollout(env, trainer.policy, n_envs, gamma)
+    norm = rollout.open(0, rollout.init_state(None))
+    try:
+        return rollout.collect(norm, state.policy_params, state.critic_params, key, n_steps)[0]
+    finally:
+        rollout.close()
+
+
 def test_host_rollout_records_time_returns_and_the_horizon_by_hand():
     env = recorder_env(horizon=3)
     trainer = Trainer(TrainConfig(env=env.name, algo="ppo", batch_size=14, n_envs=2), env=env)
     state = trainer.init(jax.random.PRNGKey(0))
-    host = HostRollout(env, trainer.policy, 2, 0.9, seed=0)
-    seg = host.collect(state.policy_params, state.critic_params, jax.random.PRNGKey(1), 7)
+    seg = host_segment(env, trainer, state, 2, 0.9, jax.random.PRNGKey(1), 7)
     t = seg.transitions
     assert np.asarray(t.time)[:, 0].tolist() == [0, 1, 2, 0, 1, 2, 0]
     assert np.asarray(t.reward)[:, 0].tolist() == [1, 2, 3, 1, 2, 3, 1]
@@ -215,9 +224,7 @@ def test_a_fall_yields_the_analytic_tail_in_statistics_and_advantages():
     config = TrainConfig(env=env.name, algo="ppo", batch_size=4, n_envs=1, gae_lambda=1.0)
     trainer = Trainer(config, env=env)
     state = trainer.init(jax.random.PRNGKey(0))
-    seg = HostRollout(env, trainer.policy, 1, gamma, seed=0).collect(
-        state.policy_params, state.critic_params, jax.random.PRNGKey(1), 4
-    )
+    seg = host_segment(env, trainer, state, 1, gamma, jax.random.PRNGKey(1), 4)
     t = seg.transitions
     assert np.asarray(t.terminated)[:, 0].tolist() == [False, True, False, True]
     tail_steps = T - 1 - 1  # k_e = 1: steps 2..T-1 of the tail
@@ -250,9 +257,7 @@ def test_an_envs_own_truncation_bootstraps_from_the_final_observation():
     env = HostEnv(ShortCut, name="user:cut", gamma=0.9, horizon=5)
     trainer = Trainer(TrainConfig(env=env.name, algo="ppo", batch_size=3, n_envs=1, gae_lambda=1.0), env=env)
     state = trainer.init(jax.random.PRNGKey(0))
-    seg = HostRollout(env, trainer.policy, 1, 0.9, seed=0).collect(
-        state.policy_params, state.critic_params, jax.random.PRNGKey(1), 3
-    )
+    seg = host_segment(env, trainer, state, 1, 0.9, jax.random.PRNGKey(1), 3)
     t = seg.transitions
     assert np.asarray(seg.cut)[:, 0].tolist() == [False, True, False]
     assert not np.asarray(t.truncated).any()
@@ -305,7 +310,7 @@ def test_the_host_path_makes_the_same_update_on_the_same_batch(algo):
     jax_trainer = Trainer(TrainConfig(env="bandit", **base))
     twin = HostEnv(BanditTwin, name="user:bandit-twin", gamma=0.9, horizon=1)
     host_trainer = Trainer(TrainConfig(env=twin.name, **base), env=twin)
-    assert host_trainer.host and not jax_trainer.host
+    assert jax_trainer.rollout.compiled and not host_trainer.rollout.compiled
     state = jax_trainer.init(jax.random.PRNGKey(0))
     trans, _, last_value = rollout(
         jax_trainer.env,
@@ -318,9 +323,9 @@ def test_the_host_path_makes_the_same_update_on_the_same_batch(algo):
         0.9,
     )
     key = jax.random.PRNGKey(2)
-    a, metrics_a = jax_trainer.update(state, trans, last_value, jnp.float32(level), key)
+    a, metrics_a = jax_trainer.update(state, Segment(trans, last_value), jnp.float32(level), key)
     host_state = host_trainer.init(jax.random.PRNGKey(0))
-    b, metrics_b = host_trainer.update(host_state, trans, last_value, jnp.float32(level), key)
+    b, metrics_b = host_trainer.update(host_state, Segment(trans, last_value), jnp.float32(level), key)
     for x, y in zip(
         jax.tree.leaves((a.policy_params, a.critic_params)), jax.tree.leaves((b.policy_params, b.critic_params))
     ):
@@ -408,7 +413,7 @@ def test_agent_learns_saves_and_loads_with_identical_actions(tmp_path):
 
 def test_agent_on_a_bundled_env_uses_the_compiled_path_and_a_users_env_needs_passing_back(tmp_path):
     agent = rewardrisk.Agent("ppo", "bandit", seed=0)
-    assert not agent.trainer.host and agent.config.batch_size == 400  # the paper's preset
+    assert agent.trainer.rollout.compiled and agent.config.batch_size == 400  # the paper's preset
     agent.learn(800, progress=False)
     action, state = agent.predict(np.ones(agent.env.observation_size))
     assert state is None and action.shape == (1,)
@@ -519,10 +524,12 @@ def test_a_host_env_sweep_runs_each_run_in_its_own_process_and_resumes(tmp_path)
     sweep(config, tmp_path, jobs=2, progress=False, echo=lines.append)
     assert policy.stat().st_mtime_ns == before and "4 of 4 runs finished" in lines[0]
     # the fall-rates figure: one bar per algorithm and level, the mean of its seeds' rates and lengths
-    from rewardrisk.experiments import plots
+    from rewardrisk.experiments import figures
+    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
+    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
-    assert "fall-rates" in plots.kinds_for(store.make_env())
-    fig = plots.fall_rates(store)
+    assert "fall-rates" in figures.figures_for(store.env)
+    fig = figures.robots.fall_rates(store)
     rates, lengths = (sorted(p.get_height() for p in ax.patches) for ax in fig.axes)
     assert rates == [1.0, 1.0] and "forward_velocity" not in index  # CartPole reports no velocity
     assert lengths == sorted(index.groupby("algo").episode_length.mean().tolist())

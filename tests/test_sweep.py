@@ -313,12 +313,13 @@ def _lines(ax, style):
 
 def test_figures_show_what_the_sweep_holds(tiny_sweep):
     """The tiny sweep: rmad-ppo at lam 0 and 0.4, rcvar-ppo at alpha 0.5, two seeds each."""
-    import matplotlib.pyplot as plt
 
-    from rewardrisk.experiments import plots
+    from rewardrisk.experiments import figures
+    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
+    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
     store = ResultsStore(tiny_sweep[0])
-    fig = plots.learning_curves(store)
+    fig = figures.training.learning_curves(store)
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == ["rmad-ppo", "rcvar-ppo"] and all(map(_labelled, axes))
     solid = [[ln for ln in ax.get_lines() if ln.get_linestyle() == "-"] for ax in axes]
@@ -329,9 +330,8 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
     assert sorted(ln.get_ydata()[0] for ln in dashed) == pytest.approx(
         sorted(bandit_optimum("rmad", lam)[1] for lam in (0.0, 0.4)), abs=1e-6
     )  # the optima, dashed
-    plt.close(fig)
 
-    fig = plots.frontier(store)
+    fig = figures.policies.frontier(store)
     axes = _visible_axes(fig)
     assert len(axes) == 2 and all(map(_labelled, axes)) and _inside_canvas(fig)
     points = {c.get_label(): c.get_offsets() for c in axes[0].collections}
@@ -343,15 +343,13 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
         sigma = np.sqrt(2) * ((1 - a) ** 2 + 1e-5)  # a deterministic bandit policy is a fixed action: on the curve
         assert J == pytest.approx(1 - a, abs=1e-6) and rmad == pytest.approx(sigma * np.sqrt(2 / np.pi), abs=1e-6)
     assert "exact values" in fig._suptitle.get_text()
-    plt.close(fig)
 
-    fig = plots.rcvar_alpha(store)
+    fig = figures.policies.rcvar_alpha(store)
     (ax,) = _visible_axes(fig)
     assert ax.get_title() == "rcvar-ppo" and _labelled(ax)
     assert [ln.get_label() for ln in ax.get_lines()] == ["alpha=0.5", "best fixed policy"]
-    plt.close(fig)
 
-    fig = plots.histograms(store)
+    fig = figures.policies.histograms(store)
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == ["rmad-ppo lam=0", "rmad-ppo lam=0.4", "rcvar-ppo alpha=0.5"]
     assert all(ax.get_xlabel() == "reward" and ax.get_ylabel() == "density" for ax in axes) and _inside_canvas(fig)
@@ -363,21 +361,20 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
         assert ax.xaxis.get_offset_text().get_text() == ""  # no offset label detached at a corner
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels == ["RCVaR at alpha 0.1", "RCVaR at alpha 0.5", "J (expected reward)", "occupancy-sampled rewards"]
-    plt.close(fig)
 
 
 def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
     """The tiny sweep compares rmad-ppo at lam 0.4 (its [comparison]) with rcvar-ppo at its one level."""
     import shutil
 
-    import matplotlib.pyplot as plt
-
     from rewardrisk.evaluation.optimum import exact_optimum
-    from rewardrisk.experiments import plots
+    from rewardrisk.experiments import figures
+    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
+    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
     store = ResultsStore(tiny_sweep[0])
-    assert plots.comparison_levels(store) == ({"rmad-ppo": 0.4, "rcvar-ppo": 0.5}, True)
-    fig = plots.comparison(store)
+    assert figures.training.comparison_levels(store) == ({"rmad-ppo": 0.4, "rcvar-ppo": 0.5}, True)
+    fig = figures.training.comparison(store)
     axes = _visible_axes(fig)
     assert [ax.get_ylabel() for ax in axes] == ["J: expected reward (training batch)", "RMAD (training batch)"]
     assert all(map(_labelled, axes)) and _inside_canvas(fig)
@@ -403,15 +400,14 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
         "the trained deterministic policy (each seed)",
         "its optimal fixed policy",
     ]
-    plt.close(fig)
     copy = tmp_path / "copy"  # without a [comparison], each algorithm's middle level
     shutil.copytree(tiny_sweep[0], copy)
     meta = json.loads((copy / "sweep.json").read_text())
     meta["config"].pop("comparison")
     (copy / "sweep.json").write_text(json.dumps(meta))
-    assert plots.comparison_levels(ResultsStore(copy)) == ({"rmad-ppo": 0.0, "rcvar-ppo": 0.5}, False)
+    assert figures.training.comparison_levels(ResultsStore(copy)) == ({"rmad-ppo": 0.0, "rcvar-ppo": 0.5}, False)
 
-    fig = plots.optimal_action(store)
+    fig = figures.families.optimal_action(store)
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == ["Mean-RMAD", "RCVaR"] and all(map(_labelled, axes))
     assert _inside_canvas(fig)
@@ -424,9 +420,8 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
     assert len(trained.get_offsets()) == 4  # 2 levels x 2 seeds, at their levels and trained actions
     actions = sorted((r.level, store.evaluation(r)["mean_action"]) for r in store.runs() if r.algo == "rmad-ppo")
     assert np.array(sorted(map(tuple, trained.get_offsets().tolist()))) == pytest.approx(np.array(actions))
-    plt.close(fig)
 
-    fig = plots.criteria(store)
+    fig = figures.families.criteria(store)
     axes = _visible_axes(fig)
     assert len(axes) == 2 and all(map(_labelled, axes)) and _inside_canvas(fig)
     chosen = {c.get_label().split(" optimum")[0]: np.asarray(c.get_offsets()) for c in axes[0].collections}
@@ -436,7 +431,6 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
         sigma = np.sqrt(2) * (J**2 + 1e-5)
         assert points[:, 0] == pytest.approx(sigma * np.sqrt(2 / np.pi), abs=1e-9)
     assert chosen["RCVaR"][:, 1].max() == pytest.approx(1.0) and chosen["Mean-RMAD"][:, 1].max() == pytest.approx(1.0)
-    plt.close(fig)
 
 
 @pytest.mark.parametrize(
@@ -444,12 +438,13 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
     [("bridge", ["short-bridge", "long-bridge", "fall"]), ("garden", ["go-fast", "go-slow", "quit"])],
 )
 def test_grid_figures_show_every_fixed_policy(env_name, policies):
-    import matplotlib.pyplot as plt
 
     from rewardrisk import envs
-    from rewardrisk.experiments import plots
+    from rewardrisk.experiments import figures
+    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
+    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
-    fig = plots.fixed_policies(env_name)
+    fig = figures.grids.fixed_policies(envs.make(env_name))
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == [
         "Mean-RMAD of the fixed policies",
@@ -460,8 +455,7 @@ def test_grid_figures_show_every_fixed_policy(env_name, policies):
     for ax in axes:
         assert [ln.get_label() for ln in ax.get_lines()][:3] == policies
     assert _inside_canvas(fig)
-    plt.close(fig)
-    fig = plots.layout(env_name)
+    fig = figures.grids.layout(envs.make(env_name))
     (ax,) = _visible_axes(fig)
     env = envs.make(env_name)
     routes = ax.get_lines()
@@ -476,22 +470,26 @@ def test_grid_figures_show_every_fixed_policy(env_name, policies):
     assert any("goal (absorbing" in k for k in key) and key[len(cells) :] == [f"route: {p}" for p in policies]
     assert _inside_canvas(fig)
     assert len(ax.texts) == env.n_states  # every cell is labelled with its character
-    plt.close(fig)
 
 
 def test_the_robots_figure_is_refused_where_no_episode_ends_early(tiny_sweep):
-    from rewardrisk.experiments import plots
+    from rewardrisk.experiments import figures
+    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
+    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
     with pytest.raises(RewardRiskError, match="'fall-rates' is for an env whose episodes can end early"):
-        plots.plot("fall-rates", tiny_sweep[0])
+        figures.render.plot("fall-rates", tiny_sweep[0])
 
 
 def test_the_cli_offers_every_figure_and_numbers_read_plainly():
     from rewardrisk import cli
-    from rewardrisk.experiments import plots
+    from rewardrisk.experiments import figures
+    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
+    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
     from rewardrisk.experiments.report import _fmt
 
-    assert cli.FIGURES == plots.ALL_KINDS
+    choices = next(p for p in cli.plot.params if p.name == "kind").type.choices
+    assert list(choices) == ["all", *figures.NAMES]
     assert [_fmt(-0.00001), _fmt(-0.00006), _fmt(0.0), _fmt(float("nan")), _fmt(None)] == [
         "0.0000",
         "-0.0001",
@@ -672,18 +670,17 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     assert "behaviours" in page and page.count("data:image/png;base64,") == len(grid_figures)
     assert {p.stem for p in (out / "figures").glob("*.png")} == set(grid_figures)
 
-    import matplotlib.pyplot as plt
-
-    from rewardrisk.experiments import plots
+    from rewardrisk.experiments import figures
+    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
+    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
     store = ResultsStore(out)
-    fig = plots.frontier(store)  # the trained policies at their exact values, from dynamic programming
+    fig = figures.policies.frontier(store)  # the trained policies at their exact values, from dynamic programming
     points = {c.get_label(): np.asarray(c.get_offsets()) for c in _visible_axes(fig)[0].collections[1:]}
     for run in store.runs():
         ev = store.evaluation(run)
         assert points[run.algo].tolist() == [[ev["exact_rmad"], ev["exact_J"]]]
-    plt.close(fig)
-    fig = plots.criteria(store)
+    fig = figures.families.criteria(store)
     axes = _visible_axes(fig)
     chosen = {c.get_label().split(" optimum")[0]: np.asarray(c.get_offsets()) for c in axes[0].collections[1:]}
     family = store.family()
@@ -691,17 +688,15 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     assert where["fall"] in chosen["Mean-RMAD"].tolist() and where["fall"] in chosen["Mean-Volatility"].tolist()
     assert where["fall"] not in chosen["RCVaR"].tolist()  # RCVaR never chooses to fall (docs/math.md §5)
     assert _inside_canvas(fig) and all(map(_labelled, axes))
-    plt.close(fig)
     with pytest.raises(RewardRiskError, match="'optimal-action' is for an env with a one-parameter family"):
-        plots.plot("optimal-action", out)  # Bridge's fixed policies are named, not a parameter
-    fig = plots.comparison(store)
+        figures.render.plot("optimal-action", out)  # Bridge's fixed policies are named, not a parameter
+    fig = figures.training.comparison(store)
     assert [t.get_text() for t in fig.legends[0].get_texts()] == [
         "ppo (risk-neutral)",
         "rcvar-ppo (alpha=0.6)",
         "the trained deterministic policy (each seed)",
         "its optimal fixed policy",
     ]
-    plt.close(fig)
 
 
 TINY_NPR = """
@@ -727,10 +722,11 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
     """No closed form: the frontier shows Monte Carlo estimates with bootstrap intervals, the
     optimal-action figure the brute-force speed, and each run its speed at the start."""
     import jax
-    import matplotlib.pyplot as plt
 
     from rewardrisk import envs
-    from rewardrisk.experiments import plots
+    from rewardrisk.experiments import figures
+    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
+    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
     out = tmp_path / "out"
     index = sweep(load_config(write_config(tmp_path, TINY_NPR, "npr.toml")), out, progress=False, echo=lambda _: None)
@@ -743,13 +739,12 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
         *_, policy, params = checkpoint.load_policy(store.run_dir(run) / "policy.npz")
         actions = np.array([np.asarray(policy.mode(policy.distribution(params, x)))[0] for x in np.asarray(obs)])
         assert speed == pytest.approx(np.abs(np.clip(actions, -2, 2)).mean(), rel=1e-5)
-    fig = plots.frontier(store)
+    fig = figures.policies.frontier(store)
     axes = _visible_axes(fig)
     assert "Monte Carlo" in fig._suptitle.get_text() and _inside_canvas(fig)
     bars = [c for c in axes[0].containers if c.get_label() == "rmad-ppo"]
     assert len(bars) == 1 and len(bars[0].lines[0].get_xdata()) == 2  # two runs, each with its intervals
-    plt.close(fig)
-    fig = plots.optimal_action(store)
+    fig = figures.families.optimal_action(store)
     (ax,) = _visible_axes(fig)
     assert [ln.get_label() for ln in ax.get_lines()] == ["brute force (201 speeds)"]  # no closed form here
     assert ax.get_ylabel() == "optimal speed" and _inside_canvas(fig)
@@ -757,4 +752,3 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
         [0.0, index.mean_action[0]],
         [0.26, index.mean_action[1]],
     ]
-    plt.close(fig)

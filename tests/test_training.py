@@ -15,7 +15,7 @@ from rewardrisk.cli import main
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
 from rewardrisk.evaluation.optimum import optimum
-from rewardrisk.rl.rollout import rollout
+from rewardrisk.rl.rollout import Segment, rollout
 from rewardrisk.training import Trainer, checkpoint, paper_config, train
 
 
@@ -180,8 +180,9 @@ def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
         trainer.n_steps,
         trainer.gamma,
     )
-    a, _ = trainer.update(state, trans, last_value, jnp.float32(0.6), jax.random.PRNGKey(2))
-    b, _ = flat.update(flat.init(jax.random.PRNGKey(0)), trans, last_value, jnp.float32(0.6), jax.random.PRNGKey(2))
+    segment = Segment(trans, last_value)
+    a, _ = trainer.update(state, segment, jnp.float32(0.6), jax.random.PRNGKey(2))
+    b, _ = flat.update(flat.init(jax.random.PRNGKey(0)), segment, jnp.float32(0.6), jax.random.PRNGKey(2))
     moved = jax.tree.leaves(jax.tree.map(lambda x, y: float(np.abs(x - y).max()), a.policy_params, state.policy_params))
     assert max(moved) > 1e-3
     jax.tree.map(

@@ -31,8 +31,8 @@ from rewardrisk import envs
 from rewardrisk.envs.base import Box
 from rewardrisk.envs.host import USER_PREFIX
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.evaluation.episodes import evaluate_episodes, evaluation_rollout, policy_actor
-from rewardrisk.evaluation.host import batch_actor, host_episodes
+from rewardrisk.evaluation import policy_episodes
+from rewardrisk.evaluation.episodes import evaluate_episodes
 from rewardrisk.io import load_arrays, restore_tree, save_arrays
 from rewardrisk.rl import get_algorithm
 from rewardrisk.rl.host_rollout import ObsNorm, normalise_obs
@@ -79,7 +79,8 @@ class Agent:
         self.policy = self.trainer.policy
         state = self.trainer.init(jax.random.PRNGKey(self.seed))  # what learn() starts from
         self.policy_params, self.critic_params = state.policy_params, state.critic_params
-        self.obs_norm: ObsNorm | None = state.env if self.trainer.host else None
+        # with normalisation (gymnasium envs), the rollout's state is the observation statistics
+        self.obs_norm: ObsNorm | None = state.env if self.config.normalize_obs else None
         self.num_timesteps = 0
         self.metrics: dict[str, np.ndarray] | None = None
         self._trained = False
@@ -132,7 +133,7 @@ class Agent:
         )
         first = lambda tree: jax.tree.map(lambda x: np.asarray(x[0]), tree)  # noqa: E731
         self.policy_params, self.critic_params = first(result.state.policy_params), first(result.state.critic_params)
-        if isinstance(result.state.env, ObsNorm):
+        if self.config.normalize_obs:  # the rollout's state: the observation statistics
             self.obs_norm = ObsNorm(*(np.asarray(x[0], np.float64) for x in result.state.env))
         metrics = {k: v[0] for k, v in result.metrics.items()}
         if self.metrics is not None:
@@ -168,13 +169,15 @@ class Agent:
         if episodes < 1:
             raise RewardRiskError(f"episodes must be >= 1, got {episodes}")
         objective = self.algorithm.make_objective(self.level)
-        if self.trainer.host:
-            eps = host_episodes(
-                self.env, batch_actor(self.policy, self.policy_params, deterministic, self.obs_norm), episodes, seed
-            )
-        else:
-            act = policy_actor(self.policy, self.policy_params, deterministic)
-            eps = jax.device_get(evaluation_rollout(self.env, act, jax.random.PRNGKey(seed), episodes))
+        eps = policy_episodes(
+            self.env,
+            self.policy,
+            self.policy_params,
+            episodes,
+            seed,
+            deterministic=deterministic,
+            obs_norm=self.obs_norm,
+        )
         tail = np.asarray(eps.tail_reward) if self.env.absorbing_termination else None
         kwargs = {"alphas": alphas} if alphas is not None else {}
         out = evaluate_episodes(
@@ -205,7 +208,7 @@ class Agent:
             "num_timesteps": self.num_timesteps,
             "obs_norm": self.obs_norm is not None,
             "trained": self._trained,
-            "env_spec": getattr(self.env, "spec", None) if self.trainer.host else None,
+            "env_spec": getattr(self.env, "spec", None),  # a gymnasium env's, to rebuild it
             "horizon": self.env.horizon,
         }
         save_arrays(path, (self.policy_params, self.critic_params, self.obs_norm), meta)

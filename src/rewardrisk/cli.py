@@ -14,6 +14,7 @@ from importlib import resources
 import click
 
 from rewardrisk.errors import CoherenceWarning, RewardRiskError
+from rewardrisk.experiments import figures  # the registry alone: no matplotlib
 
 EXIT_USAGE = 2
 
@@ -52,19 +53,6 @@ def cli(ctx, no_cache, devices):
 
 
 TRAINING_COMMANDS = {"train", "sweep", "reproduce"}
-FIGURES = (
-    "learning-curves",
-    "comparison",
-    "frontier",
-    "rcvar-alpha",
-    "histograms",
-    "optimal-action",
-    "criteria",
-    "fixed-policies",
-    "layout",
-    "action-map",
-    "fall-rates",
-)  # rewardrisk.experiments.plots.ALL_KINDS, without loading it
 
 
 def compile_cache_dir():
@@ -282,8 +270,7 @@ def train(
     algo, levels = _risk_levels(algo_name, lam, alpha, beta)
     if seeds < 1:
         raise RewardRiskError(f"--seeds must be >= 1, got {seeds}")
-    host = envs.is_host(env_name)
-    default_episodes = 20 if host else getattr(envs.ENVS.get(env_name), "validation_episodes", 2000)
+    default_episodes = envs.env_type(env_name).validation_episodes
     eval_episodes = eval_episodes if eval_episodes is not None else default_episodes
     if eval_episodes < 1:
         raise RewardRiskError(f"--eval-episodes must be >= 1, got {eval_episodes}")
@@ -436,7 +423,7 @@ def sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, addr
 
 
 @cli.command()
-@click.argument("kind", type=click.Choice(["all", *FIGURES]))
+@click.argument("kind", type=click.Choice(["all", *figures.NAMES]))
 @click.argument("results_dir", type=click.Path(file_okay=False))
 def plot(kind, results_dir):
     """Draw figures of a sweep into RESULTS_DIR/figures (PNG and PDF); `all`: every figure its env has.
@@ -453,7 +440,8 @@ def plot(kind, results_dir):
     layout           (garden, bridge) the grid, its key, the fixed policies' routes
     action-map       (trading) positions on each validation day
     """
-    from rewardrisk.experiments.plots import plot as draw
+
+    from rewardrisk.experiments.figures.render import plot as draw
 
     for path in draw(kind, results_dir):
         click.echo(str(path))

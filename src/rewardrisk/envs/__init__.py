@@ -16,12 +16,12 @@ from __future__ import annotations
 
 from rewardrisk.envs import gym_adapter
 from rewardrisk.envs.bandit import Bandit
-from rewardrisk.envs.base import Box, Discrete, EnvState, FunctionalEnv, PolicyFamily, TabularModel
+from rewardrisk.envs.base import Box, Discrete, Env, EnvState, FunctionalEnv, PolicyFamily, TabularModel
 from rewardrisk.envs.brax_robots import BraxRobot, HopperBrax, WalkerBrax
 from rewardrisk.envs.grid import Bridge, Garden, GridWorld
 from rewardrisk.envs.host import ROBOTS, HostEnv
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
-from rewardrisk.envs.registry import ALIASES, ENVS, as_env, canonical, is_host, make
+from rewardrisk.envs.registry import ALIASES, ENVS, as_env, canonical, env_type, make
 
 gym_adapter.register()
 
@@ -34,6 +34,7 @@ __all__ = [
     "BraxRobot",
     "Bridge",
     "Discrete",
+    "Env",
     "EnvState",
     "FunctionalEnv",
     "Garden",
@@ -47,6 +48,6 @@ __all__ = [
     "WalkerBrax",
     "as_env",
     "canonical",
-    "is_host",
+    "env_type",
     "make",
 ]

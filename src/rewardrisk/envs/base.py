@@ -24,14 +24,17 @@ Capabilities (each None / False / empty unless an env has it):
     per-step quantities of `step_info` such as the forward velocity);
   - `evaluation_params`, `evaluation_episode_count`, `evaluation_starts`: the episodes
     it is evaluated on (by default fresh resets of the training distribution; the
-    trading task visits each of its validation days once).
+    trading task visits each of its validation days once);
+  - `normalizable_observations`: whether a run may normalise its observations (gymnasium envs).
+`Env` is the protocol the layers above program against, implemented by `FunctionalEnv`
+and by `envs.host.HostEnv`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -83,6 +86,29 @@ class TabularModel:
     goal: np.ndarray  # [S] bool
 
 
+@runtime_checkable
+class Env(Protocol):
+    """What the layers above see of a task, on either rollout path: a `FunctionalEnv` (stepped by
+    `lax.scan` inside the training program) or an `envs.host.HostEnv` (a gymnasium env stepped on
+    the host). Which path an env takes is its type; the rest are declared capabilities."""
+
+    name: str
+    action_space: Box | Discrete
+    observation_size: int  # including the time-remaining feature
+    horizon: int
+    gamma: float
+    absorbing_reward: float  # paid a step after a termination, until the horizon (docs/math.md §1.2)
+    absorbing_termination: bool  # False: episodes end only at the horizon (no tails to count)
+    evaluation_columns: tuple[str, ...]  # what its evaluations report beyond the measures
+    has_closed_form: bool  # `closed_form(action, objective)` and `closed_form_measures(action)`
+    normalizable_observations: bool  # unbounded observations a run may normalise (`normalize_obs`)
+    validation_episodes: int  # `rewardrisk train`'s default number of evaluation episodes
+
+    def policy_family(self) -> PolicyFamily | None: ...
+
+    def tabular_model(self) -> TabularModel | None: ...
+
+
 class FunctionalEnv:
     """Subclasses implement `_reset(key, params) -> inner`, `_step(...)`, `_observe(inner, params)`."""
 
@@ -104,6 +130,8 @@ class FunctionalEnv:
     # Capabilities (see the module docstring) ---------------------------------------------
     evaluation_columns: tuple[str, ...] = ()
     has_closed_form: bool = False
+    normalizable_observations: bool = False  # bounded observations, scaled by the env itself
+    validation_episodes: int = 2000  # `rewardrisk train`'s default number of evaluation episodes
 
     def policy_family(self) -> PolicyFamily | None:
         return None

@@ -87,11 +87,12 @@ class HostEnv:
     single_instance: bool = False  # an instance was given: one env per run
     spec: dict | None = None  # how to rebuild it (None for a user's constructor or instance)
 
-    host = True  # the trainer's switch: host rollouts instead of lax.scan
-    # capabilities (envs.base): none exact; evaluations report how often episodes terminate (a robot's
-    # falls) and how long they last
+    # capabilities (`envs.base.Env`): none exact; evaluations report how often episodes terminate
+    # (a robot's falls) and how long they last; unbounded observations may be normalised
     evaluation_columns = ("termination_rate", "episode_length")
     has_closed_form = False
+    normalizable_observations = True
+    validation_episodes = 20  # a simulator's episodes are slow
 
     def policy_family(self):
         return None

@@ -22,16 +22,21 @@ from rewardrisk.envs.grid import Bridge, Garden
 from rewardrisk.envs.host import GYM_PREFIX, ROBOTS, USER_PREFIX, HostEnv, make_robot
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
 from rewardrisk.envs.trading import PACKAGED as TRADING
-from rewardrisk.envs.trading import TRADING_PREFIX, make_trading
+from rewardrisk.envs.trading import TRADING_PREFIX, TradingEnv, make_trading
 from rewardrisk.errors import RewardRiskError
 
 ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garden, Bridge, HopperBrax, WalkerBrax)}
 ALIASES = {"mab": "bandit"}
 
 
-def is_host(name: str) -> bool:
-    """Whether env `name` runs on the host (gymnasium) rather than as a JAX env."""
-    return canonical(name) in ROBOTS or name.startswith(GYM_PREFIX)
+def env_type(name: str) -> type[FunctionalEnv] | type[HostEnv]:
+    """The class env `name` is built as, for its declared capabilities, without building it."""
+    key = canonical(name)
+    if key in ROBOTS or key.startswith(GYM_PREFIX):
+        return HostEnv
+    if key in TRADING or key.startswith(TRADING_PREFIX):
+        return TradingEnv
+    return ENVS[key]
 
 
 def canonical(name: str) -> str:

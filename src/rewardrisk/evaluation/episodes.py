@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.envs.base import FunctionalEnv
+from rewardrisk.errors import RewardRiskError
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import episode_sample
 from rewardrisk.risk.summary import DEFAULT_ALPHAS, episode_returns, format_alpha, measure_episodes
@@ -219,3 +221,45 @@ def occupancy_samples(
     _, rewards = jax.lax.scan(one_step, init, jax.random.split(k_run, n_steps))
     out = rewards[env.horizon :].reshape(-1)[:n_samples]
     return np.asarray(out) if as_numpy else out
+
+
+# --- one entry for both rollout paths (the host envs' implementations: `evaluation.host`) ------
+
+
+@functools.singledispatch
+def policy_episodes(env, policy, params, n_episodes: int, seed: int, *, deterministic=True, obs_norm=None):
+    """n_episodes complete episodes of a trained policy on `env` (an env may fix their number:
+    the trading task plays each validation day once); arrays are numpy. `obs_norm`: the
+    observation statistics it was trained with (host envs)."""
+    raise RewardRiskError(f"{type(env).__name__} is not an env rewardrisk can evaluate (a FunctionalEnv or HostEnv)")
+
+
+@policy_episodes.register
+def _(env: FunctionalEnv, policy, params, n_episodes: int, seed: int, *, deterministic=True, obs_norm=None):
+    act = policy_actor(policy, params, deterministic)
+    return jax.device_get(evaluation_rollout(env, act, jax.random.PRNGKey(seed), n_episodes))
+
+
+@functools.singledispatch
+def run_evaluations(env, policy, policy_params, obs_norms, n_episodes: int, n_samples: int, gamma: float, seed: int):
+    """Every run's deterministic and stochastic episodes and occupancy-sampled rewards of the
+    deterministic policy (leaves of `policy_params`, and of `obs_norms` where given, stacked
+    [n_runs, ...]) -> (episodes, episodes, samples [n_runs, n_samples]), each stacked [n_runs, ...]."""
+    raise RewardRiskError(f"{type(env).__name__} is not an env rewardrisk can evaluate (a FunctionalEnv or HostEnv)")
+
+
+@run_evaluations.register
+def _(env: FunctionalEnv, policy, policy_params, obs_norms, n_episodes: int, n_samples: int, gamma: float, seed: int):
+    """The runs at once, in vmapped programs."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), jax.tree.leaves(policy_params)[0].shape[0])
+
+    def run(params, key, deterministic):
+        return evaluation_rollout(env, policy_actor(policy, params, deterministic), key, n_episodes)
+
+    def samples(params, key):
+        act = policy_actor(policy, params, True)
+        return occupancy_samples(env, act, key, n_samples, gamma, env_params=env.evaluation_params, as_numpy=False)
+
+    det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
+    sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
+    return det, sto, jax.jit(jax.vmap(samples))(policy_params, keys)

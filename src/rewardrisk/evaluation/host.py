@@ -12,8 +12,9 @@ import gymnasium
 import jax
 import numpy as np
 
+from rewardrisk.envs.host import HostEnv
 from rewardrisk.envs.wrappers import OccupancySampler
-from rewardrisk.evaluation.episodes import Episodes
+from rewardrisk.evaluation.episodes import Episodes, policy_episodes, run_evaluations
 from rewardrisk.rl.host_rollout import env_action, normalise_obs
 
 
@@ -94,3 +95,23 @@ def host_occupancy_samples(env, act, n_samples: int, gamma: float, seed: int, n_
     finally:
         vec.close()
     return np.asarray(out[:n_samples])
+
+
+@policy_episodes.register
+def _(env: HostEnv, policy, params, n_episodes: int, seed: int, *, deterministic=True, obs_norm=None):
+    return host_episodes(env, batch_actor(policy, params, deterministic, obs_norm), n_episodes, seed)
+
+
+@run_evaluations.register
+def _(env: HostEnv, policy, policy_params, obs_norms, n_episodes: int, n_samples: int, gamma: float, seed: int):
+    """Run by run on the host, each with its observation statistics; stacked like the JAX path's."""
+    n_runs = jax.tree.leaves(policy_params)[0].shape[0]
+    det, sto, samples = [], [], []
+    for i in range(n_runs):
+        params = jax.tree.map(lambda x: x[i], policy_params)
+        norm = None if obs_norms is None else jax.tree.map(lambda x: np.asarray(x[i], np.float64), obs_norms)
+        det.append(host_episodes(env, batch_actor(policy, params, True, norm), n_episodes, seed + i))
+        sto.append(host_episodes(env, batch_actor(policy, params, False, norm), n_episodes, seed + n_runs + i))
+        samples.append(host_occupancy_samples(env, batch_actor(policy, params, True, norm), n_samples, gamma, seed + i))
+    stack = lambda eps: jax.tree.map(lambda *xs: np.stack(xs), *eps)  # noqa: E731
+    return stack(det), stack(sto), np.stack(samples)

@@ -23,8 +23,9 @@ from rewardrisk.risk import measures as m
 from rewardrisk.rl import get_algorithm
 
 
-def has_optimum(env_name: str, **env_kwargs) -> bool:
-    env = envs.make(env_name, **env_kwargs)
+def has_optimum(env) -> bool:
+    """Whether `env` (an env, or a name) has fixed policies to find the optimum among."""
+    env = envs.as_env(env)
     return env.policy_family() is not None or env.tabular_model() is not None
 
 
@@ -35,9 +36,9 @@ def family(env):
     return fam
 
 
-def exact_policy_atoms(env_name: str) -> dict:
-    """name -> exact occupancy reward distribution (r, w) of each named fixed policy."""
-    model = envs.make(env_name).tabular_model()
+def exact_policy_atoms(env) -> dict:
+    """name -> exact occupancy reward distribution (r, w) of each named fixed policy of `env` (or a name)."""
+    model = envs.as_env(env).tabular_model()
     return {name: model_distribution(model, pi) for name, pi in model.policies.items()}
 
 
@@ -45,10 +46,10 @@ def _levels(algo, levels):
     return levels if algo.risk_param else [0.0]
 
 
-def exact_policy_values(env_name, algo_name, levels) -> tuple[list[str], np.ndarray]:
+def exact_policy_values(env, algo_name, levels) -> tuple[list[str], np.ndarray]:
     """Exact objective of each named fixed policy at every level -> (names, [L, P]), vmapped over levels."""
     algo = get_algorithm(algo_name)
-    atoms = exact_policy_atoms(env_name)
+    atoms = exact_policy_atoms(env)
     with jax.enable_x64(True):
         grid = jnp.asarray(np.asarray(_levels(algo, levels), np.float64))
         values = [
@@ -58,9 +59,9 @@ def exact_policy_values(env_name, algo_name, levels) -> tuple[list[str], np.ndar
     return list(atoms), np.asarray(values).T
 
 
-def fixed_policy_values(env_name, algo_name, levels, *, n_episodes=20_000, seed=0, gamma=None):
+def fixed_policy_values(env, algo_name, levels, *, n_episodes=20_000, seed=0, gamma=None):
     """Monte Carlo objective of every member of the env's fixed-policy family at every level -> [L, P]."""
-    env = envs.make(env_name)
+    env = envs.as_env(env)
     algo = get_algorithm(algo_name)
     fam = family(env)
     gamma = env.gamma if gamma is None else gamma
@@ -75,14 +76,15 @@ def fixed_policy_values(env_name, algo_name, levels, *, n_episodes=20_000, seed=
     return np.asarray(per_policy).T
 
 
-def optimum(env_name, algo_name, levels, *, n_episodes=20_000, seed=0):
-    """Per level: the best fixed policy's parameter and value (and the exact optimum where there is one)."""
-    env = envs.make(env_name)
+def optimum(env, algo_name, levels, *, n_episodes=20_000, seed=0):
+    """Per level: the best fixed policy's parameter and value (and the exact optimum where there is one);
+    `env` is an env, or a name built with its defaults."""
+    env = envs.as_env(env)
     algo = get_algorithm(algo_name)
     out_levels = levels if algo.risk_param else [None]
     head = {"env": env.name, "algo": algo_name, "risk_param": algo.risk_param}
     if env.tabular_model() is not None:
-        names, values = exact_policy_values(env_name, algo_name, levels)
+        names, values = exact_policy_values(env, algo_name, levels)
         rows = [
             {
                 "level": level,
@@ -94,7 +96,7 @@ def optimum(env_name, algo_name, levels, *, n_episodes=20_000, seed=0):
         ]
         return {**head, "param": "policy", "grid": names, "values": values.tolist(), "optimum": rows, "exact": True}
     fam = family(env)
-    values = fixed_policy_values(env_name, algo_name, levels, n_episodes=n_episodes, seed=seed)
+    values = fixed_policy_values(env, algo_name, levels, n_episodes=n_episodes, seed=seed)
     rows = []
     for i, level in enumerate(out_levels):
         best = int(np.argmax(values[i]))
@@ -114,18 +116,18 @@ def closed_form_optimum(env, objective, resolution: int = 100_001) -> dict:
     return {"exact_action": float(grid[best]), "exact_value": float(values[best])}
 
 
-def exact_optimum(env_name: str, algo_name: str, level) -> dict:
+def exact_optimum(env, algo_name: str, level) -> dict:
     """{exact_action, exact_value}: the closed-form optimum of an algorithm's objective at one level."""
     objective = get_algorithm(algo_name).make_objective(0.0 if level is None else level)
-    return closed_form_optimum(envs.make(env_name), objective)
+    return closed_form_optimum(envs.as_env(env), objective)
 
 
-def family_measures(env_name, alphas, *, n_episodes=20_000, seed=0, gamma=None) -> dict:
-    """J, RMAD, volatility and RCVaR on `alphas` of every fixed policy of the env
+def family_measures(env, alphas, *, n_episodes=20_000, seed=0, gamma=None) -> dict:
+    """J, RMAD, volatility and RCVaR on `alphas` of every fixed policy of `env` (or a name)
     (the frontier the trained policies are drawn against)."""
-    env = envs.make(env_name)
+    env = envs.as_env(env)
     if env.tabular_model() is not None:
-        ms = {k: exact_measures(r, w, alphas=alphas) for k, (r, w) in exact_policy_atoms(env_name).items()}
+        ms = {k: exact_measures(r, w, alphas=alphas) for k, (r, w) in exact_policy_atoms(env).items()}
         return {
             "param": "policy",
             "grid": list(ms),

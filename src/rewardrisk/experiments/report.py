@@ -12,7 +12,8 @@ import html
 import math
 from pathlib import Path
 
-from rewardrisk.experiments.plots import CAPTIONS, KINDS, plot
+from rewardrisk.experiments.figures import CAPTIONS
+from rewardrisk.experiments.figures.render import plot
 from rewardrisk.experiments.store import ENV_MEAN_COLUMNS, ResultsStore, summary
 from rewardrisk.io import atomic_write_text
 
@@ -113,4 +114,4 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
     return path
 
 
-__all__ = ["write_report", "KINDS"]
+__all__ = ["write_report"]

@@ -22,15 +22,12 @@ import pandas as pd
 
 from rewardrisk import interrupts
 from rewardrisk.errors import RewardRiskError, quiet_coherence
+from rewardrisk.evaluation import run_evaluations
 from rewardrisk.evaluation.episodes import (
     episodes_sample,
     evaluate_episodes,
-    evaluation_rollout,
-    occupancy_samples,
-    policy_actor,
 )
 from rewardrisk.evaluation.exact import exact_evaluations
-from rewardrisk.evaluation.host import batch_actor, host_episodes, host_occupancy_samples
 from rewardrisk.evaluation.trading import position_evaluations
 from rewardrisk.io import (
     DamagedFile,
@@ -92,40 +89,20 @@ def evaluate_runs(
     docs/math.md §2 with bootstrap intervals, RCVaR on `alphas`, and a histogram of
     occupancy-sampled rewards (§5); the stochastic one its objective; and wherever
     the env allows, an exact score (`evaluation.exact`). Host (gymnasium) envs are
-    evaluated run by run on the host (`evaluation.host`), with each run's
+    evaluated run by run on the host (`evaluation.run_evaluations`), with each run's
     observation statistics `obs_norms` (stacked like the parameters) if it has them.
     """
     trainer = Trainer(config, env=env)
     env, algo, policy = trainer.env, trainer.algo, trainer.policy
     n_runs = len(run_seeds)
-    if trainer.host:
-        det, sto, samples = _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogram_samples, seed)
-    else:
-        keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
-
-        def run(params, key, deterministic):
-            return evaluation_rollout(env, policy_actor(policy, params, deterministic), key, episodes)
-
-        det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
-        sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
-        samples = jax.jit(
-            jax.vmap(
-                lambda p, k: occupancy_samples(
-                    env,
-                    policy_actor(policy, p, True),
-                    k,
-                    histogram_samples,
-                    trainer.gamma,
-                    env_params=env.evaluation_params,
-                    as_numpy=False,
-                )
-            )
-        )(policy_params, keys)
+    det, sto, samples = run_evaluations(
+        env, policy, policy_params, obs_norms, episodes, histogram_samples, trainer.gamma, seed
+    )
     tails = env.absorbing_termination
     objectives = [algo.make_objective(float(level)) for level in run_levels]
-    exact = exact_evaluations(env, policy, policy_params, objectives) if not trainer.host else [{} for _ in objectives]
-    if not trainer.host:  # the trading task: where the policy holds positions on the validation days
-        exact = [e | p for e, p in zip(exact, position_evaluations(env, policy, policy_params))]
+    exact = exact_evaluations(env, policy, policy_params, objectives)  # closed forms, tabular models
+    # the trading task: where the policy holds positions on the validation days
+    exact = [e | p for e, p in zip(exact, position_evaluations(env, policy, policy_params))]
     if "mean_action" in env.evaluation_columns:  # the bandit's action, the Point Reachers' speed
         for row, action in zip(exact, start_actions(env, policy, policy_params, seed)):
             row["mean_action"] = action
@@ -173,21 +150,6 @@ def evaluate_runs(
             row.update(run_det.step_means())  # e.g. the mean forward velocity
         rows.append(row)
     return rows
-
-
-def _host_episodes(trainer, policy_params, obs_norms, n_runs, episodes, histogram_samples, seed):
-    """Each run's deterministic and stochastic episodes and occupancy samples on the host,
-    stacked like the vmapped JAX evaluation's [n_runs, ...]."""
-    det, sto, samples = [], [], []
-    for i in range(n_runs):
-        params = jax.tree.map(lambda x: x[i], policy_params)
-        norm = None if obs_norms is None else jax.tree.map(lambda x: np.asarray(x[i], np.float64), obs_norms)
-        act = lambda deterministic: batch_actor(trainer.policy, params, deterministic, norm)  # noqa: E731
-        det.append(host_episodes(trainer.env, act(True), episodes, seed + i))
-        sto.append(host_episodes(trainer.env, act(False), episodes, seed + n_runs + i))
-        samples.append(host_occupancy_samples(trainer.env, act(True), histogram_samples, trainer.gamma, seed + i))
-    stack = lambda eps: jax.tree.map(lambda *xs: np.stack(xs), *eps)  # noqa: E731
-    return stack(det), stack(sto), np.stack(samples)
 
 
 TRAIN_OUTPUTS = ("training.npz", "metrics.parquet", "evaluation.json", "policies")

@@ -14,6 +14,7 @@ when its evaluation.json exists (written last).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import shutil
 from pathlib import Path
@@ -190,14 +191,15 @@ class ResultsStore:
                 out.extend(Run(a["algo"], risk, lv, int(s)) for s in meta["seeds"])
         return out
 
-    def make_env(self):
-        """The sweep's environment, built with its keyword arguments (a user's price file, ...)."""
+    @functools.cached_property
+    def env(self):
+        """The sweep's environment, built once with its keyword arguments (a user's price file, ...)."""
         meta = self.config()["config"]
         kwargs = meta["algorithms"][0]["config"].get("env_kwargs", {}) if meta["algorithms"] else {}
         return envs.make(meta["env"], **kwargs)
 
     def columns(self) -> list[str]:
-        return INDEX_COLUMNS + list(self.make_env().evaluation_columns)
+        return INDEX_COLUMNS + list(self.env.evaluation_columns)
 
     def index(self) -> pd.DataFrame:
         """One row per run, finished or pending (what index.csv holds)."""

@@ -32,6 +32,7 @@ from rewardrisk.experiments.ray_backend import run_on_ray, session
 from rewardrisk.experiments.store import ResultsStore, group_runs
 from rewardrisk.experiments.units import pending_runs, store_unit, train_unit, unit_runs, write_optimum
 from rewardrisk.io import DirectoryLock, ensure_writable, remove_stale_temporaries
+from rewardrisk.rl import rollout_type
 from rewardrisk.training.devices import available_cores, use_cpu_devices
 
 
@@ -40,7 +41,7 @@ def _env_kwargs(config: ExperimentConfig) -> dict:
 
 
 def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
-    if has_optimum(config.env, **_env_kwargs(config)) and store.family() is None:
+    if has_optimum(envs.make(config.env, **_env_kwargs(config))) and store.family() is None:
         ev = config.evaluation
         store.write_json("optimum/family.json", family_measures(config.env, ev.alphas, n_episodes=ev.optimum_episodes))
 
@@ -151,7 +152,7 @@ def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_p
 def work_units(config: ExperimentConfig, store: ResultsStore) -> list[tuple[str, int | None]]:
     """What one process trains at a time: a JAX env's group (one vmapped program), or one
     unfinished run of a host env (its own vector of envs)."""
-    if not envs.is_host(config.env):
+    if rollout_type(envs.env_type(config.env)).compiled:
         return [(g.algo, None) for g in config.algorithms]
     return [
         (g.algo, i)

@@ -10,19 +10,18 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rewardrisk import interrupts
+from rewardrisk import envs, interrupts
 from rewardrisk.errors import quiet_coherence
 from rewardrisk.evaluation.optimum import has_optimum, optimum
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
 from rewardrisk.experiments.runs import evaluate_runs, runs_frame
 from rewardrisk.experiments.store import ResultsStore, group_runs
 from rewardrisk.io import DamagedFile, write_parquet
-from rewardrisk.rl.host_rollout import ObsNorm
 from rewardrisk.training import checkpoint, train_runs
 
 
 def write_optimum(store: ResultsStore, config: ExperimentConfig, group: AlgorithmRuns) -> None:
-    if not has_optimum(config.env, **group.config.env_kwargs) or store.optimum(group.algo) is not None:
+    if not has_optimum(envs.make(config.env, **group.config.env_kwargs)) or store.optimum(group.algo) is not None:
         return
     levels = list(group.levels) or [0.0]
     with quiet_coherence():
@@ -87,7 +86,7 @@ def train_unit(
         report(algo, 1, 1, len(runs), phase="evaluating")
     ev = config.evaluation
     params = jax.tree.map(np.asarray, result.state.policy_params)
-    norms = result.state.env if isinstance(result.state.env, ObsNorm) else None
+    norms = result.obs_norms()
     with quiet_coherence():
         rows = evaluate_runs(
             group.config,

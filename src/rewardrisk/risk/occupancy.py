@@ -23,11 +23,11 @@ def normalise(w, axis: int = -1):
     return w / jnp.sum(w, axis=axis, keepdims=True)
 
 
-def discount_sum(gamma, start, stop):
-    """sum_{j=start}^{stop-1} gamma^j, elementwise; 0 where stop <= start."""
-    gamma = jnp.asarray(gamma)
-    start = jnp.asarray(start)
-    stop = jnp.maximum(jnp.asarray(stop), start)
+def discount_sum(gamma, start, stop, xp=jnp):
+    """sum_{j=start}^{stop-1} gamma^j, elementwise; 0 where stop <= start (`xp`: jnp, or np on the host)."""
+    gamma = xp.asarray(gamma)
+    start = xp.asarray(start)
+    stop = xp.maximum(xp.asarray(stop), start)
     return (gamma**start - gamma**stop) / (1.0 - gamma)
 
 

@@ -24,8 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk.envs.base import Box
+from rewardrisk.envs.host import HostEnv
 from rewardrisk.rl.networks import critic
-from rewardrisk.rl.rollout import Transition
+from rewardrisk.rl.rollout import Segment, Transition, close_returns, make_rollout
 
 OBS_CLIP = 10.0
 OBS_EPS = 1e-8
@@ -75,42 +76,44 @@ def _action_keys(key, n_steps: int):
     return jax.vmap(lambda k: jax.random.split(k)[0])(jax.random.split(key, n_steps))
 
 
-class HostSegment(NamedTuple):
-    transitions: Transition  # [n_steps, E] each, as jnp arrays
-    last_value: jax.Array  # [E, C]
-    cut: jax.Array  # [n_steps, E] an env's own truncation before the horizon
-    cut_value: jax.Array  # [n_steps, E, C] critic value of the final observation there (0 elsewhere)
-
-
 class HostRollout:
-    """A vector of wrapped envs of one HostEnv, kept running between segments."""
+    """A vector of wrapped envs of one HostEnv, kept running between segments; its
+    state is the observation statistics (an `ObsNorm`, or None without normalisation)."""
+
+    compiled = False
 
     def __init__(
         self,
-        env,
+        env: HostEnv,
         policy,
         n_envs: int,
         gamma: float,
-        seed: int,
         *,
         asynchronous: bool = False,
         normalize_obs: bool = False,
-        obs_norm: ObsNorm | None = None,
     ):
         self.env, self.policy, self.n_envs, self.gamma = env, policy, n_envs, float(gamma)
-        self.vec = env.vector_env(n_envs, asynchronous)
-        self.norm = (
-            (obs_norm if obs_norm is not None else init_obs_norm(env.observation_size)) if normalize_obs else None
-        )
-        raw, _ = self.vec.reset(seed=int(seed))
-        self._raw = np.asarray(raw, np.float64)
-        self._observe_raw(self._raw)
-        self.time = np.zeros(n_envs, np.int64)
-        self.discounted_return = np.zeros(n_envs)
+        self.asynchronous, self.normalize_obs = asynchronous, normalize_obs
+        self.vec = None
+        self.norm: ObsNorm | None = None
         space = env.action_space
         self._continuous = isinstance(space, Box)
         self._act = jax.jit(self._act_fn)
         self._values = jax.jit(critic)
+
+    def init_state(self, key) -> ObsNorm | None:
+        return init_obs_norm(self.env.observation_size) if self.normalize_obs else None
+
+    def open(self, seed: int, state: ObsNorm | None = None) -> ObsNorm | None:
+        """Start the envs, seeded with `seed`; -> the statistics after their first observations."""
+        self.vec = self.env.vector_env(self.n_envs, self.asynchronous)
+        self.norm = (state if state is not None else self.init_state(None)) if self.normalize_obs else None
+        raw, _ = self.vec.reset(seed=int(seed))
+        self._raw = np.asarray(raw, np.float64)
+        self._observe_raw(self._raw)
+        self.time = np.zeros(self.n_envs, np.int64)
+        self.discounted_return = np.zeros(self.n_envs)
+        return self.norm
 
     def _act_fn(self, policy_params, critic_params, obs, key):
         """[E, action + 1 + C]: action, log-probability, values packed in one array (one transfer a step)."""
@@ -126,11 +129,16 @@ class HostRollout:
     def observation(self) -> np.ndarray:
         return normalise_obs(self.norm, self._raw)
 
-    def collect(self, policy_params, critic_params, key, n_steps: int) -> HostSegment:
+    def collect(self, state, policy_params, critic_params, key, n_steps: int) -> tuple[Segment, ObsNorm | None]:
         """n_steps vector steps; keys split as `rollout` splits them (k_act of each step).
 
         The loop only acts and steps; time indices, returns and tails follow in one
-        vectorised pass over the segment."""
+        vectorised pass over the segment. `state`: the statistics `open` or the last
+        segment returned (the rollout keeps them in float64 between steps)."""
+        if self.vec is None:
+            raise RuntimeError("HostRollout.collect before open")
+        if self.normalize_obs:
+            self.norm = state
         E, T = self.n_envs, self.env.horizon
         act_keys = np.asarray(_action_keys(key, n_steps))  # one call for the segment, not one a step
         n_act = 1 if not self._continuous else self.env.action_space.shape[0]
@@ -177,22 +185,33 @@ class HostRollout:
         last_value = self._values(critic_params, self.observation())
         if cut_value is None:
             cut_value = np.zeros(packed.shape[:2] + (packed.shape[-1] - n_act - 1,), np.float32)
-        return HostSegment(trans, last_value, jnp.asarray(cut), jnp.asarray(cut_value))
+        return Segment(trans, last_value, jnp.asarray(cut), jnp.asarray(cut_value)), self.norm
 
     def _episode_returns(self, reward, time, done, terminated, tail):
-        """Each ending episode's discounted return (its absorbing tail included), else 0;
-        the running returns carry over to the next segment."""
-        gamma, T = self.gamma, self.env.horizon
+        """Each ending episode's discounted return (its absorbing tail included), else 0, step by
+        step as the `lax.scan` rollout computes it; the running returns carry over to the next segment."""
         out = np.zeros_like(reward)
         ret = self.discounted_return
         for i in range(reward.shape[0]):
-            ret = ret + gamma ** time[i] * reward[i]
-            if self.env.absorbing_termination:  # sum_{j=k+1}^{T-1} gamma^j of the tail
-                ret = ret + np.where(terminated[i], tail[i] * (gamma ** (time[i] + 1) - gamma**T) / (1 - gamma), 0.0)
-            out[i] = np.where(done[i], ret, 0.0)
-            ret = np.where(done[i], 0.0, ret)
+            ret, out[i] = close_returns(
+                ret,
+                reward[i],
+                time[i],
+                terminated[i],
+                done[i],
+                tail[i],
+                self.gamma,
+                self.env.horizon,
+                self.env.absorbing_termination,
+                np,
+            )
         self.discounted_return = ret
         return out
 
-    def close(self):
-        self.vec.close()
+    def close(self) -> None:
+        if self.vec is not None:
+            self.vec.close()
+            self.vec = None
+
+
+make_rollout.register(HostEnv, HostRollout)

@@ -4,10 +4,7 @@ Defaults: clip 0.2, value coefficient 0.5, Adam 3e-4 decaying linearly to 0,
 10 epochs, minibatch 64, per-minibatch advantage normalisation, global
 gradient-norm clip 0.5. Minibatches are fixed-size (see `minibatches`).
 
-As an optimiser (the interface TRPO shares):
-    opt = PPO(PPOConfig(), policy, n_updates, batch_size)
-    state = opt.init(policy_params, critic_params)
-    policy_params, critic_params, state, info = opt.update(state, policy_params, critic_params, batch, key, objective)
+`PPO` is the optimiser (`rl.optimisers`' interface, which TRPO shares).
 """
 
 from __future__ import annotations
@@ -21,6 +18,7 @@ import optax
 
 from rewardrisk.rl.minibatches import Batch, minibatch_epochs
 from rewardrisk.rl.networks import critic
+from rewardrisk.rl.optimisers import flat_adam, make_optimiser
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,14 +36,6 @@ def make_optimizer(cfg: PPOConfig, n_updates: int, batch_size: int):
     n_minibatches = max(batch_size // cfg.minibatch_size, 1)
     schedule = optax.linear_schedule(cfg.learning_rate, 0.0, n_updates * cfg.n_epochs * n_minibatches)
     return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(schedule, eps=1e-5))
-
-
-def flat_adam(optimizer, flat: bool):
-    """`optimizer` over the parameters raveled into one vector when `flat`: the same update up to the
-    order of the gradient-norm sum, in a few array operations instead of a few per parameter array.
-    That is faster when one run has a device to itself (its small arrays cost per operation, not per
-    element) and slower when many vmapped runs share one (the raveling copies)."""
-    return optax.flatten(optimizer) if flat else optimizer
 
 
 def ppo_loss(params, policy, batch: Batch, cfg: PPOConfig):
@@ -97,8 +87,13 @@ class PPO:
     def init(self, policy_params, critic_params):
         return self._adam().init({"policy": policy_params, "critic": critic_params})
 
-    def update(self, state, policy_params, critic_params, batch: Batch, key, objective, stats=None):
-        """PPO needs only the batch's direction advantage; `objective` and `stats` are the TRPO interface's."""
+    def update(self, state, policy_params, critic_params, batch: Batch, key, line_search=None):
+        """Epochs of clipped steps on the batch's direction advantage (no line search)."""
         params = {"policy": policy_params, "critic": critic_params}
         params, state, info = ppo_update(params, state, self._adam(), self.policy, batch, key, self.config)
         return params["policy"], params["critic"], state, info
+
+
+@make_optimiser.register
+def _(settings: PPOConfig, policy, *, n_updates: int, batch_size: int, flat: bool = False) -> PPO:
+    return PPO(settings, policy, n_updates, batch_size, flat)

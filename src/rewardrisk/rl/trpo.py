@@ -30,7 +30,7 @@ from jax.flatten_util import ravel_pytree
 
 from rewardrisk.rl.minibatches import Batch, minibatch_epochs, shuffled_indices
 from rewardrisk.rl.networks import critic
-from rewardrisk.rl.ppo import flat_adam
+from rewardrisk.rl.optimisers import flat_adam, make_optimiser
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,9 +170,7 @@ class TRPO:
 
     config: TRPOConfig
     policy: Any
-    n_updates: int = 0  # the PPO interface's; TRPO's step size comes from max_kl
-    batch_size: int = 0
-    flat: bool = False  # the critic's Adam over one flat vector (`ppo.flat_adam`)
+    flat: bool = False  # the critic's Adam over one flat vector (`optimisers.flat_adam`)
 
     def _adam(self):
         return flat_adam(make_critic_optimizer(self.config), self.flat)
@@ -180,11 +178,18 @@ class TRPO:
     def init(self, policy_params, critic_params):
         return self._adam().init(critic_params)
 
-    def update(self, state, policy_params, critic_params, batch: Batch, key, objective, stats=None):
+    def update(self, state, policy_params, critic_params, batch: Batch, key, line_search=None):
+        """`line_search(ratio, advantages)`: the objective a step must improve (required)."""
+        if line_search is None:
+            raise TypeError("TRPO.update needs the batch's line-search objective")
         k_critic, k_fisher = jax.random.split(key)
-        line_search = lambda ratio, advantages: objective.surrogate(ratio, advantages, stats)  # noqa: E731
         policy_params, info = trpo_policy_step(self.policy, policy_params, batch, self.config, line_search, k_fisher)
         critic_params, state, value_loss = fit_critic(
             critic_params, state, self._adam(), batch.obs, batch.targets, k_critic, self.config
         )
         return policy_params, critic_params, state, {**info, "value_loss": value_loss}
+
+
+@make_optimiser.register
+def _(settings: TRPOConfig, policy, *, n_updates: int, batch_size: int, flat: bool = False) -> TRPO:
+    return TRPO(settings, policy, flat)  # the step size comes from max_kl, not a schedule

@@ -59,7 +59,7 @@ def validate_config(config: TrainConfig, env=None) -> None:
     env = env if env is not None else envs.make(config.env, **config.env_kwargs)
     if config.vectorization not in VECTORIZATIONS:
         raise RewardRiskError(f"vectorization must be one of {', '.join(VECTORIZATIONS)}, got {config.vectorization!r}")
-    if config.normalize_obs and not getattr(env, "host", False):
+    if config.normalize_obs and not env.normalizable_observations:
         raise RewardRiskError(
             f"normalize_obs applies to gymnasium envs; {config.env} is a JAX env with bounded observations"
         )

@@ -14,19 +14,16 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk import interrupts
 from rewardrisk.errors import RewardRiskError, quiet_coherence
 from rewardrisk.rl import Algorithm
-from rewardrisk.rl.host_rollout import ObsNorm
 from rewardrisk.training import checkpoint
 from rewardrisk.training.config import TrainConfig
-from rewardrisk.training.devices import join_runs, split_runs, training_devices
-from rewardrisk.training.host import train_host_runs
+from rewardrisk.training.engines import make_engine
 from rewardrisk.training.progress import StepsProgress, chunk_length
-from rewardrisk.training.trainer import RunnerState, Trainer, warm_start
+from rewardrisk.training.trainer import RunnerState, Trainer
 
 
 @dataclasses.dataclass
@@ -44,7 +41,7 @@ class TrainResult:
 
     def obs_norms(self):
         """Host envs with observation normalisation: the runs' statistics [R * S, ...]; else None."""
-        return self.state.env if isinstance(self.state.env, ObsNorm) else None
+        return self.state.env if self.config.normalize_obs else None
 
 
 def train(
@@ -96,6 +93,10 @@ class RunsResult:
     state: RunnerState  # leaves [n, ...]
     wall_time: float
 
+    def obs_norms(self):
+        """Host envs with observation normalisation: the runs' statistics [n, ...]; else None."""
+        return self.state.env if self.config.normalize_obs else None
+
 
 def train_runs(
     config: TrainConfig,
@@ -122,10 +123,10 @@ def train_runs(
     every run from one trained agent instead of a fresh initialisation.
     `on_resume(iterations_done, iterations_total)` is called when a checkpoint is resumed.
     After each chunk's checkpoint is a safe point to stop at (`interrupts.check`).
-    On a host (gymnasium) env the runs train one after another (`training.host`).
-    The runs are cut into one block per device (`devices` of the local ones, default all), each
-    block trained by the same compiled program at once; every run's numbers are those of the
-    one-device program.
+    One loop for both rollout paths (`training.engines`): on a JAX env the runs are cut into
+    one block per device (`devices` of the local ones, default all), each block trained by the
+    same compiled program at once, every run's numbers those of the one-device program; on a
+    host (gymnasium) env the runs train one after another, each on its own vector of envs.
     """
     run_seeds = np.asarray(run_seeds, np.int64)
     trainer = Trainer(config, algorithm, env, flat_optimizer=run_seeds.size == 1)  # one run: few, small arrays
@@ -138,59 +139,55 @@ def train_runs(
         run_levels = np.zeros(len(run_seeds))
     if len(run_levels) != len(run_seeds):
         raise RewardRiskError(f"{len(run_levels)} levels for {len(run_seeds)} seeds; give one level per run")
-    if trainer.host:  # gymnasium envs: one run after another, each on its own vector of envs
-        state, metrics, wall = train_host_runs(
-            trainer,
-            run_levels,
-            run_seeds,
-            progress=progress,
-            chunks=chunks,
-            checkpoint_dir=checkpoint_dir,
-            on_chunk=on_chunk,
-            init_params=init_params,
-            on_resume=on_resume,
-        )
-        return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
-    levels_arr = np.asarray(run_levels, np.float32)
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(run_seeds))
-    n_runs, total = len(run_seeds), trainer.n_iterations
+    engine = make_engine(trainer, devices)
+    total, batch = trainer.n_iterations, trainer.batch_size
     chunk = chunk_length(total, chunks)
-    run_chunk = jax.jit(jax.vmap(lambda s, lv: trainer.run(s, lv, chunk)))
-    placed = training_devices(n_runs, devices)
-
-    state, done, history = None, 0, []
-    if checkpoint_dir is not None:
-        resumed = checkpoint.load_training(checkpoint_dir, config, run_levels, run_seeds, trainer.algo.name)
-        if resumed is not None:
-            template = jax.vmap(trainer.init)(keys)
-            state, done, history = checkpoint.restore_state(template, resumed)
-            if on_resume is not None:
-                on_resume(done, total)
-    if state is None:
-        state = jax.jit(jax.vmap(trainer.init))(keys)
-        if init_params is not None:
-            state = warm_start(state, init_params, n_runs)
-    # one block of runs per device, each trained by the same program, all dispatched before any is awaited
-    states = [jax.device_put(block, device) for block, device in zip(split_runs(state, len(placed)), placed)]
-    levels = [jax.device_put(block, device) for block, device in zip(split_runs(levels_arr, len(placed)), placed)]
-
+    groups = engine.groups(len(run_seeds))
+    states, metrics = [], []
     start = time.perf_counter()
-    with StepsProgress(progress, f"{config.algo} on {config.env}", total * trainer.batch_size, n_runs) as bar:
-        bar.advance(done * trainer.batch_size)
-        while done < total:
-            states, metrics = zip(*[run_chunk(s, lv) for s, lv in zip(states, levels)])
-            history.append(join_runs(metrics, n_runs))
-            done += chunk
-            bar.advance(chunk * trainer.batch_size)
+    label = f"{trainer.algo.name} on {trainer.env.name}"
+    with StepsProgress(progress, label, len(groups) * total * batch, len(groups[0])) as bar:
+        for runs in groups:
+            levels, seeds = run_levels[runs], run_seeds[runs]
+            file = engine.checkpoint_file(levels, seeds)
+            state, done, history = None, 0, []
             if checkpoint_dir is not None:
-                state = join_runs(states, n_runs)
-                checkpoint.save_training(
-                    checkpoint_dir, config, run_levels, run_seeds, state, done, history, trainer.algo.name
-                )
-            if on_chunk is not None:
-                on_chunk(done * trainer.batch_size, total * trainer.batch_size)
-            interrupts.check()
-    state = jax.tree.map(jnp.asarray, join_runs(states, n_runs))
+                resumed = checkpoint.load_training(checkpoint_dir, config, levels, seeds, trainer.algo.name, file)
+                if resumed is not None:
+                    state, done, history = checkpoint.restore_state(engine.init(seeds, compiled=False), resumed)
+                    if on_resume is not None:
+                        on_resume(done, total)
+            if state is None:
+                state = engine.init(seeds)
+                if init_params is not None:
+                    state = engine.warm_start(state, init_params, len(seeds))
+            bar.advance(done * batch)
+            if done < total:
+                group = engine.start(state, levels, seeds, done)
+                try:
+                    while done < total:
+                        history.append(group.run(chunk, lambda n: bar.advance(n * batch)))
+                        done += chunk
+                        if checkpoint_dir is not None:
+                            checkpoint.save_training(
+                                checkpoint_dir,
+                                config,
+                                levels,
+                                seeds,
+                                group.state(),
+                                done,
+                                history,
+                                trainer.algo.name,
+                                file,
+                            )
+                        if on_chunk is not None:
+                            on_chunk(done * batch, total * batch)
+                        interrupts.check()
+                    state = group.state()
+                finally:
+                    group.close()
+            states.append(state)
+            metrics.append({k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]})
     wall = time.perf_counter() - start
-    metrics = {k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]}
-    return RunsResult(config, np.asarray(run_levels, float), run_seeds, metrics, state, wall)
+    joined = {k: np.concatenate([m[k] for m in metrics]) for k in metrics[0]}
+    return RunsResult(config, np.asarray(run_levels, float), run_seeds, joined, engine.combine(states), wall)

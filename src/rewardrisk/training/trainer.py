@@ -21,12 +21,11 @@ from rewardrisk import envs
 from rewardrisk.envs import Box
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import occupancy_weights
-from rewardrisk.rl import OPTIMISERS, Algorithm, get_algorithm
+from rewardrisk.rl import Algorithm, Rollout, Segment, get_algorithm, make_rollout
 from rewardrisk.rl.advantages import gae, tail_value
-from rewardrisk.rl.host_rollout import init_obs_norm
 from rewardrisk.rl.minibatches import Batch
 from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy, init_critic
-from rewardrisk.rl.rollout import reset_envs, rollout
+from rewardrisk.rl.optimisers import Optimiser, make_optimiser
 from rewardrisk.training.config import TrainConfig, validate_config
 
 
@@ -34,7 +33,7 @@ class RunnerState(NamedTuple):
     policy_params: Any
     critic_params: Any
     opt_state: Any  # the optimiser's (PPO: Adam over policy and critic; TRPO: the critic's Adam)
-    env: Any  # JAX envs: their EnvCarry; host envs: the observation statistics (ObsNorm) or None
+    env: Any  # the rollout's state: JAX envs' EnvCarry; host envs' observation statistics (ObsNorm) or None
     key: jax.Array
     iteration: jax.Array
 
@@ -58,12 +57,11 @@ class Trainer:
         self, config: TrainConfig, algorithm: Algorithm | None = None, env=None, *, flat_optimizer: bool = False
     ):
         """`flat_optimizer`: Adam over one flat vector, for programs that train a single run
-        (`rl.ppo.flat_adam`; `train_runs` decides)."""
+        (`rl.optimisers.flat_adam`; `train_runs` decides)."""
         env = envs.as_env(env) if env is not None else None  # a user's gymnasium env or constructor
         validate_config(config, env)
         self.config = config
         self.env = env if env is not None else envs.make(config.env, **config.env_kwargs)
-        self.host = getattr(self.env, "host", False)  # a gymnasium env: host rollouts (`training.host`)
         self.algo: Algorithm = algorithm or get_algorithm(config.algo)
         self.policy = make_policy(self.env, config)
         self.gamma = self.env.gamma if config.gamma is None else config.gamma
@@ -71,19 +69,24 @@ class Trainer:
         self.n_steps = config.batch_size // self.n_envs
         self.batch_size = self.n_steps * self.n_envs
         self.n_iterations = max(config.total_steps // self.batch_size, 1)
+        self.rollout: Rollout = make_rollout(
+            self.env,
+            self.policy,
+            self.n_envs,
+            self.gamma,
+            asynchronous=config.vectorization == "async",
+            normalize_obs=config.normalize_obs,
+        )
         settings = getattr(config, self.algo.optimiser)  # config.ppo or config.trpo
-        self.optimiser = OPTIMISERS[self.algo.optimiser](
-            settings, self.policy, self.n_iterations, self.batch_size, flat_optimizer
+        self.optimiser: Optimiser = make_optimiser(
+            settings, self.policy, n_updates=self.n_iterations, batch_size=self.batch_size, flat=flat_optimizer
         )
 
     def init(self, key) -> RunnerState:
         k_pi, k_v, k_env, key = jax.random.split(key, 4)
         pi = self.policy.init(k_pi, self.env.observation_size)
         vf = init_critic(k_v, self.env.observation_size, self.algo.n_channels)
-        if self.host:  # the envs live on the host; the state keeps the observation statistics
-            carry = init_obs_norm(self.env.observation_size) if self.config.normalize_obs else None
-        else:
-            carry = reset_envs(self.env, k_env, self.n_envs)
+        carry = self.rollout.init_state(k_env)
         return RunnerState(pi, vf, self.optimiser.init(pi, vf), carry, key, jnp.zeros((), jnp.int32))
 
     def curriculum_tau(self, level):
@@ -138,21 +141,26 @@ class Trainer:
         )
         return adv, targets, stats
 
-    def iteration(self, state: RunnerState, level):
-        """One rollout on the JAX envs, then `update`."""
+    def iteration(self, state: RunnerState, level, update=None):
+        """One segment from the rollout, then `update` (default `self.update`; the host path passes
+        it jitted, the `lax.scan` path traces it into one program with the rollout)."""
         key, k_roll, k_update = jax.random.split(state.key, 3)
-        trans, env_carry, last_value = rollout(
-            self.env, self.policy, state.policy_params, state.critic_params, state.env, k_roll, self.n_steps, self.gamma
+        segment, env_state = self.rollout.collect(
+            state.env, state.policy_params, state.critic_params, k_roll, self.n_steps
         )
-        return self.update(state._replace(env=env_carry, key=key), trans, last_value, level, k_update)
+        new_state, metrics = (update or self.update)(state._replace(env=env_state, key=key), segment, level, k_update)
+        return new_state._replace(env=env_state), metrics
 
-    def update(self, state: RunnerState, trans, last_value, level, key, cut=None, cut_value=None):
+    def update(self, state: RunnerState, segment: Segment, level, key):
         """Everything after the rollout, shared by both rollout paths: occupancy weights,
         objective statistics, channel rewards, GAE, the optimiser's update.
         `state.key` is already the next iteration's; `key` drives this update."""
+        trans = segment.transitions
         objective = self.objective(level, state.iteration)
         r, w, tail_length = self.weighted_sample(trans)
-        adv, targets, stats = self.advantages(objective, trans, last_value, r, w, tail_length, cut, cut_value)
+        adv, targets, stats = self.advantages(
+            objective, trans, segment.last_value, r, w, tail_length, segment.cut, segment.cut_value
+        )
         flat = lambda x: x.reshape((self.batch_size,) + x.shape[2:])  # noqa: E731
         batch = Batch(
             obs=flat(trans.obs),
@@ -164,7 +172,12 @@ class Trainer:
             weight=self.surrogate_weights(w),
         )
         pi, vf, opt_state, info = self.optimiser.update(
-            state.opt_state, state.policy_params, state.critic_params, batch, key, objective, stats
+            state.opt_state,
+            state.policy_params,
+            state.critic_params,
+            batch,
+            key,
+            line_search=lambda ratio, advantages: objective.surrogate(ratio, advantages, stats),
         )
         new_state = RunnerState(pi, vf, opt_state, state.env, state.key, state.iteration + 1)
         return new_state, self.metrics(state, objective, trans, r, w, info)
@@ -196,7 +209,7 @@ class Trainer:
         }
 
     def run(self, state, level, n_iterations: int):
-        """n_iterations of `iteration` in one `lax.scan` (JAX envs only)."""
+        """n_iterations of `iteration` in one `lax.scan` (a compiled rollout only)."""
         return jax.lax.scan(lambda s, _: self.iteration(s, level), state, None, length=n_iterations)
 
 

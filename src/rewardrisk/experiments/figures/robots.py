@@ -1,0 +1,54 @@
+"""Envs whose episodes can end early (the robots): fall rates, episode lengths, velocity."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib import colormaps
+
+from rewardrisk.experiments.figures import not_for
+from rewardrisk.experiments.figures.common import by_algo, finished, level_label, levels_of, subplots
+from rewardrisk.experiments.store import ResultsStore
+
+FALL_PANELS = (
+    ("termination_rate", "fall rate (episodes that terminate)"),
+    ("episode_length", "episode length (steps)"),
+    ("forward_velocity", "mean forward velocity"),
+)
+
+
+def fall_rates(store: ResultsStore):
+    """Per algorithm and level: how often the trained deterministic policy falls (terminates), how long its
+    episodes last and (where the env reports it) how fast it moves forward; bars the mean over seeds, dots
+    the seeds."""
+    groups = by_algo(finished(store))
+    bars = [
+        (algo, level, [store.evaluation(r) for r in runs if r.level == level])
+        for algo, runs in groups.items()
+        for level in levels_of(runs)
+    ]
+    if "termination_rate" not in bars[0][2][0]:
+        raise not_for("fall-rates", store.config()["config"]["env"])
+    panels = [(key, label) for key, label in FALL_PANELS if key in bars[0][2][0]]
+    fig, axes = subplots(
+        len(panels),
+        1,
+        figsize=(max(6.0, 0.45 * len(bars) + 2), 2.4 * len(panels)),
+        squeeze=False,
+        sharex=True,
+    )
+    colours = {algo: colormaps["tab10"](i % 10) for i, algo in enumerate(groups)}
+    x = np.arange(len(bars))
+    for ax, (key, label) in zip(axes[:, 0], panels):
+        for i, (algo, _, evs) in enumerate(bars):
+            values = [ev[key] for ev in evs]
+            ax.bar(i, np.mean(values), color=colours[algo], alpha=0.6)
+            ax.plot(np.full(len(values), i), values, "k.", ms=4)
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].set_ylim(0, 1.05)
+    names = [f"{algo}\n{level_label(groups[algo][0], level)}" for algo, level, _ in bars]
+    axes[-1, 0].set_xticks(x, names, rotation=60, ha="right", fontsize=7)
+    fig.suptitle(
+        f"falls of the trained deterministic policies on the validation episodes ({store.root.name})", fontsize=10
+    )
+    return fig

@@ -1,0 +1,52 @@
+"""The trading task: the trained policies' positions on the validation days."""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.colors import ListedColormap
+from matplotlib.patches import Patch
+
+from rewardrisk.experiments.figures import not_for
+from rewardrisk.experiments.figures.common import by_algo, finished, level_label, levels_of, panel_grid
+from rewardrisk.experiments.store import ResultsStore
+
+POSITION_COLOURS = (("short", "#d6604d"), ("flat", "#f0f0f0"), ("long", "#4393c3"))
+
+
+def action_map(store: ResultsStore):
+    """Validation days x time of day, coloured by the deterministic policy's position; one panel
+    per algorithm and risk level (its first seed), with the share of flat decisions."""
+    panels = []
+    for runs in by_algo(finished(store)).values():
+        for level in levels_of(runs):
+            run = next(r for r in runs if r.level == level)
+            panels.append((run, level, store.evaluation(run)))
+    if "action_map" not in panels[0][2]:
+        raise not_for("action-map", store.config()["config"]["env"])
+    table = panels[0][2]["action_map"]
+    n_days, n_times = len(table["dates"]), len(table["times"])
+    fig, axes = panel_grid(len(panels), width=4.4, height=max(2.6, 0.07 * n_days + 1.2))
+    cmap = ListedColormap([c for _, c in POSITION_COLOURS])
+    cmap.set_bad("white")
+    for ax, (run, level, ev) in zip(axes, panels):
+        picture = np.full((n_days, n_times), np.nan)
+        for d, positions in enumerate(ev["action_map"]["positions"]):
+            picture[d, : len(positions)] = positions
+        ax.imshow(np.ma.masked_invalid(picture), cmap=cmap, vmin=-1.5, vmax=1.5, aspect="auto", interpolation="nearest")
+        ticks = np.linspace(0, n_times - 1, min(6, n_times)).round().astype(int)
+        ax.set_xticks(ticks, [table["times"][t] for t in ticks], fontsize=7)
+        rows = np.linspace(0, n_days - 1, min(8, n_days)).round().astype(int)
+        ax.set_yticks(rows, [table["dates"][d] for d in rows], fontsize=7)
+        ax.set_title(f"{run.algo} {level_label(run, level)}: flat {ev['flat_share']:.0%}", fontsize=8)
+        ax.set_xlabel("time of day (decision)", fontsize=8)
+        ax.set_ylabel("validation day", fontsize=8)
+    fig.legend(
+        handles=[Patch(facecolor=c, edgecolor="0.5", label=n) for n, c in POSITION_COLOURS],
+        loc="outside lower center",
+        ncols=3,
+        fontsize=8,
+    )
+    fig.suptitle(
+        f"positions of the trained deterministic policies on the validation days ({store.root.name})", fontsize=10
+    )
+    return fig
