@@ -752,3 +752,21 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
         [0.0, index.mean_action[0]],
         [0.26, index.mean_action[1]],
     ]
+
+
+def test_the_store_builds_its_env_once_with_the_configs_keyword_arguments(tmp_path):
+    """The optimum, the family and the figures all read `store.env`: the env as the config builds
+    it (here Bridge with absorbing termination), not a default one rebuilt from its name."""
+    from rewardrisk.evaluation.optimum import family_measures
+    from rewardrisk.experiments.sweep import write_family
+    from rewardrisk.experiments.units import write_optimum
+
+    text = TINY_BRIDGE.replace("[train]\n", "[train]\nenv_kwargs = { absorbing_termination = true }\n")
+    config = load_config(write_config(tmp_path, text, "bridge.toml"))
+    store = ResultsStore(tmp_path / "out")
+    store.open(config)
+    assert store.env is store.env and store.env.absorbing_termination
+    write_family(store, config)
+    write_optimum(store, config, config.algorithms[1])
+    assert store.family() == json.loads(json.dumps(family_measures(store.env, config.evaluation.alphas)))
+    assert store.optimum("rcvar-ppo")["optimum"][0]["policy"] == "long-bridge"  # alpha 0.6: the safe route

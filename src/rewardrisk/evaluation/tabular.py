@@ -12,13 +12,10 @@ R[s, a, s'] (normalised), so every reward-based measure of docs/math.md §2 is e
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rewardrisk import envs
 from rewardrisk.envs import TabularModel
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.risk import measures as m
@@ -108,11 +105,17 @@ def signature(model: TabularModel, policy_tab) -> dict:
     }
 
 
-@functools.cache
-def _fixed_signatures(env_name: str) -> dict:
-    """The fixed policies' signatures, once per env (classify compares every trained policy to them)."""
-    model = envs.make(env_name).tabular_model()
-    return {name: signature(model, pi) for name, pi in model.policies.items()}
+_SIGNATURES: dict[int, tuple[object, dict]] = {}
+
+
+def _fixed_signatures(env) -> dict:
+    """The fixed policies' signatures, once per env object (classify compares every trained policy
+    to them); of the env as built, its keyword arguments included."""
+    cached = _SIGNATURES.get(id(env))
+    if cached is None or cached[0] is not env:
+        model = env.tabular_model()
+        cached = _SIGNATURES[id(env)] = (env, {name: signature(model, pi) for name, pi in model.policies.items()})
+    return cached[1]
 
 
 def classify(env, policy_tab, max_distance: float = 0.25) -> dict:
@@ -125,10 +128,9 @@ def classify(env, policy_tab, max_distance: float = 0.25) -> dict:
     mine = signature(env.tabular_model(), policy_tab)
     keys = ("J", "rmad", "bad_rate")
     distances = {
-        name: float(np.sqrt(sum((mine[k] - ref[k]) ** 2 for k in keys)))
-        for name, ref in _fixed_signatures(env.name).items()
+        name: float(np.sqrt(sum((mine[k] - ref[k]) ** 2 for k in keys))) for name, ref in _fixed_signatures(env).items()
     }
-    nearest = min(distances, key=distances.get)
+    nearest = min(distances, key=lambda name: distances[name])
     if mine["goal_rate"] < 0.05 and mine["bad_rate"] < 0.5:
         behaviour = "stall"
     else:

@@ -36,14 +36,10 @@ from rewardrisk.rl import rollout_type
 from rewardrisk.training.devices import available_cores, use_cpu_devices
 
 
-def _env_kwargs(config: ExperimentConfig) -> dict:
-    return config.algorithms[0].config.env_kwargs if config.algorithms else {}
-
-
 def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
-    if has_optimum(envs.make(config.env, **_env_kwargs(config))) and store.family() is None:
+    if has_optimum(store.env) and store.family() is None:
         ev = config.evaluation
-        store.write_json("optimum/family.json", family_measures(config.env, ev.alphas, n_episodes=ev.optimum_episodes))
+        store.write_json("optimum/family.json", family_measures(store.env, ev.alphas, n_episodes=ev.optimum_episodes))
 
 
 def run_group(
@@ -174,7 +170,8 @@ def _run_parallel(store, config, units, jobs, bar, echo) -> None:
             max_workers=jobs, mp_context=ctx, initializer=_start_worker, initargs=(per_worker,)
         ) as pool:
             pending = {pool.submit(_worker, str(store.root), config, algo, only, messages) for algo, only in units}
-            interrupts.kill_at_once([*getattr(pool, "_processes", {}), manager._process.pid])
+            manager_pid = manager._process.pid  # type: ignore[attr-defined]  # killed with the workers at a second ^C
+            interrupts.kill_at_once([*getattr(pool, "_processes", {}), manager_pid])
             told = False
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)

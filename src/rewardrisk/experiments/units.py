@@ -10,7 +10,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rewardrisk import envs, interrupts
+from rewardrisk import interrupts
 from rewardrisk.errors import quiet_coherence
 from rewardrisk.evaluation.optimum import has_optimum, optimum
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
@@ -21,11 +21,11 @@ from rewardrisk.training import checkpoint, train_runs
 
 
 def write_optimum(store: ResultsStore, config: ExperimentConfig, group: AlgorithmRuns) -> None:
-    if not has_optimum(envs.make(config.env, **group.config.env_kwargs)) or store.optimum(group.algo) is not None:
+    if not has_optimum(store.env) or store.optimum(group.algo) is not None:
         return
     levels = list(group.levels) or [0.0]
     with quiet_coherence():
-        result = optimum(config.env, group.algo, levels, n_episodes=config.evaluation.optimum_episodes)
+        result = optimum(store.env, group.algo, levels, n_episodes=config.evaluation.optimum_episodes)
     result.pop("values")
     store.write_json(Path("optimum") / f"{group.algo}.json", result)
 
