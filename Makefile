@@ -19,6 +19,7 @@ run: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff format --check --quiet .
 	$(VENV)/bin/ruff check --quiet .
+	$(VENV)/bin/mypy
 
 test: lint
 	$(PY) -m pytest -n 2 -q
@@ -49,4 +50,4 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) brax_robots.py --out ../results/bench
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis mutants
+	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis .mypy_cache .ruff_cache mutants

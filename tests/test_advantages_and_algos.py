@@ -291,3 +291,20 @@ def test_check_levels_refuses_what_an_algorithm_does_not_take():
 def test_unknown_algorithm_lists_valid_ones():
     with pytest.raises(RewardRiskError, match="valid: ppo, trpo, rmad-ppo"):
         get_algorithm("sac")
+
+
+def test_one_level_parser_for_the_cli_the_agent_and_configs():
+    """`Algorithm.levels` checks what a user gave, in the user's own spelling."""
+    rmad, ppo = get_algorithm("rmad-ppo"), get_algorithm("ppo")
+    assert rmad.levels(lam=0.5) == (0.5,) and rmad.levels(lam=[0.0, 0.25]) == (0.0, 0.25)
+    assert ppo.levels() is None and ppo.levels(lam=[]) is None
+    with pytest.raises(RewardRiskError, match=r"^algorithm rmad-ppo takes --lam, not --alpha$"):
+        rmad.levels(alpha=[0.5], spelling="--{}")
+    with pytest.raises(RewardRiskError, match=r"^algorithm ppo is risk-neutral and takes no risk level, not lam=$"):
+        ppo.levels(lam=0.1, spelling="{}=")
+    with pytest.raises(RewardRiskError, match=r"^algorithm rmad-ppo needs its risk level: lam \(one or more\)$"):
+        rmad.levels()
+    with pytest.raises(RewardRiskError, match=r"^lam must be a number or a list of numbers, got 'high'$"):
+        rmad.levels(lam="high")
+    with pytest.raises(RewardRiskError, match=r"lam must be >= 0"):
+        rmad.levels(lam=[0.1, -1.0])

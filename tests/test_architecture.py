@@ -4,7 +4,7 @@ Layers, bottom to top (a module may import its own layer and the ones below):
 
     errors, io, interrupts  <  risk  <  envs  <  rl  <  training  <  evaluation  <  experiments, agent, sb3  <  cli
 
-Imports of rewardrisk modules sit at the top of a module; only `cli.py` imports a
+Imports of rewardrisk modules sit at the top of a module; only the `cli` package imports a
 command's layer inside the command, so that `rewardrisk --help` and `measure`
 start without loading the training stack.
 """
@@ -130,12 +130,13 @@ def test_no_import_cycles():
 def test_internal_imports_sit_at_the_top_of_modules():
     # the exceptions: the CLI imports each command's layer inside the command; the package's
     # `__getattr__` imports `rewardrisk.Agent` (JAX, gymnasium) only when asked for
-    lazy = {"rewardrisk.cli": None, "rewardrisk": "rewardrisk.agent"}
+    lazy = {"rewardrisk": "rewardrisk.agent"}
     inside = [
         f"{m}: {target} (line {line})"
         for m, targets in graph().items()
+        if m != "rewardrisk.cli" and not m.startswith("rewardrisk.cli.")
         for target, line, at_top in targets
-        if not at_top and m not in lazy or (m in lazy and lazy[m] not in (None, target) and not at_top)
+        if not at_top and m not in lazy or (m in lazy and lazy[m] != target and not at_top)
     ]
     assert not inside, "\n".join(inside)
 
@@ -245,3 +246,16 @@ def test_nothing_points_outside_the_repository():
             if re.search(r"\.\./shared|SPEC\.md|\bSPEC \d|\bissue #?\d|\bissues? \d", line):
                 bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()[:80]}")
     assert not bad, "\n".join(bad)
+
+
+def test_every_env_column_has_its_display_entry():
+    """The store, the report and the CLI show an env's columns from `evaluation.columns` alone:
+    a column an env declares without an entry there would be dropped from every table."""
+    from rewardrisk.envs import ENVS, HostEnv
+    from rewardrisk.envs.trading import TradingEnv
+    from rewardrisk.evaluation.columns import COLUMNS, known
+
+    for env_type in (*ENVS.values(), HostEnv, TradingEnv):
+        missing = [c for c in env_type.evaluation_columns if c not in COLUMNS]
+        assert not missing, f"{env_type.__name__}: {missing}"
+    assert [c.name for c in known(["bad_rate", "mean_action", "run"])] == ["mean_action", "bad_rate"]

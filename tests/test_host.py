@@ -387,7 +387,7 @@ def test_cli_trains_gymnasium_ids_end_to_end(capsys, tmp_path, env_id, algo, lev
     from rewardrisk.training import checkpoint
 
     *_, norm = checkpoint.load_policy_and_norm(next((tmp_path / "policies").iterdir()))
-    assert norm is not None and norm.count > 2000  # the statistics saw every observation
+    assert norm is not None and norm.n_seen > 2000  # the statistics saw every observation
 
 
 def test_agent_learns_saves_and_loads_with_identical_actions(tmp_path):
@@ -396,7 +396,7 @@ def test_agent_learns_saves_and_loads_with_identical_actions(tmp_path):
     )
     assert agent.config.ppo.learning_rate == 1e-3 and agent.config.normalize_obs
     agent.learn(800, progress=False)
-    assert agent.num_timesteps == 800 and agent.obs_norm.count > 800
+    assert agent.num_timesteps == 800 and agent.obs_norm.n_seen > 800
     obs = np.random.default_rng(0).normal(size=(16, agent.env.observation_size))
     path = agent.save(tmp_path / "agent.npz")
     loaded = rewardrisk.Agent.load(path)
@@ -429,7 +429,7 @@ def test_agent_on_a_bundled_env_uses_the_compiled_path_and_a_users_env_needs_pas
 def test_agent_bad_input():
     with pytest.raises(RewardRiskError, match="needs its risk level: lam"):
         rewardrisk.Agent("rmad-ppo", "bandit")
-    with pytest.raises(RewardRiskError, match="takes alpha, not lam"):
+    with pytest.raises(RewardRiskError, match="takes alpha=, not lam="):
         rewardrisk.Agent("rcvar-ppo", "bandit", lam=0.5)
     with pytest.raises(RewardRiskError, match="unknown hyper-parameter 'lr'.*learning_rate"):
         rewardrisk.Agent("ppo", "bandit", lr=0.1)

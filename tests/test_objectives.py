@@ -171,3 +171,23 @@ def test_bad_parameters():
         o.MeanSqrtSemiVolatility(1.5)
     with pytest.raises(RewardRiskError, match=r"^alpha_bar must lie in \(0, 1\], got 1.5$"):
         o.alpha_curriculum(3, 1.5, 1.0)
+
+
+@pytest.mark.parametrize(
+    "objective",
+    [o.Neutral(), o.MeanRMAD(lam=0.3), o.RCVaR(alpha=0.25), o.MeanVolatility(beta=0.7), o.MeanSqrtVolatility(beta=0.7)],
+    ids=lambda ob: ob.name,
+)
+def test_an_objective_from_a_policys_measures_is_its_value(objective):
+    """`from_measures` (the figures' criteria over fixed policies) agrees with `value` on the sample."""
+    r = jnp.array([[1.0, -0.5, 0.25, 2.0], [0.0, 0.5, -1.0, 1.5]])
+    w = jnp.array([[0.4, 0.3, 0.2, 0.1], [0.25, 0.25, 0.25, 0.25]])
+    measures = {
+        "J": m.expected_reward(r, w),
+        "rmad": m.rmad(r, w),
+        "volatility": m.volatility(r, w),
+        "rcvar": {0.1: m.rcvar(r, w, 0.1), 0.25: m.rcvar(r, w, 0.25)},
+    }
+    assert np.asarray(objective.from_measures(measures)) == pytest.approx(np.asarray(objective.value(r, w)), abs=1e-6)
+    assert o.MeanSqrtSemiVolatility(beta=0.5).from_measures(measures) is None  # needs the semi-volatility
+    assert o.RCVaR(alpha=0.5).from_measures(measures) is None  # an alpha the measures lack

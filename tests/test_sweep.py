@@ -104,7 +104,10 @@ def test_overrides_merge_per_algorithm_and_profile():
         ({"colour": 1}, "unknown top-level key 'colour'; valid: name, description, env"),
         ({"env": "moon"}, "unknown environment 'moon'; valid:"),
         ({"algorithms": {"rmad-sac": {}}}, "unknown algorithm 'rmad-sac' in [algorithms]; valid: ppo, trpo"),
-        ({"algorithms": {"rmad-ppo": {"alpha": [0.5]}}}, "algorithms.rmad-ppo: rmad-ppo takes lam, not alpha"),
+        (
+            {"algorithms": {"rmad-ppo": {"alpha": [0.5]}}},
+            "algorithms.rmad-ppo: algorithm rmad-ppo takes lam, not alpha",
+        ),
         ({"algorithms": {"ppo": {"lam": [0.5]}}}, "ppo is risk-neutral and takes no risk level, not lam"),
         ({"algorithms": {"rcvar-ppo": {"alpha": [1.5]}}}, "alpha must lie in (0, 1]"),
         ({"algorithms": {"rmad-ppo": {"lam": [-1.0]}}}, "lam must be >= 0"),
@@ -482,13 +485,13 @@ def test_the_robots_figure_is_refused_where_no_episode_ends_early(tiny_sweep):
 
 
 def test_the_cli_offers_every_figure_and_numbers_read_plainly():
-    from rewardrisk import cli
+    from rewardrisk.cli.training import plot
     from rewardrisk.experiments import figures
     from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
     from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
     from rewardrisk.experiments.report import _fmt
 
-    choices = next(p for p in cli.plot.params if p.name == "kind").type.choices
+    choices = next(p for p in plot.params if p.name == "kind").type.choices
     assert list(choices) == ["all", *figures.NAMES]
     assert [_fmt(-0.00001), _fmt(-0.00006), _fmt(0.0), _fmt(float("nan")), _fmt(None)] == [
         "0.0000",

@@ -302,9 +302,9 @@ def test_cli_optimum(capsys):
         ),
         (
             ["train", "--env", "bandit", "--algo", "ppo", "--lam", "0.5", "--out", "x"],
-            "takes no risk parameter, not --lam",
+            "is risk-neutral and takes no risk level, not --lam",
         ),
-        (["train", "--env", "bandit", "--algo", "rcvar-ppo", "--out", "x"], "needs --alpha"),
+        (["train", "--env", "bandit", "--algo", "rcvar-ppo", "--out", "x"], "needs its risk level: --alpha"),
         (
             ["train", "--env", "bandit", "--algo", "rcvar-ppo", "--alpha", "1.5", "--out", "x"],
             r"alpha must lie in \(0, 1\]",

@@ -19,7 +19,6 @@ loaded with `Agent.load(path, env=...)`.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
@@ -36,20 +35,24 @@ from rewardrisk.evaluation.episodes import evaluate_episodes
 from rewardrisk.io import load_arrays, restore_tree, save_arrays
 from rewardrisk.rl import get_algorithm
 from rewardrisk.rl.host_rollout import ObsNorm, normalise_obs
-from rewardrisk.rl.ppo import PPOConfig
-from rewardrisk.rl.trpo import TRPOConfig
 from rewardrisk.training import TrainConfig, Trainer, paper_config, train_runs
+from rewardrisk.training.config import TRAIN_FIELDS
 
-_TRAIN_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "total_steps"))
-_OPTIMISER_FIELDS = {
-    "ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
-    "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig)),
-}
 AGENT_FORMAT = 1
 
 
 class Agent:
-    """See the module docstring."""
+    """One risk-averse agent: train, act, evaluate, save (see the module docstring).
+
+    Args:
+      algo: an algorithm name (`ppo`, `rmad-ppo`, `rcvar-trpo`, ...; `rewardrisk.rl.ALGORITHMS`).
+      env: a bundled env's name, `gym:ID`, a robot, a `gymnasium.Env` or a constructor of one.
+      lam, alpha, beta: the risk level, of the one parameter the algorithm takes.
+      seed: the run's seed (parameters, rollouts, action noise).
+      horizon: the episode length of a user's env without a `TimeLimit`.
+      **hyperparameters: `TrainConfig` fields and the algorithm's optimiser fields by name,
+        each checked (`TrainConfig.with_overrides`).
+    """
 
     def __init__(
         self,
@@ -87,38 +90,30 @@ class Agent:
         self._rng = np.random.default_rng([self.seed, 11])
         self._act = jax.jit(self._act_fn, static_argnums=3)
 
-    def _level(self, lam, alpha, beta):
-        given = {k: v for k, v in (("lam", lam), ("alpha", alpha), ("beta", beta)) if v is not None}
-        param = self.algorithm.risk_param
-        wrong = [k for k in given if k != param]
-        if wrong:
-            raise RewardRiskError(
-                f"algorithm {self.algorithm.name} takes {param or 'no risk parameter'}, not {', '.join(wrong)}"
-            )
-        if param is None:
+    def _level(self, lam, alpha, beta) -> float | None:
+        levels = self.algorithm.levels(lam, alpha, beta, spelling="{}=")
+        if levels is None:
             return None
-        if param not in given:
-            raise RewardRiskError(f"algorithm {self.algorithm.name} needs its risk level: {param}=...")
-        (level,) = self.algorithm.check_levels([given[param]])
-        return float(level)
+        if len(levels) != 1:
+            raise RewardRiskError(f"an Agent trains at one risk level; got {len(levels)}: {levels}")
+        return levels[0]
 
     def _configure(self, base: TrainConfig, hyperparameters: dict) -> TrainConfig:
-        optimiser = self.algorithm.optimiser
-        nested, top = {}, {}
-        for name, value in hyperparameters.items():
-            if name in _OPTIMISER_FIELDS[optimiser]:
-                nested[name] = value
-            elif name in _TRAIN_FIELDS:
-                top[name] = value
-            else:
-                valid = ", ".join(sorted(set(_TRAIN_FIELDS) - {"ppo", "trpo"} | set(_OPTIMISER_FIELDS[optimiser])))
-                raise RewardRiskError(f"unknown hyper-parameter {name!r} for {self.algorithm.name}; valid: {valid}")
-        if nested:
-            top[optimiser] = dataclasses.replace(getattr(base, optimiser), **nested)
-        return base.replace(**top)
+        """TrainConfig fields and this algorithm's optimiser fields, by name (`clip=0.1`)."""
+        return base.with_overrides(hyperparameters, flat=True, unknown="hyper-parameter", exclude=("total_steps",))
 
     # --- training -------------------------------------------------------------------------
     def learn(self, total_steps: int, progress: bool = True) -> Agent:
+        """Train for `total_steps` env steps more (rounded to whole iterations) and return self.
+
+        Args:
+          total_steps: env steps of this call; a second call continues from the trained
+            parameters with a fresh learning-rate schedule.
+          progress: show a progress bar (stderr).
+
+        Returns:
+          The agent, trained; `agent.metrics` holds the learning curve, one entry per iteration.
+        """
         if total_steps < 1:
             raise RewardRiskError(f"total_steps must be >= 1, got {total_steps}")
         config = self.config.replace(total_steps=int(total_steps))
@@ -145,7 +140,15 @@ class Agent:
 
     # --- acting ---------------------------------------------------------------------------
     def predict(self, observation, deterministic: bool = True):
-        """-> (action, None) for one observation or a batch [N, obs], as SB3's predict."""
+        """The policy's action, as SB3's `predict`.
+
+        Args:
+          observation: one observation [obs] or a batch [N, obs], as the policy sees it.
+          deterministic: the mean (or most likely) action instead of a sample.
+
+        Returns:
+          (action, None): the action(s), clipped to a Box's bounds.
+        """
         obs = np.asarray(observation, np.float32)
         single = obs.ndim == 1
         if obs.shape[-1] != self.env.observation_size:
@@ -163,9 +166,19 @@ class Agent:
 
     # --- evaluation -----------------------------------------------------------------------
     def evaluate(self, episodes: int = 100, deterministic: bool = True, seed: int = 12345, alphas=None) -> dict:
-        """Every reward- and return-based measure (docs/math.md §2) on `episodes` episodes,
-        the agent's own objective among them (`objective`), with bootstrap intervals. An env may
-        fix the episodes: the trading task plays each validation day once."""
+        """Every reward- and return-based measure (docs/math.md §2) of the trained policy.
+
+        Args:
+          episodes: how many complete episodes (an env may fix them: the trading task plays each
+            validation day once).
+          deterministic: evaluate the mean action instead of the stochastic policy.
+          seed: the episodes' seed.
+          alphas: the RCVaR levels to report (default: docs/math.md §2's grid).
+
+        Returns:
+          A dict: the measures with bootstrap intervals, the agent's own objective (`objective`),
+          `termination_rate`, `episode_length`, any step metrics, and `episodes`.
+        """
         if episodes < 1:
             raise RewardRiskError(f"episodes must be >= 1, got {episodes}")
         objective = self.algorithm.make_objective(self.level)
@@ -197,7 +210,8 @@ class Agent:
 
     # --- files ----------------------------------------------------------------------------
     def save(self, path) -> Path:
-        """Parameters, critic and observation statistics (arrays) with the config (JSON), atomically."""
+        """Write parameters, critic and observation statistics (arrays) with the config (JSON),
+        atomically, to `path`; returns the path. `Agent.load` reads it back."""
         path = Path(path)
         meta = {
             "format": AGENT_FORMAT,
@@ -216,6 +230,15 @@ class Agent:
 
     @classmethod
     def load(cls, path, env: gymnasium.Env | Callable | str | None = None) -> Agent:
+        """An agent saved by `save`, with the stored config whole.
+
+        Args:
+          path: the checkpoint (data only: arrays and JSON, nothing unpickled).
+          env: the env of an agent trained on a user's env (a bundled env is rebuilt by name).
+
+        Returns:
+          The agent, ready to `predict`, `evaluate` or `learn` on.
+        """
         leaves, meta = load_arrays(path)
         if meta.get("format") != AGENT_FORMAT:
             raise RewardRiskError(
@@ -227,9 +250,9 @@ class Agent:
             raise RewardRiskError(
                 f"{path}: the agent was trained on a user's env ({config.env}); pass it: Agent.load(path, env=...)"
             )
-        hyper = {k: getattr(config, k) for k in _TRAIN_FIELDS if k not in ("ppo", "trpo")}
-        hyper.update(dataclasses.asdict(getattr(config, get_algorithm(meta["algo"]).optimiser)))
-        level_kw = {get_algorithm(meta["algo"]).risk_param: meta["level"]} if meta["level"] is not None else {}
+        hyper = {k: getattr(config, k) for k in TRAIN_FIELDS if k != "total_steps"}  # the stored config, whole
+        risk_param = get_algorithm(meta["algo"]).risk_param
+        level_kw = {risk_param: meta["level"]} if risk_param and meta["level"] is not None else {}
         agent = cls(
             meta["algo"],
             env if env is not None else config.env,

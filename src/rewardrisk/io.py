@@ -47,7 +47,7 @@ def write_error(path, err: OSError, replaced: bool = True) -> RewardRiskError:
         errno.EACCES: "permission denied",
         errno.EPERM: "permission denied",
         errno.EROFS: "read-only file system",
-    }.get(err.errno, err.strerror or str(err))
+    }.get(err.errno or 0, err.strerror or str(err))
     kept = "; the files already there are unchanged" if replaced else ""
     return RewardRiskError(f"{path}: cannot write: {reason}{kept}")
 
@@ -182,7 +182,7 @@ def save_arrays(path: str | Path, tree: Any, meta: dict) -> None:
     arrays = {f"leaf_{i}": x for i, x in enumerate(leaves)}
     meta = {**meta, "format": FORMAT, "n_leaves": len(leaves), "sha256": checksum(leaves)}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
-    atomic_write_bytes(path, lambda f: np.savez(f, **arrays))
+    atomic_write_bytes(path, lambda f: np.savez(f, **arrays))  # type: ignore[arg-type]  # numpy's stub types **kwds
 
 
 class DamagedFile(RewardRiskError):

@@ -107,6 +107,7 @@ class RiskRolloutBuffer(RolloutBuffer):
         self.truncated = np.zeros((self.buffer_size, self.n_envs), bool)
 
     def add(self, obs, action, reward, episode_start, value, log_prob) -> None:
+        assert self.clock is not None, "RiskRolloutBuffer is filled by a risk algorithm, which sets its clock"
         self.raw_rewards[self.pos] = self.clock.last_rewards
         self.times[self.pos] = self.clock.last_time
         self.terminated[self.pos] = self.clock.last_terminated
@@ -137,7 +138,7 @@ class _RiskAlgorithm:
             _check_objective(objective, curriculum_tau)
             check_alpha(metric_alpha, "metric_alpha")
             _check_horizon(horizon)
-        self.objective = objective
+        self.objective: o.Objective = objective  # type: ignore[assignment]  # checked above; None only while loading
         self.horizon = horizon
         self.curriculum_tau = curriculum_tau
         self.metric_alpha = metric_alpha
@@ -170,7 +171,7 @@ class _RiskAlgorithm:
         if self.curriculum_tau is None:
             return self.objective
         alpha = o.alpha_curriculum(self.rollouts_done, self.objective.alpha, self.curriculum_tau)
-        return dataclasses.replace(self.objective, alpha=alpha)
+        return dataclasses.replace(self.objective, alpha=alpha)  # type: ignore[type-var]  # objectives are dataclasses
 
     def task_horizon(self) -> float:
         """T of the task (docs/math.md §7): the given horizon, else the env's time limit, else inf."""
@@ -267,12 +268,23 @@ def _check_objective(objective, curriculum_tau) -> None:
 
 
 class RiskPPO(_RiskAlgorithm, PPO):
-    """SB3's PPO on the transformed reward of `objective` (module docstring). Every other argument
-    is PPO's; `curriculum_tau` runs RCVaR's alpha curriculum over rollouts; `horizon` is the task's
-    (the env's time limit by default, or "infinite")."""
+    """SB3's PPO on the transformed reward of `objective` (module docstring).
+
+    Args:
+      policy, env: as PPO's.
+      objective: a `rewardrisk.objectives` objective (`MeanRMAD(lam=0.5)`, `RCVaR(alpha=0.2)`, ...).
+      curriculum_tau: RCVaR's alpha curriculum half-life, in rollouts (docs/math.md §3.3).
+      metric_alpha: the RCVaR level logged for objectives other than RCVaR.
+      horizon: the task's horizon: the env's time limit (the default) or "infinite".
+      **kwargs: every other argument of PPO's.
+    """
 
 
 class RiskTRPO(_RiskAlgorithm, TRPO):
-    """sb3-contrib's TRPO on the transformed reward of `objective` (module docstring). Every other
-    argument is TRPO's; `curriculum_tau` runs RCVaR's alpha curriculum over rollouts; `horizon` as
-    RiskPPO's."""
+    """sb3-contrib's TRPO on the transformed reward of `objective` (module docstring).
+
+    Args:
+      policy, env: as TRPO's.
+      objective, curriculum_tau, metric_alpha, horizon: as `RiskPPO`'s.
+      **kwargs: every other argument of sb3-contrib's TRPO.
+    """

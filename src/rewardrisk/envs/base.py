@@ -50,8 +50,8 @@ class EnvState(NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class Box:
-    low: float
-    high: float
+    low: Any  # a float, or a tuple with one per component
+    high: Any
     shape: tuple[int, ...]
 
 

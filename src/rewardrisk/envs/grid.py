@@ -91,7 +91,7 @@ class GridWorld(FunctionalEnv):
     layout: tuple[str, ...]
     speeds: tuple[int, ...]
     progress: float
-    observation_bounds = None  # set per instance
+    observation_bounds: tuple[tuple[float, ...], tuple[float, ...]]  # set per instance
 
     def __init__(self, absorbing_termination: bool = False):
         self._absorbing_termination = bool(absorbing_termination)
@@ -120,7 +120,7 @@ class GridWorld(FunctionalEnv):
         )
 
     @property
-    def absorbing_termination(self) -> bool:
+    def absorbing_termination(self) -> bool:  # type: ignore[override]  # a read-only per-instance setting over the class default
         return self._absorbing_termination
 
     def tail_reward(self, state, params=None):
@@ -229,7 +229,7 @@ class GridWorld(FunctionalEnv):
         while queue:
             t = queue.popleft()
             for s in np.nonzero((landing == t).any(axis=1))[0]:
-                rc = self.cell(s)
+                rc = self.cell(int(s))
                 if dist[s] == np.inf and not self.absorbing(rc) and allowed(rc):
                     dist[s] = dist[t] + 1
                     queue.append(s)

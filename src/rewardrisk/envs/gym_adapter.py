@@ -17,13 +17,16 @@ otherwise see a different task. Each id is registered with its horizon as
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium
 import jax
 import numpy as np
 from gymnasium import spaces
 
-from rewardrisk.envs.base import Box
+from rewardrisk.envs.base import Box, FunctionalEnv
 from rewardrisk.envs.registry import ENVS, make
+from rewardrisk.errors import RewardRiskError
 
 GYM_IDS = {
     "bandit": "rewardrisk/Bandit-v0",
@@ -42,7 +45,10 @@ class GymnasiumEnv(gymnasium.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, env: str, **kwargs):
-        self.env = make(env, **kwargs)
+        made = make(env, **kwargs)
+        if not isinstance(made, FunctionalEnv):
+            raise RewardRiskError(f"{env!r} is already a gymnasium env; use it directly")
+        self.env: FunctionalEnv = made
         space = self.env.action_space
         if isinstance(space, Box):
             self.action_space = spaces.Box(space.low, space.high, space.shape, np.float32)
@@ -52,7 +58,8 @@ class GymnasiumEnv(gymnasium.Env):
         self.observation_space = spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
         self._jit_reset = jax.jit(self._reset_fn)
         self._jit_step = jax.jit(self._step_fn)
-        self._state = self._rng = None
+        self._state: Any = None
+        self._rng: Any = None
         self.absorbing_reward = float(self.env.absorbing_reward)
 
     # One compiled call per step: the JAX key travels with the state (no key built per step).
@@ -90,7 +97,7 @@ def register() -> None:
         if gym_id not in gymnasium.registry:
             gymnasium.register(
                 id=gym_id,
-                entry_point=GymnasiumEnv,
+                entry_point=GymnasiumEnv,  # type: ignore[arg-type]  # takes the env's name as its keyword
                 kwargs={"env": name},
                 disable_env_checker=True,
                 max_episode_steps=ENVS[name].horizon,

@@ -83,7 +83,7 @@ class HostEnv:
     make_raw: Callable[[], gymnasium.Env]
     name: str
     gamma: float = DEFAULT_GAMMA
-    horizon: int | None = None
+    horizon: int = None  # type: ignore[assignment]  # None: the env's own time limit (resolved at once)
     single_instance: bool = False  # an instance was given: one env per run
     spec: dict | None = None  # how to rebuild it (None for a user's constructor or instance)
 
@@ -136,24 +136,22 @@ class HostEnv:
             with quiet_stdout():
                 return gymnasium.make(env_id, **kwargs)
 
-        return cls(
-            make_raw, name=GYM_PREFIX + env_id, gamma=gamma, horizon=horizon, spec={"id": env_id, "kwargs": kwargs}
-        )
+        spec = {"id": env_id, "kwargs": kwargs}
+        return cls(make_raw, name=GYM_PREFIX + env_id, gamma=gamma, horizon=horizon, spec=spec)  # type: ignore[arg-type]
 
     @classmethod
     def from_instance(
         cls, env: gymnasium.Env, *, name: str | None = None, gamma: float = DEFAULT_GAMMA, horizon: int | None = None
     ) -> HostEnv:
-        return cls(
-            lambda: env, name=name or USER_PREFIX + _env_name(env), gamma=gamma, horizon=horizon, single_instance=True
-        )
+        name = name or USER_PREFIX + _env_name(env)
+        return cls(lambda: env, name=name, gamma=gamma, horizon=horizon, single_instance=True)  # type: ignore[arg-type]
 
     # --- what the trainer sees ---------------------------------------------------------
     absorbing_termination = True  # a termination before the horizon is followed by its tail (§1.2)
 
     def make_env(self) -> gymnasium.Env:
         """One wrapped env: flat observations, then the horizon and its time-remaining feature."""
-        if self.single_instance:
+        if self._probe is not None:  # the user's one instance
             return self._probe
         return self._wrap(self._checked_raw())
 

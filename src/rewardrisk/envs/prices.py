@@ -76,7 +76,7 @@ def packaged_file(distribution: str, relative: str) -> Path:
         ) from None
     for entry in dist.files or ():
         if str(entry).replace("\\", "/") == relative:
-            path = Path(dist.locate_file(entry))
+            path = Path(str(dist.locate_file(entry)))
             if path.is_file():
                 return path
     raise RewardRiskError(f"{distribution} {dist.version} does not hold {relative}; reinstall it")

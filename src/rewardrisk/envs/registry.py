@@ -13,6 +13,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium
 
 from rewardrisk.envs.bandit import Bandit
@@ -80,7 +82,7 @@ def as_env(env, *, horizon: int | None = None, gamma: float | None = None) -> Fu
         return make(env)
     if isinstance(env, (FunctionalEnv, HostEnv)):
         return env
-    extra = {"horizon": horizon} | ({"gamma": gamma} if gamma is not None else {})
+    extra: dict[str, Any] = {"horizon": horizon} | ({"gamma": gamma} if gamma is not None else {})
     if isinstance(env, gymnasium.Env):
         return HostEnv.from_instance(env, **extra)
     if callable(env):

@@ -104,7 +104,9 @@ class ActionNoise(_Seeded):
     def step(self, action):
         a = _agent_action(self.env, action)
         noisy = a + np.abs(a) ** 3 * self._rng.standard_normal(a.shape)
-        return self.env.step(np.clip(noisy, self.action_space.low, self.action_space.high).astype(np.float32))
+        space = self.action_space
+        assert isinstance(space, gymnasium.spaces.Box)  # the noisy robots' actions are continuous
+        return self.env.step(np.clip(noisy, space.low, space.high).astype(np.float32))
 
 
 class RewardNoise(_Seeded):
@@ -136,7 +138,8 @@ class HopperReward(gymnasium.Wrapper):
 
     def step(self, action):
         obs, _, terminated, truncated, info = self.env.step(action)
-        alive, progress, electricity, joints_at_limit, feet_collision = self.env.unwrapped.rewards
+        # PyBullet's walker keeps the step's reward components
+        alive, progress, electricity, joints_at_limit, feet_collision = self.env.unwrapped.rewards  # type: ignore[attr-defined]
         stall = float(np.mean(np.square(np.asarray(action, np.float64))))
         work = -(electricity + 0.1 * stall) / 2.0  # mean |a v|
         reward = 2.0 * alive + 1.5 * progress - 1.5 * work - 0.05 * stall + joints_at_limit + feet_collision

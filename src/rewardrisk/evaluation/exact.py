@@ -22,7 +22,7 @@ from rewardrisk.evaluation import tabular
 def exact_evaluations(env, policy, policy_params, objectives) -> list[dict]:
     """One dict per run (leaves of `policy_params` stacked [n_runs, ...]), empty where nothing is exact."""
     n_runs = len(objectives)
-    rows = [{} for _ in range(n_runs)]
+    rows: list[dict] = [{} for _ in range(n_runs)]
     if env.has_closed_form:
         obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
         actions = np.asarray(jax.vmap(lambda p: policy.mode(policy.distribution(p, obs))[0])(policy_params))

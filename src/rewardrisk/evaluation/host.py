@@ -58,7 +58,7 @@ def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Epis
                 current[e], time[e] = 0.0, 0
     finally:
         vec.close()
-    return Episodes(rewards, lengths, terminated_out, tail)
+    return Episodes(rewards, lengths, terminated_out, tail)  # type: ignore[arg-type]  # numpy here, as documented
 
 
 def host_occupancy_samples(env, act, n_samples: int, gamma: float, seed: int, n_envs: int = 8) -> np.ndarray:
@@ -72,7 +72,8 @@ def host_occupancy_samples(env, act, n_samples: int, gamma: float, seed: int, n_
         autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
     )
     rng = np.random.default_rng([seed, 7])
-    T, out = env.horizon, []
+    T = env.horizon
+    out: list = []
     time = np.zeros(n_envs, np.int64)
     key = jax.random.PRNGKey(seed)
     burn_in = T * n_envs

@@ -39,6 +39,8 @@ def family(env):
 def exact_policy_atoms(env) -> dict:
     """name -> exact occupancy reward distribution (r, w) of each named fixed policy of `env` (or a name)."""
     model = envs.as_env(env).tabular_model()
+    if model is None:
+        raise RewardRiskError(f"{envs.as_env(env).name} has no tabular model")
     return {name: model_distribution(model, pi) for name, pi in model.policies.items()}
 
 

@@ -37,12 +37,11 @@ import json
 import tomllib
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.rl import ALGORITHMS, get_algorithm
-from rewardrisk.rl.ppo import PPOConfig
-from rewardrisk.rl.trpo import TRPOConfig
 from rewardrisk.training import TrainConfig, paper_config, validate_config
 
 TOP_KEYS = (
@@ -60,10 +59,6 @@ TOP_KEYS = (
 EVALUATION_KEYS = ("episodes", "alphas", "histogram_samples", "optimum_episodes", "bootstrap")
 ALGO_KEYS = ("lam", "alpha", "beta", "train")
 TRAIN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "total_steps"))
-NESTED = {
-    "ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
-    "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig)),
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,19 +192,11 @@ def parse_config(
         _table(spec, f"algorithms.{name}")
         _known(spec, ALGO_KEYS, f"key in algorithms.{name}")
         algo = get_algorithm(name)
-        given = [k for k in ("lam", "alpha", "beta") if k in spec]
-        if any(k != algo.risk_param for k in given):
-            wrong = next(k for k in given if k != algo.risk_param)
-            expected = f"takes {algo.risk_param}" if algo.risk_param else "is risk-neutral and takes no risk level"
-            raise RewardRiskError(f"algorithms.{name}: {name} {expected}, not {wrong}")
-        levels = spec.get(algo.risk_param, []) if algo.risk_param else []
-        levels = [levels] if isinstance(levels, (int, float)) else levels
-        if not isinstance(levels, list) or not all(isinstance(v, (int, float)) for v in levels):
-            raise RewardRiskError(f"algorithms.{name}.{algo.risk_param} must be a number or a list of numbers")
-        if algo.risk_param and not levels:
+        given = {k: spec[k] for k in ("lam", "alpha", "beta") if k in spec}
+        if algo.risk_param and given.get(algo.risk_param) in (None, []) and set(given) <= {algo.risk_param}:
             raise RewardRiskError(f"algorithms.{name} needs one or more levels, e.g. {algo.risk_param} = [0.5]")
         try:
-            checked = tuple(float(v) for v in algo.check_levels(levels)) if algo.risk_param else ()
+            checked = algo.levels(**given, spelling="{}") or ()
         except RewardRiskError as err:
             raise RewardRiskError(f"algorithms.{name}: {err}") from None
         overrides = _merge(base_train, spec.get("train", {}))
@@ -223,7 +210,8 @@ def parse_config(
         isinstance(a, (int, float)) and not isinstance(a, bool) for a in alphas
     ):
         raise RewardRiskError(f"evaluation.alphas must be a list of numbers in (0, 1], got {alphas!r}")
-    ev = Evaluation(**{k: tuple(float(a) for a in alphas) if k == "alphas" else v for k, v in evaluation.items()})
+    fields: dict[str, Any] = {k: tuple(float(a) for a in alphas) if k == "alphas" else v for k, v in evaluation.items()}
+    ev = Evaluation(**fields)
     for key in ("episodes", "histogram_samples", "optimum_episodes"):
         if not isinstance(getattr(ev, key), int) or getattr(ev, key) < 1:
             raise RewardRiskError(f"evaluation.{key} must be an integer >= 1, got {getattr(ev, key)!r}")
@@ -267,47 +255,15 @@ def _comparison(table, runs) -> tuple[tuple[str, float], ...]:
 
 def _train_config(env, algo, total_steps, overrides: dict, where: str) -> TrainConfig:
     _known(overrides, TRAIN_KEYS, f"key in algorithms.{where}.train")
-    fields = {}
-    for key, value in overrides.items():
-        if key == "env_kwargs":
-            _table(value, "train.env_kwargs")
-            fields[key] = value
-        elif key in NESTED:
-            _table(value, f"train.{key}")
-            _known(value, NESTED[key], f"key in train.{key}")
-            defaults = {"ppo": PPOConfig, "trpo": TRPOConfig}[key]()
-            for sub, v in value.items():
-                _check_type(f"train.{key}.{sub}", v, getattr(defaults, sub))
-        else:
-            _check_type(f"train.{key}", value, getattr(TrainConfig, key))
-            fields[key] = value
-    config = paper_config(env, algo, **fields)
-    for key in NESTED:
-        if key in overrides:
-            config = config.replace(**{key: dataclasses.replace(getattr(config, key), **overrides[key])})
+    if "env_kwargs" in overrides:
+        _table(overrides["env_kwargs"], "train.env_kwargs")
+    config = paper_config(env, algo).with_overrides(overrides, where="train", exclude=("total_steps",))
     if total_steps is not None:
-        if not isinstance(total_steps, int):
+        if isinstance(total_steps, bool) or not isinstance(total_steps, int):
             raise RewardRiskError(f"total_steps must be an integer, got {total_steps!r}")
         config = config.replace(total_steps=total_steps)
     validate_config(config)
     return config
-
-
-def _check_type(where: str, value, default) -> None:
-    """Config values must have the type of the field's default (ints pass for floats)."""
-    is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    ok = (
-        isinstance(value, bool)
-        if isinstance(default, bool)
-        else is_number and isinstance(value, int)
-        if isinstance(default, int)
-        else is_number
-    )
-    if not ok:
-        kind = (
-            "true or false" if isinstance(default, bool) else "an integer" if isinstance(default, int) else "a number"
-        )
-        raise RewardRiskError(f"{where} must be {kind}, got {value!r}")
 
 
 def _seeds(value) -> tuple[int, ...]:

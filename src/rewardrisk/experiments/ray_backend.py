@@ -129,7 +129,7 @@ def run_on_ray(
         queue = ray.util.queue.Queue(actor_options={"num_cpus": 0})
         import jax
 
-        cache_dir = jax.config.jax_compilation_cache_dir  # the driver's, if it has one
+        cache_dir = jax.config.jax_compilation_cache_dir  # type: ignore[attr-defined]  # the driver's, if any
         remote = ray.remote(num_cpus=cpus_per_task, num_gpus=gpus_per_task, max_retries=MAX_RETRIES)(_task)
         limit = max_parallel or max(1, int(ray.cluster_resources().get("CPU", 1) // max(cpus_per_task, 1e-9)))
         in_flight: dict = {}

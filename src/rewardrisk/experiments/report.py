@@ -12,9 +12,10 @@ import html
 import math
 from pathlib import Path
 
+from rewardrisk.evaluation.columns import known
 from rewardrisk.experiments.figures import CAPTIONS
 from rewardrisk.experiments.figures.render import plot
-from rewardrisk.experiments.store import ENV_MEAN_COLUMNS, ResultsStore, summary
+from rewardrisk.experiments.store import ResultsStore, summary
 from rewardrisk.io import atomic_write_text
 
 STYLE = """
@@ -65,11 +66,11 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
     if len(table):
         classes = ["" if math.isnan(g) else "good" if g <= tolerance else "miss" for g in table["gap"]]
         columns = ["algo", "risk_param", "level", "seeds", "trained", "trained_std", "optimum", "gap"]
-        if "mean_action" in table and table["mean_action"].notna().any():
-            columns += ["mean_action", "optimal_action"]
-        if "behaviours" in table:
-            columns += ["optimal_action", "behaviours", "bad_rate"]
-        columns += [c for c in ENV_MEAN_COLUMNS if c in table]
+        columns += [  # the env's own, as evaluation.columns shows them
+            c.summarised_as
+            for c in known(index.columns)
+            if c.report and c.summarised_as in table and table[c.summarised_as].notna().any()
+        ]
         parts += [
             "<h2>Trained objective next to the optimum</h2>",
             f"<p>trained: the deterministic policy's objective (exact where the environment has a closed "
@@ -97,10 +98,7 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
             "rcvar_alpha",
             "rcvar",
             "stochastic_objective",
-            "mean_action",
-            "behaviour",
-            "bad_rate",
-            "goal_rate",
+            *(c.name for c in known(index.columns) if c.runs),
         )
         if c in index and index[c].notna().any()
     ]

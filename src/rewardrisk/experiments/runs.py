@@ -16,7 +16,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -27,8 +26,7 @@ from rewardrisk.evaluation.episodes import (
     episodes_sample,
     evaluate_episodes,
 )
-from rewardrisk.evaluation.exact import exact_evaluations
-from rewardrisk.evaluation.trading import position_evaluations
+from rewardrisk.evaluation.records import Context, Evaluation, env_extras
 from rewardrisk.io import (
     DamagedFile,
     DirectoryLock,
@@ -55,20 +53,6 @@ def runs_frame(metrics: dict[str, np.ndarray], run_levels, run_seeds) -> pd.Data
     return frame
 
 
-def start_actions(env, policy, policy_params, seed: int, n_starts: int = 256) -> list[float]:
-    """Per run, the deterministic policy's mean |action| at `n_starts` start states: the bandit's one
-    action (its observation never changes), a Point Reacher's speed as it sets off (from farther than
-    2 from 0, where a fixed-speed policy moves at its full speed)."""
-    obs, _ = env.evaluation_starts(jax.random.PRNGKey(seed), n_starts)
-    low, high = env.action_space.low, env.action_space.high
-
-    def mean_action(params):
-        actions = jax.vmap(lambda x: policy.mode(policy.distribution(params, x)))(obs)
-        return jnp.mean(jnp.abs(jnp.clip(actions, low, high)))
-
-    return [float(v) for v in np.asarray(jax.jit(jax.vmap(mean_action))(policy_params))]
-
-
 def evaluate_runs(
     config,
     policy_params,
@@ -82,13 +66,13 @@ def evaluate_runs(
     n_bootstrap: int = 200,
     obs_norms=None,
     env=None,
-) -> list[dict]:
+) -> list[Evaluation]:
     """Every run's trained policy (leaves of `policy_params` stacked [n_runs, ...]).
 
     The deterministic policy (mean / most likely action) gets every measure of
     docs/math.md §2 with bootstrap intervals, RCVaR on `alphas`, and a histogram of
-    occupancy-sampled rewards (§5); the stochastic one its objective; and wherever
-    the env allows, an exact score (`evaluation.exact`). Host (gymnasium) envs are
+    occupancy-sampled rewards (§5); the stochastic one its objective; and the env's
+    capabilities add their own entries (`evaluation.records`: an exact score, positions, ...). Host (gymnasium) envs are
     evaluated run by run on the host (`evaluation.run_evaluations`), with each run's
     observation statistics `obs_norms` (stacked like the parameters) if it has them.
     """
@@ -100,13 +84,8 @@ def evaluate_runs(
     )
     tails = env.absorbing_termination
     objectives = [algo.make_objective(float(level)) for level in run_levels]
-    exact = exact_evaluations(env, policy, policy_params, objectives)  # closed forms, tabular models
-    # the trading task: where the policy holds positions on the validation days
-    exact = [e | p for e, p in zip(exact, position_evaluations(env, policy, policy_params))]
-    if "mean_action" in env.evaluation_columns:  # the bandit's action, the Point Reachers' speed
-        for row, action in zip(exact, start_actions(env, policy, policy_params, seed)):
-            row["mean_action"] = action
-    rows = []
+    extras = env_extras(Context(env, policy, policy_params, objectives, det, seed))  # the env's capabilities
+    out = []
     for i in range(n_runs):
         level = float(run_levels[i])
         objective = objectives[i]
@@ -122,34 +101,28 @@ def evaluate_runs(
             alphas=grid,
             n_bootstrap=n_bootstrap,
         )
-        sample = np.asarray(samples[i])
-        density, edges = np.histogram(sample, bins=HISTOGRAM_BINS, density=True)
-        row = {
-            "level": level if algo.risk_param else None,
-            "seed": int(run_seeds[i]),
-            "objective": ev["objective"],
-            "objective_ci": ev["ci"]["objective"],
-            "J": ev["expected_reward"],
-            "rmad": ev["rmad"],
-            "volatility": ev["volatility"],
-            "rcvar_alpha": alpha,
-            "rcvar": ev["rcvar"][format_alpha(alpha)],
-            "return_mean": ev["return_mean"],
-            "stochastic_objective": float(
-                objective.value(*episodes_sample(env, jax.tree.map(lambda x: x[i], sto), trainer.gamma))
-            ),
-            "rcvar_curve": {format_alpha(a): ev["rcvar"][format_alpha(a)] for a in grid},
-            "histogram": {"edges": edges.tolist(), "density": density.tolist()},
-            "measures": ev,
-        }
-        row.update(exact[i])
-        if "termination_rate" in env.evaluation_columns:  # a robot's falls, and how long its episodes last
-            run_det = jax.tree.map(lambda x: np.asarray(x[i]), det)
-            row["termination_rate"] = float(np.mean(run_det.terminated))
-            row["episode_length"] = float(np.mean(run_det.lengths))
-            row.update(run_det.step_means())  # e.g. the mean forward velocity
-        rows.append(row)
-    return rows
+        density, edges = np.histogram(np.asarray(samples[i]), bins=HISTOGRAM_BINS, density=True)
+        stochastic = objective.value(*episodes_sample(env, jax.tree.map(lambda x: x[i], sto), trainer.gamma))
+        out.append(
+            Evaluation(
+                level=level if algo.risk_param else None,
+                seed=int(run_seeds[i]),
+                objective=ev["objective"],
+                objective_ci=ev["ci"]["objective"],
+                J=ev["expected_reward"],
+                rmad=ev["rmad"],
+                volatility=ev["volatility"],
+                rcvar_alpha=alpha,
+                rcvar=ev["rcvar"][format_alpha(alpha)],
+                return_mean=ev["return_mean"],
+                stochastic_objective=float(stochastic),
+                rcvar_curve={format_alpha(a): ev["rcvar"][format_alpha(a)] for a in grid},
+                histogram={"edges": edges.tolist(), "density": density.tolist()},
+                measures=ev,
+                extras=extras[i],
+            )
+        )
+    return out
 
 
 TRAIN_OUTPUTS = ("training.npz", "metrics.parquet", "evaluation.json", "policies")
@@ -176,7 +149,7 @@ def train_and_evaluate(
     out = Path(out_dir)
     config = paper_config(env, algo, **(overrides or {}))
     trainer = Trainer(config)  # validates the config before anything is written
-    levels = trainer.algo.check_levels(levels) if trainer.algo.risk_param else np.zeros(1)
+    level_grid = trainer.algo.check_levels(levels) if trainer.algo.risk_param else np.zeros(1)
     budget = trainer.n_iterations * trainer.batch_size
     if budget != config.total_steps:
         plural = "s" if trainer.n_iterations > 1 else ""
@@ -186,12 +159,12 @@ def train_and_evaluate(
         )
     ensure_writable(out)
     with DirectoryLock(out):
-        n_runs = len(levels) * len(seeds)
+        n_runs = len(level_grid) * len(seeds)
         echo(f"train {algo} on {config.env}: {n_runs} run{'s' if n_runs > 1 else ''} x {budget:,} steps -> {out}")
         remove_stale_temporaries(out)
         if force:
             _clear_training(out)
-        previous = _finished_evaluation(out, config, levels, seeds, eval_episodes)
+        previous = _finished_evaluation(out, config, level_grid, seeds, eval_episodes)
         if previous is not None:
             echo(f"already finished: {out / 'evaluation.json'} read back (--force trains afresh)")
             return previous
@@ -206,16 +179,17 @@ def train_and_evaluate(
         try:
             result = train(
                 config,
-                levels if trainer.algo.risk_param else None,
+                level_grid if trainer.algo.risk_param else None,
                 list(seeds),
                 progress=progress,
                 checkpoint_dir=out,
                 on_resume=resumed,
+                env=trainer.env,  # one env for the whole command
             )
         except DamagedFile as err:
             raise RewardRiskError(f"{err} (or run with --force)") from None
         interrupts.check()
-        return _write_training(out, config, algo, result, eval_episodes)
+        return _write_training(out, config, algo, result, eval_episodes, trainer.env)
 
 
 def _clear_training(out: Path) -> None:
@@ -247,7 +221,7 @@ def _finished_evaluation(out: Path, config, levels, seeds, eval_episodes) -> lis
         return None  # damaged or foreign: evaluated again, and rewritten
 
 
-def _write_training(out: Path, config, algo: str, result, eval_episodes: int) -> list[dict]:
+def _write_training(out: Path, config, algo: str, result, eval_episodes: int, env) -> list[dict]:
     run_levels = np.repeat(result.levels, len(result.seeds))
     run_seeds = np.tile(result.seeds, len(result.levels))
     flat_metrics = {k: v.reshape(len(run_seeds), -1) for k, v in result.metrics.items()}
@@ -261,9 +235,16 @@ def _write_training(out: Path, config, algo: str, result, eval_episodes: int) ->
                 out / "policies" / name, config, float(level), int(seed), result.policy_params(i, j), norm
             )
     with quiet_coherence():  # train warned about these levels
-        rows = evaluate_runs(
-            config, result.state.policy_params, run_levels, run_seeds, episodes=eval_episodes, obs_norms=obs_norms
+        evaluations = evaluate_runs(
+            config,
+            result.state.policy_params,
+            run_levels,
+            run_seeds,
+            episodes=eval_episodes,
+            obs_norms=obs_norms,
+            env=env,
         )
+    rows = [e.to_dict() for e in evaluations]
     for row in rows:  # the CLI's JSON stays short: curves and histograms are in the sweep's files
         for key in ("rcvar_curve", "histogram", "measures", "action_map"):
             row.pop(key, None)

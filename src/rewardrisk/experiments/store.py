@@ -25,6 +25,7 @@ import pyarrow.parquet as pq
 
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
+from rewardrisk.evaluation.columns import known
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
 from rewardrisk.io import DamagedFile, DirectoryLock, atomic_write_text, load_arrays, read_json, write_parquet
 from rewardrisk.rl import get_algorithm
@@ -48,9 +49,7 @@ INDEX_COLUMNS = [
     "stochastic_objective",
     "return_mean",
 ]
-# ... then the columns the env's evaluations add (`evaluation_columns`: the bandit's mean action, a grid's behaviour)
-# env columns the summary averages over seeds: trading's positions and trades, the robots' falls and speed
-ENV_MEAN_COLUMNS = ("flat_share", "trades_per_day", "termination_rate", "forward_velocity")
+# ... then the columns the env's evaluations add (`evaluation_columns`, shown as `evaluation.columns` says)
 STORE_ENTRIES = (SWEEP_FILE, "index.csv", "index.parquet", "optimum", "groups", "runs", "figures", "report.html")
 
 
@@ -143,6 +142,7 @@ class ResultsStore:
         return meta
 
     def evaluation(self, run: Run) -> dict | None:
+        """The run's evaluation.json, None until it has one (`result` for a finished run)."""
         try:
             return self.read_json(Path("runs") / run.id / "evaluation.json")
         except DamagedFile as err:
@@ -181,10 +181,17 @@ class ResultsStore:
     def family(self) -> dict | None:
         return self.read_json(Path("optimum") / "family.json")
 
+    def result(self, run: Run) -> dict:
+        """A finished run's evaluation."""
+        ev = self.evaluation(run)
+        if ev is None:
+            raise RewardRiskError(f"{self.root}: run {run.id} has no evaluation yet")
+        return ev
+
     def runs(self) -> list[Run]:
         """Every run the stored sweep asks for, in config order."""
         meta = self.config()["config"]
-        out = []
+        out: list[Run] = []
         for a in meta["algorithms"]:
             risk = get_algorithm(a["algo"]).risk_param
             for lv in a["levels"] or [None]:
@@ -255,14 +262,8 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
     done = frame[frame.status == "done"].copy()
     done["level"] = done["level"].fillna(0.0)
     grouped = done.groupby(["algo", "level"], sort=False)
-    extra = {}  # the env's own columns: the bandit's trained and optimal action, a grid's best fixed policy
-    if "mean_action" in frame:
-        extra["mean_action"] = ("mean_action", "mean")
-    if "optimal_action" in frame:
-        extra["optimal_action"] = ("optimal_action", "first")
-    for column in ENV_MEAN_COLUMNS:
-        if column in frame:
-            extra[column] = (column, "mean")
+    env_columns = [c for c in known(frame.columns) if c.summary is not None]  # the env's own
+    extra = {c.name: (c.name, c.summary) for c in env_columns if c.summary in ("mean", "first")}
     out = grouped.agg(
         risk_param=("risk_param", "first"),
         seeds=("seed", "count"),
@@ -272,9 +273,8 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
         **extra,
     ).reset_index()
     out["gap"] = out["optimum"] - out["trained"]
-    if "behaviour" in frame and done["behaviour"].notna().any():  # grid-worlds: what the seeds learned
-        out["behaviours"] = (
-            grouped["behaviour"].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items())).values
-        )
-        out["bad_rate"] = grouped["bad_rate"].mean().values
+    for c in env_columns:  # what the seeds learned, e.g. a grid's "short-bridge x3, stall x2"
+        if c.summary == "counts" and done[c.name].notna().any():
+            counts = grouped[c.name].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items()))
+            out[c.summarised_as] = counts.values
     return out

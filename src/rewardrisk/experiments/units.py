@@ -10,7 +10,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rewardrisk import interrupts
+from rewardrisk import envs, interrupts
 from rewardrisk.errors import quiet_coherence
 from rewardrisk.evaluation.optimum import has_optimum, optimum
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
@@ -21,11 +21,12 @@ from rewardrisk.training import checkpoint, train_runs
 
 
 def write_optimum(store: ResultsStore, config: ExperimentConfig, group: AlgorithmRuns) -> None:
-    if not has_optimum(store.env) or store.optimum(group.algo) is not None:
+    env = envs.make(group.config.env, **group.config.env_kwargs)  # as this group trains on it
+    if not has_optimum(env) or store.optimum(group.algo) is not None:
         return
     levels = list(group.levels) or [0.0]
     with quiet_coherence():
-        result = optimum(store.env, group.algo, levels, n_episodes=config.evaluation.optimum_episodes)
+        result = optimum(env, group.algo, levels, n_episodes=config.evaluation.optimum_episodes)
     result.pop("values")
     store.write_json(Path("optimum") / f"{group.algo}.json", result)
 
@@ -121,7 +122,7 @@ def train_unit(
                 ),
                 "policy": jax.tree.map(lambda x: np.asarray(x[i]), params),
                 "obs_norm": None if norms is None else jax.tree.map(lambda x: np.asarray(x[i]), norms),
-                "evaluation": rows[i],
+                "evaluation": rows[i].to_dict(),
             }
         )
     steps = int(np.asarray(result.metrics["env_steps"])[:, -1].sum())  # every run's last iteration

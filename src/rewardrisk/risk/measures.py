@@ -92,8 +92,27 @@ def weighted_measure(raw):
         r, w = as_sample(r, w)
         return raw(r, normalise(w), *params)
 
-    measure.raw = raw
+    measure.raw = raw  # type: ignore[attr-defined]  # the unnormalised measure, for callers with weights summing to 1
     return measure
+
+
+_PARAMS = {
+    "alpha": "alpha: the risk level in (0, 1]",
+    "lam": "lam: the RMAD weight, >= 0",
+    "beta": "beta: the volatility weight, >= 0",
+    "theta": "theta: the risk aversion, > 0",
+}
+
+
+def _doc(fn, text, param: str | None = None):
+    """A reward measure's docstring: `text`, then the Args/Returns every one of them shares."""
+    extra = f"\n  {_PARAMS[param]}; broadcasts against the leading dimensions." if param else ""
+    fn.__doc__ = (
+        f"{text}\n\nArgs:\n  r: per-step rewards [..., n]; the last axis is the sample.\n"
+        f"  w: their occupancy weights [..., n] (or broadcastable), >= 0; normalised here.{extra}\n\n"
+        "Returns:\n  The measure of each sample, [...] (jit-compiles and vmaps over samples and levels)."
+    )
+    return fn
 
 
 # --- raw sum forms: expectations are sum_i w_i f(r_i) over the given w -----------------
@@ -182,17 +201,17 @@ def _entropic(r, w, theta):
 # --- public reward-based measures (docs/math.md §2 table) ---------------------------------------
 
 expected_reward = weighted_measure(_expected_reward)
-expected_reward.__doc__ = "Normalised expected reward J = sum w r."
+_doc(expected_reward, "Normalised expected reward J = sum w r.")
 rmad = weighted_measure(_rmad)
-rmad.__doc__ = "Reward mean absolute deviation omega = sum w |r - J|."
+_doc(rmad, "Reward mean absolute deviation omega = sum w |r - J|.")
 mean_sign_deviation = weighted_measure(_mean_sign_deviation)
-mean_sign_deviation.__doc__ = "Mean sign deviation psi = sum w sign(r - J)."
+_doc(mean_sign_deviation, "Mean sign deviation psi = sum w sign(r - J).")
 volatility = weighted_measure(_volatility)
-volatility.__doc__ = "Reward volatility nu^2 = sum w (r - J)^2."
+_doc(volatility, "Reward volatility nu^2 = sum w (r - J)^2.")
 semi_rmad = weighted_measure(_semi_rmad)
-semi_rmad.__doc__ = "Semi-RMAD omega_- = sum w (r - J)_- (identically omega / 2)."
+_doc(semi_rmad, "Semi-RMAD omega_- = sum w (r - J)_- (identically omega / 2).")
 semi_volatility = weighted_measure(_semi_volatility)
-semi_volatility.__doc__ = "Semi-volatility nu_-^2 = sum w ((r - J)_-)^2."
+_doc(semi_volatility, "Semi-volatility nu_-^2 = sum w ((r - J)_-)^2.")
 
 
 def _checked(public, check):
@@ -203,29 +222,24 @@ def _checked(public, check):
         check(param)
         return public(r, w, param)
 
-    measure.raw = public.raw
+    measure.raw = public.raw  # type: ignore[attr-defined]  # set by the decorator above
     return measure
 
 
-def _doc(fn, text):
-    fn.__doc__ = text
-    return fn
-
-
 rvar = _checked(weighted_measure(_rvar), check_alpha)
-_doc(rvar, "RVaR_alpha rho: lower alpha-quantile of the weighted rewards, alpha in (0, 1].")
+_doc(rvar, "RVaR_alpha rho: lower alpha-quantile of the weighted rewards, alpha in (0, 1].", "alpha")
 rcvar = _checked(weighted_measure(_rcvar), check_alpha)
-_doc(rcvar, "RCVaR_alpha = rho - (1/alpha) sum w (r - rho)_-, rho = RVaR_alpha; alpha in (0, 1].")
+_doc(rcvar, "RCVaR_alpha = rho - (1/alpha) sum w (r - rho)_-, rho = RVaR_alpha; alpha in (0, 1].", "alpha")
 mean_rmad = _checked(weighted_measure(_mean_rmad), check_lam)
-_doc(mean_rmad, "Mean-RMAD(lam) = J - lam * omega; coherent iff 0 <= lam <= 1/2 (warns above).")
+_doc(mean_rmad, "Mean-RMAD(lam) = J - lam * omega; coherent iff 0 <= lam <= 1/2 (warns above).", "lam")
 mean_volatility = _checked(weighted_measure(_mean_volatility), lambda b: check_nonnegative(b, "beta"))
-_doc(mean_volatility, "Mean-Volatility(beta) = J - beta nu^2 (not coherent).")
+_doc(mean_volatility, "Mean-Volatility(beta) = J - beta nu^2 (not coherent).", "beta")
 mean_sqrt_volatility = _checked(weighted_measure(_mean_sqrt_volatility), lambda b: check_nonnegative(b, "beta"))
-_doc(mean_sqrt_volatility, "Mean-sqrt-Volatility(beta) = J - beta nu.")
+_doc(mean_sqrt_volatility, "Mean-sqrt-Volatility(beta) = J - beta nu.", "beta")
 mean_sqrt_semi_volatility = _checked(weighted_measure(_mean_sqrt_semi_volatility), check_semi_beta)
-_doc(mean_sqrt_semi_volatility, "Mean-sqrt-Semi-Volatility(beta) = J - beta nu_-; coherent for beta in [0, 1].")
+_doc(mean_sqrt_semi_volatility, "Mean-sqrt-Semi-Volatility(beta) = J - beta nu_-; coherent for beta in [0, 1].", "beta")
 entropic = _checked(weighted_measure(_entropic), lambda t: check_positive(t, "theta"))
-_doc(entropic, "Entropic risk -(1/theta) log sum w exp(-theta r), theta > 0.")
+_doc(entropic, "Entropic risk -(1/theta) log sum w exp(-theta r), theta > 0.", "theta")
 
 
 # --- return-based measures (docs/math.md §2, last paragraph) ------------------------------------
@@ -245,45 +259,112 @@ def _uniform(returns):
 
 
 def return_mean(returns):
-    """Expected return J_G over episodes [..., N]."""
+    """Expected return J_G over episodes [..., N].
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return expected_reward(*_uniform(returns))
 
 
 def return_mad(returns):
-    """Mean absolute deviation of returns, mean |G - J_G|."""
+    """Mean absolute deviation of returns, mean |G - J_G|.
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return rmad(*_uniform(returns))
 
 
 def return_mean_mad(returns, lam):
-    """Mean-MAD of returns, J_G - lam MAD(G)."""
+    """Mean-MAD of returns, J_G - lam MAD(G).
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+      lam: the MAD weight, >= 0.
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return mean_rmad(*_uniform(returns), lam)
 
 
 def return_variance(returns):
-    """Population variance of returns, Var(G)."""
+    """Population variance of returns, Var(G).
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return volatility(*_uniform(returns))
 
 
 def return_mean_variance(returns, beta):
-    """Mean-variance of returns, J_G - beta Var(G)."""
+    """Mean-variance of returns, J_G - beta Var(G).
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+      beta: the variance weight, >= 0.
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return mean_volatility(*_uniform(returns), beta)
 
 
 def return_var(returns, alpha):
-    """Value at risk of returns: lower alpha-quantile of G."""
+    """Value at risk of returns: lower alpha-quantile of G.
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+      alpha: the level in (0, 1].
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return rvar(*_uniform(returns), alpha)
 
 
 def return_cvar(returns, alpha):
-    """Conditional value at risk of returns, CVaR_alpha(G)."""
+    """Conditional value at risk of returns, CVaR_alpha(G).
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+      alpha: the level in (0, 1].
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return rcvar(*_uniform(returns), alpha)
 
 
 def return_semi_variance(returns):
-    """Semi-variance of returns, mean ((G - J_G)_-)^2."""
+    """Semi-variance of returns, mean ((G - J_G)_-)^2.
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return semi_volatility(*_uniform(returns))
 
 
 def return_std(returns):
-    """Standard deviation of returns (population)."""
+    """Standard deviation of returns (population).
+
+    Args:
+      returns: episode returns G [..., N], one per episode (uniform weight).
+
+    Returns:
+      The measure over the episodes, [...].
+    """
     return jnp.sqrt(return_variance(returns))

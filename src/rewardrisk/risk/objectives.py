@@ -33,6 +33,7 @@ from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from rewardrisk.errors import RewardRiskError, check_alpha, check_lam, check_nonnegative, check_semi_beta
 from rewardrisk.risk import measures as m
@@ -55,7 +56,8 @@ def _safe_inverse(x):
 def _objective(cls):
     """Register a dataclass as a pytree: fields are leaves unless metadata static."""
     cls = dataclasses.dataclass(frozen=True)(cls)
-    data, meta = [], []
+    data: list[str] = []
+    meta: list[str] = []
     for f in dataclasses.fields(cls):
         (meta if f.metadata.get("static") else data).append(f.name)
     return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
@@ -97,10 +99,24 @@ class Objective:
 
     @property
     def params(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.metadata.get("static")}
+        fields = dataclasses.fields(self)  # type: ignore[arg-type]  # every Objective is made a dataclass
+        return {f.name: getattr(self, f.name) for f in fields if not f.metadata.get("static")}
 
     # --- advantage channels (docs/math.md §4) ---------------------------------------------
     n_channels: ClassVar[int] = 1
+
+    def stats(self, r, w):
+        """The batch statistics R~ depends on (J, and the objective's own)."""
+        raise NotImplementedError
+
+    def from_measures(self, measures):
+        """The objective from a policy's measures, where they determine it: `measures` holds arrays
+        "J", "rmad", "volatility" and "rcvar" ({alpha: values}); None when they do not."""
+        return None
+
+    def transform(self, r, stats):
+        """R~ of every reward, given the batch's statistics (each objective's closed form)."""
+        raise NotImplementedError
 
     def channel_rewards(self, r, stats):
         """The per-step rewards of each advantage channel: [..., n_channels]."""
@@ -123,6 +139,9 @@ class Neutral(Objective):
 
     def _raw(self, r, w):
         return m.expected_reward.raw(r, w)
+
+    def from_measures(self, measures):
+        return np.asarray(measures["J"], float)
 
     def stats(self, r, w):
         return {"J": m.expected_reward(r, w)}
@@ -147,7 +166,7 @@ class MeanRMAD(Objective):
             raise RewardRiskError(f"line_search must be one of {', '.join(LINE_SEARCHES)}, got {self.line_search!r}")
 
     @property
-    def n_channels(self) -> int:
+    def n_channels(self) -> int:  # type: ignore[override]  # an instance's choice over the class's one channel
         return 2 if self.two_channels else 1
 
     def channel_rewards(self, r, stats):
@@ -177,6 +196,9 @@ class MeanRMAD(Objective):
     def _raw(self, r, w):
         return m.mean_rmad.raw(r, w, self.lam)
 
+    def from_measures(self, measures):
+        return np.asarray(measures["J"], float) - self.lam * np.asarray(measures["rmad"], float)
+
     def stats(self, r, w):
         return {"J": m.expected_reward(r, w), "psi": m.mean_sign_deviation(r, w), "omega": m.rmad(r, w)}
 
@@ -204,6 +226,10 @@ class RCVaR(Objective):
     def _raw(self, r, w):
         return m.rcvar.raw(r, w, self.alpha)
 
+    def from_measures(self, measures):
+        at = [a for a in measures.get("rcvar", {}) if np.isclose(a, self.alpha)]
+        return np.asarray(measures["rcvar"][at[0]], float) if at else None
+
     def stats(self, r, w):
         return {"rho": m.rvar(r, w, self.alpha)}
 
@@ -227,6 +253,9 @@ class MeanVolatility(Objective):
     def _raw(self, r, w):
         return m.mean_volatility.raw(r, w, self.beta)
 
+    def from_measures(self, measures):
+        return np.asarray(measures["J"], float) - self.beta * np.asarray(measures["volatility"], float)
+
     def stats(self, r, w):
         return {"J": m.expected_reward(r, w), "nu2": m.volatility(r, w)}
 
@@ -247,6 +276,9 @@ class MeanSqrtVolatility(Objective):
 
     def _raw(self, r, w):
         return m.mean_sqrt_volatility.raw(r, w, self.beta)
+
+    def from_measures(self, measures):
+        return np.asarray(measures["J"], float) - self.beta * np.sqrt(np.asarray(measures["volatility"], float))
 
     def stats(self, r, w):
         return {"J": m.expected_reward(r, w), "nu": jnp.sqrt(m.volatility(r, w))}

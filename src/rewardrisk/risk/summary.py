@@ -16,6 +16,7 @@ are dicts keyed by alpha as written by `format_alpha`.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
@@ -136,14 +137,14 @@ def measure_episodes(
         "return_semi_variance": m.return_semi_variance(g),
         "return_std": m.return_std(g),
     }
-    out = {k: float(v) for k, v in scalar.items()}
-    a = jnp.asarray(alphas, r.dtype)
+    out: dict[str, Any] = {k: float(v) for k, v in scalar.items()}
+    alpha_grid = jnp.asarray(alphas, r.dtype)
     per_alpha = {
-        "rvar": m.rvar(r[None], w[None], a),
-        "rcvar": m.rcvar(r[None], w[None], a),
-        "return_var": m.return_var(jnp.broadcast_to(g, (len(alphas), *g.shape)), a),
-        "return_cvar": m.return_cvar(jnp.broadcast_to(g, (len(alphas), *g.shape)), a),
+        "rvar": m.rvar(r[None], w[None], alpha_grid),
+        "rcvar": m.rcvar(r[None], w[None], alpha_grid),
+        "return_var": m.return_var(jnp.broadcast_to(g, (len(alphas), *g.shape)), alpha_grid),
+        "return_cvar": m.return_cvar(jnp.broadcast_to(g, (len(alphas), *g.shape)), alpha_grid),
     }
-    for key, values in per_alpha.items():
+    for key, values in per_alpha.items():  # one entry per alpha
         out[key] = {format_alpha(al): float(v) for al, v in zip(alphas, np.asarray(values))}
     return out

@@ -62,7 +62,7 @@ class Algorithm:
 
     @property
     def n_channels(self) -> int:
-        return self.make_objective(TEMPLATE_LEVEL.get(self.risk_param, 0.5)).n_channels
+        return self.make_objective(TEMPLATE_LEVEL.get(self.risk_param or "", 0.5)).n_channels
 
     def check_levels(self, levels) -> np.ndarray:
         """The risk levels this algorithm is run at, checked; refuses what it does not take."""
@@ -76,6 +76,40 @@ class Algorithm:
         if isinstance(self.objective, type):
             self.make_objective(levels)  # the objective's own checks: range errors, coherence warnings
         return levels
+
+    def levels(self, lam=None, alpha=None, beta=None, *, spelling: str = "{}") -> tuple[float, ...] | None:
+        """The risk levels a user gave this algorithm, checked: None for a risk-neutral one.
+
+        Args:
+          lam, alpha, beta: each None (not given), a number, or a sequence of numbers; only the
+            algorithm's own risk parameter may be given, and it must be.
+          spelling: how the caller's user writes a parameter, for the errors: "--{}" (the CLI),
+            "{}=" (Python keywords), "algorithms.rmad-ppo.{}" (a TOML config).
+
+        Returns:
+          The levels as floats, in the order given (range errors and coherence warnings from the
+          objective itself), or None when the algorithm takes no risk level.
+        """
+        given = {k: v for k, v in (("lam", lam), ("alpha", alpha), ("beta", beta)) if v is not None}
+        given = {k: v for k, v in given.items() if not (isinstance(v, (list, tuple)) and len(v) == 0)}
+        param = self.risk_param
+        wrong = [spelling.format(k) for k in given if k != param]
+        if wrong:
+            takes = f"takes {spelling.format(param)}" if param else "is risk-neutral and takes no risk level"
+            raise RewardRiskError(f"algorithm {self.name} {takes}, not {', '.join(wrong)}")
+        if param is None:
+            return None
+        if param not in given:
+            raise RewardRiskError(f"algorithm {self.name} needs its risk level: {spelling.format(param)} (one or more)")
+        values = given[param]
+        values = [values] if isinstance(values, (int, float)) else values
+        if (
+            isinstance(values, (str, bytes))
+            or not hasattr(values, "__len__")
+            or not all(isinstance(v, (int, float, np.number)) and not isinstance(v, bool) for v in values)
+        ):
+            raise RewardRiskError(f"{spelling.format(param)} must be a number or a list of numbers, got {values!r}")
+        return tuple(float(v) for v in self.check_levels(list(values)))
 
 
 TEMPLATE_LEVEL = {"lam": 0.5, "alpha": 0.5, "beta": 0.5}

@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 from typing import NamedTuple
 
+import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -37,7 +38,7 @@ class ObsNorm(NamedTuple):
 
     mean: np.ndarray
     var: np.ndarray
-    count: np.ndarray  # scalar
+    n_seen: np.ndarray  # scalar: how many observations the statistics summarise
 
 
 def init_obs_norm(size: int) -> ObsNorm:
@@ -49,10 +50,10 @@ def update_obs_norm(norm: ObsNorm, batch: np.ndarray) -> ObsNorm:
     batch = np.asarray(batch, np.float64)
     n = batch.shape[0]
     mean_b, var_b = batch.mean(0), batch.var(0)
-    total = norm.count + n
+    total = norm.n_seen + n
     delta = mean_b - norm.mean
     mean = norm.mean + delta * n / total
-    m2 = norm.var * norm.count + var_b * n + delta**2 * norm.count * n / total
+    m2 = norm.var * norm.n_seen + var_b * n + delta**2 * norm.n_seen * n / total
     return ObsNorm(mean, m2 / total, np.asarray(total))
 
 
@@ -94,7 +95,7 @@ class HostRollout:
     ):
         self.env, self.policy, self.n_envs, self.gamma = env, policy, n_envs, float(gamma)
         self.asynchronous, self.normalize_obs = asynchronous, normalize_obs
-        self.vec = None
+        self.vec: gymnasium.vector.VectorEnv | None = None
         self.norm: ObsNorm | None = None
         space = env.action_space
         self._continuous = isinstance(space, Box)
@@ -106,9 +107,9 @@ class HostRollout:
 
     def open(self, seed: int, state: ObsNorm | None = None) -> ObsNorm | None:
         """Start the envs, seeded with `seed`; -> the statistics after their first observations."""
-        self.vec = self.env.vector_env(self.n_envs, self.asynchronous)
+        self.vec = vec = self.env.vector_env(self.n_envs, self.asynchronous)
         self.norm = (state if state is not None else self.init_state(None)) if self.normalize_obs else None
-        raw, _ = self.vec.reset(seed=int(seed))
+        raw, _ = vec.reset(seed=int(seed))
         self._raw = np.asarray(raw, np.float64)
         self._observe_raw(self._raw)
         self.time = np.zeros(self.n_envs, np.int64)
@@ -141,8 +142,14 @@ class HostRollout:
             self.norm = state
         E, T = self.n_envs, self.env.horizon
         act_keys = np.asarray(_action_keys(key, n_steps))  # one call for the segment, not one a step
-        n_act = 1 if not self._continuous else self.env.action_space.shape[0]
-        obs_l, packed_l, reward_l, term_l, trunc_l, time_l = [], [], [], [], [], []
+        space = self.env.action_space
+        n_act = space.shape[0] if isinstance(space, Box) else 1
+        obs_l: list[np.ndarray] = []
+        packed_l: list[np.ndarray] = []
+        reward_l: list[np.ndarray] = []
+        term_l: list[np.ndarray] = []
+        trunc_l: list[np.ndarray] = []
+        time_l: list[np.ndarray] = []
         cut_value = None
         for i in range(n_steps):
             obs = self.observation()
@@ -157,8 +164,11 @@ class HostRollout:
                     values = np.asarray(self._values(critic_params, normalise_obs(self.norm, final)))
                     cut_value = np.zeros((n_steps,) + values.shape, np.float32) if cut_value is None else cut_value
                     cut_value[i] = np.where(cut[:, None], values, 0.0)
-            obs_l.append(obs), packed_l.append(packed), reward_l.append(reward), term_l.append(terminated)
-            trunc_l.append(truncated), time_l.append(self.time)
+            for store, value in zip(
+                (obs_l, packed_l, reward_l, term_l, trunc_l, time_l),
+                (obs, packed, reward, terminated, truncated, self.time),
+            ):
+                store.append(value)
             self.time = np.where(terminated | truncated, 0, self.time + 1)
             self._raw = raw
             self._observe_raw(raw)

@@ -75,7 +75,8 @@ def make_rollout(env, policy, n_envs: int, gamma: float, *, asynchronous: bool =
 
 def rollout_type(env_type: type) -> type[Rollout]:
     """The rollout class envs of `env_type` get (its `compiled` says how their runs train)."""
-    return make_rollout.dispatch(env_type)
+    # the implementations are registered as classes, so dispatch returns one
+    return make_rollout.dispatch(env_type)  # type: ignore[return-value]
 
 
 class EnvCarry(NamedTuple):

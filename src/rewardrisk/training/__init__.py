@@ -1,5 +1,6 @@
-"""The training layer: configs and the paper's presets, the pure `Trainer`, the vmapped
-runner over risk levels x seeds (spread over the CPU's cores), and checkpoints."""
+"""The training layer: configs and the paper's presets, the pure `Trainer`, one driver loop
+over risk levels x seeds (vmapped and spread over the CPU's cores on JAX envs, run by run on
+host envs), and checkpoints."""
 
 from rewardrisk.training.config import TrainConfig, validate_config
 from rewardrisk.training.devices import available_cores, use_cpu_devices

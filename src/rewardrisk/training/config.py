@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
 
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError, check_alpha, check_gamma
@@ -39,6 +46,72 @@ class TrainConfig:
     def replace(self, **changes) -> TrainConfig:
         return dataclasses.replace(self, **changes)
 
+    def with_overrides(
+        self,
+        overrides: Mapping[str, Any],
+        *,
+        where: str = "",
+        flat: bool = False,
+        unknown: str = "key",
+        exclude: tuple[str, ...] = (),
+    ) -> TrainConfig:
+        """This config with `overrides` applied, each name and value checked first.
+
+        The one router of hyper-parameters, for the TOML loader, the CLI and `Agent`.
+
+        Args:
+          overrides: TrainConfig fields (env and algo excepted), optimiser tables
+            (`ppo = {...}`, `trpo = {...}`), and with `flat` the fields of this algorithm's own
+            optimiser by their names (`clip=0.1` for a PPO algorithm, `max_kl=0.02` for a TRPO one).
+            `env_kwargs` adds to the config's own (a preset's backend stays unless overridden).
+          where: how the caller's user names the table, for the errors ("train", "algorithms.x.train").
+          flat: accept the optimiser's fields by their own names.
+          unknown: what an unknown name is called in its error ("key", "hyper-parameter").
+          exclude: fields the caller sets another way (a TOML file's top-level total_steps).
+
+        Returns:
+          The new config; `validate_config` checks the ranges.
+        """
+        optimiser = optimiser_of(self.algo)
+        prefix = f"{where}." if where else ""
+        fields = [f for f in TRAIN_FIELDS if f not in exclude]
+        valid = fields + (list(OPTIMISER_FIELDS[optimiser]) if flat and optimiser else [])
+        changes: dict[str, Any] = {}
+        nested: dict[str, dict[str, Any]] = {}
+        for name, value in overrides.items():
+            if flat and optimiser and name in OPTIMISER_FIELDS[optimiser] and name not in fields:
+                nested.setdefault(optimiser, {})[name] = value
+            elif name in OPTIMISER_FIELDS and isinstance(value, type(getattr(self, name))):
+                changes[name] = value  # a whole PPOConfig / TRPOConfig
+            elif name in OPTIMISER_FIELDS:
+                if not isinstance(value, Mapping):
+                    raise RewardRiskError(f"{prefix}{name} must be a table, got {value!r}")
+                for sub in value:
+                    if sub not in OPTIMISER_FIELDS[name]:
+                        where_sub = f" in {prefix}{name}"
+                        raise RewardRiskError(
+                            f"unknown key{where_sub} {sub!r}; valid: {', '.join(OPTIMISER_FIELDS[name])}"
+                        )
+                nested.setdefault(name, {}).update(value)
+            elif name in fields:
+                changes[name] = value
+            else:
+                in_where = f" in {where}" if where else ""
+                raise RewardRiskError(f"unknown {unknown}{in_where} {name!r}; valid: {', '.join(valid)}")
+        hints = _hints(TrainConfig)
+        for name, value in changes.items():
+            if name not in OPTIMISER_FIELDS:
+                check_value(f"{prefix}{name}", value, hints[name])
+        for section, values in nested.items():
+            section_hints = _hints({"ppo": PPOConfig, "trpo": TRPOConfig}[section])
+            for name, value in values.items():
+                check_value(f"{prefix}{section}.{name}" if where or not flat else name, value, section_hints[name])
+        if "env_kwargs" in changes:
+            changes["env_kwargs"] = {**self.env_kwargs, **changes["env_kwargs"]}
+        for section, values in nested.items():
+            changes[section] = dataclasses.replace(getattr(self, section), **values)
+        return self.replace(**changes)
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
@@ -48,6 +121,49 @@ class TrainConfig:
         data["ppo"] = PPOConfig(**data.get("ppo", {}))
         data["trpo"] = TRPOConfig(**data.get("trpo", {}))
         return cls(**data)
+
+
+TRAIN_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo"))
+OPTIMISER_FIELDS = {
+    "ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
+    "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig)),
+}
+
+
+def optimiser_of(algo: str) -> str | None:
+    """The optimiser ("ppo" or "trpo") of algorithm `algo`, None for a name outside the table."""
+    try:
+        return get_algorithm(algo).optimiser
+    except RewardRiskError:
+        return None
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def check_value(where: str, value, hint) -> None:
+    """`value` must be of the field's annotated type (an int passes for a float; None where the
+    field is optional); otherwise one clear error naming `where`."""
+    options = typing.get_args(hint) if typing.get_origin(hint) in (types.UnionType, typing.Union) else (hint,)
+    if value is None and type(None) in options:
+        return
+    kinds = [k for k in options if k is not type(None)]
+    for kind in kinds:
+        if kind is bool and isinstance(value, (bool, np.bool_)):
+            return
+        if kind is int and isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+            return
+        if kind is float and isinstance(value, (int, float, np.number)) and not isinstance(value, bool):
+            return
+        if kind is str and isinstance(value, str):
+            return
+        if (kind is dict or typing.get_origin(kind) is dict) and isinstance(value, Mapping):
+            return
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string", dict: "a table"}
+    wanted = " or ".join(names.get(typing.get_origin(k) or k, getattr(k, "__name__", str(k))) for k in kinds)
+    raise RewardRiskError(f"{where} must be {wanted}{' or none' if type(None) in options else ''}, got {value!r}")
 
 
 VECTORIZATIONS = ("sync", "async")

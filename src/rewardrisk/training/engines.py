@@ -41,6 +41,8 @@ class GroupTraining(Protocol):
 
 
 class Engine(Protocol):
+    trainer: Trainer
+
     def groups(self, n_runs: int) -> list[np.ndarray]: ...
 
     def checkpoint_file(self, levels: np.ndarray, seeds: np.ndarray) -> str: ...
@@ -106,7 +108,8 @@ class _CompiledGroup:
 
     def run(self, n_iterations, advance) -> Metrics:
         program = self.engine.chunk_program(n_iterations)
-        self.states, metrics = zip(*[program(s, lv) for s, lv in zip(self.states, self.levels)])
+        states, metrics = zip(*[program(s, lv) for s, lv in zip(self.states, self.levels)])
+        self.states = list(states)
         joined = join_runs(metrics, self.n_runs)
         advance(n_iterations)
         return joined

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rewardrisk import envs
 from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.trpo import TRPOConfig
 from rewardrisk.training.config import TrainConfig
 
-PAPER = {
+PAPER: dict[str, dict[str, Any]] = {
     "bandit": dict(
         total_steps=500_000,
         batch_size=400,
@@ -126,7 +128,16 @@ PAPER_LEVELS["hopper-brax"], PAPER_LEVELS["walker-brax"] = PAPER_LEVELS["hopper"
 
 
 def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
-    """TrainConfig with the paper's settings for `env`, then `overrides`."""
+    """The paper's settings for `env` and `algo` (docs/math.md §6), then `overrides`.
+
+    Args:
+      env: an env name (its preset; an env without one gets the defaults).
+      algo: an algorithm name.
+      **overrides: TrainConfig fields and optimiser tables, checked (`TrainConfig.with_overrides`).
+
+    Returns:
+      The `TrainConfig`.
+    """
     env = envs.canonical(env)
     p = dict(PAPER.get("trading-spy" if env.startswith("trading:") else env, {}))  # a user's prices: minute data
     ppo = PPOConfig(ent_coef=p.pop("ppo_ent", 0.0))
@@ -138,6 +149,5 @@ def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
         vf_iters=p.pop("vf_iters", 10),
         fvp_subsample=p.pop("fvp_subsample", PAPER_FVP_SUBSAMPLE),
     )
-    if "env_kwargs" in overrides:  # the user's keyword arguments over the env's defaults
-        overrides = {**overrides, "env_kwargs": {**p.pop("env_kwargs", {}), **overrides["env_kwargs"]}}
-    return TrainConfig(env=env, algo=algo, ppo=ppo, trpo=trpo, **p).replace(**overrides)
+    # checked and routed like every override (the user's env_kwargs over the preset's)
+    return TrainConfig(env=env, algo=algo, ppo=ppo, trpo=trpo, **p).with_overrides(overrides)

@@ -1,9 +1,10 @@
-"""Training many runs at once: every (risk level, seed) of an algorithm in one compiled program.
+"""Training runs: every (risk level, seed) of an algorithm, through one driver loop for both paths.
 
-`train(config, levels, seeds)` vmaps `Trainer.init` and a `lax.scan` of
-iterations over the flattened grid levels x seeds, runs it in chunks (progress
-bar, optional checkpoint between chunks) and returns per-iteration metrics
-[R, S, iterations]; `train_runs` takes any list of (level, seed) runs.
+`train(config, levels, seeds)` trains the grid levels x seeds and returns per-iteration
+metrics [R, S, iterations]; `train_runs` takes any list of (level, seed) runs. The loop
+runs in chunks (progress bar, optional checkpoint between chunks, a safe point to stop at);
+what differs between a JAX env (one vmapped program of `lax.scan` iterations over all runs)
+and a host env (run by run) is its engine (`training.engines`).
 """
 
 from __future__ import annotations
@@ -46,8 +47,8 @@ class TrainResult:
 
 def train(
     config: TrainConfig,
-    levels: Sequence[float] | None = None,
-    seeds: Sequence[int] = (0,),
+    levels: Sequence[float] | np.ndarray | None = None,
+    seeds: Sequence[int] | np.ndarray = (0,),
     *,
     progress: bool = True,
     chunks: int = 20,
@@ -57,29 +58,44 @@ def train(
     on_resume=None,
     devices: int | None = None,
 ) -> TrainResult:
-    """Train `config.algo` (or `algorithm`, e.g. a `custom_algorithm`) at every risk level x seed
-    in one vmapped program (JAX envs; on a host env, one run after another), spread over
-    `devices` of the local devices (default all; `training.devices`)."""
+    """Train `config.algo` at every risk level x seed: on a JAX env in one vmapped program spread
+    over the devices, on a host env one run after another (`train_runs`).
+
+    Args:
+      config: the runs' settings (`paper_config` gives the paper's).
+      levels: the risk levels of the algorithm's parameter (None for a risk-neutral algorithm).
+      seeds: the seeds; every level trains with each.
+      progress: show a progress bar (stderr).
+      chunks: pieces the training is cut into, for progress, checkpoints and interrupts.
+      checkpoint_dir: where to checkpoint after each chunk and resume from (None: no checkpoints).
+      algorithm: another algorithm than `config.algo` (e.g. `rl.custom_algorithm`).
+      env: an env object (or a gymnasium env) instead of `config.env`'s.
+      on_resume: `on_resume(iterations_done, iterations_total)` when a checkpoint is resumed.
+      devices: how many of the local devices to use (default all; `training.devices`).
+
+    Returns:
+      A `TrainResult`: per-iteration metrics [levels, seeds, iterations] and the final states.
+    """
     trainer = Trainer(config, algorithm, env)
     with quiet_coherence():  # train_runs warns, once per level
-        levels = trainer.algo.check_levels(levels)
-    seeds = np.asarray(seeds, np.int64)
-    if seeds.size == 0:
+        level_grid = trainer.algo.check_levels(levels)
+    seed_grid = np.asarray(seeds, np.int64)
+    if seed_grid.size == 0:
         raise RewardRiskError("seeds must not be empty")
     runs = train_runs(
         config,
-        np.repeat(levels, len(seeds)),
-        np.tile(seeds, len(levels)),
+        np.repeat(level_grid, len(seed_grid)),
+        np.tile(seed_grid, len(level_grid)),
         progress=progress,
         chunks=chunks,
         checkpoint_dir=checkpoint_dir,
         algorithm=algorithm,
-        env=env,
+        env=trainer.env,  # built once
         on_resume=on_resume,
         devices=devices,
     )
-    metrics = {k: v.reshape(len(levels), len(seeds), -1) for k, v in runs.metrics.items()}
-    return TrainResult(config, levels, seeds, metrics, runs.state, runs.wall_time)
+    metrics = {k: v.reshape(len(level_grid), len(seed_grid), -1) for k, v in runs.metrics.items()}
+    return TrainResult(config, level_grid, seed_grid, metrics, runs.state, runs.wall_time)
 
 
 @dataclasses.dataclass
@@ -100,8 +116,8 @@ class RunsResult:
 
 def train_runs(
     config: TrainConfig,
-    run_levels: Sequence[float],
-    run_seeds: Sequence[int],
+    run_levels: Sequence[float] | np.ndarray,
+    run_seeds: Sequence[int] | np.ndarray,
     *,
     progress: bool = True,
     chunks: int = 20,
@@ -113,81 +129,88 @@ def train_runs(
     on_resume=None,
     devices: int | None = None,
 ) -> RunsResult:
-    """Train any list of (level, seed) runs of one algorithm in one vmapped program.
+    """Train any list of (level, seed) runs of one algorithm: the one driver loop of both rollout paths.
 
-    Runs in `chunks` pieces; after each, saves a checkpoint (if `checkpoint_dir`)
-    and calls `on_chunk(steps_done_per_run, steps_total_per_run)`. Resumes from
-    a checkpoint of the same config and runs. `env` (a functional or host env)
-    stands in for `config.env`, e.g. a user's own gymnasium env. `init_params`
-    (policy params, critic params, observation statistics or None) warm-starts
-    every run from one trained agent instead of a fresh initialisation.
-    `on_resume(iterations_done, iterations_total)` is called when a checkpoint is resumed.
-    After each chunk's checkpoint is a safe point to stop at (`interrupts.check`).
-    One loop for both rollout paths (`training.engines`): on a JAX env the runs are cut into
-    one block per device (`devices` of the local ones, default all), each block trained by the
-    same compiled program at once, every run's numbers those of the one-device program; on a
-    host (gymnasium) env the runs train one after another, each on its own vector of envs.
+    The runs train in groups (`training.engines`): on a JAX env one group, cut into one block per
+    device, each block trained by the same compiled program at once (every run's numbers are those
+    of the one-device program); on a host (gymnasium) env one group per run, each on its own vector
+    of envs. Each group trains in `chunks` pieces; after each piece it checkpoints (if
+    `checkpoint_dir`), reports progress, calls `on_chunk` and stops at an interrupt
+    (`interrupts.check`), a safe point. A checkpoint of the same config and runs is resumed.
+
+    Args:
+      config: the runs' settings.
+      run_levels: run i's risk level (ignored by a risk-neutral algorithm).
+      run_seeds: run i's seed.
+      progress, chunks, checkpoint_dir, algorithm, env, on_resume, devices: as for `train`.
+      on_chunk: `on_chunk(steps_done_per_run, steps_total_per_run)` after each chunk.
+      init_params: (policy params, critic params, observation statistics or None): every run
+        starts from this trained agent instead of a fresh initialisation.
+
+    Returns:
+      A `RunsResult`: metrics [n_runs, iterations] and the final states stacked [n_runs, ...].
     """
-    run_seeds = np.asarray(run_seeds, np.int64)
-    trainer = Trainer(config, algorithm, env, flat_optimizer=run_seeds.size == 1)  # one run: few, small arrays
-    if run_seeds.size == 0:
+    seeds = np.asarray(run_seeds, np.int64)
+    trainer = Trainer(config, algorithm, env, flat_optimizer=seeds.size == 1)  # one run: few, small arrays
+    if seeds.size == 0:
         raise RewardRiskError("seeds must not be empty")
     if trainer.algo.risk_param:
         trainer.algo.check_levels(np.unique(np.asarray(run_levels, float)))
-        run_levels = np.asarray(run_levels, float)
+        levels = np.asarray(run_levels, float)
     else:
-        run_levels = np.zeros(len(run_seeds))
-    if len(run_levels) != len(run_seeds):
-        raise RewardRiskError(f"{len(run_levels)} levels for {len(run_seeds)} seeds; give one level per run")
+        levels = np.zeros(len(seeds))
+    if len(levels) != len(seeds):
+        raise RewardRiskError(f"{len(levels)} levels for {len(seeds)} seeds; give one level per run")
     engine = make_engine(trainer, devices)
     total, batch = trainer.n_iterations, trainer.batch_size
     chunk = chunk_length(total, chunks)
-    groups = engine.groups(len(run_seeds))
+    groups = engine.groups(len(seeds))
     states, metrics = [], []
     start = time.perf_counter()
     label = f"{trainer.algo.name} on {trainer.env.name}"
     with StepsProgress(progress, label, len(groups) * total * batch, len(groups[0])) as bar:
         for runs in groups:
-            levels, seeds = run_levels[runs], run_seeds[runs]
-            file = engine.checkpoint_file(levels, seeds)
-            state, done, history = None, 0, []
-            if checkpoint_dir is not None:
-                resumed = checkpoint.load_training(checkpoint_dir, config, levels, seeds, trainer.algo.name, file)
-                if resumed is not None:
-                    state, done, history = checkpoint.restore_state(engine.init(seeds, compiled=False), resumed)
-                    if on_resume is not None:
-                        on_resume(done, total)
-            if state is None:
-                state = engine.init(seeds)
-                if init_params is not None:
-                    state = engine.warm_start(state, init_params, len(seeds))
-            bar.advance(done * batch)
-            if done < total:
-                group = engine.start(state, levels, seeds, done)
-                try:
-                    while done < total:
-                        history.append(group.run(chunk, lambda n: bar.advance(n * batch)))
-                        done += chunk
-                        if checkpoint_dir is not None:
-                            checkpoint.save_training(
-                                checkpoint_dir,
-                                config,
-                                levels,
-                                seeds,
-                                group.state(),
-                                done,
-                                history,
-                                trainer.algo.name,
-                                file,
-                            )
-                        if on_chunk is not None:
-                            on_chunk(done * batch, total * batch)
-                        interrupts.check()
-                    state = group.state()
-                finally:
-                    group.close()
+            state, history = _train_group(
+                engine, config, levels[runs], seeds[runs], chunk, bar, checkpoint_dir, on_chunk, init_params, on_resume
+            )
             states.append(state)
             metrics.append({k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]})
     wall = time.perf_counter() - start
     joined = {k: np.concatenate([m[k] for m in metrics]) for k in metrics[0]}
-    return RunsResult(config, np.asarray(run_levels, float), run_seeds, joined, engine.combine(states), wall)
+    return RunsResult(config, levels, seeds, joined, engine.combine(states), wall)
+
+
+def _train_group(engine, config, levels, seeds, chunk, bar, checkpoint_dir, on_chunk, init_params, on_resume):
+    """One group of runs from its start (or its checkpoint) to its end -> (state, history of chunks)."""
+    trainer = engine.trainer
+    total, batch, name = trainer.n_iterations, trainer.batch_size, trainer.algo.name
+    file = engine.checkpoint_file(levels, seeds)
+    state, done, history = None, 0, []
+    if checkpoint_dir is not None:
+        resumed = checkpoint.load_training(checkpoint_dir, config, levels, seeds, name, file)
+        if resumed is not None:
+            state, done, history = checkpoint.restore_state(engine.init(seeds, compiled=False), resumed)
+            if on_resume is not None:
+                on_resume(done, total)
+    if state is None:
+        state = engine.init(seeds)
+        if init_params is not None:
+            state = engine.warm_start(state, init_params, len(seeds))
+    bar.advance(done * batch)
+    if done >= total:
+        return state, history
+    group = engine.start(state, levels, seeds, done)
+    try:
+        while done < total:
+            history.append(group.run(chunk, lambda n: bar.advance(n * batch)))
+            done += chunk
+            if checkpoint_dir is not None:
+                checkpoint.save_training(
+                    checkpoint_dir, config, levels, seeds, group.state(), done, history, name, file
+                )
+            if on_chunk is not None:
+                on_chunk(done * batch, total * batch)
+            interrupts.check()
+        return group.state(), history
+    finally:
+        group.close()

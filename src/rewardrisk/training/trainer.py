@@ -51,7 +51,19 @@ def default_n_envs(batch_size: int, horizon: int) -> int:
 
 
 class Trainer:
-    """The pure functions of one training run; see the module docstring."""
+    """The pure functions of one training run; see the module docstring.
+
+    Args:
+      config: the run's settings.
+      algorithm: another algorithm than `config.algo` (e.g. `rl.custom_algorithm`).
+      env: an env object (or a gymnasium env) instead of `config.env`'s.
+      flat_optimizer: Adam over one flat vector, for programs that train a single run
+        (`rl.optimisers.flat_adam`; `train_runs` decides).
+
+    `init(key)` gives a `RunnerState`; `iteration(state, level)` one rollout and update,
+    returning the new state and the iteration's metrics; `run(state, level, n)` n of them
+    in one `lax.scan` (a compiled rollout only).
+    """
 
     def __init__(
         self, config: TrainConfig, algorithm: Algorithm | None = None, env=None, *, flat_optimizer: bool = False
@@ -59,9 +71,9 @@ class Trainer:
         """`flat_optimizer`: Adam over one flat vector, for programs that train a single run
         (`rl.optimisers.flat_adam`; `train_runs` decides)."""
         env = envs.as_env(env) if env is not None else None  # a user's gymnasium env or constructor
-        validate_config(config, env)
+        self.env = env if env is not None else envs.make(config.env, **config.env_kwargs)  # built once
+        validate_config(config, self.env)
         self.config = config
-        self.env = env if env is not None else envs.make(config.env, **config.env_kwargs)
         self.algo: Algorithm = algorithm or get_algorithm(config.algo)
         self.policy = make_policy(self.env, config)
         self.gamma = self.env.gamma if config.gamma is None else config.gamma

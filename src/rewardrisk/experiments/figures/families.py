@@ -13,6 +13,7 @@ from rewardrisk.experiments.figures import not_for
 from rewardrisk.experiments.figures.common import by_algo, finished, panel_grid, style_axes, subplots
 from rewardrisk.experiments.figures.policies import exact_family
 from rewardrisk.experiments.store import ResultsStore, optimum_by_level
+from rewardrisk.risk.objectives import OBJECTIVES
 from rewardrisk.rl import get_algorithm
 
 CRITERIA = (
@@ -38,19 +39,16 @@ def _numeric_family(store: ResultsStore, figure: str):
 
 
 def _criterion_values(fam, objective_name, level):
-    """The objective of every family member at `level`, from the family's measures (None if unknown)."""
-    J, rmad, vol = (np.asarray(fam[k], float) for k in ("J", "rmad", "volatility"))
-    if objective_name == "mean_rmad":
-        return J - level * rmad
-    if objective_name == "mean_volatility":
-        return J - level * vol
-    if objective_name == "mean_sqrt_volatility":
-        return J - level * np.sqrt(vol)
-    if objective_name == "rcvar":
-        alphas = np.asarray(fam["alphas"], float)
-        close = np.flatnonzero(np.isclose(alphas, level))
-        return np.asarray(fam["rcvar"][int(close[0])], float) if close.size else None
-    return None
+    """The objective of every family member at `level`, from the family's measures, as the objective
+    itself computes it (None where they do not determine it)."""
+    measures = {k: fam[k] for k in ("J", "rmad", "volatility")}
+    measures["rcvar"] = {float(a): values for a, values in zip(fam.get("alphas", ()), fam.get("rcvar", ()))}
+    cls = OBJECTIVES.get(objective_name)
+    if cls is None or cls.risk_param is None:
+        return None
+    with warnings.catch_warnings():  # lam > 1/2 is the point of some of these levels
+        warnings.simplefilter("ignore", CoherenceWarning)
+        return cls(**{cls.risk_param: float(level)}).from_measures(measures)
 
 
 def optimal_action(store: ResultsStore):
@@ -86,8 +84,8 @@ def optimal_action(store: ResultsStore):
                 ]
             ax.plot(fine, exact, color="k", ls="--", lw=1, label="closed form")
         for i, algo in enumerate(algos):
-            points = [(r.level, store.evaluation(r).get("mean_action")) for r in groups[algo]]
-            points = np.array([p for p in points if p[1] is not None], float).reshape(-1, 2)
+            pairs = [(r.level, store.result(r).get("mean_action")) for r in groups[algo]]
+            points = np.array([p for p in pairs if p[1] is not None], float).reshape(-1, 2)
             ax.scatter(
                 points[:, 0],
                 points[:, 1],
@@ -152,8 +150,9 @@ def criteria(store: ResultsStore):
             ax.plot(fam[x], fam["J"], color="0.6", lw=1.5, label=f"fixed policies ({fam['param']})", zorder=1)
         for i, (objective_name, param, title) in enumerate(CRITERIA):
             levels = alphas if param == "alpha" else CRITERIA_LEVELS[param]
-            best = {int(np.argmax(v)) for lv in levels if (v := _criterion_values(fam, objective_name, lv)) is not None}
-            best = sorted(best)
+            best = sorted(
+                {int(np.argmax(v)) for lv in levels if (v := _criterion_values(fam, objective_name, lv)) is not None}
+            )
             size = 90 - 25 * i  # nested markers stay visible where criteria pick the same policy
             ax.scatter(
                 [fam[x][b] for b in best],

@@ -3,6 +3,8 @@ histograms."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.lines import Line2D
@@ -28,7 +30,7 @@ def exact_family(env, alphas=()):
     fam = env.policy_family()
     grid = np.linspace(float(fam.grid.min()), float(fam.grid.max()), 401)
     out = {"param": fam.param_name, "grid": grid, **env.closed_form_measures(grid), "alphas": list(alphas)}
-    out["rcvar"] = [env.closed_form(grid, o.RCVaR(alpha=float(a))) for a in alphas]
+    out["rcvar"] = [env.closed_form(grid, o.RCVaR(alpha=float(a))) for a in alphas]  # type: ignore[call-arg]
     return out
 
 
@@ -45,7 +47,7 @@ def frontier(store: ResultsStore):
     runs = finished(store)
     fam = store.family()
     env = store.env
-    evaluations = {algo: [store.evaluation(r) for r in group] for algo, group in by_algo(runs).items()}
+    evaluations = {algo: [store.result(r) for r in group] for algo, group in by_algo(runs).items()}
     exact = {algo: [exact_point(env, e) for e in evs] for algo, evs in evaluations.items()}
     exact_points = all(p is not None for points in exact.values() for p in points)
     fig, axes = subplots(1, 2, figsize=(10, 4.2))
@@ -65,9 +67,10 @@ def frontier(store: ResultsStore):
             )
         for i, (algo, evs) in enumerate(evaluations.items()):
             if exact_points:
+                points = [p for p in exact[algo] if p is not None]  # all of them, here
                 ax.scatter(
-                    [p[x] for p in exact[algo]],
-                    [p["J"] for p in exact[algo]],
+                    [p[x] for p in points],
+                    [p["J"] for p in points],
                     s=18,
                     color=f"C{i}",
                     label=algo,
@@ -113,7 +116,7 @@ def rcvar_alpha(store: ResultsStore):
     fig, axes = panel_grid(len(chosen))
     for ax, (algo, runs) in zip(axes, chosen.items()):
         for color, level in zip(colormaps["viridis"](np.linspace(0, 0.9, len(levels_of(runs)))), levels_of(runs)):
-            curves = [store.evaluation(r)["rcvar_curve"] for r in runs if r.level == level]
+            curves = [store.result(r)["rcvar_curve"] for r in runs if r.level == level]
             alphas = sorted(float(a) for a in curves[0])
             keys = sorted(curves[0], key=float)
             ax.plot(
@@ -141,12 +144,12 @@ def histograms(store: ResultsStore):
     groups = by_algo(finished(store))
     n_cols = max(len(levels_of(g)) for g in groups.values())
     fig, axes = subplots(len(groups), n_cols, figsize=(2.9 * n_cols, 2.3 * len(groups) + 0.6), squeeze=False)
-    marks = {}
+    marks: dict[str, Any] = {}
     for row, (algo, runs) in zip(axes, groups.items()):
         for ax in row[len(levels_of(runs)) :]:
             ax.set_visible(False)
         for ax, level in zip(row, levels_of(runs)):
-            ev = store.evaluation(next(r for r in runs if r.level == level))
+            ev = store.result(next(r for r in runs if r.level == level))
             edges, density = np.asarray(ev["histogram"]["edges"]), np.asarray(ev["histogram"]["density"])
             ax.stairs(density, edges, fill=True, alpha=0.6, color="C0")
             for color, alpha in zip(("C3", "C1"), HISTOGRAM_ALPHAS):

@@ -22,7 +22,7 @@ def fall_rates(store: ResultsStore):
     the seeds."""
     groups = by_algo(finished(store))
     bars = [
-        (algo, level, [store.evaluation(r) for r in runs if r.level == level])
+        (algo, level, [store.result(r) for r in runs if r.level == level])
         for algo, runs in groups.items()
         for level in levels_of(runs)
     ]

@@ -20,7 +20,7 @@ def action_map(store: ResultsStore):
     for runs in by_algo(finished(store)).values():
         for level in levels_of(runs):
             run = next(r for r in runs if r.level == level)
-            panels.append((run, level, store.evaluation(run)))
+            panels.append((run, level, store.result(run)))
     if "action_map" not in panels[0][2]:
         raise not_for("action-map", store.config()["config"]["env"])
     table = panels[0][2]["action_map"]

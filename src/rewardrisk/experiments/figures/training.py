@@ -86,7 +86,7 @@ def comparison(store: ResultsStore):
             continue
         label = f"{algo} ({level_label(chosen[0], chosen[0].level)})"
         best = _optimal_policy_measures(store, env, algo, chosen[0].level)
-        final = [exact_point(env, ev) or ev for ev in (store.evaluation(r) for r in chosen)]
+        final = [exact_point(env, ev) or ev for ev in (store.result(r) for r in chosen)]
         for ax, column in zip(axes, ("J", "rmad")):
             steps, mean, std = mean_std(store, chosen, column)
             ax.plot(steps, mean, color=f"C{i}", lw=1.3)

@@ -1,0 +1,292 @@
+"""The commands that train, evaluate and draw: train, optimum, sweep, plot, report, reproduce."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from rewardrisk.cli.app import ALGO_HELP, ENV_HELP, cli, json_object, risk_levels
+from rewardrisk.cli.tables import experiment_title, print_rows, print_summary
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.experiments import figures  # the registry alone: no matplotlib
+
+
+@cli.command()
+@click.option("--env", "env_name", required=True, help=ENV_HELP)
+@click.option("--algo", "algo_name", required=True, help=ALGO_HELP)
+@click.option("--lam", type=float, multiple=True, help="Mean-RMAD level(s) (rmad-*); several make one vmapped sweep.")
+@click.option("--alpha", type=float, multiple=True, help="RCVaR level(s) in (0, 1] (rcvar-*).")
+@click.option("--beta", type=float, multiple=True, help="Mean-Volatility level(s) (trvo, mvpi-ppo, mean-sqrt-*).")
+@click.option(
+    "--steps", type=int, default=None, help="Env steps per run. [default: the paper's budget, docs/math.md §6]"
+)
+@click.option("--seeds", type=int, default=1, show_default=True, help="Seeds 0..K-1 per risk level.")
+@click.option("--batch-size", type=int, default=None, help="Steps per iteration. [default: the paper's]")
+@click.option("--n-envs", type=int, default=None, help="Parallel envs per run. [default: batch / horizon]")
+@click.option("--no-offset", is_flag=True, help="RCVaR: transformed reward without the rho offset.")
+@click.option(
+    "--curriculum-tau",
+    type=float,
+    default=None,
+    help="RCVaR alpha curriculum half-life, fixed. [default: the env's scale x (1 - alpha), docs/math.md §3.3]",
+)
+@click.option(
+    "--env-kwargs",
+    default=None,
+    help="Keyword arguments of the env as a JSON object, e.g. '{\"max_episode_steps\": 100}'.",
+)
+@click.option("--normalize-obs", is_flag=True, help="gymnasium envs: running mean/std observation normalisation.")
+@click.option("--async-envs", is_flag=True, help="gymnasium envs: step each env in its own subprocess.")
+@click.option(
+    "--eval-episodes",
+    type=int,
+    default=None,
+    help="Validation episodes per policy. [default: 2000; the Brax robots 50; 20 on gymnasium envs]",
+)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Output directory.")
+@click.option("--json", "as_json", is_flag=True, help="Print the evaluation as one JSON document (progress: stderr).")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@click.option("--force", is_flag=True, help="Start afresh: replace the training already in --out.")
+def train(
+    env_name,
+    algo_name,
+    lam,
+    alpha,
+    beta,
+    steps,
+    seeds,
+    batch_size,
+    n_envs,
+    no_offset,
+    curriculum_tau,
+    env_kwargs,
+    normalize_obs,
+    async_envs,
+    eval_episodes,
+    out_dir,
+    as_json,
+    no_progress,
+    force,
+):
+    """Train ALGO on ENV at every risk level x seed, in one vmapped program.
+
+    Writes to --out: metrics.parquet (per iteration, level and seed),
+    evaluation.json, policies/*.npz (checkpoints), training.npz (resume state).
+    The same command again resumes an interrupted training, or reads back a
+    finished one; --force starts afresh.
+    """
+    from rewardrisk import envs
+    from rewardrisk.experiments.runs import train_and_evaluate
+
+    env_name = envs.canonical(env_name)
+    algo, levels = risk_levels(algo_name, lam, alpha, beta)
+    if seeds < 1:
+        raise RewardRiskError(f"--seeds must be >= 1, got {seeds}")
+    default_episodes = envs.env_type(env_name).validation_episodes
+    eval_episodes = eval_episodes if eval_episodes is not None else default_episodes
+    if eval_episodes < 1:
+        raise RewardRiskError(f"--eval-episodes must be >= 1, got {eval_episodes}")
+    overrides = {
+        k: v
+        for k, v in dict(total_steps=steps, batch_size=batch_size, n_envs=n_envs, curriculum_tau=curriculum_tau).items()
+        if v is not None
+    }
+    if no_offset:
+        overrides["offset"] = False
+    if env_kwargs is not None:
+        overrides["env_kwargs"] = json_object(env_kwargs, "--env-kwargs")
+    if normalize_obs:
+        overrides["normalize_obs"] = True
+    if async_envs:
+        overrides["vectorization"] = "async"
+    rows = train_and_evaluate(
+        env_name,
+        algo.name,
+        levels,
+        range(seeds),
+        out_dir,
+        overrides=overrides,
+        eval_episodes=eval_episodes,
+        progress=not no_progress,
+        force=force,
+        echo=lambda line: click.echo(line, err=True),
+    )
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+    else:
+        print_rows(rows, algo.risk_param, f"{algo.name} on {env_name}: deterministic policies ({out_dir})")
+
+
+@cli.command()
+@click.option("--env", "env_name", required=True, help=ENV_HELP)
+@click.option("--algo", "algo_name", required=True, help=ALGO_HELP + " (its objective is what counts)")
+@click.option("--lam", type=float, multiple=True, help="Mean-RMAD level(s).")
+@click.option("--alpha", type=float, multiple=True, help="RCVaR level(s) in (0, 1].")
+@click.option("--beta", type=float, multiple=True, help="Mean-Volatility level(s).")
+@click.option("--episodes", type=int, default=20_000, show_default=True, help="Monte Carlo episodes per fixed policy.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def optimum(env_name, algo_name, lam, alpha, beta, episodes, as_json):
+    """The best fixed policy per risk level (brute force, docs/math.md §6)."""
+    from rewardrisk import envs
+    from rewardrisk.evaluation.optimum import optimum as brute_force
+
+    env_name = envs.canonical(env_name)
+    algo, levels = risk_levels(algo_name, lam, alpha, beta)
+    algo.check_levels(levels)
+    if episodes < 1:
+        raise RewardRiskError(f"--episodes must be >= 1, got {episodes}")
+    result = brute_force(env_name, algo.name, levels, n_episodes=episodes)
+    if as_json:
+        click.echo(json.dumps({k: v for k, v in result.items() if k != "values"} | {"values": result["values"]}))
+    else:
+        print_rows(
+            result["optimum"], algo.risk_param, f"optimum of {algo.objective_name} on {env_name} over fixed policies"
+        )
+
+
+def _default_out(config) -> str:
+    return f"results/{config.name}" + (f"-{config.profile}" if config.profile else "")
+
+
+def _run_sweep(
+    config_name, profile, out_dir, jobs, force, no_progress, backend="local", address=None, max_parallel=None
+):
+    from rewardrisk.experiments.config import load_config
+    from rewardrisk.experiments.sweep import sweep as run_sweep
+
+    config = load_config(config_name, profile)
+    if jobs < 1:
+        raise RewardRiskError(f"--jobs must be >= 1, got {jobs}")
+    out_dir = out_dir or _default_out(config)
+    n_runs = sum(max(len(g.levels), 1) for g in config.algorithms) * len(config.seeds)
+    click.echo(
+        f"sweep {config.name}"
+        + (f" (profile {config.profile})" if config.profile else "")
+        + f": {len(config.algorithms)} algorithms, {n_runs} runs on {config.env} -> {out_dir}",
+        err=True,
+    )
+    index = run_sweep(
+        config,
+        out_dir,
+        jobs=jobs,
+        force=force,
+        progress=not no_progress,
+        echo=lambda line: click.echo(line, err=True),
+        backend=backend,
+        address=address,
+        max_parallel=max_parallel,
+    )
+    return out_dir, index
+
+
+_SWEEP_OPTIONS = [
+    click.option(
+        "--out",
+        "out_dir",
+        type=click.Path(file_okay=False),
+        default=None,
+        help="Results directory. [default: results/NAME[-PROFILE]]",
+    ),
+    click.option(
+        "--jobs",
+        type=int,
+        default=1,
+        show_default=True,
+        help="Algorithm groups trained in parallel processes (one core each).",
+    ),
+    click.option("--force", is_flag=True, help="Start afresh: replace the results directory's sweep."),
+    click.option("--no-progress", is_flag=True, help="No progress display."),
+]
+
+
+def _sweep_options(f):
+    for option in reversed(_SWEEP_OPTIONS):
+        f = option(f)
+    return f
+
+
+@cli.command()
+@click.argument("config_name", metavar="CONFIG")
+@click.option("--profile", default=None, help="A profile of the config (e.g. quick).")
+@_sweep_options
+@click.option(
+    "--backend",
+    type=click.Choice(["local", "ray"]),
+    default="local",
+    show_default=True,
+    help="local: this machine's processes (--jobs); ray: one Ray task per unit of work (docs/cluster.md).",
+)
+@click.option(
+    "--address",
+    default=None,
+    help="--backend ray: the cluster to join (auto, or HOST:PORT). [default: a local Ray on this machine]",
+)
+@click.option(
+    "--max-parallel", type=int, default=None, help="--backend ray: tasks running at once. [default: the cluster's CPUs]"
+)
+def sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel):
+    """Run every (algorithm, risk level, seed) of CONFIG (a .toml file or a bundled name).
+
+    Resumes an interrupted sweep in the same --out: finished runs are kept, an
+    unfinished group restarts from its last checkpoint.
+    """
+    out_dir, index = _run_sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel)
+    print_summary(index, f"sweep results ({out_dir}/index.csv)")
+
+
+@cli.command()
+@click.argument("kind", type=click.Choice(["all", *figures.NAMES]))
+@click.argument("results_dir", type=click.Path(file_okay=False))
+def plot(kind, results_dir):
+    """Draw figures of a sweep into RESULTS_DIR/figures (PNG and PDF); `all`: every figure its env has.
+
+    \b
+    learning-curves  objective vs env steps, per algorithm and level
+    comparison       every algorithm at its comparison level: J and RMAD vs env steps
+    frontier         trained policies on the J-RMAD / J-volatility planes
+    rcvar-alpha      RCVaR vs alpha of the trained policies
+    histograms       occupancy-sampled rewards, RCVaR at alpha 0.1 and 0.5
+    optimal-action   (bandit, point reachers) optimal action / speed vs risk level
+    criteria         the fixed policies each criterion chooses over its levels
+    fixed-policies   (garden, bridge) exact values of the fixed policies vs level
+    layout           (garden, bridge) the grid, its key, the fixed policies' routes
+    action-map       (trading) positions on each validation day
+    """
+
+    from rewardrisk.experiments.figures.render import plot as draw
+
+    for path in draw(kind, results_dir):
+        click.echo(str(path))
+
+
+@cli.command()
+@click.argument("results_dir", type=click.Path(file_okay=False))
+@click.option("--tolerance", type=float, default=0.02, show_default=True, help="Gap counted as reaching the optimum.")
+def report(results_dir, tolerance):
+    """Write RESULTS_DIR/report.html: a self-contained page of tables and figures."""
+    from rewardrisk.experiments.report import write_report
+
+    click.echo(str(write_report(results_dir, tolerance)))
+
+
+@cli.command()
+@click.argument("name")
+@click.option("--quick", is_flag=True, help="The config's quick profile: a reduced budget.")
+@click.option("--profile", default=None, help="Another profile of the config (--quick is --profile quick).")
+@_sweep_options
+def reproduce(name, quick, profile, out_dir, jobs, force, no_progress):
+    """Sweep + evaluation + optimum + figures + report for NAME: a bundled experiment
+    (bandit, noisy-point-reacher, bridge, ...) or the path to your own .toml config."""
+    from rewardrisk.experiments.config import resolve
+    from rewardrisk.experiments.report import write_report
+
+    if quick and profile not in (None, "quick"):
+        raise RewardRiskError(f"--quick is --profile quick; it cannot be combined with --profile {profile}")
+    profile = "quick" if quick else profile
+    resolve(name)  # an unknown name lists the bundled experiments
+    out_dir, index = _run_sweep(name, profile, out_dir, jobs, force, no_progress)
+    path = write_report(out_dir)
+    suffix = f" ({profile})" if profile else ""
+    print_summary(index, f"{experiment_title(name)}{suffix}: trained deterministic policies vs the optimum")
+    click.echo(f"report: {path}")
