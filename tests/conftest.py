@@ -1,4 +1,5 @@
 import os
+import uuid
 
 import jax
 import pytest
@@ -27,8 +28,12 @@ def x64():
 # Compiled programs are cached on disk for this test session only (a fresh directory per run,
 # shared by the xdist workers and the CLI subprocesses that tests start): every program still
 # compiles once per session, and identical ones are not compiled again.
-_SESSION = os.environ.get("PYTEST_XDIST_TESTRUNUID") or f"pid{os.getpid()}"
-_CACHE = os.path.join(os.environ.get("TMPDIR", "/tmp"), f"rewardrisk-test-jax-cache-{_SESSION}")
+# The controller names it before it starts the workers, which inherit the name; a cache the
+# caller chose (JAX_COMPILATION_CACHE_DIR: `make mutate`'s, shared across mutants) stands.
+_CACHE = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.environ.setdefault(
+    "REWARDRISK_TEST_CACHE",
+    os.path.join(os.environ.get("TMPDIR", "/tmp"), f"rewardrisk-test-jax-cache-{uuid.uuid4().hex}"),
+)
 os.environ["REWARDRISK_CACHE_DIR"] = _CACHE
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -38,3 +43,12 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 # one is used unless a test asks for more (each device compiles its own copy of a program).
 jax.config.update("jax_num_cpu_devices", 2)
 os.environ["REWARDRISK_DEVICES"] = "1"
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The session's compilation cache goes with the session (the controller, after its workers)."""
+    mine = os.path.basename(_CACHE).startswith("rewardrisk-test-jax-cache-")
+    if mine and "PYTEST_XDIST_WORKER" not in os.environ and "MUTANT_UNDER_TEST" not in os.environ:
+        import shutil
+
+        shutil.rmtree(_CACHE, ignore_errors=True)

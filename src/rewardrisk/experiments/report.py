@@ -15,8 +15,10 @@ from pathlib import Path
 from rewardrisk.evaluation.columns import known
 from rewardrisk.experiments.figures import CAPTIONS
 from rewardrisk.experiments.figures.render import plot
-from rewardrisk.experiments.store import ResultsStore, summary
+from rewardrisk.experiments.store import INDEX_COLUMNS, ResultsStore, summary
 from rewardrisk.io import atomic_write_text
+
+RUN_KEY_COLUMNS = ("algo", "risk_param", "level", "seed", "return_mean")  # not in the table of every run
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; }
@@ -87,17 +89,7 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
     run_cols = [
         c
         for c in (
-            "run",
-            "status",
-            "objective",
-            "optimum",
-            "gap",
-            "J",
-            "rmad",
-            "volatility",
-            "rcvar_alpha",
-            "rcvar",
-            "stochastic_objective",
+            *(c for c in INDEX_COLUMNS if c not in RUN_KEY_COLUMNS),  # the run's id says its algo, level, seed
             *(c.name for c in known(index.columns) if c.runs),
         )
         if c in index and index[c].notna().any()
