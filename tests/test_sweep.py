@@ -757,9 +757,11 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
     ]
 
 
-def test_the_store_builds_its_env_once_with_the_configs_keyword_arguments(tmp_path):
-    """The optimum, the family and the figures all read `store.env`: the env as the config builds
-    it (here Bridge with absorbing termination), not a default one rebuilt from its name."""
+def test_the_store_builds_its_env_once_with_the_configs_keyword_arguments(tmp_path, monkeypatch):
+    """The optimum, the family and the figures all read the env as the config builds it (here Bridge
+    with absorbing termination), not a default one rebuilt from its name."""
+    from rewardrisk import envs
+    from rewardrisk.envs import registry
     from rewardrisk.evaluation.optimum import family_measures
     from rewardrisk.experiments.sweep import write_family
     from rewardrisk.experiments.units import write_optimum
@@ -769,7 +771,16 @@ def test_the_store_builds_its_env_once_with_the_configs_keyword_arguments(tmp_pa
     store = ResultsStore(tmp_path / "out")
     store.open(config)
     assert store.env is store.env and store.env.absorbing_termination
+    built, make = [], envs.make  # every env built from here on (by name, or by name inside as_env)
+
+    def recording_make(name, **kwargs):
+        built.append(kwargs)
+        return make(name, **kwargs)
+
+    monkeypatch.setattr(envs, "make", recording_make)
+    monkeypatch.setattr(registry, "make", recording_make)
     write_family(store, config)
     write_optimum(store, config, config.algorithms[1])
+    assert built and all(kwargs == {"absorbing_termination": True} for kwargs in built)
     assert store.family() == json.loads(json.dumps(family_measures(store.env, config.evaluation.alphas)))
     assert store.optimum("rcvar-ppo")["optimum"][0]["policy"] == "long-bridge"  # alpha 0.6: the safe route

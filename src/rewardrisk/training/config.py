@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import types
 import typing
 from collections.abc import Mapping
@@ -78,34 +77,30 @@ class TrainConfig:
         valid = fields + (list(OPTIMISER_FIELDS[optimiser]) if flat and optimiser else [])
         changes: dict[str, Any] = {}
         nested: dict[str, dict[str, Any]] = {}
+        checks: list[tuple[str, Any, Any]] = []  # (the user's name for it, value, annotated type)
         for name, value in overrides.items():
             if flat and optimiser and name in OPTIMISER_FIELDS[optimiser] and name not in fields:
                 nested.setdefault(optimiser, {})[name] = value
+                checks.append((name, value, OPTIMISER_HINTS[optimiser][name]))
             elif name in OPTIMISER_FIELDS and isinstance(value, type(getattr(self, name))):
                 changes[name] = value  # a whole PPOConfig / TRPOConfig
             elif name in OPTIMISER_FIELDS:
                 if not isinstance(value, Mapping):
                     raise RewardRiskError(f"{prefix}{name} must be a table, got {value!r}")
-                for sub in value:
+                for sub, v in value.items():
                     if sub not in OPTIMISER_FIELDS[name]:
-                        where_sub = f" in {prefix}{name}"
-                        raise RewardRiskError(
-                            f"unknown key{where_sub} {sub!r}; valid: {', '.join(OPTIMISER_FIELDS[name])}"
-                        )
+                        valid_sub = ", ".join(OPTIMISER_FIELDS[name])
+                        raise RewardRiskError(f"unknown key in {prefix}{name} {sub!r}; valid: {valid_sub}")
+                    checks.append((f"{prefix}{name}.{sub}", v, OPTIMISER_HINTS[name][sub]))
                 nested.setdefault(name, {}).update(value)
             elif name in fields:
                 changes[name] = value
+                checks.append((f"{prefix}{name}", value, TRAIN_HINTS[name]))
             else:
                 in_where = f" in {where}" if where else ""
                 raise RewardRiskError(f"unknown {unknown}{in_where} {name!r}; valid: {', '.join(valid)}")
-        hints = _hints(TrainConfig)
-        for name, value in changes.items():
-            if name not in OPTIMISER_FIELDS:
-                check_value(f"{prefix}{name}", value, hints[name])
-        for section, values in nested.items():
-            section_hints = _hints({"ppo": PPOConfig, "trpo": TRPOConfig}[section])
-            for name, value in values.items():
-                check_value(f"{prefix}{section}.{name}" if where or not flat else name, value, section_hints[name])
+        for label, value, hint in checks:
+            check_value(label, value, hint)
         if "env_kwargs" in changes:
             changes["env_kwargs"] = {**self.env_kwargs, **changes["env_kwargs"]}
         for section, values in nested.items():
@@ -138,9 +133,8 @@ def optimiser_of(algo: str) -> str | None:
         return None
 
 
-@functools.cache
-def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+TRAIN_HINTS = typing.get_type_hints(TrainConfig)
+OPTIMISER_HINTS = {"ppo": typing.get_type_hints(PPOConfig), "trpo": typing.get_type_hints(TRPOConfig)}
 
 
 def check_value(where: str, value, hint) -> None:
