@@ -133,7 +133,7 @@ def sb3_kwargs(algo: str, env: str) -> dict:
             max_grad_norm=0.5,
             policy_kwargs=net,
         )
-    max_kl = paper_config(env, "trpo").trpo.max_kl
+    max_kl = paper_config(env, "trpo").optimiser.max_kl
     return dict(
         n_steps=batch,
         batch_size=64,

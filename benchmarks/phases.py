@@ -23,7 +23,7 @@ from rewardrisk.training import Trainer, paper_config
 
 def ms_per_iteration(runs: int, iterations: int, **ppo) -> float:
     config = paper_config("bandit", "rmad-ppo", total_steps=10**9)
-    config = config.replace(ppo=dataclasses.replace(config.ppo, **ppo))
+    config = config.replace(optimiser=dataclasses.replace(config.optimiser, **ppo))
     trainer = Trainer(config)
     state = jax.jit(jax.vmap(trainer.init))(jax.vmap(jax.random.PRNGKey)(jnp.arange(runs)))
     levels = jnp.full((runs,), 0.58, jnp.float32)

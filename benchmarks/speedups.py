@@ -39,7 +39,7 @@ def trpo_cost(repeats: int) -> tuple[list, dict]:
     for n_runs, iterations in ((1, 100), (25, 20)):
         programs = {algo: prepare("bandit", algo, n_runs, iterations) for algo in PPO_FAMILY + TRPO_FAMILY}
         for algo in TRPO_FAMILY:
-            every_sample = dataclasses.replace(paper_config("bandit", algo).trpo, fvp_subsample=1)
+            every_sample = dataclasses.replace(paper_config("bandit", algo).optimiser, fvp_subsample=1)
             programs[f"{algo}, all samples"] = prepare("bandit", algo, n_runs, iterations, trpo=every_sample)
         timed = side_by_side(programs, repeats)
         results[n_runs] = timed

@@ -221,8 +221,8 @@ def test_bundled_brax_configs_carry_the_papers_settings():
         True,
     )  # variance 1, trainable
     assert (
-        h.config.trpo.max_kl == 0.005
-        and h.config.trpo.vf_iters == 10
+        h.config.optimiser.max_kl == 0.005
+        and h.config.optimiser.vf_iters == 10
         and h.config.env_kwargs == {"backend": "positional"}
     )
     trainer = Trainer(h.config)
@@ -235,7 +235,9 @@ def test_bundled_brax_configs_carry_the_papers_settings():
         -1.0,
         False,
     )  # fixed std, variance e^-2
-    assert w.config.trpo.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
+    assert (
+        w.config.optimiser.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
+    )
     quick = load_config("hopper-brax", "quick")
     assert quick.seeds == (0, 1) and {g.algo: g.levels for g in quick.algorithms} == {
         g.algo: g.levels for g in hopper.values()

@@ -394,12 +394,13 @@ def test_agent_learns_saves_and_loads_with_identical_actions(tmp_path):
     agent = rewardrisk.Agent(
         "rmad-ppo", "gym:Pendulum-v1", lam=0.5, seed=0, batch_size=400, n_envs=2, normalize_obs=True, learning_rate=1e-3
     )
-    assert agent.config.ppo.learning_rate == 1e-3 and agent.config.normalize_obs
+    assert agent.config.optimiser.learning_rate == 1e-3 and agent.config.normalize_obs
     agent.learn(800, progress=False)
     assert agent.num_timesteps == 800 and agent.obs_norm.n_seen > 800
     obs = np.random.default_rng(0).normal(size=(16, agent.env.observation_size))
     path = agent.save(tmp_path / "agent.npz")
     loaded = rewardrisk.Agent.load(path)
+    assert loaded.config == agent.config  # the optimiser's settings too
     assert np.array_equal(agent.predict(obs)[0], loaded.predict(obs)[0])
     assert np.array_equal(agent.predict(obs[0])[0], loaded.predict(obs[0])[0])
     assert np.all(np.abs(agent.predict(obs)[0]) <= 2.0)  # clipped to Pendulum's bounds
@@ -547,7 +548,9 @@ def test_bundled_robot_configs_carry_the_papers_settings():
         0.0,
         True,
     )
-    assert h.config.trpo.max_kl == 0.005 and h.config.trpo.vf_iters == 10 and h.config.curriculum_scale == 200.0
+    assert (
+        h.config.optimiser.max_kl == 0.005 and h.config.optimiser.vf_iters == 10 and h.config.curriculum_scale == 200.0
+    )
     walker = {g.algo: g for g in load_config("walker").algorithms}
     w = walker["rmad-trpo"]
     assert (w.config.total_steps, w.config.batch_size, w.config.log_std_init, w.config.trainable_std) == (
@@ -556,7 +559,9 @@ def test_bundled_robot_configs_carry_the_papers_settings():
         -1.0,
         False,
     )  # fixed std, variance e^-2
-    assert w.config.trpo.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
+    assert (
+        w.config.optimiser.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
+    )
     quick = {g.algo: g for g in load_config("hopper", "quick").algorithms}
     assert quick["rcvar-ppo"].levels == (0.2,) and quick["rmad-ppo"].levels == (0.5,)
     assert quick["ppo"].config.total_steps == 200_000

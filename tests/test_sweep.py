@@ -2,6 +2,7 @@
 figures, the report and the sweep/plot/report/reproduce CLI."""
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -69,12 +70,13 @@ def test_bundled_configs_load_with_the_papers_levels():
     assert by_algo["rcvar-trpo"].levels == (0.9999, 0.75, 0.62, 0.44, 0.1)
     assert by_algo["trvo"].levels == (0.0, 0.25, 0.6, 2.0, 10.0)
     assert all(g.config.total_steps == 500_000 and g.config.batch_size == 400 for g in bandit.algorithms)
-    assert by_algo["rmad-trpo"].config.trpo.max_kl == 0.01 and by_algo["rmad-ppo"].config.mean_bias == 0.8
+    assert by_algo["rmad-trpo"].config.optimiser.max_kl == 0.01 and by_algo["rmad-ppo"].config.mean_bias == 0.8
     quick = load_config("bandit", "quick")
     assert quick.seeds == (0, 1) and quick.algorithms[0].config.total_steps == 100_000
     assert quick.fingerprint() != bandit.fingerprint()
     npr = load_config("noisy-point-reacher")
-    assert npr.algorithms[0].config.gamma == 0.9 and npr.algorithms[0].config.trpo.max_kl == 0.005
+    npr_trpo = next(g.config for g in npr.algorithms if g.algo.endswith("trpo"))
+    assert npr_trpo.gamma == 0.9 and npr_trpo.optimiser.max_kl == 0.005
     for name in bundled_names():
         load_config(name, "quick")
 
@@ -91,8 +93,8 @@ def test_overrides_merge_per_algorithm_and_profile():
     base = parse_config(raw)
     rc = base.algorithms[0]
     assert base.seeds == (3, 7) and rc.levels == (0.5,) and rc.config.curriculum_tau == 5.0
-    assert rc.config.ppo.n_epochs == 3 and rc.config.ppo.clip == 0.1 and rc.config.total_steps == 800
-    assert base.algorithms[1].levels == () and base.algorithms[1].config.ppo.clip == 0.2
+    assert rc.config.optimiser.n_epochs == 3 and rc.config.optimiser.clip == 0.1 and rc.config.total_steps == 800
+    assert base.algorithms[1].levels == () and base.algorithms[1].config.optimiser.clip == 0.2
     short = parse_config(raw, "short")
     assert short.algorithms[0].levels == (0.25, 0.5) and short.algorithms[0].config.total_steps == 400
     assert short.algorithms[0].config.curriculum_tau == 5.0
@@ -216,6 +218,27 @@ def test_finished_sweep_started_again_redoes_nothing(tiny_sweep):
     assert lines == [f"resuming {out}: 6 of 6 runs finished and kept"]
     assert before == {r.id: (store.run_dir(r) / "evaluation.json").stat().st_mtime_ns for r in store.runs()}
     pd.testing.assert_frame_equal(again, index)
+
+
+def test_a_sweep_an_earlier_version_wrote_is_the_same_sweep_and_keeps_its_runs(tiny_sweep, tmp_path):
+    """sweep.json written when each config held both optimisers' tables (another fingerprint)."""
+    from test_training import legacy_layout
+
+    out, index = tiny_sweep
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    meta = json.loads((old / "sweep.json").read_text())
+    for a in meta["config"]["algorithms"]:
+        a["config"] = legacy_layout(a["config"])
+    meta["fingerprint"] = "0123456789abcdef"  # what the old layout hashed to: not today's
+    (old / "sweep.json").write_text(json.dumps(meta))
+    lines = []
+    again = sweep(load_config(out.parent / "tiny.toml"), old, progress=False, echo=lines.append)
+    assert lines == [f"resuming {old}: 6 of 6 runs finished and kept"]
+    pd.testing.assert_frame_equal(again, index)
+    rewritten = json.loads((old / "sweep.json").read_text())
+    assert rewritten["fingerprint"] == json.loads((out / "sweep.json").read_text())["fingerprint"]
+    assert all("ppo" not in a["config"] for a in rewritten["config"]["algorithms"])
 
 
 def _start(config, out):

@@ -451,7 +451,12 @@ def test_bundled_trading_configs_carry_the_papers_settings():
     by_algo = {g.algo: g for g in spy.algorithms}
     trpo = by_algo["rmad-trpo"].config
     assert trpo.total_steps == 6_000_000 and trpo.batch_size == 9352 and trpo.gamma == 0.999
-    assert (trpo.trpo.max_kl, trpo.trpo.ent_coef, trpo.trpo.vf_iters, by_algo["ppo"].config.ppo.ent_coef) == (
+    assert (
+        trpo.optimiser.max_kl,
+        trpo.optimiser.ent_coef,
+        trpo.optimiser.vf_iters,
+        by_algo["ppo"].config.optimiser.ent_coef,
+    ) == (
         0.005,
         0.01,
         5,

@@ -1,6 +1,7 @@
 """End-to-end: short learning runs move toward the optimum; determinism;
 checkpoints and resume; evaluation; the occupancy sampler; the train/optimum CLI."""
 
+import dataclasses
 import json
 
 import jax
@@ -15,8 +16,12 @@ from rewardrisk.cli import main
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
 from rewardrisk.evaluation.optimum import optimum
+from rewardrisk.rl import SETTINGS
+from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.rollout import Segment, rollout
-from rewardrisk.training import Trainer, checkpoint, paper_config, train
+from rewardrisk.rl.trpo import TRPOConfig
+from rewardrisk.training import TrainConfig, Trainer, checkpoint, paper_config, train
+from rewardrisk.training.config import same_config
 
 
 def bandit_mean_actions(result):
@@ -190,6 +195,47 @@ def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
         (a.policy_params, a.critic_params),
         (b.policy_params, b.critic_params),
     )
+
+
+def legacy_layout(config_dict: dict) -> dict:
+    """A config's JSON as earlier versions wrote it: both optimisers' tables, the other one at its defaults."""
+    data = dict(config_dict)
+    table = dict(data.pop("optimiser"))
+    kind = table.pop("type")
+    other = next(name for name in SETTINGS if name != kind)
+    return {**data, kind: table, other: dataclasses.asdict(SETTINGS[other]())}
+
+
+def test_a_config_holds_its_algorithms_optimiser_alone_and_reads_the_layout_with_both():
+    ppo = paper_config("bandit", "rmad-ppo", ppo={"clip": 0.1})
+    trpo = paper_config("bandit", "rmad-trpo")
+    assert ppo.optimiser == PPOConfig(clip=0.1) and trpo.optimiser == TRPOConfig(vf_iters=10, fvp_subsample=5)
+    stored = json.loads(json.dumps(ppo.to_dict()))
+    assert stored["optimiser"] == {"type": "ppo", **dataclasses.asdict(PPOConfig(clip=0.1))}
+    assert "ppo" not in stored and "trpo" not in stored
+    assert TrainConfig.from_dict(stored) == ppo and TrainConfig.from_dict(trpo.to_dict()) == trpo
+    assert TrainConfig.from_dict(legacy_layout(stored)) == ppo  # the algorithm's own table, the other dropped
+    assert same_config(legacy_layout(stored), ppo) and not same_config(legacy_layout(stored), trpo)
+    assert not same_config({**stored, "optimiser": {**stored["optimiser"], "clip": 0.3}}, ppo)
+    assert not same_config({"algo": "rmad-ppo"}, ppo)  # a damaged one: not this config
+    assert TrainConfig(env="bandit", algo="trvo").optimiser == TRPOConfig()  # the algorithm's defaults
+
+
+def test_settings_of_the_other_optimiser_are_refused_or_left_to_the_algorithms_they_are_for():
+    ppo = paper_config("bandit", "rcvar-ppo")
+    with pytest.raises(RewardRiskError, match="rcvar-trpo is a TRPO algorithm and takes TRPOConfig settings"):
+        TrainConfig(env="bandit", algo="rcvar-trpo", optimiser=PPOConfig())
+    with pytest.raises(RewardRiskError, match="rcvar-ppo is a PPO algorithm; TRPO settings do not apply"):
+        ppo.with_overrides({"trpo": {"max_kl": 0.02}})
+    with pytest.raises(RewardRiskError, match="takes PPOConfig settings, got TRPOConfig"):
+        ppo.with_overrides({"optimiser": TRPOConfig()})
+    assert ppo.with_overrides({"trpo": {"max_kl": 0.02}, "ppo": {"n_epochs": 3}}, shared=True) == ppo.replace(
+        optimiser=PPOConfig(n_epochs=3)
+    )
+    with pytest.raises(RewardRiskError, match="unknown key in trpo 'max_k'"):  # left to others, checked still
+        ppo.with_overrides({"trpo": {"max_k": 0.02}}, shared=True)
+    with pytest.raises(RewardRiskError, match="trpo.vf_iters must be an integer, got 2.5"):
+        ppo.with_overrides({"trpo": {"vf_iters": 2.5}}, shared=True)
 
 
 def test_policy_checkpoint_roundtrip(tmp_path):

@@ -251,6 +251,7 @@ class Agent:
                 f"{path}: the agent was trained on a user's env ({config.env}); pass it: Agent.load(path, env=...)"
             )
         hyper = {k: getattr(config, k) for k in TRAIN_FIELDS if k != "total_steps"}  # the stored config, whole
+        hyper["optimiser"] = config.optimiser
         risk_param = get_algorithm(meta["algo"]).risk_param
         level_kw = {risk_param: meta["level"]} if risk_param and meta["level"] is not None else {}
         agent = cls(

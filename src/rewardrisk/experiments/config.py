@@ -7,7 +7,7 @@ risk levels, seeds, budget, hyper-parameter overrides and evaluation settings.
     total_steps = 500_000
     [train]                        # TrainConfig overrides (the paper's defaults otherwise, docs/math.md §6)
     batch_size = 400
-    [train.ppo]                    # PPOConfig / [train.trpo] TRPOConfig fields
+    [train.ppo]                    # PPOConfig fields for the PPO algorithms / [train.trpo] TRPOConfig
     n_epochs = 10
     [evaluation]
     episodes = 2000
@@ -43,6 +43,7 @@ from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.rl import ALGORITHMS, get_algorithm
 from rewardrisk.training import TrainConfig, paper_config, validate_config
+from rewardrisk.training.config import OVERRIDE_KEYS
 
 TOP_KEYS = (
     "name",
@@ -58,7 +59,7 @@ TOP_KEYS = (
 )
 EVALUATION_KEYS = ("episodes", "alphas", "histogram_samples", "optimum_episodes", "bootstrap")
 ALGO_KEYS = ("lam", "alpha", "beta", "train")
-TRAIN_KEYS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "total_steps"))
+TRAIN_KEYS = tuple(k for k in OVERRIDE_KEYS if k != "total_steps")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,8 +110,17 @@ class ExperimentConfig:
 
     def fingerprint(self) -> str:
         """Identifies the sweep: everything that changes its results (not name, text or figures)."""
-        data = {k: v for k, v in self.to_dict().items() if k not in ("description", "profile", "name", "comparison")}
-        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+        return fingerprint_of(self.to_dict())
+
+
+def fingerprint_of(data: dict) -> str:
+    """The fingerprint of a sweep's config as `ExperimentConfig.to_dict` wrote it, today or in an
+    earlier version: each algorithm's config is read (`TrainConfig.from_dict`) and written again."""
+    data = {k: v for k, v in data.items() if k not in ("description", "profile", "name", "comparison")}
+    data["algorithms"] = [
+        {**a, "config": TrainConfig.from_dict(a["config"]).to_dict()} for a in data.get("algorithms", [])
+    ]
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def bundled_dir() -> Path:
@@ -257,7 +267,7 @@ def _train_config(env, algo, total_steps, overrides: dict, where: str) -> TrainC
     _known(overrides, TRAIN_KEYS, f"key in algorithms.{where}.train")
     if "env_kwargs" in overrides:
         _table(overrides["env_kwargs"], "train.env_kwargs")
-    config = paper_config(env, algo).with_overrides(overrides, where="train", exclude=("total_steps",))
+    config = paper_config(env, algo).with_overrides(overrides, where="train", exclude=("total_steps",), shared=True)
     if total_steps is not None:
         if isinstance(total_steps, bool) or not isinstance(total_steps, int):
             raise RewardRiskError(f"total_steps must be an integer, got {total_steps!r}")

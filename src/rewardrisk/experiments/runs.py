@@ -38,6 +38,7 @@ from rewardrisk.io import (
 )
 from rewardrisk.risk.summary import format_alpha
 from rewardrisk.training import Trainer, checkpoint, paper_config, train
+from rewardrisk.training.config import same_config
 
 EVAL_ALPHAS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 HISTOGRAM_BINS = 40
@@ -211,7 +212,7 @@ def _finished_evaluation(out: Path, config, levels, seeds, eval_episodes) -> lis
     try:
         stored = read_json(path)
         same = (
-            stored["config"] == json.loads(json.dumps(config.to_dict()))
+            same_config(stored["config"], config)
             and stored["seeds"] == list(seeds)
             and np.allclose(stored["levels"], levels)
             and stored.get("eval_episodes") == eval_episodes

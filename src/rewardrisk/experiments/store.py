@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.columns import known
-from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
+from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig, fingerprint_of
 from rewardrisk.io import DamagedFile, DirectoryLock, atomic_write_text, load_arrays, read_json, write_parquet
 from rewardrisk.rl import get_algorithm
 
@@ -104,7 +104,7 @@ class ResultsStore:
                 raise RewardRiskError(f"{err}; restore it, or use --force to start this sweep afresh") from None
         if force:
             self.clear()
-        elif meta is not None and meta.get("fingerprint") != config.fingerprint():
+        elif meta is not None and meta.get("fingerprint") != config.fingerprint() and not _migrated(meta, config):
             profile = f", profile {meta['profile']!r}" if meta.get("profile") else ""
             raise RewardRiskError(
                 f"{self.root} holds another sweep ({meta.get('name')!r}{profile}); use another --out, "
@@ -115,7 +115,8 @@ class ResultsStore:
                 f"{self.root} is not empty and holds no sweep; use another --out, or --force to use it anyway"
             )
         stale_figures = meta is not None and meta["config"].get("comparison") != dict(config.comparison)
-        if meta is None or force or stale_figures:  # the same sweep may name other comparison levels
+        stale_format = meta is not None and meta.get("fingerprint") != config.fingerprint()  # an earlier version's
+        if meta is None or force or stale_figures or stale_format:  # the same sweep may name other comparison levels
             self.write_json(
                 SWEEP_FILE,
                 {
@@ -278,3 +279,12 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
             counts = grouped[c.name].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items()))
             out[c.summarised_as] = counts.values
     return out
+
+
+def _migrated(meta: dict, config: ExperimentConfig) -> bool:
+    """Whether `meta` is this sweep as an earlier version wrote it (its configs held both optimisers'
+    tables): the same sweep once read again, so its finished runs stand."""
+    try:
+        return fingerprint_of(meta["config"]) == config.fingerprint()
+    except (RewardRiskError, TypeError, KeyError, AttributeError):
+        return False

@@ -20,10 +20,11 @@ import numpy as np
 
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.risk import objectives as o
-from rewardrisk.rl.ppo import PPO
-from rewardrisk.rl.trpo import TRPO
+from rewardrisk.rl.ppo import PPO, PPOConfig
+from rewardrisk.rl.trpo import TRPO, TRPOConfig
 
 OPTIMISERS = {"ppo": PPO, "trpo": TRPO}
+SETTINGS = {"ppo": PPOConfig, "trpo": TRPOConfig}  # each optimiser's settings type
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +34,11 @@ class Algorithm:
     objective: Callable[..., o.Objective]  # an Objective class, or level -> Objective
     risk_param: str | None  # the objective's field that takes the risk level (None: risk-neutral)
     options: tuple[tuple[str, Any], ...] = ()  # static objective fields, e.g. two channels
+
+    @property
+    def settings_type(self) -> type[PPOConfig] | type[TRPOConfig]:
+        """The dataclass of this algorithm's optimiser settings (`PPOConfig` or `TRPOConfig`)."""
+        return SETTINGS[self.optimiser]
 
     @property
     def objective_name(self) -> str:

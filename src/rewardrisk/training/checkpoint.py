@@ -5,7 +5,6 @@ from a template built from the stored config, so nothing is unpickled.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import jax
@@ -15,7 +14,7 @@ from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.io import load_arrays, restore_tree, save_arrays
 from rewardrisk.rl.host_rollout import ObsNorm, init_obs_norm
-from rewardrisk.training.config import TrainConfig
+from rewardrisk.training.config import TrainConfig, same_config
 from rewardrisk.training.trainer import make_policy
 
 TRAINING_FILE = "training.npz"
@@ -54,7 +53,7 @@ def load_training(directory, config, levels, seeds, algorithm: str | None = None
         return None
     leaves, meta = load_arrays(path)
     same = (
-        meta["config"] == json.loads(json.dumps(config.to_dict()))
+        same_config(meta["config"], config)
         and np.allclose(meta["levels"], levels)
         and meta["seeds"] == np.asarray(seeds).tolist()
         and meta.get("algorithm", config.algo) == (algorithm or config.algo)

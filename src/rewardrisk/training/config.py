@@ -1,8 +1,16 @@
-"""`TrainConfig`: everything one training run needs, as plain data (JSON in checkpoints)."""
+"""`TrainConfig`: everything one training run needs, as plain data (JSON in checkpoints).
+
+Its `optimiser` holds the settings of the algorithm's own optimiser only: a `PPOConfig` for a
+PPO algorithm, a `TRPOConfig` for a TRPO one (the algorithm's defaults when not given). In
+JSON it is one table with its type, `"optimiser": {"type": "ppo", "clip": 0.2, ...}`; configs
+written before held both tables (`"ppo": {...}, "trpo": {...}`) and load with the one their
+algorithm uses (`TrainConfig.from_dict`).
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import types
 import typing
 from collections.abc import Mapping
@@ -13,9 +21,11 @@ import numpy as np
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError, check_alpha, check_gamma
 from rewardrisk.risk.objectives import LINE_SEARCHES
-from rewardrisk.rl import get_algorithm
+from rewardrisk.rl import SETTINGS, get_algorithm
 from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.trpo import TRPOConfig
+
+OptimiserSettings = PPOConfig | TRPOConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,8 +40,7 @@ class TrainConfig:
     log_std_init: float = 0.0
     trainable_std: bool = True
     mean_bias: float = 0.0
-    ppo: PPOConfig = PPOConfig()
-    trpo: TRPOConfig = TRPOConfig()
+    optimiser: OptimiserSettings | None = None  # the algorithm's optimiser's settings; None: its defaults
     offset: bool = True  # RCVaR: R~ = rho - (r - rho)_- / alpha (False: without rho)
     curriculum_tau: float | None = None  # RCVaR alpha curriculum half-life, fixed (docs/math.md §3.3)
     curriculum_scale: float | None = None  # ... or tau = scale (1 - alpha) per target alpha (the paper's)
@@ -41,6 +50,24 @@ class TrainConfig:
     env_kwargs: dict = dataclasses.field(default_factory=dict)  # keyword arguments of envs.make
     normalize_obs: bool = False  # host envs: running mean/std observation normalisation
     vectorization: str = "sync"  # host envs: "sync" (this process) or "async" (one subprocess per env)
+
+    def __post_init__(self):
+        name = optimiser_of(self.algo)
+        if name is None:  # a user's algorithm outside the table: the Trainer fills in its defaults
+            return
+        kind = SETTINGS[name]
+        if self.optimiser is None:
+            object.__setattr__(self, "optimiser", kind())  # frozen: set once, here
+        elif not isinstance(self.optimiser, kind):
+            raise RewardRiskError(
+                f"optimiser: {self.algo} is a {name.upper()} algorithm and takes {kind.__name__} settings, "
+                f"got {type(self.optimiser).__name__}"
+            )
+
+    @property
+    def optimiser_name(self) -> str | None:
+        """ "ppo" or "trpo": the optimiser `optimiser` configures (None while it is unknown)."""
+        return optimiser_of(self.algo) or next((n for n, k in SETTINGS.items() if isinstance(self.optimiser, k)), None)
 
     def replace(self, **changes) -> TrainConfig:
         return dataclasses.replace(self, **changes)
@@ -53,37 +80,44 @@ class TrainConfig:
         flat: bool = False,
         unknown: str = "key",
         exclude: tuple[str, ...] = (),
+        shared: bool = False,
     ) -> TrainConfig:
         """This config with `overrides` applied, each name and value checked first.
 
         The one router of hyper-parameters, for the TOML loader, the CLI and `Agent`.
 
         Args:
-          overrides: TrainConfig fields (env and algo excepted), optimiser tables
-            (`ppo = {...}`, `trpo = {...}`), and with `flat` the fields of this algorithm's own
-            optimiser by their names (`clip=0.1` for a PPO algorithm, `max_kl=0.02` for a TRPO one).
+          overrides: TrainConfig fields (env and algo excepted), the optimiser's settings as a
+            table by the optimiser's name (`ppo = {...}`, `trpo = {...}`) or whole (`optimiser=
+            PPOConfig(...)`), and with `flat` its fields by their own names (`clip=0.1` for a PPO
+            algorithm, `max_kl=0.02` for a TRPO one).
             `env_kwargs` adds to the config's own (a preset's backend stays unless overridden).
           where: how the caller's user names the table, for the errors ("train", "algorithms.x.train").
           flat: accept the optimiser's fields by their own names.
           unknown: what an unknown name is called in its error ("key", "hyper-parameter").
           exclude: fields the caller sets another way (a TOML file's top-level total_steps).
+          shared: the overrides are shared by algorithms of both optimisers (a sweep's [train]):
+            the other optimiser's table is checked, then left to them, instead of refused.
 
         Returns:
           The new config; `validate_config` checks the ranges.
         """
-        optimiser = optimiser_of(self.algo)
+        optimiser = self.optimiser_name
         prefix = f"{where}." if where else ""
         fields = [f for f in TRAIN_FIELDS if f not in exclude]
-        valid = fields + (list(OPTIMISER_FIELDS[optimiser]) if flat and optimiser else [])
+        valid = fields + list(OPTIMISER_FIELDS) + (list(OPTIMISER_FIELDS[optimiser]) if flat and optimiser else [])
         changes: dict[str, Any] = {}
-        nested: dict[str, dict[str, Any]] = {}
+        nested: dict[str, Any] = {}  # this optimiser's fields
         checks: list[tuple[str, Any, Any]] = []  # (the user's name for it, value, annotated type)
         for name, value in overrides.items():
             if flat and optimiser and name in OPTIMISER_FIELDS[optimiser] and name not in fields:
-                nested.setdefault(optimiser, {})[name] = value
+                nested[name] = value
                 checks.append((name, value, OPTIMISER_HINTS[optimiser][name]))
-            elif name in OPTIMISER_FIELDS and isinstance(value, type(getattr(self, name))):
-                changes[name] = value  # a whole PPOConfig / TRPOConfig
+            elif name == "optimiser" or (name in OPTIMISER_FIELDS and isinstance(value, OptimiserSettings)):
+                if not isinstance(value, OptimiserSettings):
+                    raise RewardRiskError(f"{prefix}optimiser must be a PPOConfig or TRPOConfig, got {value!r}")
+                if SETTINGS.get(optimiser or "") is type(value) or not shared:
+                    changes["optimiser"] = value  # a whole PPOConfig / TRPOConfig (__post_init__ checks its type)
             elif name in OPTIMISER_FIELDS:
                 if not isinstance(value, Mapping):
                     raise RewardRiskError(f"{prefix}{name} must be a table, got {value!r}")
@@ -92,7 +126,13 @@ class TrainConfig:
                         valid_sub = ", ".join(OPTIMISER_FIELDS[name])
                         raise RewardRiskError(f"unknown key in {prefix}{name} {sub!r}; valid: {valid_sub}")
                     checks.append((f"{prefix}{name}.{sub}", v, OPTIMISER_HINTS[name][sub]))
-                nested.setdefault(name, {}).update(value)
+                if name == optimiser:
+                    nested.update(value)
+                elif not shared:  # a table only another algorithm of the sweep would read is fine
+                    raise RewardRiskError(
+                        f"{prefix}{name}: {self.algo} is a {str(optimiser).upper()} algorithm; "
+                        f"{name.upper()} settings do not apply to it"
+                    )
             elif name in fields:
                 changes[name] = value
                 checks.append((f"{prefix}{name}", value, TRAIN_HINTS[name]))
@@ -103,26 +143,47 @@ class TrainConfig:
             check_value(label, value, hint)
         if "env_kwargs" in changes:
             changes["env_kwargs"] = {**self.env_kwargs, **changes["env_kwargs"]}
-        for section, values in nested.items():
-            changes[section] = dataclasses.replace(getattr(self, section), **values)
+        if nested and optimiser:
+            base = changes.get("optimiser", self.optimiser)
+            changes["optimiser"] = dataclasses.replace(base if base is not None else SETTINGS[optimiser](), **nested)
         return self.replace(**changes)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        data = dataclasses.asdict(self)
+        if self.optimiser is not None:
+            data["optimiser"] = {"type": self.optimiser_name, **data["optimiser"]}
+        return data
 
     @classmethod
-    def from_dict(cls, data: dict) -> TrainConfig:
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        """The config `to_dict` wrote, or one written when configs held both optimisers' tables."""
         data = dict(data)
-        data["ppo"] = PPOConfig(**data.get("ppo", {}))
-        data["trpo"] = TRPOConfig(**data.get("trpo", {}))
+        legacy = {name: data.pop(name) for name in SETTINGS if name in data}
+        table = data.get("optimiser")
+        if isinstance(table, Mapping):
+            table = dict(table)
+            kind = table.pop("type", None)
+            if kind not in SETTINGS:
+                raise RewardRiskError(f"optimiser.type must be one of {', '.join(SETTINGS)}, got {kind!r}")
+            data["optimiser"] = SETTINGS[kind](**table)
+        elif legacy:
+            name = optimiser_of(data.get("algo", ""))
+            data["optimiser"] = SETTINGS[name](**legacy.get(name, {})) if name else None
         return cls(**data)
 
 
-TRAIN_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo"))
-OPTIMISER_FIELDS = {
-    "ppo": tuple(f.name for f in dataclasses.fields(PPOConfig)),
-    "trpo": tuple(f.name for f in dataclasses.fields(TRPOConfig)),
-}
+def same_config(stored: Mapping[str, Any], config: TrainConfig) -> bool:
+    """Whether `stored` (a config's JSON, of any version) describes `config`."""
+    try:
+        loaded = TrainConfig.from_dict(stored)
+    except (RewardRiskError, TypeError, KeyError, AttributeError):
+        return False
+    return json.loads(json.dumps(loaded.to_dict())) == json.loads(json.dumps(config.to_dict()))
+
+
+TRAIN_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "optimiser"))
+OPTIMISER_FIELDS = {name: tuple(f.name for f in dataclasses.fields(kind)) for name, kind in SETTINGS.items()}
+OVERRIDE_KEYS = TRAIN_FIELDS + tuple(SETTINGS)  # what a [train] table may hold
 
 
 def optimiser_of(algo: str) -> str | None:
@@ -134,7 +195,7 @@ def optimiser_of(algo: str) -> str | None:
 
 
 TRAIN_HINTS = typing.get_type_hints(TrainConfig)
-OPTIMISER_HINTS = {"ppo": typing.get_type_hints(PPOConfig), "trpo": typing.get_type_hints(TRPOConfig)}
+OPTIMISER_HINTS = {name: typing.get_type_hints(kind) for name, kind in SETTINGS.items()}
 
 
 def check_value(where: str, value, hint) -> None:
@@ -193,11 +254,12 @@ def validate_config(config: TrainConfig, env=None) -> None:
         if getattr(config, name) is not None and getattr(config, name) <= 0:
             raise RewardRiskError(f"{name} must be > 0, got {getattr(config, name)}")
     check_alpha(config.metric_alpha, "metric_alpha")
-    for section, fields in (
-        ("ppo", ("n_epochs", "minibatch_size")),
-        ("trpo", ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample")),
-    ):
-        for name in fields:
-            value = getattr(getattr(config, section), name)
-            if not isinstance(value, int) or value < 1:
-                raise RewardRiskError(f"{section}.{name} must be a whole number >= 1, got {value!r}")
+    whole_numbers = {"ppo": ("n_epochs", "minibatch_size"), "trpo": WHOLE_TRPO_FIELDS}
+    kind = config.optimiser_name
+    for field in whole_numbers.get(kind or "", ()):
+        value = getattr(config.optimiser, field)
+        if not isinstance(value, int) or value < 1:
+            raise RewardRiskError(f"{kind}.{field} must be a whole number >= 1, got {value!r}")
+
+
+WHOLE_TRPO_FIELDS = ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample")

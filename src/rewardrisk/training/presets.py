@@ -7,7 +7,7 @@ from typing import Any
 from rewardrisk import envs
 from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.trpo import TRPOConfig
-from rewardrisk.training.config import TrainConfig
+from rewardrisk.training.config import TrainConfig, optimiser_of
 
 PAPER: dict[str, dict[str, Any]] = {
     "bandit": dict(
@@ -149,5 +149,7 @@ def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
         vf_iters=p.pop("vf_iters", 10),
         fvp_subsample=p.pop("fvp_subsample", PAPER_FVP_SUBSAMPLE),
     )
+    optimiser = optimiser_of(algo)  # the algorithm's own optimiser's settings (None: a name outside the table)
+    settings = ppo if optimiser == "ppo" else trpo if optimiser == "trpo" else None
     # checked and routed like every override (the user's env_kwargs over the preset's)
-    return TrainConfig(env=env, algo=algo, ppo=ppo, trpo=trpo, **p).with_overrides(overrides)
+    return TrainConfig(env=env, algo=algo, optimiser=settings, **p).with_overrides(overrides)

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 
 from rewardrisk import envs
 from rewardrisk.envs import Box
+from rewardrisk.errors import RewardRiskError
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import occupancy_weights
 from rewardrisk.rl import Algorithm, Rollout, Segment, get_algorithm, make_rollout
@@ -89,7 +90,12 @@ class Trainer:
             asynchronous=config.vectorization == "async",
             normalize_obs=config.normalize_obs,
         )
-        settings = getattr(config, self.algo.optimiser)  # config.ppo or config.trpo
+        settings = config.optimiser if config.optimiser is not None else self.algo.settings_type()
+        if not isinstance(settings, self.algo.settings_type):
+            raise RewardRiskError(
+                f"optimiser: {self.algo.name} takes {self.algo.settings_type.__name__} settings, "
+                f"got {type(settings).__name__}"
+            )
         self.optimiser: Optimiser = make_optimiser(
             settings, self.policy, n_updates=self.n_iterations, batch_size=self.batch_size, flat=flat_optimizer
         )
