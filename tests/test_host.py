@@ -530,7 +530,7 @@ def test_a_host_env_sweep_runs_each_run_in_its_own_process_and_resumes(tmp_path)
     from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
     assert "fall-rates" in figures.figures_for(store.env)
-    fig = figures.robots.fall_rates(store)
+    fig = render.figure("fall-rates", store)[1]
     rates, lengths = (sorted(p.get_height() for p in ax.patches) for ax in fig.axes)
     assert rates == [1.0, 1.0] and "forward_velocity" not in index  # CartPole reports no velocity
     assert lengths == sorted(index.groupby("algo").episode_length.mean().tolist())

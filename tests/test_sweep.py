@@ -294,7 +294,7 @@ def test_resume_after_kills_at_several_points_equals_an_uninterrupted_sweep(tiny
 # --- figures, report, CLI --------------------------------------------------------------------------
 
 
-def test_figures_are_drawn_from_a_sweep(tiny_sweep, capsys):
+def test_figures_are_drawn_from_a_sweep(tiny_sweep, capsys, tmp_path):
     out, _ = tiny_sweep
     assert main(["plot", "all", str(out)]) == 0
     written = capsys.readouterr().out.split()
@@ -305,6 +305,22 @@ def test_figures_are_drawn_from_a_sweep(tiny_sweep, capsys):
             assert str(path) in written
         assert (out / "figures" / f"{kind}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert (out / "figures" / f"{kind}.pdf").read_bytes()[:5] == b"%PDF-"
+    # beside each figure its numbers; the drawing reads nothing else: drawn from the file, the same picture
+    from rewardrisk.experiments.figures import FIGURES
+    from rewardrisk.experiments.figures.common import save
+
+    for kind in BANDIT_FIGURES:
+        data = json.loads((out / "figures" / f"{kind}.json").read_text())
+        again = tmp_path / "again"
+        save(FIGURES[kind].drawing()(data), again, kind)
+        assert (again / f"{kind}.png").read_bytes() == (out / "figures" / f"{kind}.png").read_bytes(), kind
+    curves = json.loads((out / "figures" / "learning-curves.json").read_text())
+    store = ResultsStore(out)
+    run = next(r for r in store.runs() if r.algo == "rcvar-ppo" and r.seed == 0)
+    (panel,) = [p for p in curves["panels"] if p["algo"] == "rcvar-ppo"]
+    seeds = [store.metrics(r)["objective"].to_numpy() for r in store.runs() if r.algo == "rcvar-ppo"]
+    assert panel["curves"][0]["mean"] == pytest.approx(np.mean(seeds, 0).tolist(), abs=1e-12)
+    assert panel["curves"][0]["steps"] == store.metrics(run)["env_steps"].tolist()
 
 
 BANDIT_FIGURES = (
@@ -340,12 +356,11 @@ def _lines(ax, style):
 def test_figures_show_what_the_sweep_holds(tiny_sweep):
     """The tiny sweep: rmad-ppo at lam 0 and 0.4, rcvar-ppo at alpha 0.5, two seeds each."""
 
-    from rewardrisk.experiments import figures
     from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
     from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
     store = ResultsStore(tiny_sweep[0])
-    fig = figures.training.learning_curves(store)
+    fig = render.figure("learning-curves", store)[1]
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == ["rmad-ppo", "rcvar-ppo"] and all(map(_labelled, axes))
     solid = [[ln for ln in ax.get_lines() if ln.get_linestyle() == "-"] for ax in axes]
@@ -357,7 +372,7 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
         sorted(bandit_optimum("rmad", lam)[1] for lam in (0.0, 0.4)), abs=1e-6
     )  # the optima, dashed
 
-    fig = figures.policies.frontier(store)
+    fig = render.figure("frontier", store)[1]
     axes = _visible_axes(fig)
     assert len(axes) == 2 and all(map(_labelled, axes)) and _inside_canvas(fig)
     points = {c.get_label(): c.get_offsets() for c in axes[0].collections}
@@ -370,12 +385,12 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
         assert J == pytest.approx(1 - a, abs=1e-6) and rmad == pytest.approx(sigma * np.sqrt(2 / np.pi), abs=1e-6)
     assert "exact values" in fig._suptitle.get_text()
 
-    fig = figures.policies.rcvar_alpha(store)
+    fig = render.figure("rcvar-alpha", store)[1]
     (ax,) = _visible_axes(fig)
     assert ax.get_title() == "rcvar-ppo" and _labelled(ax)
     assert [ln.get_label() for ln in ax.get_lines()] == ["alpha=0.5", "best fixed policy"]
 
-    fig = figures.policies.histograms(store)
+    fig = render.figure("histograms", store)[1]
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == ["rmad-ppo lam=0", "rmad-ppo lam=0.4", "rcvar-ppo alpha=0.5"]
     assert all(ax.get_xlabel() == "reward" and ax.get_ylabel() == "density" for ax in axes) and _inside_canvas(fig)
@@ -389,18 +404,27 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
     assert labels == ["RCVaR at alpha 0.1", "RCVaR at alpha 0.5", "J (expected reward)", "occupancy-sampled rewards"]
 
 
-def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
+def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path, monkeypatch):
     """The tiny sweep compares rmad-ppo at lam 0.4 (its [comparison]) with rcvar-ppo at its one level."""
     import shutil
 
+    from rewardrisk.evaluation import optimum as optimum_module
     from rewardrisk.evaluation.optimum import exact_optimum
     from rewardrisk.experiments import figures
-    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
-    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
+    from rewardrisk.experiments.figures import render, training  # noqa: F401
 
     store = ResultsStore(tiny_sweep[0])
+    a_star = {0.4: exact_optimum("bandit", "rmad-ppo", 0.4)["exact_action"]}
+
+    def computed_again(*args, **kwargs):
+        raise AssertionError("a closed-form curve computed while drawing")
+
+    # the closed-form curves were computed once, into the store, by the sweep: drawing computes none
+    assert (tiny_sweep[0] / "optimum" / "exact.json").is_file()
+    monkeypatch.setattr(optimum_module, "closed_form_optimum", computed_again)
+    monkeypatch.setattr(optimum_module, "exact_family", computed_again)
     assert figures.training.comparison_levels(store) == ({"rmad-ppo": 0.4, "rcvar-ppo": 0.5}, True)
-    fig = figures.training.comparison(store)
+    fig = render.figure("comparison", store)[1]
     axes = _visible_axes(fig)
     assert [ax.get_ylabel() for ax in axes] == ["J: expected reward (training batch)", "RMAD (training batch)"]
     assert all(map(_labelled, axes)) and _inside_canvas(fig)
@@ -410,9 +434,8 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
         run = next(r for r in store.runs() if r.algo == "rmad-ppo" and r.level == 0.4)
         steps = store.metrics(run)["env_steps"].to_numpy()
         assert solid[0].get_xdata() == pytest.approx(steps)
-        a_star = exact_optimum("bandit", "rmad-ppo", 0.4)["exact_action"]
-        sigma = np.sqrt(2) * ((1 - a_star) ** 2 + 1e-5)
-        expected = {"J": 1 - a_star, "rmad": sigma * np.sqrt(2 / np.pi)}[column]
+        sigma = np.sqrt(2) * ((1 - a_star[0.4]) ** 2 + 1e-5)
+        expected = {"J": 1 - a_star[0.4], "rmad": sigma * np.sqrt(2 / np.pi)}[column]
         assert dashed[0].get_ydata()[0] == pytest.approx(expected, abs=1e-9)
         finals = [c for c in ax.collections if c.get_offsets().shape[0] == 2 and c.get_label().startswith("_")]
         ends = sorted(np.asarray(finals[0].get_offsets())[:, 1])  # rmad-ppo's two seeds, at their exact values
@@ -433,21 +456,21 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path):
     (copy / "sweep.json").write_text(json.dumps(meta))
     assert figures.training.comparison_levels(ResultsStore(copy)) == ({"rmad-ppo": 0.0, "rcvar-ppo": 0.5}, False)
 
-    fig = figures.families.optimal_action(store)
+    fig = render.figure("optimal-action", store)[1]
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == ["Mean-RMAD", "RCVaR"] and all(map(_labelled, axes))
     assert _inside_canvas(fig)
     brute, exact = axes[0].get_lines()
     assert brute.get_label() == "brute force (101 actions)" and exact.get_label() == "closed form"
     at = list(exact.get_xdata()).index(0.4)
-    assert exact.get_ydata()[at] == pytest.approx(exact_optimum("bandit", "rmad-ppo", 0.4)["exact_action"], abs=1e-4)
+    assert exact.get_ydata()[at] == pytest.approx(a_star[0.4], abs=1e-4)
     assert abs(brute.get_ydata()[list(brute.get_xdata()).index(0.4)] - exact.get_ydata()[at]) <= 0.03
     (trained,) = axes[0].collections
     assert len(trained.get_offsets()) == 4  # 2 levels x 2 seeds, at their levels and trained actions
     actions = sorted((r.level, store.evaluation(r)["mean_action"]) for r in store.runs() if r.algo == "rmad-ppo")
     assert np.array(sorted(map(tuple, trained.get_offsets().tolist()))) == pytest.approx(np.array(actions))
 
-    fig = figures.families.criteria(store)
+    fig = render.figure("criteria", store)[1]
     axes = _visible_axes(fig)
     assert len(axes) == 2 and all(map(_labelled, axes)) and _inside_canvas(fig)
     chosen = {c.get_label().split(" optimum")[0]: np.asarray(c.get_offsets()) for c in axes[0].collections}
@@ -470,7 +493,7 @@ def test_grid_figures_show_every_fixed_policy(env_name, policies):
     from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
     from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
-    fig = figures.grids.fixed_policies(envs.make(env_name))
+    fig = figures.grids.fixed_policies(figures.grids.fixed_policies_data(envs.make(env_name)))
     axes = _visible_axes(fig)
     assert [ax.get_title() for ax in axes] == [
         "Mean-RMAD of the fixed policies",
@@ -481,7 +504,7 @@ def test_grid_figures_show_every_fixed_policy(env_name, policies):
     for ax in axes:
         assert [ln.get_label() for ln in ax.get_lines()][:3] == policies
     assert _inside_canvas(fig)
-    fig = figures.grids.layout(envs.make(env_name))
+    fig = figures.grids.layout(figures.grids.layout_data(envs.make(env_name)))
     (ax,) = _visible_axes(fig)
     env = envs.make(env_name)
     routes = ax.get_lines()
@@ -510,12 +533,12 @@ def test_the_robots_figure_is_refused_where_no_episode_ends_early(tiny_sweep):
 def test_the_cli_offers_every_figure_and_numbers_read_plainly():
     from rewardrisk.cli.training import plot
     from rewardrisk.experiments import figures
-    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
-    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
     from rewardrisk.experiments.report import _fmt
 
     choices = next(p for p in plot.params if p.name == "kind").type.choices
     assert list(choices) == ["all", *figures.NAMES]
+    listed = [line.split()[0] for line in plot.help.split("\b\n")[1].splitlines()]
+    assert listed == list(figures.NAMES)  # --help describes each, from the registry
     assert [_fmt(-0.00001), _fmt(-0.00006), _fmt(0.0), _fmt(float("nan")), _fmt(None)] == [
         "0.0000",
         "-0.0001",
@@ -701,12 +724,12 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
     store = ResultsStore(out)
-    fig = figures.policies.frontier(store)  # the trained policies at their exact values, from dynamic programming
+    fig = render.figure("frontier", store)[1]  # the trained policies at their exact values, from dynamic programming
     points = {c.get_label(): np.asarray(c.get_offsets()) for c in _visible_axes(fig)[0].collections[1:]}
     for run in store.runs():
         ev = store.evaluation(run)
         assert points[run.algo].tolist() == [[ev["exact_rmad"], ev["exact_J"]]]
-    fig = figures.families.criteria(store)
+    fig = render.figure("criteria", store)[1]
     axes = _visible_axes(fig)
     chosen = {c.get_label().split(" optimum")[0]: np.asarray(c.get_offsets()) for c in axes[0].collections[1:]}
     family = store.family()
@@ -716,7 +739,7 @@ def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     assert _inside_canvas(fig) and all(map(_labelled, axes))
     with pytest.raises(RewardRiskError, match="'optimal-action' is for an env with a one-parameter family"):
         figures.render.plot("optimal-action", out)  # Bridge's fixed policies are named, not a parameter
-    fig = figures.training.comparison(store)
+    fig = render.figure("comparison", store)[1]
     assert [t.get_text() for t in fig.legends[0].get_texts()] == [
         "ppo (risk-neutral)",
         "rcvar-ppo (alpha=0.6)",
@@ -750,7 +773,6 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
     import jax
 
     from rewardrisk import envs
-    from rewardrisk.experiments import figures
     from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
     from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
 
@@ -765,12 +787,12 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
         *_, policy, params = checkpoint.load_policy(store.run_dir(run) / "policy.npz")
         actions = np.array([np.asarray(policy.mode(policy.distribution(params, x)))[0] for x in np.asarray(obs)])
         assert speed == pytest.approx(np.abs(np.clip(actions, -2, 2)).mean(), rel=1e-5)
-    fig = figures.policies.frontier(store)
+    fig = render.figure("frontier", store)[1]
     axes = _visible_axes(fig)
     assert "Monte Carlo" in fig._suptitle.get_text() and _inside_canvas(fig)
     bars = [c for c in axes[0].containers if c.get_label() == "rmad-ppo"]
     assert len(bars) == 1 and len(bars[0].lines[0].get_xdata()) == 2  # two runs, each with its intervals
-    fig = figures.families.optimal_action(store)
+    fig = render.figure("optimal-action", store)[1]
     (ax,) = _visible_axes(fig)
     assert [ln.get_label() for ln in ax.get_lines()] == ["brute force (201 speeds)"]  # no closed form here
     assert ax.get_ylabel() == "optimal speed" and _inside_canvas(fig)

@@ -235,25 +235,17 @@ def sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, addr
     print_summary(index, f"sweep results ({out_dir}/index.csv)")
 
 
-@cli.command()
+PLOT_HELP = (
+    "Draw figures of a sweep into RESULTS_DIR/figures (PNG, PDF, and each one's numbers as JSON); "
+    "`all`: every figure its env has.\n\n\b\n"
+    + "\n".join(f"{name:<16} {spec.summary}" for name, spec in figures.FIGURES.items())
+)
+
+
+@cli.command(help=PLOT_HELP)
 @click.argument("kind", type=click.Choice(["all", *figures.NAMES]))
 @click.argument("results_dir", type=click.Path(file_okay=False))
 def plot(kind, results_dir):
-    """Draw figures of a sweep into RESULTS_DIR/figures (PNG and PDF); `all`: every figure its env has.
-
-    \b
-    learning-curves  objective vs env steps, per algorithm and level
-    comparison       every algorithm at its comparison level: J and RMAD vs env steps
-    frontier         trained policies on the J-RMAD / J-volatility planes
-    rcvar-alpha      RCVaR vs alpha of the trained policies
-    histograms       occupancy-sampled rewards, RCVaR at alpha 0.1 and 0.5
-    optimal-action   (bandit, point reachers) optimal action / speed vs risk level
-    criteria         the fixed policies each criterion chooses over its levels
-    fixed-policies   (garden, bridge) exact values of the fixed policies vs level
-    layout           (garden, bridge) the grid, its key, the fixed policies' routes
-    action-map       (trading) positions on each validation day
-    """
-
     from rewardrisk.experiments.figures.render import plot as draw
 
     for path in draw(kind, results_dir):

@@ -16,10 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk import envs
-from rewardrisk.errors import RewardRiskError
+from rewardrisk.errors import RewardRiskError, quiet_coherence
 from rewardrisk.evaluation.episodes import episodes_sample, rollout_episodes
 from rewardrisk.evaluation.tabular import exact_measures, model_distribution
 from rewardrisk.risk import measures as m
+from rewardrisk.risk import objectives as o
 from rewardrisk.rl import get_algorithm
 
 
@@ -160,3 +161,49 @@ def family_measures(env, alphas, *, n_episodes=20_000, seed=0, gamma=None) -> di
         "alphas": np.asarray(alphas).tolist(),
         "rcvar": np.asarray(rcvar).T.tolist(),
     }
+
+
+EXACT_FAMILY_ALPHAS = tuple(np.linspace(0.02, 1.0, 50).tolist())  # RCVaR of the exact family, for the criteria
+
+
+def exact_family(env, alphas=EXACT_FAMILY_ALPHAS, points: int = 401) -> dict:
+    """The family's exact J, RMAD, volatility (and RCVaR on `alphas`) on a fine grid, from the closed form."""
+    fam = family(env)
+    grid = np.linspace(float(fam.grid.min()), float(fam.grid.max()), points)
+    measures = {k: np.asarray(v).tolist() for k, v in env.closed_form_measures(grid).items()}
+    rcvar = [np.asarray(env.closed_form(grid, o.RCVaR(alpha=float(a)))).tolist() for a in alphas]  # type: ignore[call-arg]
+    return {"param": fam.param_name, "grid": grid.tolist(), **measures, "alphas": list(alphas), "rcvar": rcvar}
+
+
+def curve_levels(risk_param: str | None, levels) -> np.ndarray:
+    """The risk levels an optimal-action curve is drawn at: alpha on (0, 1]; lam and beta fine up to
+    2 and coarser up to the largest of `levels`; `levels` themselves among them."""
+    if risk_param == "alpha":
+        return np.linspace(0.01, 1.0, 100)
+    top = max(levels)
+    return np.union1d(np.union1d(np.linspace(0.0, min(top, 2.0), 81), np.linspace(0.0, top, 41)), levels)
+
+
+def exact_curves(env, algorithms: dict[str, list]) -> dict:
+    """What the figures draw from the closed form, computed once: the family (`exact_family`) and,
+    per objective of `algorithms` (name -> risk levels), its exact optimal action at `curve_levels`.
+
+    Returns:
+      {"family": ..., "optimal_action": {objective name: {"levels": [...], "action": [...]}}}.
+    """
+    by_objective: dict[str, tuple] = {}  # objective -> (an algorithm of it, the levels of all of them)
+    for name, levels in algorithms.items():
+        spec = get_algorithm(name)
+        if spec.risk_param and levels:
+            first, before = by_objective.get(spec.objective_name, (spec, []))
+            by_objective[spec.objective_name] = (first, [*before, *levels])
+    curves: dict[str, dict] = {}
+    for objective_name, (spec, levels) in by_objective.items():
+        grid = curve_levels(spec.risk_param, levels)
+        with quiet_coherence():  # lam > 1/2 is the point of some of these levels
+            actions = [
+                closed_form_optimum(env, spec.make_objective(float(lv)), resolution=20_001)["exact_action"]
+                for lv in grid
+            ]
+        curves[objective_name] = {"levels": grid.tolist(), "action": actions}
+    return {"family": exact_family(env), "optimal_action": curves}

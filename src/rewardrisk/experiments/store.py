@@ -3,6 +3,7 @@
     sweep.json                  the resolved config and its fingerprint
     index.csv, index.parquet    one row per run: status, evaluation, optimum, gap
     optimum/family.json         measures of every fixed policy (the frontier)
+    optimum/exact.json          closed-form curves where the env has them (family, optimal actions)
     optimum/<algo>.json         the best fixed policy per risk level
     groups/<algo>/training.npz  the group's checkpoint, saved after every chunk
     runs/<algo>/<param>=<level>/seed=<seed>/
@@ -26,11 +27,13 @@ import pyarrow.parquet as pq
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.columns import known
+from rewardrisk.evaluation.optimum import exact_curves
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig, fingerprint_of
 from rewardrisk.io import DamagedFile, DirectoryLock, atomic_write_text, load_arrays, read_json, write_parquet
 from rewardrisk.rl import get_algorithm
 
 SWEEP_FILE = "sweep.json"
+EXACT_CURVES = Path("optimum") / "exact.json"
 INDEX_COLUMNS = [
     "run",
     "algo",
@@ -181,6 +184,19 @@ class ResultsStore:
 
     def family(self) -> dict | None:
         return self.read_json(Path("optimum") / "family.json")
+
+    def exact_curves(self) -> dict:
+        """optimum/exact.json, for an env with a closed form: the family on a fine grid and each
+        objective's exact optimal action against its risk level (`evaluation.optimum.exact_curves`).
+        Written once, by the sweep or here for a store written before it had them."""
+        stored = self.read_json(EXACT_CURVES)
+        if stored is None:
+            if not self.env.has_closed_form:
+                raise RewardRiskError(f"{self.env.name} has no closed form to draw exact curves from")
+            meta = self.config()["config"]
+            stored = exact_curves(self.env, {a["algo"]: a["levels"] for a in meta["algorithms"]})
+            self.write_json(EXACT_CURVES, stored)
+        return stored
 
     def result(self, run: Run) -> dict:
         """A finished run's evaluation."""

@@ -37,9 +37,12 @@ from rewardrisk.training.devices import available_cores, use_cpu_devices
 
 
 def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
+    """The fixed policies' measures, and the closed-form curves where the env has them (each once)."""
     if has_optimum(store.env) and store.family() is None:
         ev = config.evaluation
         store.write_json("optimum/family.json", family_measures(store.env, ev.alphas, n_episodes=ev.optimum_episodes))
+    if store.env.has_closed_form:
+        store.exact_curves()
 
 
 def run_group(

@@ -5,9 +5,12 @@ This module is the registry: every figure's name, caption, what it needs of the 
 where its drawing lives, without importing matplotlib (the CLI's choices come from here).
 The drawings are grouped by what they show: `training` (learning curves, comparison),
 `policies` (frontier, RCVaR vs alpha, histograms), `families` (optimal action, criteria),
-`grids` (fixed policies, layout), `trading` (action map) and `robots` (fall rates). A figure
-of the store is `draw(store)`, one of the env alone `draw(env)`; `render.plot` draws them and
-writes each as FIGURES/<name>.png and .pdf, atomically.
+`grids` (fixed policies, layout), `trading` (action map) and `robots` (fall rates).
+
+Each figure is two steps: `<drawing>_data(store)` (or `(env)` for a figure of the env alone)
+gathers its numbers from the results store as plain JSON data, and `<drawing>(data)` draws
+them without reading anything else. `render.plot` does both and writes FIGURES/<name>.json
+(the numbers, to draw them again in one's own style) and <name>.png and .pdf, atomically.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ def _ends_early(env: Env) -> bool:
 @dataclasses.dataclass(frozen=True)
 class FigureSpec:
     name: str
+    summary: str  # one line, for `rewardrisk plot --help`
     caption: str
     draw: str  # "module:function" under this package
     applies: Callable[[Env], bool] = _always
@@ -57,8 +61,14 @@ class FigureSpec:
     of_env: bool = False  # drawn from the env alone, not from the store
 
     def drawing(self) -> Callable:
+        """data -> the matplotlib Figure."""
         module, function = self.draw.split(":")
         return getattr(importlib.import_module(f"{__name__}.{module}"), function)
+
+    def gathering(self) -> Callable:
+        """The store (the env, for a figure of the env alone) -> the figure's data."""
+        module, function = self.draw.split(":")
+        return getattr(importlib.import_module(f"{__name__}.{module}"), f"{function}_data")
 
 
 FIGURES = {
@@ -66,12 +76,14 @@ FIGURES = {
     for spec in (
         FigureSpec(
             "learning-curves",
+            "objective vs env steps, per algorithm and level",
             "The training objective of each algorithm and risk level against env steps (mean and std over "
             "seeds); dashed, where the env has one: the optimum over fixed policies at that level.",
             "training:learning_curves",
         ),
         FigureSpec(
             "comparison",
+            "every algorithm at its comparison level: J and RMAD vs env steps",
             "Every algorithm at its comparison level on one plot: the expected reward J and the RMAD of the "
             "training batch, whose action noise adds risk; at the end (x) the same measures of each trained "
             "deterministic policy, and dashed those of each algorithm's optimal deterministic fixed policy.",
@@ -79,6 +91,7 @@ FIGURES = {
         ),
         FigureSpec(
             "frontier",
+            "trained policies on the J-RMAD / J-volatility planes",
             "Each trained deterministic policy on the J-RMAD and J-volatility planes, over the fixed-policy "
             "family. Exact values where the env has a closed form or a tabular model; otherwise Monte Carlo "
             "estimates with 95% bootstrap intervals.",
@@ -86,17 +99,20 @@ FIGURES = {
         ),
         FigureSpec(
             "rcvar-alpha",
+            "RCVaR vs alpha of the trained policies",
             "RCVaR at every alpha of the trained policies, next to the best fixed policy at each alpha.",
             "policies:rcvar_alpha",
         ),
         FigureSpec(
             "histograms",
+            "occupancy-sampled rewards, RCVaR at alpha 0.1 and 0.5",
             "Rewards sampled from the occupancy measure under each level's first trained seed, with RCVaR at "
             "alpha 0.1 and 0.5 and the expected reward marked.",
             "policies:histograms",
         ),
         FigureSpec(
             "optimal-action",
+            "(bandit, point reachers) optimal action / speed vs risk level",
             "The optimal fixed action (bandit) or speed (Point Reachers) against each criterion's risk level: "
             "brute force over the family, the closed form where there is one, and the trained policies' action "
             "at the start. Training optimises a Gaussian policy with a fixed std, whose best mean sits below "
@@ -107,6 +123,7 @@ FIGURES = {
         ),
         FigureSpec(
             "criteria",
+            "the fixed policies each criterion chooses over its levels",
             "The fixed policies on the J-RMAD and J-volatility planes; marked: the policies that Mean-RMAD, "
             "RCVaR and Mean-Volatility choose at some level of their risk parameter.",
             "families:criteria",
@@ -115,6 +132,7 @@ FIGURES = {
         ),
         FigureSpec(
             "fixed-policies",
+            "(garden, bridge) exact values of the fixed policies vs level",
             "The exact Mean-RMAD, RCVaR and Mean-Volatility of each named fixed policy against the risk level.",
             "grids:fixed_policies",
             _is_tabular,
@@ -123,6 +141,7 @@ FIGURES = {
         ),
         FigureSpec(
             "layout",
+            "(garden, bridge) the grid, its key, the fixed policies' routes",
             "The grid, its key, and each fixed policy's intended route from the start.",
             "grids:layout",
             _is_tabular,
@@ -131,6 +150,7 @@ FIGURES = {
         ),
         FigureSpec(
             "action-map",
+            "(trading) positions on each validation day",
             "Short, flat or long: the trained deterministic policy's position on each validation day at each "
             "decision time.",
             "trading:action_map",
@@ -139,6 +159,7 @@ FIGURES = {
         ),
         FigureSpec(
             "fall-rates",
+            "(robots) fall rate, episode length and forward velocity",
             "How often each trained deterministic policy falls (its episode terminates before the horizon) on "
             "the validation episodes, how long the episodes last and how fast it moves forward; bars: the mean "
             "over seeds, dots: the seeds. A fall is absorbing with reward 0 (docs/math.md §1.2, §5).",

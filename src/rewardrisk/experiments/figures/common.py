@@ -1,4 +1,5 @@
-"""What every figure's drawing shares: pyplot-free figures, panels, labels, saving.
+"""What every figure shares: its data as plain JSON numbers, and pyplot-free drawing (panels,
+labels, saving).
 
 Figures are `matplotlib.figure.Figure` objects on an Agg canvas: no pyplot, so no backend is
 chosen for the user's process (`matplotlib.use`) and no figure outlives its drawing.
@@ -36,6 +37,27 @@ def save(fig, directory: Path, name: str) -> list[Path]:
         atomic_write_bytes(path, lambda f, data=data: f.write(data))
         paths.append(path)
     return paths
+
+
+def jsonable(value):
+    """`value` with numpy arrays and scalars as lists and Python numbers: a figure's data as JSON holds it."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def mean_std_curve(store: ResultsStore, runs, column) -> dict:
+    """{steps, mean, std, low, high} of a metric over the runs (seeds) against env steps; low and high
+    bound the band drawn, mean -/+ std (in the metric's own precision)."""
+    steps, mean, std = mean_std(store, runs, column)
+    band = {"low": (mean - std).tolist(), "high": (mean + std).tolist()}
+    return {"steps": steps.tolist(), "mean": mean.tolist(), "std": std.tolist(), **band}
 
 
 def finished(store: ResultsStore):

@@ -16,10 +16,9 @@ FALL_PANELS = (
 )
 
 
-def fall_rates(store: ResultsStore):
-    """Per algorithm and level: how often the trained deterministic policy falls (terminates), how long its
-    episodes last and (where the env reports it) how fast it moves forward; bars the mean over seeds, dots
-    the seeds."""
+def fall_rates_data(store: ResultsStore) -> dict:
+    """Per algorithm and level: each seed's fall rate (episodes that terminate), episode length and,
+    where the env reports it, mean forward velocity, on the validation episodes."""
     groups = by_algo(finished(store))
     bars = [
         (algo, level, [store.result(r) for r in runs if r.level == level])
@@ -29,6 +28,23 @@ def fall_rates(store: ResultsStore):
     if "termination_rate" not in bars[0][2][0]:
         raise not_for("fall-rates", store.config()["config"]["env"])
     panels = [(key, label) for key, label in FALL_PANELS if key in bars[0][2][0]]
+    return {
+        "sweep": store.root.name,
+        "panels": [{"key": key, "label": label} for key, label in panels],
+        "bars": [
+            {
+                "algo": algo,
+                "label": f"{algo}\n{level_label(groups[algo][0], level)}",
+                "seeds": {key: [ev[key] for ev in evs] for key, _ in panels},
+            }
+            for algo, level, evs in bars
+        ],
+    }
+
+
+def fall_rates(data: dict):
+    """Bars: the mean over seeds; dots: the seeds."""
+    panels, bars = data["panels"], data["bars"]
     fig, axes = subplots(
         len(panels),
         1,
@@ -36,19 +52,19 @@ def fall_rates(store: ResultsStore):
         squeeze=False,
         sharex=True,
     )
-    colours = {algo: colormaps["tab10"](i % 10) for i, algo in enumerate(groups)}
+    algos = list(dict.fromkeys(bar["algo"] for bar in bars))
+    colours = {algo: colormaps["tab10"](i % 10) for i, algo in enumerate(algos)}
     x = np.arange(len(bars))
-    for ax, (key, label) in zip(axes[:, 0], panels):
-        for i, (algo, _, evs) in enumerate(bars):
-            values = [ev[key] for ev in evs]
-            ax.bar(i, np.mean(values), color=colours[algo], alpha=0.6)
+    for ax, panel in zip(axes[:, 0], panels):
+        for i, bar in enumerate(bars):
+            values = bar["seeds"][panel["key"]]
+            ax.bar(i, np.mean(values), color=colours[bar["algo"]], alpha=0.6)
             ax.plot(np.full(len(values), i), values, "k.", ms=4)
-        ax.set_ylabel(label, fontsize=8)
+        ax.set_ylabel(panel["label"], fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     axes[0, 0].set_ylim(0, 1.05)
-    names = [f"{algo}\n{level_label(groups[algo][0], level)}" for algo, level, _ in bars]
-    axes[-1, 0].set_xticks(x, names, rotation=60, ha="right", fontsize=7)
+    axes[-1, 0].set_xticks(x, [bar["label"] for bar in bars], rotation=60, ha="right", fontsize=7)
     fig.suptitle(
-        f"falls of the trained deterministic policies on the validation episodes ({store.root.name})", fontsize=10
+        f"falls of the trained deterministic policies on the validation episodes ({data['sweep']})", fontsize=10
     )
     return fig

@@ -1,4 +1,5 @@
-"""The figures of training: learning curves, and the algorithms compared at one level each."""
+"""The figures of training: learning curves, and the algorithms compared at one level each
+(each as `<name>_data(store)`, then the drawing `<name>(data)`)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from rewardrisk.experiments.figures.common import (
     finished,
     level_label,
     levels_of,
-    mean_std,
+    mean_std_curve,
     panel_grid,
     style_axes,
     subplots,
@@ -22,21 +23,33 @@ from rewardrisk.experiments.store import ResultsStore, optimum_by_level
 from rewardrisk.rl import get_algorithm
 
 
-def learning_curves(store: ResultsStore, metric: str = "objective"):
-    groups = by_algo(finished(store))
-    fig, axes = panel_grid(len(groups))
-    for ax, (algo, runs) in zip(axes, groups.items()):
+def learning_curves_data(store: ResultsStore, metric: str = "objective") -> dict:
+    """Per algorithm and risk level: the metric's mean and std over seeds against env steps, and the
+    optimum over fixed policies at that level where the env has one."""
+    panels = []
+    for algo, runs in by_algo(finished(store)).items():
         best = optimum_by_level(store.optimum(algo))
-        for color, level in zip(colormaps["viridis"](np.linspace(0, 0.9, len(levels_of(runs)))), levels_of(runs)):
-            steps, mean, std = mean_std(store, [r for r in runs if r.level == level], metric)
-            ax.plot(steps, mean, color=color, lw=1.2, label=level_label(runs[0], level))
-            ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+        curves = []
+        for level in levels_of(runs):
             opt = best.get(0.0 if level is None else level)
-            if opt is not None:
-                ax.axhline(opt["value"], color=color, ls="--", lw=0.8)
-        style_axes(ax, algo, "env steps", f"{metric} (training batch)")
+            curve = mean_std_curve(store, [r for r in runs if r.level == level], metric)
+            curves.append({"label": level_label(runs[0], level), **curve, "optimum": opt and opt["value"]})
+        panels.append({"algo": algo, "curves": curves})
+    return {"metric": metric, "sweep": store.root.name, "panels": panels}
+
+
+def learning_curves(data: dict):
+    fig, axes = panel_grid(len(data["panels"]))
+    for ax, panel in zip(axes, data["panels"]):
+        curves = panel["curves"]
+        for color, curve in zip(colormaps["viridis"](np.linspace(0, 0.9, len(curves))), curves):
+            ax.plot(curve["steps"], curve["mean"], color=color, lw=1.2, label=curve["label"])
+            ax.fill_between(curve["steps"], curve["low"], curve["high"], color=color, alpha=0.2, lw=0)
+            if curve["optimum"] is not None:
+                ax.axhline(curve["optimum"], color=color, ls="--", lw=0.8)
+        style_axes(ax, panel["algo"], "env steps", f"{data['metric']} (training batch)")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-    fig.suptitle(f"learning curves: mean and std over seeds; dashed: optimum ({store.root.name})", fontsize=10)
+    fig.suptitle(f"learning curves: mean and std over seeds; dashed: optimum ({data['sweep']})", fontsize=10)
     return fig
 
 
@@ -74,45 +87,56 @@ def _optimal_policy_measures(store: ResultsStore, env, algo: str, level) -> dict
     return {k: fam[k][matches[0]] for k in ("J", "rmad", "volatility")}
 
 
-def comparison(store: ResultsStore):
-    runs = finished(store)
+def comparison_data(store: ResultsStore) -> dict:
+    """Each algorithm at its comparison level: J and RMAD of the training batch (mean and std over
+    seeds), its trained deterministic policies' final J and RMAD, and its optimal fixed policy's."""
     env = store.env
     levels, named = comparison_levels(store)
-    fig, axes = subplots(1, 2, figsize=(11, 4))
-    handles = []
-    for i, (algo, group) in enumerate(by_algo(runs).items()):
+    algos = []
+    for i, (algo, group) in enumerate(by_algo(finished(store)).items()):
         chosen = [r for r in group if r.level == levels.get(algo)]
         if not chosen:
             continue
-        label = f"{algo} ({level_label(chosen[0], chosen[0].level)})"
         best = _optimal_policy_measures(store, env, algo, chosen[0].level)
         final = [exact_point(env, ev) or ev for ev in (store.result(r) for r in chosen)]
-        for ax, column in zip(axes, ("J", "rmad")):
-            steps, mean, std = mean_std(store, chosen, column)
-            ax.plot(steps, mean, color=f"C{i}", lw=1.3)
-            ax.fill_between(steps, mean - std, mean + std, color=f"C{i}", alpha=0.15, lw=0)
-            ax.scatter(
-                np.full(len(final), steps[-1] * 1.03),
-                [f[column] for f in final],
-                marker="x",
-                s=22,
-                color=f"C{i}",
-                zorder=3,
-            )
-            if best is not None:
-                ax.axhline(best[column], color=f"C{i}", ls="--", lw=0.8)
-        handles.append(Line2D([], [], color=f"C{i}", lw=1.3, label=label))
-    if not handles:
+        algos.append(
+            {
+                "label": f"{algo} ({level_label(chosen[0], chosen[0].level)})",
+                "colour": i,
+                "curves": {column: mean_std_curve(store, chosen, column) for column in ("J", "rmad")},
+                "final": {column: [f[column] for f in final] for column in ("J", "rmad")},
+                "optimal": None if best is None else {column: best[column] for column in ("J", "rmad")},
+            }
+        )
+    if not algos:
         raise RewardRiskError(f"{store.root}: no finished run at the comparison levels yet")
+    return {"sweep": store.root.name, "named": named, "algorithms": algos}
+
+
+def comparison(data: dict):
+    fig, axes = subplots(1, 2, figsize=(11, 4))
+    handles = []
+    for algo in data["algorithms"]:
+        colour = f"C{algo['colour']}"
+        for ax, column in zip(axes, ("J", "rmad")):
+            curve = algo["curves"][column]
+            ax.plot(curve["steps"], curve["mean"], color=colour, lw=1.3)
+            ax.fill_between(curve["steps"], curve["low"], curve["high"], color=colour, alpha=0.15, lw=0)
+            final = algo["final"][column]
+            ax.scatter(np.full(len(final), curve["steps"][-1] * 1.03), final, marker="x", s=22, color=colour, zorder=3)
+            if algo["optimal"] is not None:
+                ax.axhline(algo["optimal"][column], color=colour, ls="--", lw=0.8)
+        handles.append(Line2D([], [], color=colour, lw=1.3, label=algo["label"]))
     for ax, ylabel in zip(axes, ("J: expected reward (training batch)", "RMAD (training batch)")):
         style_axes(ax, None, "env steps", ylabel, legend=False)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     handles.append(Line2D([], [], color="0.3", ls="", marker="x", label="the trained deterministic policy (each seed)"))
     handles.append(Line2D([], [], color="0.3", ls="--", lw=0.8, label="its optimal fixed policy"))
     fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=8)
+    named = data["named"]
     source = "the config's comparison levels" if named else "each algorithm's middle level (the config names none)"
     fig.suptitle(
-        f"algorithms compared at {source} ({store.root.name}): the training batch of the stochastic policy, "
+        f"algorithms compared at {source} ({data['sweep']}): the training batch of the stochastic policy, "
         "mean and std over seeds;\nat the end, x: the trained deterministic policy; dashed: the optimal "
         "deterministic fixed policy",
         fontsize=9,
