@@ -52,3 +52,19 @@ def pytest_sessionfinish(session, exitstatus):
         import shutil
 
         shutil.rmtree(_CACHE, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def tiny_sweep(tmp_path_factory):
+    """The tiny bandit sweep (`test_sweep.TINY`, written to tiny.toml beside its out directory), run
+    once per test process: the reference the sweep, figure, fault and resume tests compare with.
+    -> (out directory, index). Tests copy it before they damage or change it."""
+    from test_sweep import TINY
+
+    from rewardrisk.experiments.config import load_config
+    from rewardrisk.experiments.sweep import sweep
+
+    root = tmp_path_factory.mktemp("tiny")
+    (root / "tiny.toml").write_text(TINY)
+    index = sweep(load_config(root / "tiny.toml"), root / "out", progress=False, echo=lambda _: None)
+    return root / "out", index

@@ -100,6 +100,7 @@ def test_a_step_is_brax_with_the_papers_noise_by_hand(hopper):
     assert (hopper.horizon, hopper.gamma, hopper.absorbing_reward, hopper.observation_size) == (T, GAMMA, 0.0, 12)
 
 
+@pytest.mark.slow  # 64 Brax episodes compile and run for most of a minute
 def test_random_rollouts_fall_and_every_hopper_reward_is_non_negative(random_episodes):
     eps = random_episodes
     alive = np.arange(T)[None, :] < eps.lengths[:, None]
@@ -110,6 +111,7 @@ def test_random_rollouts_fall_and_every_hopper_reward_is_non_negative(random_epi
     assert np.isfinite(eps.step_sums["forward_velocity"]).all()
 
 
+@pytest.mark.slow  # Brax compiles for half a minute; absorbing tails: test_fidelity, test_rl_by_hand (Bridge)
 def test_a_fall_is_absorbing_with_reward_zero_in_statistics_and_advantages(hopper):
     """A rollout of a fresh RMAD-PPO policy (std 1: it falls): each fall at step k adds a pseudo-sample
     of reward 0 whose weight is gamma (1 - gamma^(T-k-1)) / (1 - gamma) times the step's (the tail's
@@ -162,6 +164,7 @@ def test_backends_and_options_are_checked_and_recorded():
 SWEEP_CONFIG = dict(batch_size=1000, total_steps=2000)  # 2 envs x 500 steps, 2 iterations
 
 
+@pytest.mark.slow  # the Brax physics compiles for a minute; a step is checked by hand in the default suite
 def test_a_vmapped_sweep_of_two_levels_and_two_seeds_trains_end_to_end():
     """RMAD-PPO at lam 0 and 0.5 x seeds 0, 1 on the Brax Hopper in one compiled program."""
     result = train(

@@ -12,6 +12,7 @@ import rewardrisk.risk.summary
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
+@pytest.mark.slow  # the README trains several agents: most of a minute
 def test_readme_examples_print_what_they_show():
     """Every ```pycon block of the README is a doctest; later blocks use names from earlier ones."""
     text = README.read_text()

@@ -26,7 +26,7 @@ from rewardrisk.experiments.config import load_config
 from rewardrisk.experiments.sweep import sweep
 from rewardrisk.io import DamagedFile, DirectoryLock
 
-TINY = TINY_SWEEP.replace("total_steps = 2000", "total_steps = 4000")  # 10 iterations: room for moments
+TINY = TINY_SWEEP  # 10 iterations of 400 steps: room for moments
 TRAIN = [
     "train",
     "--env",
@@ -46,13 +46,10 @@ TRAIN = [
 INTERRUPTED = "interrupted; the same command resumes"
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    """An uninterrupted sweep of the tiny config, run in-process."""
-    root = tmp_path_factory.mktemp("reference")
-    (root / "tiny.toml").write_text(TINY)
-    sweep(load_config(root / "tiny.toml"), root / "out", progress=False, echo=lambda _: None)
-    return root / "out"
+@pytest.fixture
+def reference(tiny_sweep):
+    """An uninterrupted sweep of the tiny config, run in-process (shared with test_sweep: conftest.py)."""
+    return tiny_sweep[0]
 
 
 def start(*args):

@@ -346,7 +346,13 @@ def run(capsys, *args):
 
 
 @pytest.mark.parametrize(
-    "env_id, algo, level", [("gym:CartPole-v1", "rmad-ppo", "0.3"), ("gym:Pendulum-v1", "rcvar-trpo", "0.5")]
+    "env_id, algo, level",
+    [
+        ("gym:CartPole-v1", "rmad-ppo", "0.3"),
+        pytest.param(
+            "gym:Pendulum-v1", "rcvar-trpo", "0.5", marks=pytest.mark.slow
+        ),  # TRPO's host update: by hand below
+    ],
 )
 def test_cli_trains_gymnasium_ids_end_to_end(capsys, tmp_path, env_id, algo, level):
     flag = "--lam" if algo.startswith("rmad") else "--alpha"
@@ -497,6 +503,7 @@ def test_host_training_resumes_from_its_checkpoint(tmp_path):
     assert full.metrics["J"].shape == (1, 6)
 
 
+@pytest.mark.slow  # four processes that each start JAX and gymnasium
 def test_a_host_env_sweep_runs_each_run_in_its_own_process_and_resumes(tmp_path):
     from rewardrisk.experiments.config import parse_config
     from rewardrisk.experiments.store import ResultsStore

@@ -1,5 +1,7 @@
 """Every relation of docs/math.md §2 on random batches of complete, equal-length episodes."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given
@@ -36,22 +38,46 @@ def le(a, b, scale=1.0):
     assert np.all(np.asarray(a) <= np.asarray(b) + 1e-9 * (1 + scale)), (a, b)
 
 
+sample, returns = jax.jit(episode_sample), jax.jit(m.discounted_returns)  # compiled once per shape, as below
+
+
+@jax.jit
+def measured(r, w, g):
+    """Every measure the relations compare, in one compiled program per batch shape (op by op, each
+    shape hypothesis draws would compile every operation again: most of these tests' time)."""
+    alphas = jnp.asarray(ALPHAS)
+    return {
+        "j": m.expected_reward(r, w),
+        "omega": m.rmad(r, w),
+        "nu2": m.volatility(r, w),
+        "semi": m.semi_rmad(r, w),
+        "semi_nu2": m.semi_volatility(r, w),
+        "rcvar": jax.vmap(lambda a: m.rcvar(r, w, a))(alphas),
+        "cvar_g": jax.vmap(lambda a: m.return_cvar(g, a))(alphas),
+        "mad_g": m.return_mad(g),
+        "j_g": m.return_mean(g),
+        "var_g": m.return_variance(g),
+        "std_g": m.return_std(g),
+        "semi_var_g": m.return_semi_variance(g),
+        "mean_rmad_at": jax.vmap(lambda a: m.mean_rmad.raw(r, w / w.sum(), 1 / (2 * a)))(alphas),
+    }
+
+
 def check_relations(r, w, g, s):
-    j, omega = float(m.expected_reward(r, w)), float(m.rmad(r, w))
-    nu2, semi = float(m.volatility(r, w)), float(m.semi_rmad(r, w))
-    nu_minus = np.sqrt(float(m.semi_volatility(r, w)))
+    v = {k: np.asarray(x) for k, x in measured(r, w, g).items()}
+    j, omega, nu2, semi = float(v["j"]), float(v["omega"]), float(v["nu2"]), float(v["semi"])
+    nu_minus = np.sqrt(float(v["semi_nu2"]))
     scale = float(np.max(np.abs(g))) + 1
-    rcvar = np.array([float(m.rcvar(r, w, a)) for a in ALPHAS])
-    cvar_g = np.array([float(m.return_cvar(g, a)) for a in ALPHAS])
-    mad_g, j_g = float(m.return_mad(g)), float(m.return_mean(g))
+    rcvar, cvar_g = v["rcvar"], v["cvar_g"]
+    mad_g, j_g = float(v["mad_g"]), float(v["j_g"])
 
     np.testing.assert_allclose(j_g, s * j, rtol=1e-9, atol=1e-9)
     le(mad_g, s * omega, scale)
     le(s * rcvar, cvar_g, scale)
-    le(float(m.return_variance(g)), s**2 * nu2, scale**2)
-    le(float(m.return_std(g)), s * np.sqrt(nu2), scale)
-    le(float(m.return_semi_variance(g)), s**2 * nu_minus**2, scale**2)
-    mean_rmad_at = np.array([float(m.mean_rmad.raw(r, w / w.sum(), 1 / (2 * a))) for a in ALPHAS])
+    le(float(v["var_g"]), s**2 * nu2, scale**2)
+    le(float(v["std_g"]), s * np.sqrt(nu2), scale)
+    le(float(v["semi_var_g"]), s**2 * nu_minus**2, scale**2)
+    mean_rmad_at = v["mean_rmad_at"]
     le(mean_rmad_at, rcvar, scale)
     le(omega**2, nu2, scale)
     np.testing.assert_allclose(omega, 2 * semi, rtol=1e-9, atol=1e-12)
@@ -64,8 +90,8 @@ def check_relations(r, w, g, s):
 def test_relations_complete_episodes(spec):
     seed, n, t, gamma, kind = spec
     rewards = batch(seed, n, t, kind)
-    r, w = episode_sample(rewards, gamma)
-    g = m.discounted_returns(rewards, gamma)
+    r, w = sample(rewards, gamma)
+    g = returns(rewards, gamma)
     check_relations(np.asarray(r), np.asarray(w), np.asarray(g), (1 - gamma**t) / (1 - gamma))
 
 
@@ -75,6 +101,6 @@ def test_relations_with_absorbing_tails(spec, r_abs):
     seed, n, t, gamma, kind = spec
     rewards = batch(seed, n, t, kind)
     lengths = np.random.default_rng(seed + 1).integers(1, t + 1, size=n)
-    r, w = episode_sample(rewards, gamma, lengths=lengths, horizon=t, absorbing_reward=r_abs)
+    r, w = sample(rewards, gamma, lengths=lengths, horizon=t, absorbing_reward=r_abs)
     g = episode_returns(rewards, gamma, lengths, t, r_abs)
     check_relations(np.asarray(r), np.asarray(w), np.asarray(g), (1 - gamma**t) / (1 - gamma))

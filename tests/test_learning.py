@@ -47,12 +47,12 @@ def trained_mean_actions(result):
 @pytest.mark.parametrize(
     "algo, level",
     [
-        ("rmad-ppo", 0.58),
-        ("rmad-trpo", 0.73),
-        ("rcvar-ppo", 0.44),
+        ("rmad-ppo", 0.58),  # one PPO and one TRPO algorithm in the default suite, every one in the slow one
+        pytest.param("rmad-trpo", 0.73, marks=pytest.mark.slow),
+        pytest.param("rcvar-ppo", 0.44, marks=pytest.mark.slow),
         ("rcvar-trpo", 0.62),
-        ("trvo", 0.6),
-        ("mvpi-ppo", 2.0),
+        pytest.param("trvo", 0.6, marks=pytest.mark.slow),
+        pytest.param("mvpi-ppo", 2.0, marks=pytest.mark.slow),
     ],
 )
 def test_bandit_algorithms_reach_the_exact_optimum(algo, level):
@@ -96,6 +96,7 @@ def greedy_behaviour(result, i):
     return classify(env, table), r, w
 
 
+@pytest.mark.slow  # a learning check of 100k steps per run
 def test_bridge_ppo_takes_the_short_bridge_and_rcvar_ppo_the_long_one():
     """The categorical policy in the loop. Risk-neutral, the short bridge is worth more
     (J 0.51 vs 0.37); at alpha 0.6 the long one is (RCVaR -0.06 vs -0.35)."""

@@ -36,6 +36,7 @@ def local(tiny):
     return out
 
 
+@pytest.mark.slow  # Ray starts its own workers, which compile the sweep again; `make test-slow` and CI run it
 def test_ray_backend_writes_the_same_store_as_the_local_one(tiny, local, tmp_path):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
@@ -53,7 +54,7 @@ def test_ray_backend_writes_the_same_store_as_the_local_one(tiny, local, tmp_pat
     for file in ("sweep.json", "optimum/rmad-ppo.json", "optimum/family.json"):
         assert (tmp_path / "ray" / file).read_text() == (local / file).read_text()
     assert any(line.startswith("ray: rmad-ppo done, 4 runs in ") and "env-steps/s" in line for line in lines)
-    assert lines[-1].startswith("ray: 12,000 env steps in ")  # 6 runs x 5 iterations of 400
+    assert lines[-1].startswith("ray: 24,000 env steps in ")  # 6 runs x 10 iterations of 400
 
 
 def _ray_sweep(config, out):

@@ -279,6 +279,7 @@ def mean_action(model, env):
     return float(model.predict(obs, deterministic=True)[0][0])
 
 
+@pytest.mark.slow  # a learning check of SB3 training, most of a minute
 def test_risk_ppo_reaches_the_bandits_risk_averse_optimum_where_plain_ppo_does_not(tmp_path):
     """The bandit's mean reward 1 - |a| is best at a = 0, its spread grows with 1 - |a|. From a mean
     action of 0.8, Mean-RMAD lam 1.2 ends within 0.1 of its optimum mu* = 0.58 (for the fixed std

@@ -26,7 +26,7 @@ TINY = """
 name = "tiny"
 env = "bandit"
 seeds = 2
-total_steps = 2000
+total_steps = 4000
 [train]
 batch_size = 400
 [evaluation]
@@ -47,15 +47,6 @@ def write_config(tmp_path, text=TINY, name="tiny.toml"):
     path = tmp_path / name
     path.write_text(text)
     return path
-
-
-@pytest.fixture(scope="module")
-def tiny_sweep(tmp_path_factory):
-    """An uninterrupted sweep of the tiny config (the reference for resume tests)."""
-    root = tmp_path_factory.mktemp("tiny")
-    config = load_config(write_config(root))
-    index = sweep(config, root / "out", progress=False, echo=lambda _: None)
-    return root / "out", index
 
 
 # --- configs ---------------------------------------------------------------------------
@@ -182,7 +173,7 @@ def test_sweep_writes_every_run_and_an_index(tiny_sweep):
     for run in store.runs():
         folder = store.run_dir(run)
         assert {p.name for p in folder.iterdir()} == {"config.json", "metrics.parquet", "policy.npz", "evaluation.json"}
-        assert len(store.metrics(run)) == 5  # 2000 steps / batch 400
+        assert len(store.metrics(run)) == 10  # 4000 steps / batch 400
         _, level, seed, _, _ = checkpoint.load_policy(folder / "policy.npz")
         assert (level, seed) == ((run.level, run.seed))
     # the bandit is scored exactly: each run's objective is the closed form at its trained mean
@@ -366,7 +357,7 @@ def test_figures_show_what_the_sweep_holds(tiny_sweep):
     solid = [[ln for ln in ax.get_lines() if ln.get_linestyle() == "-"] for ax in axes]
     assert [len(s) for s in solid] == [2, 1]  # one mean curve per level
     assert [ln.get_label() for ln in solid[0]] == ["lam=0", "lam=0.4"]
-    assert all(len(ln.get_xdata()) == 5 for s in solid for ln in s)  # 5 iterations of 400 steps
+    assert all(len(ln.get_xdata()) == 10 for s in solid for ln in s)  # 10 iterations of 400 steps
     dashed = [ln for ln in axes[0].get_lines() if ln.get_linestyle() == "--"]
     assert sorted(ln.get_ydata()[0] for ln in dashed) == pytest.approx(
         sorted(bandit_optimum("rmad", lam)[1] for lam in (0.0, 0.4)), abs=1e-6
@@ -682,6 +673,7 @@ alpha = 0.6
 """
 
 
+@pytest.mark.slow  # a second sweep (Bridge) end to end; the grid envs are checked exactly in test_grid
 def test_a_grid_sweep_scores_and_classifies_each_run_exactly(tmp_path):
     """Bridge: each run's objective is the exact value of its greedy policy, its behaviour is
     classified, the optimum is the best named fixed policy, and the report and the grid figures
@@ -767,6 +759,7 @@ lam = 0.26
 """
 
 
+@pytest.mark.slow  # a third sweep end to end, for its figures
 def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path):
     """No closed form: the frontier shows Monte Carlo estimates with bootstrap intervals, the
     optimal-action figure the brute-force speed, and each run its speed at the start."""
