@@ -3,6 +3,7 @@ the absorbing tail of a fall in statistics and advantages, the same update as th
 JAX path, training end to end (CLI and `Agent`), the robots, and bad input."""
 
 import json
+import sys
 
 import gymnasium
 import jax
@@ -394,6 +395,57 @@ def test_cli_trains_gymnasium_ids_end_to_end(capsys, tmp_path, env_id, algo, lev
 
     *_, norm = checkpoint.load_policy_and_norm(next((tmp_path / "policies").iterdir()))
     assert norm is not None and norm.n_seen > 2000  # the statistics saw every observation
+
+
+USER_MODULE = """
+import gymnasium as gym
+import numpy as np
+
+
+class Coin(gym.Env):
+    \"\"\"One step: action 0 pays 0.5 surely, action 1 pays 1 or 0 with probability 1/2.\"\"\"
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        reward = 0.5 if action == 0 else float(self.np_random.integers(0, 2))
+        return np.zeros(1, np.float32), reward, True, False, {}
+
+
+gym.register("RRUserCoin-v0", entry_point=Coin, max_episode_steps=1)
+"""
+
+
+def test_a_users_module_id_trains_from_the_cli(capsys, tmp_path, monkeypatch):
+    """gymnasium's `MODULE:ID` form: the module, found in the working directory as with `python -m`,
+    is imported first and registers ID; a module that is missing or fails is one line, exit 2."""
+    (tmp_path / "rr_user_coin.py").write_text(USER_MODULE)
+    (tmp_path / "rr_user_broken.py").write_text("raise ValueError('a bug of mine')\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", ".", str(tmp_path))])
+    for name in ("rr_user_coin", "rr_user_broken"):
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    args = ["--algo", "rmad-ppo", "--lam", "0.3", "--steps", "400", "--eval-episodes", "20", "--json", "--no-progress"]
+    code, out, err = run(capsys, "train", "--env", "gym:rr_user_coin:RRUserCoin-v0", *args, "--out", "o")
+    assert code == 0, err
+    (row,) = json.loads(out)
+    assert row["level"] == 0.3 and (row["J"], row["rmad"]) == (0.5, 0.0)  # the sure 0.5: at lam 0.3 the coin is 0.35
+    assert row["termination_rate"] == 1.0 and row["episode_length"] == 1.0
+    assert json.loads((tmp_path / "o" / "evaluation.json").read_text())["config"]["env"] == (
+        "gym:rr_user_coin:RRUserCoin-v0"
+    )
+    for env_id, message in (
+        ("gym:rr_user_missing:X-v0", "error: gym:rr_user_missing:X-v0: cannot import 'rr_user_missing': No module"),
+        ("gym:rr_user_broken:X-v0", "error: gym:rr_user_broken:X-v0: importing 'rr_user_broken' failed: ValueError"),
+    ):
+        code, out, err = run(capsys, "train", "--env", env_id, *args, "--out", "bad")
+        assert code == 2 and err.startswith(message) and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "bad").exists()
 
 
 def test_agent_learns_saves_and_loads_with_identical_actions(tmp_path):

@@ -103,7 +103,8 @@ ENV_HELP = (
     "Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge (JAX); trading-spy, "
     "trading-eurusd, or trading:PATH for a price file (real prices); hopper-brax, walker-brax (noisy "
     'robots in JAX, --env-kwargs \'{"backend": "mjx"}\' for another Brax backend); hopper, walker, '
-    "hopper-mujoco, walker-mujoco (noisy robots on the host); or gym:ID for any installed gymnasium id."
+    "hopper-mujoco, walker-mujoco (noisy robots on the host); or gym:ID for any installed gymnasium id, "
+    "gym:MODULE:ID for one your module registers."
 )
 ALGO_HELP = (
     "Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "

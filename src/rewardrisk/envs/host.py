@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib
 import os
 import sys
 from collections.abc import Callable
@@ -127,7 +128,7 @@ class HostEnv:
     def from_id(cls, env_id: str, *, gamma: float = DEFAULT_GAMMA, horizon: int | None = None, **kwargs) -> HostEnv:
         _import_env_packages(env_id)
         try:
-            gymnasium.spec(env_id)
+            gymnasium.spec(env_id.rpartition(":")[2])  # `module:ID`: the module, imported above, registers ID
         except gymnasium.error.Error as err:
             raise RewardRiskError(f"unknown gymnasium id {env_id!r}: {err}") from None
 
@@ -190,10 +191,30 @@ def _env_name(env) -> str:
 
 
 def _import_env_packages(env_id: str) -> None:
-    """Ids of packages that register themselves on import (PyBullet's)."""
-    if "Bullet" in env_id:
+    """Import what registers `env_id`: gymnasium's `module:ID` form names its module (a user's
+    module, found from the working directory too, as `python -m` would); PyBullet's ids register
+    on importing its package."""
+    module, _, name = env_id.rpartition(":")
+    if module:
+        _import_user_module(module, env_id)
+    if "Bullet" in name:
         with quiet_stdout():
             import pybullet_envs_gymnasium  # noqa: F401
+
+
+def _import_user_module(module: str, env_id: str) -> None:
+    for attempt in range(2):
+        try:
+            importlib.import_module(module)
+            return
+        except ModuleNotFoundError as err:
+            top_level_missing = err.name == module.split(".")[0]
+            if attempt == 0 and top_level_missing and os.getcwd() not in sys.path:
+                sys.path.insert(0, os.getcwd())  # the console script does not search the working directory
+                continue
+            raise RewardRiskError(f"gym:{env_id}: cannot import {module!r}: {err}") from None
+        except Exception as err:  # the user's module failed while it ran
+            raise RewardRiskError(f"gym:{env_id}: importing {module!r} failed: {type(err).__name__}: {err}") from None
 
 
 @contextlib.contextmanager

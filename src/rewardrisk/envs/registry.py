@@ -7,8 +7,9 @@
   (PyBullet), hopper-mujoco, walker-mujoco;
 - the trading task on real prices (`envs.trading`, JAX-native): trading-spy, trading-eurusd,
   and `trading:PATH` for a user's price file (loader and env options as keyword arguments);
-- any installed gymnasium id as `gym:ID`, e.g. `gym:Pendulum-v1`; keyword arguments go
-  to `gymnasium.make` (`max_episode_steps` sets the horizon).
+- any installed gymnasium id as `gym:ID`, e.g. `gym:Pendulum-v1`, or `gym:MODULE:ID` where
+  importing MODULE registers ID (gymnasium's form); keyword arguments go to `gymnasium.make`
+  (`max_episode_steps` sets the horizon).
 """
 
 from __future__ import annotations
