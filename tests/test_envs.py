@@ -150,15 +150,20 @@ def test_unknown_env_lists_valid_ones():
         envs.make("hopper-v9")
 
 
-def test_gymnasium_make_imports_the_envs_itself():
-    """A fresh interpreter: `import rewardrisk` registers nothing; the module prefix does it."""
+def in_fresh_interpreter(code: str) -> str:
+    """What `code` prints, run by a new Python process (nothing imported or registered before)."""
     import subprocess
     import sys
 
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout.strip()
+
+
+def test_gymnasium_make_imports_the_envs_itself():
+    """A fresh interpreter: `import rewardrisk` registers nothing; the module prefix does it."""
     code = (
         "import gymnasium, rewardrisk; assert 'rewardrisk/Bandit-v0' not in gymnasium.registry; "
         "env = gymnasium.make('rewardrisk.envs:rewardrisk/Garden-v0'); print(env.reset(seed=0)[0].shape)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "(101,)"  # one-hot of 100 cells and the time remaining
+    assert in_fresh_interpreter(code) == "(101,)"  # one-hot of 100 cells and the time remaining

@@ -358,3 +358,14 @@ def test_logger_records_the_measures_and_the_curriculum_moves_alpha():
 def test_bad_arguments_are_refused_by_name(kwargs, message):
     with pytest.raises(RewardRiskError, match=message):
         RiskPPO("MlpPolicy", make_vec_env(TimedEnv, n_envs=1), device="cpu", **kwargs)
+
+
+def test_importing_the_adapter_registers_the_bundled_ids():
+    """SB3's habit: import the algorithm, then `gym.make` the env by its id (a fresh interpreter)."""
+    from test_envs import in_fresh_interpreter
+
+    code = (
+        "from rewardrisk.sb3 import RiskPPO; import gymnasium; "
+        "env = gymnasium.make('rewardrisk/Bandit-v0'); print(env.spec.max_episode_steps)"
+    )
+    assert in_fresh_interpreter(code) == "1"  # the bandit's horizon

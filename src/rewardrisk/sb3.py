@@ -52,6 +52,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from rewardrisk import envs as _envs  # noqa: F401  (registers the rewardrisk/... gymnasium ids, for gym.make)
 from rewardrisk.errors import RewardRiskError, check_alpha
 from rewardrisk.risk import measures as m
 from rewardrisk.risk import objectives as o
