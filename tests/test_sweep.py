@@ -346,9 +346,7 @@ def _lines(ax, style):
 
 def test_figures_show_what_the_sweep_holds(tiny_sweep):
     """The tiny sweep: rmad-ppo at lam 0 and 0.4, rcvar-ppo at alpha 0.5, two seeds each."""
-
-    from rewardrisk.experiments.figures import families, grids, render, robots, training  # noqa: F401
-    from rewardrisk.experiments.figures import policies as _policies  # noqa: F401
+    from rewardrisk.experiments.figures import render
 
     store = ResultsStore(tiny_sweep[0])
     fig = render.figure("learning-curves", store)[1]
@@ -405,7 +403,7 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path, mo
     from rewardrisk.experiments.figures import render, training  # noqa: F401
 
     store = ResultsStore(tiny_sweep[0])
-    a_star = {0.4: exact_optimum("bandit", "rmad-ppo", 0.4)["exact_action"]}
+    a_star = exact_optimum("bandit", "rmad-ppo", 0.4)["exact_action"]
 
     def computed_again(*args, **kwargs):
         raise AssertionError("a closed-form curve computed while drawing")
@@ -425,8 +423,8 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path, mo
         run = next(r for r in store.runs() if r.algo == "rmad-ppo" and r.level == 0.4)
         steps = store.metrics(run)["env_steps"].to_numpy()
         assert solid[0].get_xdata() == pytest.approx(steps)
-        sigma = np.sqrt(2) * ((1 - a_star[0.4]) ** 2 + 1e-5)
-        expected = {"J": 1 - a_star[0.4], "rmad": sigma * np.sqrt(2 / np.pi)}[column]
+        sigma = np.sqrt(2) * ((1 - a_star) ** 2 + 1e-5)
+        expected = {"J": 1 - a_star, "rmad": sigma * np.sqrt(2 / np.pi)}[column]
         assert dashed[0].get_ydata()[0] == pytest.approx(expected, abs=1e-9)
         finals = [c for c in ax.collections if c.get_offsets().shape[0] == 2 and c.get_label().startswith("_")]
         ends = sorted(np.asarray(finals[0].get_offsets())[:, 1])  # rmad-ppo's two seeds, at their exact values
@@ -454,7 +452,7 @@ def test_comparison_optimal_action_and_criteria_figures(tiny_sweep, tmp_path, mo
     brute, exact = axes[0].get_lines()
     assert brute.get_label() == "brute force (101 actions)" and exact.get_label() == "closed form"
     at = list(exact.get_xdata()).index(0.4)
-    assert exact.get_ydata()[at] == pytest.approx(a_star[0.4], abs=1e-4)
+    assert exact.get_ydata()[at] == pytest.approx(a_star, abs=1e-4)
     assert abs(brute.get_ydata()[list(brute.get_xdata()).index(0.4)] - exact.get_ydata()[at]) <= 0.03
     (trained,) = axes[0].collections
     assert len(trained.get_offsets()) == 4  # 2 levels x 2 seeds, at their levels and trained actions

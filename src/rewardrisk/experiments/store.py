@@ -105,9 +105,11 @@ class ResultsStore:
                 meta = self.read_json(SWEEP_FILE)
             except DamagedFile as err:
                 raise RewardRiskError(f"{err}; restore it, or use --force to start this sweep afresh") from None
+        fingerprint = config.fingerprint()
+        recorded = None if meta is None else meta.get("fingerprint")
         if force:
             self.clear()
-        elif meta is not None and meta.get("fingerprint") != config.fingerprint() and not _migrated(meta, config):
+        elif meta is not None and recorded != fingerprint and not _migrated(meta, fingerprint):
             profile = f", profile {meta['profile']!r}" if meta.get("profile") else ""
             raise RewardRiskError(
                 f"{self.root} holds another sweep ({meta.get('name')!r}{profile}); use another --out, "
@@ -118,15 +120,15 @@ class ResultsStore:
                 f"{self.root} is not empty and holds no sweep; use another --out, or --force to use it anyway"
             )
         stale_figures = meta is not None and meta["config"].get("comparison") != dict(config.comparison)
-        stale_format = meta is not None and meta.get("fingerprint") != config.fingerprint()  # an earlier version's
-        if meta is None or force or stale_figures or stale_format:  # the same sweep may name other comparison levels
+        # the same sweep may name other comparison levels, or be an earlier version's (another fingerprint)
+        if meta is None or force or stale_figures or recorded != fingerprint:
             self.write_json(
                 SWEEP_FILE,
                 {
                     "name": config.name,
                     "profile": config.profile,
                     "source": config.source,
-                    "fingerprint": config.fingerprint(),
+                    "fingerprint": fingerprint,
                     "config": config.to_dict(),
                 },
             )
@@ -297,10 +299,10 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def _migrated(meta: dict, config: ExperimentConfig) -> bool:
+def _migrated(meta: dict, fingerprint: str) -> bool:
     """Whether `meta` is this sweep as an earlier version wrote it (its configs held both optimisers'
     tables): the same sweep once read again, so its finished runs stand."""
     try:
-        return fingerprint_of(meta["config"]) == config.fingerprint()
+        return fingerprint_of(meta["config"]) == fingerprint
     except (RewardRiskError, TypeError, KeyError, AttributeError):
         return False

@@ -222,6 +222,10 @@ def check_value(where: str, value, hint) -> None:
 
 
 VECTORIZATIONS = ("sync", "async")
+WHOLE_NUMBER_FIELDS = {  # optimiser fields that count something: whole numbers >= 1
+    "ppo": ("n_epochs", "minibatch_size"),
+    "trpo": ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample"),
+}
 SURROGATE_WEIGHTS = ("uniform", "occupancy")
 
 
@@ -254,12 +258,8 @@ def validate_config(config: TrainConfig, env=None) -> None:
         if getattr(config, name) is not None and getattr(config, name) <= 0:
             raise RewardRiskError(f"{name} must be > 0, got {getattr(config, name)}")
     check_alpha(config.metric_alpha, "metric_alpha")
-    whole_numbers = {"ppo": ("n_epochs", "minibatch_size"), "trpo": WHOLE_TRPO_FIELDS}
     kind = config.optimiser_name
-    for field in whole_numbers.get(kind or "", ()):
+    for field in WHOLE_NUMBER_FIELDS.get(kind or "", ()):
         value = getattr(config.optimiser, field)
         if not isinstance(value, int) or value < 1:
             raise RewardRiskError(f"{kind}.{field} must be a whole number >= 1, got {value!r}")
-
-
-WHOLE_TRPO_FIELDS = ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample")

@@ -62,13 +62,16 @@ class FigureSpec:
 
     def drawing(self) -> Callable:
         """data -> the matplotlib Figure."""
-        module, function = self.draw.split(":")
-        return getattr(importlib.import_module(f"{__name__}.{module}"), function)
+        return self._function("")
 
     def gathering(self) -> Callable:
-        """The store (the env, for a figure of the env alone) -> the figure's data."""
+        """The store (the env, for a figure of the env alone) -> the figure's data (`render.figure`
+        turns numpy values into JSON ones)."""
+        return self._function("_data")
+
+    def _function(self, suffix: str) -> Callable:
         module, function = self.draw.split(":")
-        return getattr(importlib.import_module(f"{__name__}.{module}"), f"{function}_data")
+        return getattr(importlib.import_module(f"{__name__}.{module}"), function + suffix)
 
 
 FIGURES = {

@@ -9,7 +9,7 @@ from matplotlib.patches import Patch
 
 from rewardrisk.envs.grid import CELL_NAMES
 from rewardrisk.evaluation.optimum import exact_policy_values
-from rewardrisk.experiments.figures.common import jsonable, style_axes, subplots
+from rewardrisk.experiments.figures.common import style_axes, subplots
 
 COLOURS = {
     ".": "#f4f1e8",
@@ -36,7 +36,7 @@ def fixed_policies_data(env) -> dict:
     for param, grid, algo, title in FIXED_POLICY_SWEEPS:
         names, values = exact_policy_values(env, algo, grid)
         sweeps.append({"param": param, "title": title, "levels": grid, "policies": dict(zip(names, values.T))})
-    return jsonable({"env": env.name, "sweeps": sweeps})
+    return {"env": env.name, "sweeps": sweeps}
 
 
 def fixed_policies(data: dict):
@@ -54,7 +54,7 @@ def fixed_policies(data: dict):
 def layout_data(env) -> dict:
     """A grid-world's cells (one string per row) and each fixed policy's intended route from the start."""
     routes = {name: [list(cell) for cell in cells] for name, cells in env.routes().items()}
-    return jsonable({"env": env.name, "rows": ["".join(row) for row in env.grid], "routes": routes})
+    return {"env": env.name, "rows": ["".join(row) for row in env.grid], "routes": routes}
 
 
 def layout(data: dict):

@@ -33,7 +33,8 @@ def learning_curves_data(store: ResultsStore, metric: str = "objective") -> dict
         for level in levels_of(runs):
             opt = best.get(0.0 if level is None else level)
             curve = mean_std_curve(store, [r for r in runs if r.level == level], metric)
-            curves.append({"label": level_label(runs[0], level), **curve, "optimum": opt and opt["value"]})
+            optimum = None if opt is None else opt["value"]
+            curves.append({"label": level_label(runs[0], level), **curve, "optimum": optimum})
         panels.append({"algo": algo, "curves": curves})
     return {"metric": metric, "sweep": store.root.name, "panels": panels}
 
