@@ -102,17 +102,24 @@ def _batch(policy, params, key, n=256, scale=100.0):
     return Batch(obs, action, policy.log_prob(dist, action), adv, adv[:, None], jnp.zeros((n, 1)))
 
 
-@pytest.mark.parametrize(
-    "policy", [GaussianPolicy(2, log_std_init=-0.5), CategoricalPolicy(4)], ids=["gaussian", "categorical"]
-)
+def _mean_surrogate(ratio, a):
+    return jnp.mean(ratio * a[..., 0])
+
+
+# one compiled TRPO step per policy for the line-search tests (op by op, a step is 200 compiles)
+_trpo_step = jax.jit(trpo_policy_step, static_argnums=(0, 3, 4))
+_GAUSSIAN = GaussianPolicy(2, log_std_init=-0.5)
+
+
+@pytest.mark.parametrize("policy", [_GAUSSIAN, CategoricalPolicy(4)], ids=["gaussian", "categorical"])
 @pytest.mark.parametrize("seed", range(4))
 def test_line_search_never_exceeds_max_kl(policy, seed):
     key = jax.random.PRNGKey(seed)
     params = policy.init(key, 3)
     batch = _batch(policy, params, key)
     cfg = TRPOConfig(max_kl=0.003)
-    surrogate = lambda ratio, a: jnp.mean(ratio * a[..., 0])  # noqa: E731
-    new, info = trpo_policy_step(policy, params, batch, cfg, surrogate)
+    surrogate = _mean_surrogate
+    new, info = _trpo_step(policy, params, batch, cfg, surrogate)
     kl = jnp.mean(policy.kl(policy.distribution(params, batch.obs), policy.distribution(new, batch.obs)))
     assert float(kl) <= cfg.max_kl * (1 + 1e-6)
     np.testing.assert_allclose(float(kl), float(info["kl"]), rtol=1e-6, atol=1e-12)
@@ -124,10 +131,9 @@ def test_line_search_never_exceeds_max_kl(policy, seed):
 
 
 def test_line_search_rejects_when_nothing_improves():
-    policy = GaussianPolicy(1)
-    params = policy.init(jax.random.PRNGKey(0), 3)
-    batch = _batch(policy, params, jax.random.PRNGKey(1), scale=0.0)  # zero advantages: no strict improvement
-    new, info = trpo_policy_step(policy, params, batch, TRPOConfig(), lambda ratio, a: jnp.mean(ratio * a[..., 0]))
+    params = _GAUSSIAN.init(jax.random.PRNGKey(0), 3)
+    batch = _batch(_GAUSSIAN, params, jax.random.PRNGKey(1), scale=0.0)  # zero advantages: no strict improvement
+    new, info = _trpo_step(_GAUSSIAN, params, batch, TRPOConfig(max_kl=0.003), _mean_surrogate)
     assert float(info["step_accepted"]) == 0.0
     jax.tree.map(np.testing.assert_array_equal, new, params)
 

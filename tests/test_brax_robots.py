@@ -80,14 +80,19 @@ def test_a_step_is_brax_with_the_papers_noise_by_hand(hopper):
     """One step at a fixed key against Brax stepped directly: the action the robot received, the
     re-weighted reward from Brax's own components, the reward noise, the observation and its time."""
     key = jax.random.PRNGKey(7)
-    _, state = hopper.reset(jax.random.PRNGKey(0))
+    _, state = jax.jit(hopper.reset)(jax.random.PRNGKey(0))  # op by op, Brax's reset is 160 compiles
     a = jnp.array([0.9, -0.7, 0.4], jnp.float32)
-    obs, new, reward, terminated, truncated, info = jax.jit(hopper.step)(key, state, a)
-
     k_action, k_reward = jax.random.split(key)
     a64 = np.asarray(a, np.float64)
     received = np.clip(a64 + np.abs(a64) ** 3 * np.asarray(jax.random.normal(k_action, (3,)), np.float64), -1, 1)
-    brax_next = jax.jit(hopper.brax.step)(state.inner, jnp.asarray(received, jnp.float32))
+
+    @jax.jit  # one program for both: a Brax step compiles for 7 s
+    def steps(key, state, a, received):
+        return hopper.step(key, state, a), hopper.brax.step(state.inner, received)
+
+    (obs, new, reward, terminated, truncated, info), brax_next = steps(
+        key, state, a, jnp.asarray(received, jnp.float32)
+    )
     m = {k: float(v) for k, v in brax_next.metrics.items()}
     assert m["reward_ctrl"] == pytest.approx(-1e-3 * np.sum(received**2), rel=1e-4)  # Brax's control cost
     x = min(0.5, 0.5 * np.mean(a64**6))

@@ -66,12 +66,20 @@ def started(proc) -> str:
 
 
 def interrupt_at(args, moment, sig):
-    """Start the command, send `sig` `moment` seconds after it starts working -> (exit status, stderr)."""
+    """Start the command, send `sig` when it has worked for `moment` seconds, or (a glob pattern under
+    the output directory, the last argument but one) once a file matching it exists -> (exit status, stderr)."""
     proc = start(*args)
     first = started(proc)
     try:
-        proc.wait(timeout=moment)
+        if isinstance(moment, str):
+            out = Path(args[args.index("--out") + 1])
+            while proc.poll() is None and not list(out.glob(moment)):
+                time.sleep(0.005)
+        else:
+            proc.wait(timeout=moment)
     except subprocess.TimeoutExpired:
+        pass
+    if proc.poll() is None:
         proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     return proc.returncode, first + err
@@ -106,7 +114,7 @@ def chained_faults(tmp_path, reference, moments, signals, expected):
     for moment, sig in zip(moments, signals):
         code, err = interrupt_at(args, moment, sig)
         outcomes.append(code)
-        assert code in expected[sig], f"{signal.Signals(sig).name} at {moment:.2f} s: exit {code}\n{err[-3000:]}"
+        assert code in expected[sig], f"{signal.Signals(sig).name} at {moment}: exit {code}\n{err[-3000:]}"
         if code in (130, 143):
             assert err.strip().splitlines()[-1] == INTERRUPTED and "Traceback" not in err
         for path, mtime in finished_runs(out).items():
@@ -134,8 +142,17 @@ def sweep_seconds(tmp_path) -> float:
 # --- signals and kills --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("per_signal", [2, pytest.param(5, marks=pytest.mark.slow)])
-def test_sigint_and_sigterm_at_random_moments_exit_130_143_and_resume_exactly(tmp_path, reference, per_signal):
+def test_sigint_sigterm_and_sigkill_in_turn_then_resume_equals_an_uninterrupted_sweep(tmp_path, reference):
+    """One of each signal at a known point (random moments: the slow suite's 10 SIGINT/SIGTERM and 20
+    SIGKILL): in the first group's training, in the second's, and while the second writes its runs."""
+    moments = ["groups/rmad-ppo/training.npz", "groups/rcvar-ppo/training.npz", "runs/rcvar-ppo/**/metrics.parquet"]
+    expected = {signal.SIGINT: (130,), signal.SIGTERM: (130, 143), signal.SIGKILL: (-signal.SIGKILL,)}
+    chained_faults(tmp_path, reference, moments, [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], expected)
+
+
+@pytest.mark.slow  # 10 subprocess sweeps: a minute and a half
+def test_sigint_and_sigterm_at_random_moments_exit_130_143_and_resume_exactly(tmp_path, reference):
+    per_signal = 5
     n = 2 * per_signal
     work = sweep_seconds(tmp_path)  # each run resumes the last: its moment falls in its share of the work
     moments = np.random.default_rng(13).uniform(0.1, 1.0, n) * work / n
@@ -146,8 +163,9 @@ def test_sigint_and_sigterm_at_random_moments_exit_130_143_and_resume_exactly(tm
     assert sum(1 for c in outcomes if c) >= n // 2  # most moments fell inside the work
 
 
-@pytest.mark.parametrize("n_moments", [3, pytest.param(20, marks=pytest.mark.slow)])
-def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_sweep(tmp_path, reference, n_moments):
+@pytest.mark.slow  # 20 subprocess sweeps: three minutes
+def test_sigkill_at_random_moments_then_resume_equals_an_uninterrupted_sweep(tmp_path, reference):
+    n_moments = 20
     work = sweep_seconds(tmp_path)
     moments = np.random.default_rng(n_moments).uniform(0.1, 1.0, n_moments) * work / n_moments
     outcomes = chained_faults(

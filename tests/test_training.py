@@ -31,18 +31,6 @@ def bandit_mean_actions(result):
     return np.abs(np.asarray(mode))
 
 
-def test_determinism_and_vmapped_grid_matches_single_runs():
-    config = paper_config("bandit", "rmad-ppo", total_steps=4000)
-    a = train(config, [0.3, 0.6], seeds=[0, 1], progress=False, chunks=2)
-    b = train(config, [0.3, 0.6], seeds=[0, 1], progress=False, chunks=5)
-    for k in a.metrics:
-        np.testing.assert_array_equal(a.metrics[k], b.metrics[k])
-    single = train(config, [0.6], seeds=[1], progress=False)
-    np.testing.assert_allclose(single.metrics["objective"][0, 0], a.metrics["objective"][1, 1], rtol=1e-5, atol=1e-6)
-    assert a.metrics["J"].shape == (2, 2, 10)
-    assert not np.array_equal(a.metrics["J"][0, 0], a.metrics["J"][0, 1])  # seeds differ
-
-
 def test_metrics_are_consistent():
     """rmad-trpo on the Noisy Point Reacher: the objective metric (the measure's own sum form)
     equals J - lam RMAD from the separately computed J and RMAD; the KL stays within max_kl."""
@@ -128,16 +116,27 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, monkeypatch):
         train(config, [0.6], seeds=[0, 1], progress=False, chunks=4, checkpoint_dir=tmp_path)
 
 
-def test_runs_spread_over_two_devices_are_those_of_the_one_device_program(tmp_path, monkeypatch):
-    """3 runs on 2 CPU devices (blocks of 2, the last padded): every metric and parameter bitwise
-    equal to one device's, interrupted and resumed from a checkpoint too."""
+def test_a_run_is_the_same_alone_in_a_grid_in_any_chunks_and_on_two_devices(tmp_path, monkeypatch):
+    """3 runs (levels) trained by one program equal each alone, in 2 chunks or 5, and spread over 2 CPU
+    devices (blocks of 2, the last padded), interrupted and resumed from a checkpoint: every metric
+    and parameter bitwise, but a run alone: its Adam sums the gradient norm in another order (1e-5)."""
     from rewardrisk.training.devices import training_devices
 
     assert jax.local_device_count() == 2  # tests/conftest.py splits the CPU in two
     assert len(training_devices(3, None)) == 1  # REWARDRISK_DEVICES=1 in the tests: one unless asked
     assert [d.id for d in training_devices(3, 2)] == [0, 1] and len(training_devices(1, 2)) == 1
     config = paper_config("bandit", "rmad-ppo", total_steps=4000)
-    one = train(config, [0.58, 1.2, 10.0], seeds=[0], progress=False, chunks=2, devices=1)
+    levels = [0.58, 1.2, 10.0]
+    one = train(config, levels, seeds=[0], progress=False, chunks=2, devices=1)
+    assert one.metrics["J"].shape == (3, 1, 10) and one.state.iteration.shape == (3,)
+    fives = train(config, levels, seeds=[0], progress=False, chunks=5, devices=1)
+    for k in one.metrics:
+        np.testing.assert_array_equal(one.metrics[k], fives.metrics[k])
+    alone = train(config, [1.2], seeds=[0], progress=False)
+    np.testing.assert_allclose(alone.metrics["objective"][0, 0], one.metrics["objective"][1, 0], rtol=1e-5, atol=1e-6)
+    other_seed = train(config, [1.2], seeds=[1], progress=False)  # the same program
+    assert not np.array_equal(alone.metrics["J"], other_seed.metrics["J"])  # seeds differ
+
     original = checkpoint.save_training
 
     def save_then_die(*args, **kwargs):
@@ -146,14 +145,13 @@ def test_runs_spread_over_two_devices_are_those_of_the_one_device_program(tmp_pa
 
     monkeypatch.setattr(checkpoint, "save_training", save_then_die)
     with pytest.raises(KeyboardInterrupt):
-        train(config, [0.58, 1.2, 10.0], seeds=[0], progress=False, chunks=2, devices=2, checkpoint_dir=tmp_path)
+        train(config, levels, seeds=[0], progress=False, chunks=2, devices=2, checkpoint_dir=tmp_path)
     monkeypatch.setattr(checkpoint, "save_training", original)
-    two = train(config, [0.58, 1.2, 10.0], seeds=[0], progress=False, chunks=2, devices=2, checkpoint_dir=tmp_path)
+    two = train(config, levels, seeds=[0], progress=False, chunks=2, devices=2, checkpoint_dir=tmp_path)
     assert set(one.metrics) == set(two.metrics)
     for k in one.metrics:
         np.testing.assert_array_equal(one.metrics[k], two.metrics[k])
     jax.tree.map(np.testing.assert_array_equal, one.state, two.state)
-    assert one.state.iteration.shape == (3,)
     with pytest.raises(RewardRiskError, match="devices must be >= 1"):
         train(config, [0.58], seeds=[0], progress=False, devices=0)
 

@@ -87,6 +87,13 @@ def _brax_env(brax_name: str, backend: str):
         return brax.envs.get_environment(brax_name, backend=backend)
 
 
+@functools.cache
+def _observation_size(brax_name: str, backend: str) -> int:
+    """Brax's own `observation_size` runs a reset op by op (1.5 s); its shape alone needs no run."""
+    env = _brax_env(brax_name, backend)
+    return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
+
+
 class BraxRobot(FunctionalEnv):
     """A Brax robot with the paper's noise (see the module docstring). The inner state is Brax's
     own `State` (physics, observation, reward components); `forward_velocity` is reported per step."""
@@ -107,7 +114,7 @@ class BraxRobot(FunctionalEnv):
         self.brax = _brax_env(self.brax_name, backend)
         n_actions = self.brax.action_size
         self.action_space = Box(-1.0, 1.0, (n_actions,))
-        n_obs = self.brax.observation_size
+        n_obs = _observation_size(self.brax_name, backend)
         self.observation_size = n_obs + 1
         inf = float("inf")
         self.observation_bounds = ((-inf,) * n_obs + (0.0,), (inf,) * n_obs + (1.0,))
