@@ -4,12 +4,12 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run lint test test-slow mutate bench clean
+.PHONY: run lint test test-slow docs mutate bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip==25.3
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sb3,brax]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev,docs]'
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -29,11 +29,15 @@ test-slow: $(STAMP)
 	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null)
 	$(PY) -m pytest -n 2 -q -m slow
 
+# The API reference site (mkdocs.yml) into site/, built strictly: a warning is an error.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site
+
 # Mutation testing of the mathematics and RL modules (docs/mutation.md). XLA programs are cached on
 # disk across mutants, keyed by the program itself, so only programs a mutant changes compile again.
 MUTATE_CACHE := results/mutmut-jax-cache
 mutate: $(STAMP)
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,brax,mutate]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev,mutate]'
 	rm -rf mutants $(MUTATE_CACHE) && mkdir -p results
 	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/$(MUTATE_CACHE) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
 	  JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0 $(VENV)/bin/mutmut run --max-children 2 > results/mutmut-run.log 2>&1
@@ -41,7 +45,7 @@ mutate: $(STAMP)
 
 # Benchmarks against SB3 / sb3-contrib and rejax (docs/benchmarks.md); installs the `bench` extra first.
 bench: $(STAMP)
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,brax,bench]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev,bench]'
 	cd benchmarks && ../$(PY) throughput.py --env bandit --out ../results/bench
 	cd benchmarks && ../$(PY) sample_efficiency.py --jobs 2 --out ../results/bench
 	cd benchmarks && ../$(PY) rejax_peer.py --out ../results/bench
@@ -50,4 +54,4 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) brax_robots.py --out ../results/bench
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info .pytest_cache .hypothesis .mypy_cache .ruff_cache mutants
+	rm -rf $(VENV) build dist site src/*.egg-info .pytest_cache .hypothesis .mypy_cache .ruff_cache mutants

@@ -161,3 +161,44 @@ def test_entry_point_no_traceback(reward_csv):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and proc.stdout == ""
     assert proc.stderr.strip() == "error: Invalid value for '--alpha': must lie in (0, 1], got 2.0"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--set", "clip"], "--set takes KEY=VALUE, got 'clip'"),
+        (["--set", "max_kl=0.1"], "--set max_kl: not a hyper-parameter of rmad-ppo; valid: batch_size, clip,"),
+        (["--set", "n_epochs=abc"], "ppo.n_epochs must be an integer, got 'abc'"),
+        (["--set", "learning_rate=NaN"], "ppo.learning_rate must be a number, got 'NaN'"),
+        (["--set", "learning_rate=-1"], "ppo.learning_rate must be > 0, got -1"),
+        (["--set", "batch_size=400", "--batch-size", "400"], "--set batch_size: already given by its own option"),
+        (["--set", "gamma=0.9", "--gamma", "0.9"], "give --gamma or --set gamma=..., not both"),
+        (["--gamma", "1.5"], "gamma must lie in (0, 1), got 1.5"),
+        (["--set", "vectorization=fast"], "vectorization must be one of sync, async, got 'fast'"),
+    ],
+)
+def test_train_set_and_gamma_are_checked_before_any_work(capsys, tmp_path, args, message):
+    out = tmp_path / "out"
+    code, _, err = run(
+        capsys, "train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.3", *args, "--out", str(out)
+    )
+    assert code == 2 and err.startswith(f"error: {message}") and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_hyperparams_lists_what_set_takes(capsys):
+    code, out, _ = run(capsys, "hyperparams", "--json")
+    rows = json.loads(out)
+    assert (
+        code == 0
+        and rows["gamma"]["applies_to"] == "all"
+        and rows["clip"]
+        == {
+            "type": "float",
+            "default": 0.2,
+            "applies_to": "ppo",
+        }
+    )
+    assert rows["ent_coef"]["applies_to"] == "ppo, trpo" and "total_steps" not in rows
+    code, out, _ = run(capsys, "hyperparams", "--algo", "rcvar-trpo")
+    assert code == 0 and "max_kl" in out and "clip" not in out

@@ -1,5 +1,7 @@
 """Environment dynamics and reward moments (docs/math.md §5), fixed seeds, stated tolerances."""
 
+import sys
+
 import gymnasium
 import jax
 import jax.numpy as jnp
@@ -10,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 import rewardrisk.envs  # noqa: F401  (registers the gymnasium ids)
 from rewardrisk import envs
 from rewardrisk.envs.bandit import closed_form_objective
-from rewardrisk.envs.gym_adapter import GYM_IDS
+from rewardrisk.envs.gym_adapter import GYM_IDS, ROBOT_IDS, TRADING_IDS
 from rewardrisk.errors import RewardRiskError
 
 N = 200_000
@@ -121,8 +123,13 @@ BRAX_ROBOTS = ("hopper-brax", "walker-brax")  # each compiles Brax's step for th
     "name", [pytest.param(n, marks=pytest.mark.slow) if n in BRAX_ROBOTS else n for n in sorted(GYM_IDS)]
 )
 def test_gymnasium_registration_and_checker(name):
+    """gymnasium's checker on the env without its TimeLimit (the checker refuses a truncation after one
+    step: the bandit's horizon), SB3's on the env as made."""
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
     env = gymnasium.make(GYM_IDS[name])
     check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env, warn=False)
     horizon = envs.make(name).horizon
     assert horizon == env.spec.max_episode_steps
     obs, _ = env.reset(seed=0)
@@ -140,6 +147,34 @@ def test_gymnasium_registration_and_checker(name):
     b = env.reset(seed=5)[0], env.step(zero)[1]
     np.testing.assert_array_equal(a[0], b[0])
     assert a[1] == b[1]
+
+
+@pytest.mark.parametrize("name", [*TRADING_IDS, *ROBOT_IDS])
+def test_the_trading_task_and_the_host_robots_are_gymnasium_ids_that_pass_both_checkers(name):
+    """Each as `rewardrisk train --env NAME` trains it: the same spaces, horizon and wrappers (the
+    robots' noise and absorbing fall, the time remaining); gymnasium's and SB3's checkers pass."""
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    gym_id = {**TRADING_IDS, **ROBOT_IDS}[name]
+    env, ours = gymnasium.make(gym_id), envs.make(name)
+    check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=False)
+    assert env.observation_space.shape == (ours.observation_size,)
+    assert env.get_wrapper_attr("_max_episode_steps") == ours.horizon  # what rewardrisk.sb3 reads
+    if name in ROBOT_IDS:
+        assert wrapper_chain(env.env) == wrapper_chain(ours.make_env())  # the wrappers `train` steps
+        assert env.get_wrapper_attr("absorbing_reward") == 0.0
+        quiet = gymnasium.make(gym_id, noise=False)
+        assert "ActionNoise" not in str(quiet) and "AbsorbingTermination" in str(quiet)
+    env.close()
+
+
+def wrapper_chain(env) -> list[str]:
+    names = []
+    while isinstance(env, gymnasium.Wrapper):
+        names.append(type(env).__name__)
+        env = env.env
+    return [*names, type(env).__name__]
 
 
 def test_unknown_env_lists_valid_ones():
@@ -167,3 +202,46 @@ def test_gymnasium_make_imports_the_envs_itself():
         "env = gymnasium.make('rewardrisk.envs:rewardrisk/Garden-v0'); print(env.reset(seed=0)[0].shape)"
     )
     assert in_fresh_interpreter(code) == "(101,)"  # one-hot of 100 cells and the time remaining
+
+
+@pytest.mark.parametrize(
+    "env, blocked, extra, said",
+    [
+        ("hopper", ["pybullet_envs_gymnasium"], "robots", "hopper"),
+        ("walker-mujoco", ["mujoco"], "robots", "walker-mujoco"),
+        ("gym:HopperBulletEnv-v0", ["pybullet_envs_gymnasium"], "robots", "gym:HopperBulletEnv-v0"),
+        ("trading-spy", [], "trading", "trading-spy"),
+        ("hopper-brax", ["brax", "brax.envs"], "brax", "hopper in Brax"),
+    ],
+)
+def test_a_missing_extra_is_one_line_naming_it(capsys, monkeypatch, tmp_path, env, blocked, extra, said):
+    """As in an install without the extra (its modules cannot be imported, or its data is not there)."""
+    from importlib import metadata
+
+    from rewardrisk.cli import main
+    from rewardrisk.envs import brax_robots
+
+    for module in blocked:
+        monkeypatch.setitem(sys.modules, module, None)  # an import of it fails
+    if extra == "trading":
+
+        def not_installed(name):
+            raise metadata.PackageNotFoundError(name)
+
+        monkeypatch.setattr(metadata, "distribution", not_installed)
+    if extra == "brax":
+        brax_robots._brax_env.cache_clear()
+    args = ["train", "--env", env, "--algo", "ppo", "--steps", "10", "--out", str(tmp_path / "out"), "--no-progress"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {said} needs: pip install 'rewardrisk[{extra}]'"), err
+    assert len(err.splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_rewardrisk_sb3_without_sb3_names_the_extra():
+    code = (
+        "import sys; sys.modules['stable_baselines3'] = None\n"
+        "try:\n    import rewardrisk.sb3\nexcept ImportError as err:\n    print(err)"
+    )
+    assert in_fresh_interpreter(code).startswith("rewardrisk.sb3 needs: pip install 'rewardrisk[sb3]'")

@@ -459,9 +459,9 @@ def test_agent_learns_saves_and_loads_with_identical_actions(tmp_path):
     path = agent.save(tmp_path / "agent.npz")
     loaded = rewardrisk.Agent.load(path)
     assert loaded.config == agent.config  # the optimiser's settings too
-    assert np.array_equal(agent.predict(obs)[0], loaded.predict(obs)[0])
-    assert np.array_equal(agent.predict(obs[0])[0], loaded.predict(obs[0])[0])
-    assert np.all(np.abs(agent.predict(obs)[0]) <= 2.0)  # clipped to Pendulum's bounds
+    assert np.array_equal(agent.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    assert np.array_equal(agent.predict(obs[0], deterministic=True)[0], loaded.predict(obs[0], deterministic=True)[0])
+    assert np.all(np.abs(agent.predict(obs)[0]) <= 2.0)  # samples too, clipped to Pendulum's bounds
     evaluation = loaded.evaluate(episodes=3)
     assert {"expected_reward", "rmad", "rcvar", "objective", "return_mean", "ci"} <= set(evaluation)
     lam = 0.5
@@ -482,7 +482,142 @@ def test_agent_on_a_bundled_env_uses_the_compiled_path_and_a_users_env_needs_pas
     with pytest.raises(RewardRiskError, match="pass it"):
         rewardrisk.Agent.load(tmp_path / "user.npz")
     back = rewardrisk.Agent.load(tmp_path / "user.npz", env=BanditTwin)
-    assert np.array_equal(back.predict(np.zeros(2))[0], user.predict(np.zeros(2))[0])
+    assert np.array_equal(
+        back.predict(np.zeros(2), deterministic=True)[0], user.predict(np.zeros(2), deterministic=True)[0]
+    )
+
+
+def test_what_an_env_prints_on_file_descriptor_1_while_it_resets_goes_to_stderr(capfd):
+    """PyBullet's C code prints `argv[0]=` on fd 1 at its first reset: every env a HostEnv builds
+    resets with fd 1 sent to stderr, so that `--json` stdout stays one document."""
+    import os
+
+    class Chatty(BanditTwin):
+        def reset(self, *, seed=None, options=None):
+            os.write(1, b"argv[0]=\n")  # as C code would, below Python's sys.stdout
+            return super().reset(seed=seed, options=options)
+
+    env = HostEnv(Chatty, name="chatty", horizon=1).make_env()
+    capfd.readouterr()
+    env.reset(seed=0)
+    out, err = capfd.readouterr()
+    assert out == "" and err == "argv[0]=\n"
+
+
+@pytest.mark.slow  # PyBullet's Hopper, in two processes: half a minute
+@pytest.mark.parametrize("vectorization", [[], ["--async-envs"]], ids=["sync", "async"])
+def test_train_json_on_pybullet_is_one_document_on_stdout(tmp_path, vectorization):
+    import subprocess
+
+    args = ["train", "--env", "hopper", "--algo", "rmad-ppo", "--lam", "0.3", "--steps", "1000", "--batch-size", "500"]
+    args += ["--n-envs", "2", "--eval-episodes", "1", "--json", "--no-progress", "--out", str(tmp_path), *vectorization]
+    proc = subprocess.run([sys.executable, "-m", "rewardrisk", *args], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (row,) = json.loads(proc.stdout)
+    assert row["level"] == 0.3 and "argv[0]=" in proc.stderr
+
+
+def test_an_env_instance_is_taken_as_sb3_takes_it():
+    """An instance that its spec rebuilds trains through copies (any n_envs, the instance untouched);
+    one that cannot be copied is the run's one env, by default."""
+    instance = gymnasium.make("CartPole-v1")
+    agent = rewardrisk.Agent("rmad-ppo", instance, lam=0.3)
+    by_id = rewardrisk.Agent("rmad-ppo", "gym:CartPole-v1", lam=0.3)
+    assert not agent.env.single_instance and agent.trainer.n_envs == by_id.trainer.n_envs == 2
+    copy = agent.env.make_env()
+    assert copy.unwrapped is not instance.unwrapped and str(copy.env.env) == str(instance)  # inside our wrappers
+    assert instance.reset(seed=0)[0].shape == (4,)  # still the user's, open
+
+    class NoSpec(gymnasium.Env):  # gymnasium.make cannot rebuild it
+        observation_space = spaces.Box(-1.0, 1.0, (2,))
+        action_space = spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(2, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(2, np.float32), 1.0, True, False, {}
+
+    one = rewardrisk.Agent("ppo", NoSpec(), horizon=5, batch_size=40)
+    assert one.env.single_instance and one.trainer.n_envs == 1
+    with pytest.raises(RewardRiskError, match="one instance: n_envs must be 1"):
+        rewardrisk.Agent("ppo", NoSpec(), horizon=5, batch_size=40, n_envs=2).learn(40, progress=False)
+
+
+def test_predict_takes_the_envs_own_observations_and_counts_their_steps():
+    """SB3's predict(observation, state, episode_start, deterministic): the env's own observation,
+    the time remaining appended from `state` (each env's step count) exactly as the TimeRemaining
+    wrapper does over whole episodes, resets included; batches; the policy's own observation too."""
+    agent = rewardrisk.Agent("ppo", "gym:CartPole-v1", seed=0)
+    env, wrapped = gymnasium.make("CartPole-v1"), agent.env.make_env()
+    obs, _ = env.reset(seed=1)
+    seen, _ = wrapped.reset(seed=1)
+    state, start, starts = None, True, 0
+    for _ in range(120):  # episodes of a fresh policy end in 10 to 40 steps
+        action, state = agent.predict(obs, state, episode_start=start, deterministic=True)
+        assert action == agent.predict(seen, deterministic=True)[0] and state == wrapped.get_wrapper_attr("_time") + 1
+        obs, _, terminated, truncated, _ = env.step(action)
+        seen, *_ = wrapped.step(action)
+        start = terminated or truncated
+        if start:
+            obs, _ = env.reset()
+            seen, _ = wrapped.reset()
+            starts += 1
+    assert starts >= 2
+    batch = np.random.default_rng(0).normal(size=(3, 4)).astype(np.float32)
+    steps = np.array([0, 7, 499])
+    actions, after = agent.predict(batch, steps, episode_start=[False, True, False], deterministic=True)
+    assert after.tolist() == [1, 1, 500]
+    remaining = np.float32([1.0, 1.0, 1 / 500])[:, None]
+    assert np.array_equal(actions, agent.predict(np.hstack([batch, remaining]), deterministic=True)[0])
+    with pytest.raises(RewardRiskError, match="observation has size 3; this env's has size 4 .the env's own. or 5"):
+        agent.predict(np.zeros(3))
+
+    frozen = rewardrisk.Agent("ppo", "gym:FrozenLake-v1", seed=0)  # Discrete(16) observations: one-hot
+    one_hot = np.eye(16, dtype=np.float32)[5]
+    action, state = frozen.predict(5, deterministic=True)
+    assert state == 1 and action == frozen.predict(np.append(one_hot, 1.0), deterministic=True)[0]
+
+
+def test_learn_calls_back_each_iteration_stops_when_told_and_logs_to_tensorboard(tmp_path):
+    """A callback sees every iteration's numbers and stops training by returning False; TensorBoard
+    gets each metric at each iteration's step count, in SB3's layout (<dir>/<algo>_<n>)."""
+    agent = rewardrisk.Agent("ppo", "bandit", seed=0, tensorboard_log=tmp_path / "tb")
+    seen = []
+    agent.learn(total_timesteps=4000, callback=lambda m: seen.append(m) or len(seen) < 3, progress=False)
+    assert [m["iteration"] for m in seen] == [1, 2, 3] and [m["num_timesteps"] for m in seen] == [400, 800, 1200]
+    assert agent.num_timesteps == 1200 and len(agent.metrics["J"]) == 3
+    assert [m["J"] for m in seen] == agent.metrics["J"].tolist()
+    (run,) = (tmp_path / "tb").iterdir()
+    assert run.name == "ppo_1"
+    logged = {}
+    for event in tensorboard_events(run):
+        for value in event.summary.value:
+            logged.setdefault(value.tag, []).append((event.step, value.simple_value))
+    assert logged["train/J"] == [(400 * i, float(np.float32(j))) for i, j in enumerate(agent.metrics["J"], 1)]
+    assert {"train/objective", "train/kl", "train/entropy", "train/value_loss"} <= set(logged)
+    agent.learn(400, progress=False)  # a second call continues the same run's log
+    assert len(list((tmp_path / "tb").iterdir())) == 1 and agent.num_timesteps == 1600
+    with pytest.raises(RewardRiskError, match="not both"):
+        agent.learn(400, total_timesteps=400)
+    with pytest.raises(RewardRiskError, match="callback must be callable"):
+        agent.learn(400, callback=3)
+
+
+def tensorboard_events(directory):
+    """Every event of the run's event files (TFRecord framing: length, its CRC, the data, its CRC)."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    for path in sorted(directory.iterdir()):
+        data, i = path.read_bytes(), 0
+        while i < len(data):
+            (n,) = struct.unpack("<Q", data[i : i + 8])
+            event = event_pb2.Event()
+            event.ParseFromString(data[i + 12 : i + 12 + n])
+            i += 12 + n + 4
+            yield event
 
 
 def test_agent_bad_input():

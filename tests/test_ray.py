@@ -184,9 +184,5 @@ def test_ray_missing_or_unreachable_one_line_exit_2(tiny, tmp_path, capsys, monk
     assert "--address and --max-parallel apply to --backend ray" in capsys.readouterr().err
     monkeypatch.setitem(sys.modules, "ray", None)  # an environment without Ray: its import fails
     assert main(["sweep", str(tiny), "--out", str(tmp_path / "d"), "--backend", "ray", "--no-progress"]) == 2
-    assert (
-        capsys.readouterr()
-        .err.strip()
-        .endswith("error: --backend ray needs the ray package (pip install 'ray==2.61.0')")
-    )
+    assert capsys.readouterr().err.strip().endswith("error: --backend ray needs: pip install 'rewardrisk[ray]'")
     assert not any((tmp_path / name).exists() for name in "abcd")  # nothing written

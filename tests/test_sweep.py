@@ -72,6 +72,27 @@ def test_bundled_configs_load_with_the_papers_levels():
         load_config(name, "quick")
 
 
+def test_sweep_set_reaches_every_algorithm_that_takes_it(tmp_path, capsys):
+    """--set on a sweep: a TrainConfig field for every algorithm, an optimiser's field for the algorithms
+    of that optimiser; a name none takes, or a bad value, is one line before any work (exit 2)."""
+    mixed = TINY.replace("[algorithms.rcvar-ppo]", "[algorithms.rcvar-trpo]")
+    config = load_config(write_config(tmp_path, mixed)).with_settings({"clip": 0.1, "max_kl": 0.02, "gamma": 0.9})
+    by_algo = {g.algo: g.config for g in config.algorithms}
+    assert by_algo["rmad-ppo"].optimiser.clip == 0.1 and by_algo["rcvar-trpo"].optimiser.max_kl == 0.02
+    assert by_algo["rmad-ppo"].gamma == by_algo["rcvar-trpo"].gamma == 0.9
+    assert config.fingerprint() != load_config(write_config(tmp_path, mixed)).fingerprint()  # another sweep
+    path, out = write_config(tmp_path), tmp_path / "out"
+    for args, message in (
+        (["--set", "max_kl=0.02"], "error: --set max_kl: no algorithm of this sweep takes it; valid: batch_size,"),
+        (["--set", "clip=-0.1"], "error: ppo.clip must be > 0, got -0.1"),
+        (["--gamma", "0"], "error: gamma must lie in (0, 1), got 0"),
+    ):
+        assert main(["sweep", str(path), "--out", str(out), "--no-progress", *args]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(message) and len(err.strip().splitlines()) == 1, err
+        assert not out.exists()
+
+
 def test_overrides_merge_per_algorithm_and_profile():
     raw = {
         "env": "bandit",
@@ -172,7 +193,13 @@ def test_sweep_writes_every_run_and_an_index(tiny_sweep):
     store = ResultsStore(out)
     for run in store.runs():
         folder = store.run_dir(run)
-        assert {p.name for p in folder.iterdir()} == {"config.json", "metrics.parquet", "policy.npz", "evaluation.json"}
+        assert {p.name for p in folder.iterdir()} == {
+            "config.json",
+            "metrics.parquet",
+            "metrics.csv",
+            "policy.npz",
+            "evaluation.json",
+        }
         assert len(store.metrics(run)) == 10  # 4000 steps / batch 400
         _, level, seed, _, _ = checkpoint.load_policy(folder / "policy.npz")
         assert (level, seed) == ((run.level, run.seed))
@@ -283,6 +310,29 @@ def test_resume_after_kills_at_several_points_equals_an_uninterrupted_sweep(tiny
 
 
 # --- figures, report, CLI --------------------------------------------------------------------------
+
+
+def test_sweep_tensorboard_and_csv_of_every_run(tiny_sweep, capsys, tmp_path):
+    """--tensorboard on a finished sweep (nothing retrained): each run's curve as event files, equal
+    to its metrics.parquet, which metrics.csv repeats."""
+    from test_host import tensorboard_events
+
+    out = tmp_path / "out"
+    shutil.copytree(tiny_sweep[0], out)
+    config = write_config(tmp_path)
+    assert main(["sweep", str(config), "--out", str(out), "--no-progress", "--tensorboard", str(tmp_path / "tb")]) == 0
+    assert "tensorboard: 6 runs -> " in capsys.readouterr().err
+    store = ResultsStore(out)
+    for run in store.runs():
+        frame = store.metrics(run)
+        pd.testing.assert_frame_equal(pd.read_csv(store.run_dir(run) / "metrics.csv"), frame, check_dtype=False)
+        logged = [
+            (e.step, v.simple_value)
+            for e in tensorboard_events(tmp_path / "tb" / run.id.replace("/", "_"))
+            for v in e.summary.value
+            if v.tag == "train/J"
+        ]
+        assert logged == [(int(s), float(np.float32(j))) for s, j in zip(frame.env_steps, frame.J)]
 
 
 def test_figures_are_drawn_from_a_sweep(tiny_sweep, capsys, tmp_path):

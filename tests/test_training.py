@@ -313,6 +313,8 @@ def test_cli_train_json_and_files(capsys, tmp_path):
         "--no-progress",
         "--eval-episodes",
         "200",
+        "--tensorboard",
+        str(tmp_path / "tb"),
     )
     assert code == 0, err
     rows = json.loads(out)
@@ -324,6 +326,18 @@ def test_cli_train_json_and_files(capsys, tmp_path):
     assert len(frame) == 4 * 5 and {"level", "seed", "iteration", "J", "kl"} <= set(frame.columns)
     assert len(list((tmp_path / "policies").glob("*.npz"))) == 4
     assert json.loads((tmp_path / "evaluation.json").read_text())["runs"] == rows
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "metrics.csv"), frame, check_dtype=False)
+    from test_host import tensorboard_events
+
+    runs = sorted(p.name for p in (tmp_path / "tb").iterdir())
+    assert runs == [f"rmad-ppo_level{lv}_seed{s}" for lv in (0.3, 0.5) for s in (0, 1)]
+    logged: dict = {}
+    for event in tensorboard_events(tmp_path / "tb" / "rmad-ppo_level0.5_seed1"):
+        for value in event.summary.value:
+            logged.setdefault(value.tag, []).append((event.step, value.simple_value))
+    curve = frame[(frame.level == 0.5) & (frame.seed == 1)]
+    assert logged["train/J"] == [(400 * (i + 1), float(np.float32(j))) for i, j in enumerate(curve.J)]
+    assert {v for _, v in logged["train/level"]} == {0.5} and all(v > 0 for _, v in logged["train/steps_per_second"])
 
 
 def test_cli_optimum(capsys):
@@ -378,7 +392,8 @@ def test_cli_bad_input(capsys, tmp_path, monkeypatch, args, message):
 
 def test_cli_train_curriculum_no_offset_and_n_envs_reach_training(capsys, tmp_path):
     """alpha_k = 0.5^(k / tau) (1 - alpha) + alpha with tau 2 and alpha 0.2, by hand; the batch of
-    400 runs on 4 envs of 100 steps; the transformed reward has no rho offset."""
+    400 runs on 4 envs of 100 steps; the transformed reward has no rho offset; --gamma and --set
+    (a TrainConfig field, an optimiser's) reach the config."""
     code, out, err = run(
         capsys,
         "train",
@@ -395,6 +410,12 @@ def test_cli_train_curriculum_no_offset_and_n_envs_reach_training(capsys, tmp_pa
         "--no-offset",
         "--n-envs",
         "4",
+        "--gamma",
+        "0.9",
+        "--set",
+        "vf_iters=5",
+        "--set",
+        "gae-lambda=0.9",
         "--out",
         str(tmp_path),
         "--json",
@@ -408,6 +429,7 @@ def test_cli_train_curriculum_no_offset_and_n_envs_reach_training(capsys, tmp_pa
     np.testing.assert_allclose(frame.alpha.to_numpy(), by_hand, rtol=1e-6)
     config = json.loads((tmp_path / "evaluation.json").read_text())["config"]
     assert (config["offset"], config["n_envs"], config["curriculum_tau"]) == (False, 4, 2.0)
+    assert (config["gamma"], config["gae_lambda"], config["optimiser"]["vf_iters"]) == (0.9, 0.9, 5)
     leaves, meta = checkpoint.load_arrays(tmp_path / "training.npz")
     trainer = Trainer(checkpoint_config(meta))
     assert trainer.n_envs == 4 and trainer.n_steps == 100

@@ -19,6 +19,13 @@ class RewardRiskError(ValueError):
     """Invalid user input. The CLI prints its message on one line and exits 2."""
 
 
+def missing_extra(what: str, extra: str, otherwise: str = "") -> RewardRiskError:
+    """The error for a feature whose optional dependencies are not installed (one line, exit 2)."""
+    return RewardRiskError(
+        f"{what} needs: pip install 'rewardrisk[{extra}]'" + (f" ({otherwise})" if otherwise else "")
+    )
+
+
 class CoherenceWarning(UserWarning):
     """A risk parameter lies outside the range where its measure is coherent."""
 

@@ -227,3 +227,9 @@ def write_parquet(path: str | Path, frame: pd.DataFrame) -> None:
     buffer = io.BytesIO()
     frame.to_parquet(buffer, index=False)
     atomic_write_bytes(path, lambda f: f.write(buffer.getvalue()))
+
+
+def write_metrics(folder: str | Path, frame: pd.DataFrame) -> None:
+    """A learning curve as metrics.parquet and, for spreadsheets and shells, metrics.csv."""
+    write_parquet(Path(folder) / "metrics.parquet", frame)
+    atomic_write_text(Path(folder) / "metrics.csv", frame.to_csv(index=False))

@@ -46,11 +46,15 @@ from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
-from sb3_contrib import TRPO
-from stable_baselines3 import PPO
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.vec_env import VecEnvWrapper
+
+try:
+    from sb3_contrib import TRPO
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.buffers import RolloutBuffer
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+except ImportError as err:  # SB3 is an extra
+    raise ImportError(f"rewardrisk.sb3 needs: pip install 'rewardrisk[sb3]' ({err})") from None
 
 from rewardrisk import envs as _envs  # noqa: F401  (registers the rewardrisk/... gymnasium ids, for gym.make)
 from rewardrisk.errors import RewardRiskError, check_alpha

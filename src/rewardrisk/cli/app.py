@@ -79,6 +79,59 @@ def _enable_compile_cache() -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+SET_HELP = (
+    "A hyper-parameter KEY=VALUE (repeatable): a TrainConfig field or a field of the algorithm's optimiser, "
+    "e.g. --set learning_rate=1e-4 --set n_epochs=5; `rewardrisk hyperparams` lists them."
+)
+
+
+def settings(pairs, gamma=None) -> dict:
+    """--set KEY=VALUE pairs (and --gamma) -> {key: value}; a VALUE is read as JSON (numbers, true,
+    false, null, lists), else kept as the text (`vectorization=async`)."""
+    out: dict = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise RewardRiskError(f"--set takes KEY=VALUE, got {pair!r}")
+        if key in out:
+            raise RewardRiskError(f"--set {key} is given twice")
+        try:
+            out[key] = json.loads(text, parse_constant=_not_a_number)
+        except (json.JSONDecodeError, ValueError):
+            out[key] = text.strip()
+    if gamma is not None:
+        if "gamma" in out:
+            raise RewardRiskError("give --gamma or --set gamma=..., not both")
+        out["gamma"] = gamma
+    return out
+
+
+def _not_a_number(text: str):
+    raise ValueError(text)  # NaN and Infinity stay text: no hyper-parameter takes them
+
+
+def routed_settings(algo_name: str, given: dict, options: dict) -> dict:
+    """`settings` as overrides of `algo_name`'s config: TrainConfig fields by name, the optimiser's
+    fields in its table; `options` are what other flags already set (each name once)."""
+    from rewardrisk.training.config import OPTIMISER_FIELDS, TRAIN_FIELDS, optimiser_of
+
+    optimiser = optimiser_of(algo_name)
+    own = OPTIMISER_FIELDS.get(optimiser or "", ())
+    out = dict(options)
+    for key, value in given.items():
+        if key in options:
+            raise RewardRiskError(f"--set {key}: already given by its own option")
+        if key in TRAIN_FIELDS and key != "total_steps":
+            out[key] = value
+        elif key in own:
+            out.setdefault(optimiser, {})[key] = value
+        else:
+            valid = ", ".join(sorted({*TRAIN_FIELDS, *own} - {"total_steps"}))
+            raise RewardRiskError(f"--set {key}: not a hyper-parameter of {algo_name}; valid: {valid}")
+    return out
+
+
 def json_object(text: str, option: str) -> dict:
     try:
         value = json.loads(text)

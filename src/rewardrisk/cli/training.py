@@ -6,10 +6,15 @@ import json
 
 import click
 
-from rewardrisk.cli.app import ALGO_HELP, ENV_HELP, cli, json_object, risk_levels
+from rewardrisk.cli.app import ALGO_HELP, ENV_HELP, SET_HELP, cli, json_object, risk_levels, routed_settings, settings
 from rewardrisk.cli.tables import experiment_title, print_rows, print_summary
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.experiments import figures  # the registry alone: no matplotlib
+
+TB_HELP = (
+    "Also write every run's learning curve into DIR as TensorBoard event files (J, RMAD, RCVaR, the "
+    "objective, the level, losses, KL, steps/s per iteration; the tensorboard extra)."
+)
 
 
 @cli.command()
@@ -38,6 +43,9 @@ from rewardrisk.experiments import figures  # the registry alone: no matplotlib
 )
 @click.option("--normalize-obs", is_flag=True, help="gymnasium envs: running mean/std observation normalisation.")
 @click.option("--async-envs", is_flag=True, help="gymnasium envs: step each env in its own subprocess.")
+@click.option("--gamma", type=float, default=None, help="Discount factor in (0, 1). [default: the env's]")
+@click.option("--set", "set_pairs", multiple=True, metavar="KEY=VALUE", help=SET_HELP)
+@click.option("--tensorboard", "tensorboard", type=click.Path(file_okay=False), default=None, help=TB_HELP)
 @click.option(
     "--eval-episodes",
     type=int,
@@ -63,6 +71,9 @@ def train(
     env_kwargs,
     normalize_obs,
     async_envs,
+    gamma,
+    set_pairs,
+    tensorboard,
     eval_episodes,
     out_dir,
     as_json,
@@ -100,6 +111,7 @@ def train(
         overrides["normalize_obs"] = True
     if async_envs:
         overrides["vectorization"] = "async"
+    overrides = routed_settings(algo.name, settings(set_pairs, gamma), overrides)
     rows = train_and_evaluate(
         env_name,
         algo.name,
@@ -111,6 +123,7 @@ def train(
         progress=not no_progress,
         force=force,
         echo=lambda line: click.echo(line, err=True),
+        tensorboard=tensorboard,
     )
     if as_json:
         click.echo(json.dumps(rows, indent=2))
@@ -145,17 +158,84 @@ def optimum(env_name, algo_name, lam, alpha, beta, episodes, as_json):
         )
 
 
+@cli.command()
+@click.option("--algo", "algo_name", default=None, help=ALGO_HELP + " [default: every optimiser's fields]")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON: {name: {type, default, applies_to}}.")
+def hyperparams(algo_name, as_json):
+    """The names --set, Agent(...) and a config's [train] table take, with their types and defaults
+    (the paper's presets change some per env: docs/math.md §6)."""
+    import dataclasses
+
+    from rewardrisk.rl import SETTINGS
+    from rewardrisk.training import TrainConfig
+    from rewardrisk.training.config import TRAIN_FIELDS, TRAIN_HINTS, optimiser_of
+
+    if algo_name is not None:
+        from rewardrisk.rl import get_algorithm
+
+        get_algorithm(algo_name)  # an unknown name lists the algorithms
+    wanted = [optimiser_of(algo_name)] if algo_name else list(SETTINGS)
+    defaults = TrainConfig(env="bandit", algo="ppo")
+    rows = {
+        name: {"type": _type_name(TRAIN_HINTS[name]), "default": getattr(defaults, name), "applies_to": "all"}
+        for name in TRAIN_FIELDS
+        if name != "total_steps"
+    }
+    for optimiser in wanted:
+        if optimiser is None:
+            continue
+        for field in dataclasses.fields(SETTINGS[optimiser]):
+            row = {"type": _type_name(field.type), "default": field.default, "applies_to": optimiser}
+            if field.name in rows:  # both optimisers have it (the same default)
+                rows[field.name]["applies_to"] += f", {optimiser}"
+            else:
+                rows[field.name] = row
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+        return
+    width = max(map(len, rows))
+    click.echo(f"{'name':<{width}}  {'type':<14} {'default':<12} applies to")
+    for name, row in rows.items():
+        click.echo(f"{name:<{width}}  {row['type']:<14} {row['default']!s:<12} {row['applies_to']}")
+
+
+def _type_name(hint) -> str:
+    text = hint if isinstance(hint, str) else getattr(hint, "__name__", str(hint))
+    return str(text).replace("typing.", "").replace("NoneType", "None")
+
+
+def _write_tensorboard(out_dir, directory) -> None:
+    if directory is None:
+        return
+    from rewardrisk.experiments.store import ResultsStore
+
+    n = ResultsStore(out_dir).write_tensorboard(directory)
+    click.echo(f"tensorboard: {n} runs -> {directory}", err=True)
+
+
 def _default_out(config) -> str:
     return f"results/{config.name}" + (f"-{config.profile}" if config.profile else "")
 
 
 def _run_sweep(
-    config_name, profile, out_dir, jobs, force, no_progress, backend="local", address=None, max_parallel=None
+    config_name,
+    profile,
+    out_dir,
+    jobs,
+    force,
+    no_progress,
+    backend="local",
+    address=None,
+    max_parallel=None,
+    set_pairs=(),
+    gamma=None,
 ):
     from rewardrisk.experiments.config import load_config
     from rewardrisk.experiments.sweep import sweep as run_sweep
 
     config = load_config(config_name, profile)
+    if set_pairs or gamma is not None:
+        config = config.with_settings(settings(set_pairs, gamma))
     if jobs < 1:
         raise RewardRiskError(f"--jobs must be >= 1, got {jobs}")
     out_dir = out_dir or _default_out(config)
@@ -197,6 +277,17 @@ _SWEEP_OPTIONS = [
     ),
     click.option("--force", is_flag=True, help="Start afresh: replace the results directory's sweep."),
     click.option("--no-progress", is_flag=True, help="No progress display."),
+    click.option(
+        "--gamma", type=float, default=None, help="Discount factor of every algorithm. [default: the config's]"
+    ),
+    click.option(
+        "--set",
+        "set_pairs",
+        multiple=True,
+        metavar="KEY=VALUE",
+        help=SET_HELP + " Every algorithm that has KEY takes it.",
+    ),
+    click.option("--tensorboard", "tensorboard", type=click.Path(file_okay=False), default=None, help=TB_HELP),
 ]
 
 
@@ -225,13 +316,29 @@ def _sweep_options(f):
 @click.option(
     "--max-parallel", type=int, default=None, help="--backend ray: tasks running at once. [default: the cluster's CPUs]"
 )
-def sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel):
+def sweep(
+    config_name,
+    profile,
+    out_dir,
+    jobs,
+    force,
+    no_progress,
+    gamma,
+    set_pairs,
+    tensorboard,
+    backend,
+    address,
+    max_parallel,
+):
     """Run every (algorithm, risk level, seed) of CONFIG (a .toml file or a bundled name).
 
     Resumes an interrupted sweep in the same --out: finished runs are kept, an
     unfinished group restarts from its last checkpoint.
     """
-    out_dir, index = _run_sweep(config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel)
+    out_dir, index = _run_sweep(
+        config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel, set_pairs, gamma
+    )
+    _write_tensorboard(out_dir, tensorboard)
     print_summary(index, f"sweep results ({out_dir}/index.csv)")
 
 
@@ -267,7 +374,7 @@ def report(results_dir, tolerance):
 @click.option("--quick", is_flag=True, help="The config's quick profile: a reduced budget.")
 @click.option("--profile", default=None, help="Another profile of the config (--quick is --profile quick).")
 @_sweep_options
-def reproduce(name, quick, profile, out_dir, jobs, force, no_progress):
+def reproduce(name, quick, profile, out_dir, jobs, force, no_progress, gamma, set_pairs, tensorboard):
     """Sweep + evaluation + optimum + figures + report for NAME: a bundled experiment
     (bandit, noisy-point-reacher, bridge, ...) or the path to your own .toml config."""
     from rewardrisk.experiments.config import resolve
@@ -277,7 +384,8 @@ def reproduce(name, quick, profile, out_dir, jobs, force, no_progress):
         raise RewardRiskError(f"--quick is --profile quick; it cannot be combined with --profile {profile}")
     profile = "quick" if quick else profile
     resolve(name)  # an unknown name lists the bundled experiments
-    out_dir, index = _run_sweep(name, profile, out_dir, jobs, force, no_progress)
+    out_dir, index = _run_sweep(name, profile, out_dir, jobs, force, no_progress, set_pairs=set_pairs, gamma=gamma)
+    _write_tensorboard(out_dir, tensorboard)
     path = write_report(out_dir)
     suffix = f" ({profile})" if profile else ""
     print_summary(index, f"{experiment_title(name)}{suffix}: trained deterministic policies vs the optimum")

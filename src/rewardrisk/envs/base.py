@@ -25,7 +25,10 @@ Capabilities (each None / False / empty unless an env has it):
   - `evaluation_params`, `evaluation_episode_count`, `evaluation_starts`: the episodes
     it is evaluated on (by default fresh resets of the training distribution; the
     trading task visits each of its validation days once);
-  - `normalizable_observations`: whether a run may normalise its observations (gymnasium envs).
+  - `normalizable_observations`: whether a run may normalise its observations (gymnasium envs);
+  - `single_instance`: one env a run, a user's instance that cannot be copied (gymnasium envs);
+  - `appends_time_remaining`: the env's own observation lacks the time remaining, which the
+    run appends (gymnasium envs: the `TimeRemaining` wrapper); a JAX env's includes it.
 `Env` is the protocol the layers above program against, implemented by `FunctionalEnv`
 and by `envs.host.HostEnv`.
 """
@@ -103,6 +106,8 @@ class Env(Protocol):
     has_closed_form: bool  # `closed_form(action, objective)` and `closed_form_measures(action)`
     normalizable_observations: bool  # unbounded observations a run may normalise (`normalize_obs`)
     validation_episodes: int  # `rewardrisk train`'s default number of evaluation episodes
+    single_instance: bool  # one env a run: a user's instance that cannot be copied
+    appends_time_remaining: bool  # the env's own observation lacks the time feature the policy sees
 
     def policy_family(self) -> PolicyFamily | None: ...
 
@@ -132,6 +137,8 @@ class FunctionalEnv:
     has_closed_form: bool = False
     normalizable_observations: bool = False  # bounded observations, scaled by the env itself
     validation_episodes: int = 2000  # `rewardrisk train`'s default number of evaluation episodes
+    single_instance: bool = False  # as many envs as a run asks for
+    appends_time_remaining: bool = False  # the observation includes the time remaining
 
     def policy_family(self) -> PolicyFamily | None:
         return None

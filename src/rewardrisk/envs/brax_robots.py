@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from rewardrisk.envs.base import Box, EnvState, FunctionalEnv
-from rewardrisk.errors import RewardRiskError
+from rewardrisk.errors import RewardRiskError, missing_extra
 
 BACKENDS = ("positional", "generalized", "mjx")
 HORIZON = 500
@@ -82,7 +82,7 @@ def _brax_env(brax_name: str, backend: str):
         with _quiet_brax():
             import brax.envs
     except ImportError:
-        raise RewardRiskError("the Brax robots need the brax extra: pip install 'rewardrisk[brax]'") from None
+        raise missing_extra(f"{brax_name} in Brax", "brax") from None
     with _quiet_brax():
         return brax.envs.get_environment(brax_name, backend=backend)
 

@@ -3,7 +3,10 @@
 `import rewardrisk.envs` registers `rewardrisk/Bandit-v0`, `rewardrisk/PointReacher-v0`,
 `rewardrisk/NoisyPointReacher-v0`, `rewardrisk/Garden-v0`, `rewardrisk/Bridge-v0`,
 `rewardrisk/HopperBrax-v0` and `rewardrisk/WalkerBrax-v0` (keyword arguments such as `backend=`
-go to the env), so
+go to the env), the trading task `rewardrisk/TradingSPY-v0` and `rewardrisk/TradingEURUSD-v0`,
+and the noisy host robots `rewardrisk/NoisyHopperBullet-v0`, `rewardrisk/NoisyWalkerBullet-v0`,
+`rewardrisk/NoisyHopperMujoco-v0`, `rewardrisk/NoisyWalkerMujoco-v0` (`noise=False` drops the
+noise), so
 peers (SB3, ...) run our dynamics; `gymnasium.make("rewardrisk.envs:rewardrisk/Bandit-v0")`
 does the import itself. (gymnasium 1.x loads no plugin entry points.)
 
@@ -25,6 +28,7 @@ import numpy as np
 from gymnasium import spaces
 
 from rewardrisk.envs.base import Box, FunctionalEnv
+from rewardrisk.envs.host import make_robot
 from rewardrisk.envs.registry import ENVS, make
 from rewardrisk.errors import RewardRiskError
 
@@ -37,6 +41,17 @@ GYM_IDS = {
     "hopper-brax": "rewardrisk/HopperBrax-v0",
     "walker-brax": "rewardrisk/WalkerBrax-v0",
 }
+# the trading task on its packaged prices: its horizon (decisions a day) is the data's
+TRADING_IDS = {"trading-spy": "rewardrisk/TradingSPY-v0", "trading-eurusd": "rewardrisk/TradingEURUSD-v0"}
+# the paper's noisy robots on the host simulators, with their wrappers (noise, Hopper's reward,
+# the absorbing fall) and their 500-step time limit: `gymnasium.make(id, noise=False)` drops the noise
+ROBOT_IDS = {
+    "hopper": "rewardrisk/NoisyHopperBullet-v0",
+    "walker": "rewardrisk/NoisyWalkerBullet-v0",
+    "hopper-mujoco": "rewardrisk/NoisyHopperMujoco-v0",
+    "walker-mujoco": "rewardrisk/NoisyWalkerMujoco-v0",
+}
+ALL_IDS = {**GYM_IDS, **TRADING_IDS, **ROBOT_IDS}
 
 
 class GymnasiumEnv(gymnasium.Env):
@@ -92,15 +107,34 @@ class GymnasiumEnv(gymnasium.Env):
         return np.asarray(obs, np.float32), float(reward), bool(done), False, {}
 
 
+def trading_env(env: str, **kwargs) -> gymnasium.Env:
+    """A trading task as a gymnasium env, its time limit the task's horizon (read from its data)."""
+    adapted = GymnasiumEnv(env, **kwargs)
+    return gymnasium.wrappers.TimeLimit(adapted, adapted.env.horizon)
+
+
+def robot_env(env: str, noise: bool = True) -> gymnasium.Env:
+    """A noisy robot exactly as `rewardrisk train --env NAME` steps it: the time remaining appended,
+    truncated at the horizon (`rewardrisk.sb3` ends the task there; SB3's own PPO bootstraps)."""
+    return make_robot(env, noise=noise).make_env()
+
+
 def register() -> None:
-    for name, gym_id in GYM_IDS.items():
+    """Every bundled env as a gymnasium id (the Brax and host simulators are imported on `make`)."""
+    entries: dict[str, tuple[Any, int | None]] = {
+        **{gym_id: (GymnasiumEnv, ENVS[name].horizon) for name, gym_id in GYM_IDS.items()},
+        **{gym_id: (trading_env, None) for gym_id in TRADING_IDS.values()},
+        **{gym_id: (robot_env, None) for gym_id in ROBOT_IDS.values()},  # their own TimeLimit, inside
+    }
+    names = {gym_id: name for name, gym_id in ALL_IDS.items()}
+    for gym_id, (entry_point, limit) in entries.items():
         if gym_id not in gymnasium.registry:
             gymnasium.register(
                 id=gym_id,
-                entry_point=GymnasiumEnv,  # type: ignore[arg-type]  # takes the env's name as its keyword
-                kwargs={"env": name},
+                entry_point=entry_point,
+                kwargs={"env": names[gym_id]},
                 disable_env_checker=True,
-                max_episode_steps=ENVS[name].horizon,
+                max_episode_steps=limit,
             )
 
 

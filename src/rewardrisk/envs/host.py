@@ -3,7 +3,7 @@
 
     env = HostEnv.from_id("Pendulum-v1")                # envs.make("gym:Pendulum-v1")
     env = HostEnv(lambda: MyEnv(), name="my-env")       # a constructor
-    env = HostEnv.from_instance(my_env)                 # one instance (one env per run)
+    env = HostEnv.from_instance(my_env)                 # copies from its spec, or the one instance
     env = envs.make("hopper")                           # the paper's noisy PyBullet Hopper
 
 A HostEnv describes the task as the trainer sees it, like a functional env does:
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import importlib
 import os
 import sys
@@ -40,7 +41,7 @@ from rewardrisk.envs.wrappers import (
     RewardNoise,
     TimeRemaining,
 )
-from rewardrisk.errors import RewardRiskError
+from rewardrisk.errors import RewardRiskError, missing_extra
 
 GYM_PREFIX = "gym:"
 USER_PREFIX = "user:"  # the name of a user's env given as an instance or a constructor
@@ -94,6 +95,7 @@ class HostEnv:
     has_closed_form = False
     normalizable_observations = True
     validation_episodes = 20  # a simulator's episodes are slow
+    appends_time_remaining = True  # the `TimeRemaining` wrapper
 
     def policy_family(self):
         return None
@@ -113,6 +115,7 @@ class HostEnv:
         elif limit is not None and self.horizon > limit:
             raise RewardRiskError(f"environment {self.name!r}: horizon {self.horizon} exceeds its time limit {limit}")
         self.action_space = _action_space(probe.action_space, self.name)
+        self.raw_observation_space = probe.observation_space  # what the env returns, before flattening
         wrapped = self._wrap(probe)
         self.observation_size = int(wrapped.observation_space.shape[0])
         try:  # declared by `AbsorbingTermination`; otherwise a termination is absorbing with reward 0 (§1.2)
@@ -144,7 +147,14 @@ class HostEnv:
     def from_instance(
         cls, env: gymnasium.Env, *, name: str | None = None, gamma: float = DEFAULT_GAMMA, horizon: int | None = None
     ) -> HostEnv:
+        """An instance that `gymnasium.make` rebuilds from its spec, wrappers and all, trains through
+        such copies (as many envs as wanted; the instance is left as it is); any other instance is
+        the run's one env."""
         name = name or USER_PREFIX + _env_name(env)
+        spec = _copyable_spec(env)
+        if spec is not None:
+            make_copy = functools.partial(_make_from_spec, spec)
+            return cls(make_copy, name=name, gamma=gamma, horizon=horizon)  # type: ignore[arg-type]
         return cls(lambda: env, name=name, gamma=gamma, horizon=horizon, single_instance=True)  # type: ignore[arg-type]
 
     # --- what the trainer sees ---------------------------------------------------------
@@ -182,7 +192,37 @@ class HostEnv:
         return env
 
     def _wrap(self, env):
-        return TimeRemaining(_flat_observations(env, self.name), self.horizon)
+        return TimeRemaining(_flat_observations(_QuietReset(env), self.name), self.horizon)
+
+
+class _QuietReset(gymnasium.Wrapper):
+    """What an env's C code prints while it resets goes to stderr: PyBullet connects on the first
+    reset and prints `argv[0]=` on file descriptor 1, which `--json` owns (here and in the
+    subprocesses of async envs, which share it)."""
+
+    def reset(self, **kwargs):
+        with quiet_stdout():
+            return self.env.reset(**kwargs)
+
+
+def _copyable_spec(env: gymnasium.Env):
+    """The instance's spec when `gymnasium.make(spec)` builds the same stack of wrappers, else None."""
+    spec = getattr(env, "spec", None)
+    if spec is None or spec.entry_point is None:
+        return None
+    try:
+        copy = _make_from_spec(spec)
+    except Exception:  # a user's env that its spec does not rebuild: train the instance itself
+        return None
+    try:
+        return spec if str(copy) == str(env) else None
+    finally:
+        copy.close()
+
+
+def _make_from_spec(spec) -> gymnasium.Env:
+    with quiet_stdout():
+        return gymnasium.make(spec)
 
 
 def _env_name(env) -> str:
@@ -198,8 +238,11 @@ def _import_env_packages(env_id: str) -> None:
     if module:
         _import_user_module(module, env_id)
     if "Bullet" in name:
-        with quiet_stdout():
-            import pybullet_envs_gymnasium  # noqa: F401
+        try:
+            with quiet_stdout():
+                import pybullet_envs_gymnasium  # noqa: F401
+        except ImportError:
+            raise missing_extra(f"gym:{env_id}", "robots") from None
 
 
 def _import_user_module(module: str, env_id: str) -> None:
@@ -253,6 +296,11 @@ def noisy_robot(raw: gymnasium.Env, reweight=None) -> gymnasium.Env:
 
 def make_robot(name: str, *, noise: bool = True, horizon: int = ROBOT_HORIZON, gamma: float = ROBOT_GAMMA) -> HostEnv:
     env_id, reweight = ROBOTS[name]
+    try:  # the simulator, an extra
+        with quiet_stdout():
+            importlib.import_module("pybullet_envs_gymnasium" if "Bullet" in env_id else "mujoco")
+    except ImportError:
+        raise missing_extra(name, "robots") from None
     _import_env_packages(env_id)
 
     def make_raw():  # also in a subprocess of AsyncVectorEnv, where nothing is registered yet

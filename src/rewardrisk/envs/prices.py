@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rewardrisk.errors import RewardRiskError
+from rewardrisk.errors import RewardRiskError, missing_extra
 
 TIME_COLUMNS = ("time", "timestamp", "date", "datetime", "gmt time", "local time")
 PRICE_COLUMNS = ("close", "price", "adj close", "mid")
@@ -87,6 +87,10 @@ def load_dataset(name: str) -> PriceSeries:
     if name not in DATASETS:
         raise RewardRiskError(f"unknown price dataset {name!r}; valid: {', '.join(DATASETS)}")
     distribution, relative, options = DATASETS[name]
+    try:
+        metadata.distribution(distribution)
+    except metadata.PackageNotFoundError:
+        raise missing_extra(f"trading-{name}", "trading", "or give your own prices: trading:PATH") from None
     return load_prices(packaged_file(distribution, relative), **options)
 
 

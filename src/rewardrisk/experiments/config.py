@@ -43,7 +43,7 @@ from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.rl import ALGORITHMS, get_algorithm
 from rewardrisk.training import TrainConfig, paper_config, validate_config
-from rewardrisk.training.config import OVERRIDE_KEYS
+from rewardrisk.training.config import OPTIMISER_FIELDS, OVERRIDE_KEYS, TRAIN_FIELDS
 
 TOP_KEYS = (
     "name",
@@ -111,6 +111,30 @@ class ExperimentConfig:
     def fingerprint(self) -> str:
         """Identifies the sweep: everything that changes its results (not name, text or figures)."""
         return fingerprint_of(self.to_dict())
+
+    def with_settings(self, settings: dict[str, Any], where: str = "--set") -> ExperimentConfig:
+        """Every algorithm's config with `settings` (TrainConfig fields for all, an optimiser's fields
+        by their own names for the algorithms of that optimiser), each checked; a name that no
+        algorithm of the sweep takes is refused."""
+        taken: set[str] = set()
+        groups = []
+        for group in self.algorithms:
+            own = OPTIMISER_FIELDS.get(group.config.optimiser_name or "", ())
+            mine = {k: v for k, v in settings.items() if k in TRAIN_FIELDS or k in own}
+            taken |= set(mine)
+            config = group.config.with_overrides(mine, flat=True, unknown=f"{where} name", exclude=("env_kwargs",))
+            validate_config(config)
+            groups.append(dataclasses.replace(group, config=config))
+        for name in settings:
+            if name not in taken:
+                valid = sorted(
+                    {
+                        *TRAIN_FIELDS,
+                        *(f for g in self.algorithms for f in OPTIMISER_FIELDS.get(g.config.optimiser_name or "", ())),
+                    }
+                )
+                raise RewardRiskError(f"{where} {name}: no algorithm of this sweep takes it; valid: {', '.join(valid)}")
+        return dataclasses.replace(self, algorithms=tuple(groups))
 
 
 def fingerprint_of(data: dict) -> str:

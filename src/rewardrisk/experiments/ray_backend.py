@@ -25,7 +25,7 @@ import warnings
 from pathlib import Path
 
 from rewardrisk import interrupts
-from rewardrisk.errors import RewardRiskError
+from rewardrisk.errors import RewardRiskError, missing_extra
 from rewardrisk.experiments.store import ResultsStore
 from rewardrisk.experiments.units import pending_runs, store_unit, train_unit, write_optimum
 
@@ -37,7 +37,7 @@ def import_ray():
         import ray
         import ray.util.queue
     except ImportError:
-        raise RewardRiskError("--backend ray needs the ray package (pip install 'ray==2.61.0')") from None
+        raise missing_extra("--backend ray", "ray") from None
     return ray
 
 

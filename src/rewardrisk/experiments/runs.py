@@ -1,7 +1,7 @@
 """Train runs, evaluate each trained policy, write files (docs/math.md §6).
 
 `rewardrisk train --out DIR` writes (all atomically):
-  metrics.parquet   per (level, seed, iteration) training metrics
+  metrics.parquet   per (level, seed, iteration) training metrics (and the same as metrics.csv)
   evaluation.json   per (level, seed) the deterministic policy's evaluation
   policies/*.npz    one checkpoint per (level, seed), loadable by checkpoint.load_policy
   training.npz      the whole runner state, to resume an interrupted training
@@ -34,11 +34,13 @@ from rewardrisk.io import (
     ensure_writable,
     read_json,
     remove_stale_temporaries,
-    write_parquet,
+    write_metrics,
 )
 from rewardrisk.risk.summary import format_alpha
+from rewardrisk.rl import get_algorithm
 from rewardrisk.training import Trainer, checkpoint, paper_config, train
 from rewardrisk.training.config import same_config
+from rewardrisk.training.tensorboard import write_curve
 
 EVAL_ALPHAS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 HISTOGRAM_BINS = 40
@@ -126,7 +128,7 @@ def evaluate_runs(
     return out
 
 
-TRAIN_OUTPUTS = ("training.npz", "metrics.parquet", "evaluation.json", "policies")
+TRAIN_OUTPUTS = ("training.npz", "metrics.parquet", "metrics.csv", "evaluation.json", "policies")
 
 
 def train_and_evaluate(
@@ -141,11 +143,13 @@ def train_and_evaluate(
     progress: bool = True,
     force: bool = False,
     echo=None,
+    tensorboard=None,
 ) -> list[dict]:
     """`rewardrisk train`: train (resuming `out_dir`'s checkpoint), evaluate, write the files of the
     module docstring. The directory is checked and locked before any work; a finished training with
     the same settings is read back, not redone; `force` starts afresh. `echo(line)` reports
-    resuming and rounding."""
+    resuming and rounding; with `tensorboard`, every run's learning curve goes there as event files
+    (`<algo>_level<level>_seed<seed>`, `training.tensorboard`)."""
     echo = echo or (lambda line: None)
     out = Path(out_dir)
     config = paper_config(env, algo, **(overrides or {}))
@@ -168,6 +172,8 @@ def train_and_evaluate(
         previous = _finished_evaluation(out, config, level_grid, seeds, eval_episodes)
         if previous is not None:
             echo(f"already finished: {out / 'evaluation.json'} read back (--force trains afresh)")
+            if tensorboard is not None:
+                write_tensorboard(out, tensorboard, algo)
             return previous
 
         def resumed(done, total):
@@ -190,7 +196,21 @@ def train_and_evaluate(
         except DamagedFile as err:
             raise RewardRiskError(f"{err} (or run with --force)") from None
         interrupts.check()
-        return _write_training(out, config, algo, result, eval_episodes, trainer.env)
+        rows = _write_training(out, config, algo, result, eval_episodes, trainer.env)
+        if tensorboard is not None:
+            write_tensorboard(out, tensorboard, algo)
+        return rows
+
+
+def write_tensorboard(out: Path, directory, algo: str) -> None:
+    """Each run of a finished `train` (its metrics.parquet) as TensorBoard event files."""
+    frame = pd.read_parquet(out / "metrics.parquet")
+    seconds = float(read_json(out / "evaluation.json").get("train_seconds", float("nan")))
+    risk = get_algorithm(algo).risk_param
+    for (level, seed), run in frame.groupby(["level", "seed"], sort=False):
+        curve = {k: run[k].to_numpy() for k in run.columns if k not in ("level", "seed", "iteration")}
+        name = f"{algo}_level{float(level):g}_seed{int(seed)}" if risk else f"{algo}_seed{int(seed)}"
+        write_curve(Path(directory) / name, curve, float(level) if risk else None, seconds)
 
 
 def _clear_training(out: Path) -> None:
@@ -226,7 +246,8 @@ def _write_training(out: Path, config, algo: str, result, eval_episodes: int, en
     run_levels = np.repeat(result.levels, len(result.seeds))
     run_seeds = np.tile(result.seeds, len(result.levels))
     flat_metrics = {k: v.reshape(len(run_seeds), -1) for k, v in result.metrics.items()}
-    write_parquet(out / "metrics.parquet", runs_frame(flat_metrics, run_levels, run_seeds))
+    frame = runs_frame(flat_metrics, run_levels, run_seeds)
+    write_metrics(out, frame)
     obs_norms = result.obs_norms()
     for i, level in enumerate(result.levels):
         for j, seed in enumerate(result.seeds):

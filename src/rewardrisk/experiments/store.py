@@ -7,7 +7,7 @@
     optimum/<algo>.json         the best fixed policy per risk level
     groups/<algo>/training.npz  the group's checkpoint, saved after every chunk
     runs/<algo>/<param>=<level>/seed=<seed>/
-        config.json metrics.parquet policy.npz evaluation.json
+        config.json metrics.parquet metrics.csv policy.npz evaluation.json
 Every file is written atomically (temp file, then rename); a run is finished
 when its evaluation.json exists (written last).
 """
@@ -31,6 +31,7 @@ from rewardrisk.evaluation.optimum import exact_curves
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig, fingerprint_of
 from rewardrisk.io import DamagedFile, DirectoryLock, atomic_write_text, load_arrays, read_json, write_parquet
 from rewardrisk.rl import get_algorithm
+from rewardrisk.training.tensorboard import write_curve
 
 SWEEP_FILE = "sweep.json"
 EXACT_CURVES = Path("optimum") / "exact.json"
@@ -180,6 +181,18 @@ class ResultsStore:
 
     def metrics(self, run: Run) -> pd.DataFrame:
         return pd.read_parquet(self.run_dir(run) / "metrics.parquet")
+
+    def write_tensorboard(self, directory) -> int:
+        """Every finished run's learning curve as TensorBoard event files under `directory`
+        (`<algo>_<param>=<level>_seed=<seed>`) -> how many runs."""
+        finished = [run for run in self.runs() if self.is_done(run)]
+        for run in finished:
+            frame = self.metrics(run)
+            curve = {k: frame[k].to_numpy() for k in frame.columns if k not in ("level", "seed", "iteration")}
+            record = self.read_json(Path("runs") / run.id / "config.json") or {}
+            seconds = float(record.get("group_train_seconds", float("nan")))  # its group trained together
+            write_curve(Path(directory) / run.id.replace("/", "_"), curve, run.level, seconds)
+        return len(finished)
 
     def optimum(self, algo: str) -> dict | None:
         return self.read_json(Path("optimum") / f"{algo}.json")

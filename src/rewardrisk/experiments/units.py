@@ -16,7 +16,7 @@ from rewardrisk.evaluation.optimum import has_optimum, optimum
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
 from rewardrisk.experiments.runs import evaluate_runs, runs_frame
 from rewardrisk.experiments.store import ResultsStore, group_runs
-from rewardrisk.io import DamagedFile, write_parquet
+from rewardrisk.io import DamagedFile, write_metrics
 from rewardrisk.training import checkpoint, train_runs
 
 
@@ -65,7 +65,7 @@ def train_unit(
     group, runs = unit_runs(config, algo, only)
     levels = np.array([r.level if r.level is not None else 0.0 for r in runs])
     seeds = np.array([r.seed for r in runs])
-    on_chunk = (lambda done, total: report(algo, done, total, len(runs))) if report else None
+    on_chunk = (lambda done, total, _: report(algo, done, total, len(runs))) if report else None
     train = lambda: train_runs(  # noqa: E731
         group.config,
         levels if group.levels else [],
@@ -136,7 +136,7 @@ def store_unit(store: ResultsStore, config: ExperimentConfig, result: UnitResult
         folder = store.run_dir(item["run"])
         relative = folder.relative_to(store.root)
         store.write_json(relative / "config.json", item["record"])
-        write_parquet(folder / "metrics.parquet", item["metrics"])
+        write_metrics(folder, item["metrics"])
         checkpoint.save_policy(
             folder / "policy.npz", group.config, item["level"], item["run"].seed, item["policy"], item["obs_norm"]
         )

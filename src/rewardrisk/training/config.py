@@ -226,6 +226,11 @@ WHOLE_NUMBER_FIELDS = {  # optimiser fields that count something: whole numbers 
     "ppo": ("n_epochs", "minibatch_size"),
     "trpo": ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample"),
 }
+POSITIVE_FIELDS = {  # optimiser fields that must be > 0 (step sizes, radii, bounds)
+    "ppo": ("learning_rate", "clip", "max_grad_norm"),
+    "trpo": ("max_kl", "vf_lr"),
+}
+NON_NEGATIVE_FIELDS = {"ppo": ("vf_coef", "ent_coef"), "trpo": ("cg_damping", "ent_coef")}
 SURROGATE_WEIGHTS = ("uniform", "occupancy")
 
 
@@ -263,3 +268,12 @@ def validate_config(config: TrainConfig, env=None) -> None:
         value = getattr(config.optimiser, field)
         if not isinstance(value, int) or value < 1:
             raise RewardRiskError(f"{kind}.{field} must be a whole number >= 1, got {value!r}")
+    for field in POSITIVE_FIELDS.get(kind or "", ()):
+        if not getattr(config.optimiser, field) > 0:  # NaN too
+            raise RewardRiskError(f"{kind}.{field} must be > 0, got {getattr(config.optimiser, field)!r}")
+    for field in NON_NEGATIVE_FIELDS.get(kind or "", ()):
+        if not getattr(config.optimiser, field) >= 0:
+            raise RewardRiskError(f"{kind}.{field} must be >= 0, got {getattr(config.optimiser, field)!r}")
+    shrink = getattr(config.optimiser, "line_search_shrink", 0.5)  # TRPO's
+    if not 0 < shrink < 1:
+        raise RewardRiskError(f"trpo.line_search_shrink must lie in (0, 1), got {shrink!r}")

@@ -143,7 +143,10 @@ def train_runs(
       run_levels: run i's risk level (ignored by a risk-neutral algorithm).
       run_seeds: run i's seed.
       progress, chunks, checkpoint_dir, algorithm, env, on_resume, devices: as for `train`.
-      on_chunk: `on_chunk(steps_done_per_run, steps_total_per_run)` after each chunk.
+      on_chunk: `on_chunk(steps_done_per_run, steps_total_per_run, chunk_metrics)` after each chunk,
+        `chunk_metrics` the chunk's metrics [group's runs, iterations]; when it returns False the
+        training stops there, its last checkpoint kept (the result then holds the iterations done,
+        and only the runs trained so far: a host env trains one run after another).
       init_params: (policy params, critic params, observation statistics or None): every run
         starts from this trained agent instead of a fresh initialisation.
 
@@ -168,20 +171,25 @@ def train_runs(
     states, metrics = [], []
     start = time.perf_counter()
     label = f"{trainer.algo.name} on {trainer.env.name}"
+    trained: list[int] = []
     with StepsProgress(progress, label, len(groups) * total * batch, len(groups[0])) as bar:
         for runs in groups:
-            state, history = _train_group(
+            state, history, stopped = _train_group(
                 engine, config, levels[runs], seeds[runs], chunk, bar, checkpoint_dir, on_chunk, init_params, on_resume
             )
             states.append(state)
             metrics.append({k: np.concatenate([h[k] for h in history], axis=1) for k in history[0]})
+            trained.extend(runs)
+            if stopped:
+                break
     wall = time.perf_counter() - start
     joined = {k: np.concatenate([m[k] for m in metrics]) for k in metrics[0]}
-    return RunsResult(config, levels, seeds, joined, engine.combine(states), wall)
+    return RunsResult(config, levels[trained], seeds[trained], joined, engine.combine(states), wall)
 
 
 def _train_group(engine, config, levels, seeds, chunk, bar, checkpoint_dir, on_chunk, init_params, on_resume):
-    """One group of runs from its start (or its checkpoint) to its end -> (state, history of chunks)."""
+    """One group of runs from its start (or its checkpoint) to its end, or until `on_chunk` says stop
+    -> (state, history of chunks, whether it was stopped)."""
     trainer = engine.trainer
     total, batch, name = trainer.n_iterations, trainer.batch_size, trainer.algo.name
     file = engine.checkpoint_file(levels, seeds)
@@ -198,7 +206,7 @@ def _train_group(engine, config, levels, seeds, chunk, bar, checkpoint_dir, on_c
             state = engine.warm_start(state, init_params, len(seeds))
     bar.advance(done * batch)
     if done >= total:
-        return state, history
+        return state, history, False
     group = engine.start(state, levels, seeds, done)
     try:
         while done < total:
@@ -208,9 +216,9 @@ def _train_group(engine, config, levels, seeds, chunk, bar, checkpoint_dir, on_c
                 checkpoint.save_training(
                     checkpoint_dir, config, levels, seeds, group.state(), done, history, name, file
                 )
-            if on_chunk is not None:
-                on_chunk(done * batch, total * batch)
+            if on_chunk is not None and on_chunk(done * batch, total * batch, history[-1]) is False:
+                return group.state(), history, True
             interrupts.check()
-        return group.state(), history
+        return group.state(), history, False
     finally:
         group.close()

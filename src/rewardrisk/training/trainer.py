@@ -78,7 +78,8 @@ class Trainer:
         self.algo: Algorithm = algorithm or get_algorithm(config.algo)
         self.policy = make_policy(self.env, config)
         self.gamma = self.env.gamma if config.gamma is None else config.gamma
-        self.n_envs = config.n_envs or default_n_envs(config.batch_size, self.env.horizon)
+        one = self.env.single_instance  # a user's instance that cannot be copied: one env
+        self.n_envs = config.n_envs or (1 if one else default_n_envs(config.batch_size, self.env.horizon))
         self.n_steps = config.batch_size // self.n_envs
         self.batch_size = self.n_steps * self.n_envs
         self.n_iterations = max(config.total_steps // self.batch_size, 1)
