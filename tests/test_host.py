@@ -627,8 +627,41 @@ def test_agent_bad_input():
         rewardrisk.Agent("rcvar-ppo", "bandit", lam=0.5)
     with pytest.raises(RewardRiskError, match="unknown hyper-parameter 'lr'.*learning_rate"):
         rewardrisk.Agent("ppo", "bandit", lr=0.1)
-    with pytest.raises(RewardRiskError, match="no time limit"):
-        rewardrisk.Agent("ppo", BanditTwin)
+
+
+def test_a_users_env_without_a_time_limit_is_an_infinite_horizon_task(tmp_path):
+    """No TimeLimit and no horizon=: one warning says so; no time feature; the episode is cut at the
+    first T with gamma^T < 1e-7 (its weights gamma^k, normalised, are (1 - gamma) gamma^k to float32),
+    there and only there not bootstrapped; the agent saves, loads and acts on the env's own observations."""
+    from rewardrisk.envs.host import InfiniteHorizonWarning, effective_horizon
+
+    with pytest.warns(InfiniteHorizonWarning, match="no time limit: trained as an infinite-horizon task"):
+        agent = rewardrisk.Agent("ppo", BanditTwin, batch_size=320, n_envs=2, gamma=0.9)
+    env = agent.env
+    T = env.horizon
+    assert env.infinite_horizon and T == effective_horizon(0.9) == 153 and 0.9**T < 1e-7 <= 0.9 ** (T - 1)
+    assert env.observation_size == 1 and not env.appends_time_remaining  # the env's own observation
+    segment = host_segment(
+        env, agent.trainer, agent.trainer.init(jax.random.PRNGKey(0)), 2, 0.9, jax.random.PRNGKey(1), 160
+    )
+    t = segment.transitions  # [steps, envs]
+    time, truncated = np.asarray(t.time), np.asarray(t.truncated)
+    assert time[0].tolist() == [0, 0] and time[T - 1].tolist() == [T - 1] * 2 and time[T].tolist() == [0, 0]
+    assert np.argwhere(truncated).tolist() == [[T - 1, 0], [T - 1, 1]] and not np.asarray(segment.cut).any()
+    agent.learn(640, progress=False)
+    assert np.isfinite(agent.metrics["J"]).all()
+    action, state = agent.predict(np.zeros(1), deterministic=True)
+    assert state is None and action.shape == (1,)
+    agent.save(tmp_path / "agent.npz")
+    with pytest.warns(InfiniteHorizonWarning):
+        back = rewardrisk.Agent.load(tmp_path / "agent.npz", env=BanditTwin)
+    assert back.env.infinite_horizon and back.predict(np.zeros(1), deterministic=True)[0] == action
+    with pytest.warns(InfiniteHorizonWarning):
+        twin = HostEnv(BanditTwin, name="user:twin")  # gamma 0.99: cut at 1604 steps
+    with pytest.raises(RewardRiskError, match="has no time limit and was built for gamma=0.99"):
+        Trainer(TrainConfig(env="user:twin", algo="ppo", gamma=0.5), env=twin)
+    finite = rewardrisk.Agent("ppo", BanditTwin, horizon=5)  # the finite-horizon convention, when asked
+    assert not finite.env.infinite_horizon and finite.env.observation_size == 2
 
 
 def test_host_evaluation_episodes_and_occupancy_samples():

@@ -54,7 +54,8 @@ class Agent:
       env: a bundled env's name, `gym:ID`, a robot, a `gymnasium.Env` or a constructor of one.
       lam, alpha, beta: the risk level, of the one parameter the algorithm takes.
       seed: the run's seed (parameters, rollouts, action noise).
-      horizon: the episode length of a user's env without a `TimeLimit`.
+      horizon: the episode length of a user's env without a `TimeLimit`; without one either,
+        the env is an infinite-horizon task (no time feature; docs/math.md §5.1).
       tensorboard_log: a directory for TensorBoard: each iteration's metrics, as SB3 writes them
         (`<dir>/<algo>_<n>`, one per agent; needs tensorboardX: `pip install 'rewardrisk[tensorboard]'`).
       **hyperparameters: `TrainConfig` fields and the algorithm's optimiser fields by name,
@@ -81,7 +82,7 @@ class Agent:
             name, self._env = envs.canonical(env), None
             base = paper_config(name, self.algorithm.name)
         else:
-            self._env = envs.as_env(env, horizon=horizon)
+            self._env = envs.as_env(env, horizon=horizon, gamma=hyperparameters.get("gamma"))
             name = self._env.name
             base = TrainConfig(env=name, algo=self.algorithm.name)
         self.config = self._configure(base, hyperparameters)
@@ -331,7 +332,7 @@ class Agent:
             "obs_norm": self.obs_norm is not None,
             "trained": self._trained,
             "env_spec": getattr(self.env, "spec", None),  # a gymnasium env's, to rebuild it
-            "horizon": self.env.horizon,
+            "horizon": None if self.env.infinite_horizon else self.env.horizon,  # None: no time limit
         }
         save_arrays(path, (self.policy_params, self.critic_params, self.obs_norm), meta)
         return path

@@ -28,7 +28,8 @@ Capabilities (each None / False / empty unless an env has it):
   - `normalizable_observations`: whether a run may normalise its observations (gymnasium envs);
   - `single_instance`: one env a run, a user's instance that cannot be copied (gymnasium envs);
   - `appends_time_remaining`: the env's own observation lacks the time remaining, which the
-    run appends (gymnasium envs: the `TimeRemaining` wrapper); a JAX env's includes it.
+    run appends (gymnasium envs: the `TimeRemaining` wrapper); a JAX env's includes it;
+  - `infinite_horizon`: a gymnasium env with no time limit, trained as an infinite-horizon task.
 `Env` is the protocol the layers above program against, implemented by `FunctionalEnv`
 and by `envs.host.HostEnv`.
 """
@@ -108,6 +109,7 @@ class Env(Protocol):
     validation_episodes: int  # `rewardrisk train`'s default number of evaluation episodes
     single_instance: bool  # one env a run: a user's instance that cannot be copied
     appends_time_remaining: bool  # the env's own observation lacks the time feature the policy sees
+    infinite_horizon: bool  # no time limit: its horizon is where gamma^k vanishes (docs/math.md §5.1)
 
     def policy_family(self) -> PolicyFamily | None: ...
 
@@ -139,6 +141,7 @@ class FunctionalEnv:
     validation_episodes: int = 2000  # `rewardrisk train`'s default number of evaluation episodes
     single_instance: bool = False  # as many envs as a run asks for
     appends_time_remaining: bool = False  # the observation includes the time remaining
+    infinite_horizon: bool = False  # a finite horizon, the task's own
 
     def policy_family(self) -> PolicyFamily | None:
         return None

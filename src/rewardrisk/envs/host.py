@@ -12,7 +12,8 @@ included), `horizon`, `gamma`, `absorbing_reward` (what a step of the absorbing
 tail after a termination pays: the `AbsorbingTermination` wrapper's, else 0,
 docs/math.md §1.2); and it builds the
 (vector of) wrapped gymnasium envs that the host rollout steps. The horizon is
-the env's time limit unless given; an env without one needs `horizon=`.
+the env's time limit unless given; an env with neither is an infinite-horizon task
+(docs/math.md §5.1): no time feature, its episodes cut where gamma^k < 1e-7.
 Observations that are not a flat Box are flattened (a Discrete one one-hot).
 """
 
@@ -22,8 +23,10 @@ import contextlib
 import dataclasses
 import functools
 import importlib
+import math
 import os
 import sys
+import warnings
 from collections.abc import Callable
 
 import gymnasium
@@ -46,6 +49,15 @@ from rewardrisk.errors import RewardRiskError, missing_extra
 GYM_PREFIX = "gym:"
 USER_PREFIX = "user:"  # the name of a user's env given as an instance or a constructor
 DEFAULT_GAMMA = 0.99
+NEGLIGIBLE_WEIGHT = 1e-7  # float32's resolution: an infinite-horizon task's episodes end where gamma^k falls below
+
+
+def effective_horizon(gamma: float) -> int:
+    """The first T with gamma^T < NEGLIGIBLE_WEIGHT: an infinite-horizon task's weights beyond it
+    change nothing a float32 statistic can hold (docs/math.md §5.1)."""
+    if not 0.0 < gamma < 1.0:
+        raise RewardRiskError(f"gamma must lie in (0, 1), got {gamma}")
+    return math.floor(math.log(NEGLIGIBLE_WEIGHT) / math.log(gamma)) + 1
 
 
 def _action_space(space, name) -> Box | Discrete:
@@ -78,6 +90,10 @@ def _time_limit(env) -> int | None:
     return None if spec is None or spec.max_episode_steps is None else int(spec.max_episode_steps)
 
 
+class InfiniteHorizonWarning(UserWarning):
+    """A gymnasium env without a time limit is trained as an infinite-horizon task."""
+
+
 @dataclasses.dataclass(eq=False)
 class HostEnv:
     """A gymnasium env as a task (see the module docstring)."""
@@ -95,7 +111,8 @@ class HostEnv:
     has_closed_form = False
     normalizable_observations = True
     validation_episodes = 20  # a simulator's episodes are slow
-    appends_time_remaining = True  # the `TimeRemaining` wrapper
+    appends_time_remaining = True  # the `TimeRemaining` wrapper (not for an infinite-horizon task)
+    infinite_horizon = False  # set from the env: no time limit and no horizon given
 
     def policy_family(self):
         return None
@@ -106,14 +123,23 @@ class HostEnv:
     def __post_init__(self):
         probe = self._checked_raw()
         limit = _time_limit(probe)
-        if self.horizon is None:
-            if limit is None:
-                raise RewardRiskError(f"environment {self.name!r} has no time limit; give its horizon (horizon=T)")
+        self.infinite_horizon = self.horizon is None and limit is None  # no time limit, none given
+        if self.infinite_horizon:
+            self.horizon = effective_horizon(self.gamma)
+            warnings.warn(
+                f"environment {self.name!r} has no time limit: trained as an infinite-horizon task, weights "
+                f"(1 - gamma) gamma^k, no time feature, episodes cut at {self.horizon} steps where gamma^k < "
+                f"{NEGLIGIBLE_WEIGHT:g} (docs/math.md §5.1); give horizon=T for a finite-horizon one",
+                InfiniteHorizonWarning,
+                stacklevel=2,
+            )
+        elif self.horizon is None:
             self.horizon = limit
         elif self.horizon < 1:
             raise RewardRiskError(f"horizon must be >= 1, got {self.horizon}")
         elif limit is not None and self.horizon > limit:
             raise RewardRiskError(f"environment {self.name!r}: horizon {self.horizon} exceeds its time limit {limit}")
+        self.appends_time_remaining = not self.infinite_horizon  # the policy sees T - k only where T is the task's
         self.action_space = _action_space(probe.action_space, self.name)
         self.raw_observation_space = probe.observation_space  # what the env returns, before flattening
         wrapped = self._wrap(probe)
@@ -192,7 +218,10 @@ class HostEnv:
         return env
 
     def _wrap(self, env):
-        return TimeRemaining(_flat_observations(_QuietReset(env), self.name), self.horizon)
+        flat = _flat_observations(_QuietReset(env), self.name)
+        if self.infinite_horizon:  # the episode is cut where its weights vanish; the policy sees no clock
+            return gymnasium.wrappers.TimeLimit(flat, self.horizon)
+        return TimeRemaining(flat, self.horizon)
 
 
 class _QuietReset(gymnasium.Wrapper):

@@ -78,6 +78,11 @@ class Trainer:
         self.algo: Algorithm = algorithm or get_algorithm(config.algo)
         self.policy = make_policy(self.env, config)
         self.gamma = self.env.gamma if config.gamma is None else config.gamma
+        if self.env.infinite_horizon and self.gamma != self.env.gamma:
+            raise RewardRiskError(  # its episodes are cut where the env's gamma^k vanishes
+                f"gamma: {self.env.name} has no time limit and was built for gamma={self.env.gamma}; "
+                f"build it with gamma={self.gamma} (Agent(..., gamma=) does), or give it a horizon"
+            )
         one = self.env.single_instance  # a user's instance that cannot be copied: one env
         self.n_envs = config.n_envs or (1 if one else default_n_envs(config.batch_size, self.env.horizon))
         self.n_steps = config.batch_size // self.n_envs
