@@ -192,12 +192,12 @@ def test_the_buffer_carries_the_jax_paths_statistics_and_tails():
 def test_on_the_noisy_hopper_a_fall_carries_its_tail():
     """The paper's noisy PyBullet Hopper (horizon 500, a fall absorbing with reward 0): at each fall in
     the buffer the reward is R~(r) + gamma R~(0) (1 - gamma^L) / (1 - gamma), L = 500 - k - 1, with
-    RCVaR's rho computed here from the occupancy sample, tails included."""
-    from rewardrisk.envs.host import make_robot
+    RCVaR's rho computed here from the occupancy sample, tails included. The env is what an SB3 user
+    makes with one id: `rewardrisk train --env hopper`'s, wrappers and all."""
+    from rewardrisk.envs.host import ROBOT_GAMMA
 
-    hopper = make_robot("hopper")
-    env = make_vec_env(hopper.make_env, n_envs=2, seed=0)
-    gamma, alpha = hopper.gamma, 0.2
+    env = make_vec_env("rewardrisk/NoisyHopperBullet-v0", n_envs=2, seed=0)
+    gamma, alpha = ROBOT_GAMMA, 0.2
     model = RiskPPO(
         "MlpPolicy",
         env,
