@@ -45,7 +45,9 @@ TB_HELP = (
 @click.option("--async-envs", is_flag=True, help="gymnasium envs: step each env in its own subprocess.")
 @click.option("--gamma", type=float, default=None, help="Discount factor in (0, 1). [default: the env's]")
 @click.option("--set", "set_pairs", multiple=True, metavar="KEY=VALUE", help=SET_HELP)
-@click.option("--tensorboard", "tensorboard", type=click.Path(file_okay=False), default=None, help=TB_HELP)
+@click.option(
+    "--tensorboard", "tensorboard", type=click.Path(file_okay=False), default=None, metavar="DIR", help=TB_HELP
+)
 @click.option(
     "--eval-episodes",
     type=int,
@@ -287,7 +289,9 @@ _SWEEP_OPTIONS = [
         metavar="KEY=VALUE",
         help=SET_HELP + " Every algorithm that has KEY takes it.",
     ),
-    click.option("--tensorboard", "tensorboard", type=click.Path(file_okay=False), default=None, help=TB_HELP),
+    click.option(
+        "--tensorboard", "tensorboard", type=click.Path(file_okay=False), default=None, metavar="DIR", help=TB_HELP
+    ),
 ]
 
 
