@@ -527,6 +527,79 @@ def test_malformed_configs_raise_only_clear_errors(tmp_path_factory, entries, ju
         assert "\n" not in str(err) and str(path) in str(err)
 
 
+SET_KEYS = st.sampled_from(
+    [
+        "gamma",
+        "batch_size",
+        "n_envs",
+        "learning_rate",
+        "n_epochs",
+        "clip",
+        "max_kl",
+        "env_kwargs",
+        "offset",
+        "vectorization",
+        "metric_alpha",
+        "curriculum_tau",
+        "colour",
+        "gae-lambda",
+        "",
+    ]
+)
+SET_VALUES = st.one_of(
+    st.sampled_from(
+        [
+            "0",
+            "-1",
+            "0.5",
+            "1e-4",
+            "2",
+            "NaN",
+            "Infinity",
+            "true",
+            "null",
+            "[1]",
+            "{}",
+            '{"x": 1}',
+            "sync",
+            "async",
+            "fast",
+            '"0.5"',
+            "",
+        ]
+    ),
+    st.text(max_size=8),
+)
+
+
+@settings(max_examples=80)
+@given(
+    pairs=st.lists(st.tuples(SET_KEYS, SET_VALUES), max_size=4),
+    algo=st.sampled_from(["rmad-ppo", "rcvar-trpo", "ppo"]),
+    sweep_too=st.booleans(),
+)
+def test_set_values_never_raise_anything_but_one_line(pairs, algo, sweep_too):
+    """What `--set KEY=VALUE` turns into a config (train's routing, a sweep's): a valid config or one
+    clear line; never a traceback (the config is checked before any work, so nothing trains here)."""
+    from rewardrisk.cli.app import routed_settings
+    from rewardrisk.cli.app import settings as parse_settings
+    from rewardrisk.experiments.config import parse_config
+    from rewardrisk.training import paper_config, validate_config
+
+    texts = [f"{k}={v}" for k, v in pairs]
+    try:
+        given = parse_settings(texts)
+        if sweep_too:
+            raw = {"env": "bandit", "total_steps": 800, "algorithms": {algo: {"lam": [0.5]} if "rmad" in algo else {}}}
+            if algo == "rcvar-trpo":
+                raw["algorithms"][algo] = {"alpha": [0.5]}
+            parse_config(raw).with_settings(given)
+        else:
+            validate_config(paper_config("bandit", algo, **routed_settings(algo, given, {})))
+    except RewardRiskError as err:
+        assert "\n" not in str(err) and str(err)
+
+
 # --- the small things ---------------------------------------------------------------------------------
 
 
