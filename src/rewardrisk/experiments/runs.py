@@ -208,9 +208,8 @@ def write_tensorboard(out: Path, directory, algo: str) -> None:
     seconds = float(read_json(out / "evaluation.json").get("train_seconds", float("nan")))
     risk = get_algorithm(algo).risk_param
     for (level, seed), run in frame.groupby(["level", "seed"], sort=False):
-        curve = {k: run[k].to_numpy() for k in run.columns if k not in ("level", "seed", "iteration")}
         name = f"{algo}_level{float(level):g}_seed{int(seed)}" if risk else f"{algo}_seed{int(seed)}"
-        write_curve(Path(directory) / name, curve, float(level) if risk else None, seconds)
+        write_curve(Path(directory) / name, run, float(level) if risk else None, seconds)
 
 
 def _clear_training(out: Path) -> None:

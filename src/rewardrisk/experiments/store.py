@@ -187,11 +187,9 @@ class ResultsStore:
         (`<algo>_<param>=<level>_seed=<seed>`) -> how many runs."""
         finished = [run for run in self.runs() if self.is_done(run)]
         for run in finished:
-            frame = self.metrics(run)
-            curve = {k: frame[k].to_numpy() for k in frame.columns if k not in ("level", "seed", "iteration")}
             record = self.read_json(Path("runs") / run.id / "config.json") or {}
             seconds = float(record.get("group_train_seconds", float("nan")))  # its group trained together
-            write_curve(Path(directory) / run.id.replace("/", "_"), curve, run.level, seconds)
+            write_curve(Path(directory) / run.id.replace("/", "_"), self.metrics(run), run.level, seconds)
         return len(finished)
 
     def optimum(self, algo: str) -> dict | None:

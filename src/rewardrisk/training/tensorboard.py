@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from rewardrisk.errors import RewardRiskError, missing_extra
 from rewardrisk.io import TEMP_SUFFIX
@@ -57,10 +58,11 @@ def next_run_directory(root: str | Path, prefix: str) -> Path:
     return root / f"{prefix}_{max((int(t) for t in taken if t.isdigit()), default=0) + 1}"
 
 
-def write_curve(directory: str | Path, curve: Mapping[str, np.ndarray], level: float | None, seconds: float) -> None:
-    """A finished run's learning curve (`curve`: each metric per iteration, `env_steps` among them)
-    as the event file of `directory`, replacing what was there."""
+def write_curve(directory: str | Path, frame: pd.DataFrame, level: float | None, seconds: float) -> None:
+    """A finished run's learning curve (`frame`: its rows of metrics.parquet, one per iteration) as
+    the event file of `directory`, replacing what was there."""
     directory = Path(directory)
+    curve = {k: frame[k].to_numpy() for k in frame.columns if k not in ("level", "seed", "iteration")}
     steps = np.asarray(curve["env_steps"], np.int64)
     rate = float(steps[-1]) / seconds if seconds > 0 and len(steps) else float("nan")
     temporary = directory.with_name(directory.name + TEMP_SUFFIX)
