@@ -18,10 +18,11 @@ import numpy as np
 
 from rewardrisk.envs.base import FunctionalEnv
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.risk import measures as m
+from rewardrisk.evaluation.measured import EpisodeBatch, measure_runs
 from rewardrisk.risk.occupancy import episode_sample
-from rewardrisk.risk.summary import DEFAULT_ALPHAS, episode_returns, format_alpha, measure_episodes
+from rewardrisk.risk.summary import DEFAULT_ALPHAS, checked_episodes
 from rewardrisk.rl.rollout import EnvCarry, reset_envs, step_envs
+from rewardrisk.training.devices import join_runs, split_runs, training_devices
 
 Actor = Callable[[jax.Array, jax.Array], jax.Array]
 
@@ -120,67 +121,28 @@ def evaluate_episodes(
 
     Bootstrap: resample episodes with replacement `n_bootstrap` times; the
     interval of each reward-based measure (and of `objective`, if given) is the
-    percentile interval at `confidence`.
+    percentile interval at `confidence`. One run of `evaluation.measured.measure_runs`.
     """
-    rewards = np.asarray(rewards, float)
-    out = measure_episodes(
-        rewards,
+    rewards = checked_episodes(
+        rewards, gamma, horizon=horizon, absorbing_reward=absorbing_reward, alphas=alphas, lam=lam, beta=beta
+    )
+    n = rewards.shape[0]
+    lengths = np.full(n, rewards.shape[1]) if lengths is None else np.broadcast_to(np.asarray(lengths), (n,))
+    tail = None if absorbing_reward is None else np.broadcast_to(np.asarray(absorbing_reward, float), (n,))
+    (out,) = measure_runs(
+        EpisodeBatch(rewards[None], lengths[None], None if tail is None else tail[None]),
         gamma,
-        lengths=lengths,
-        horizon=horizon,
-        absorbing_reward=absorbing_reward,
-        alphas=alphas,
+        horizon,
+        alphas,
+        objectives=None if objective is None else [objective],
+        n_bootstrap=n_bootstrap,
+        seed=seed,
+        confidence=confidence,
         lam=lam,
         beta=beta,
+        devices=1,
     )
-    r, w = episode_sample(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward)
-    if objective is not None:
-        out["objective"] = float(objective.value(r, w))
-    if n_bootstrap:
-        out["ci"] = bootstrap_intervals(
-            rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas, n_bootstrap, seed, confidence
-        )
     return out
-
-
-@functools.partial(jax.jit, static_argnames=("gamma", "horizon", "alphas"))
-def _bootstrap_draws(rewards, lengths, absorbing_reward, objective, *, gamma, horizon, alphas):
-    """Every measure of every bootstrap resample [B, n, T], as one compiled program (op by op, the
-    eager calls cost a lowering each, about 1 s of every evaluation)."""
-    rs, ws = episode_sample(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward)
-    g = episode_returns(rewards, gamma, lengths, horizon, absorbing_reward)
-    draws = {
-        "expected_reward": m.expected_reward(rs, ws),
-        "rmad": m.rmad(rs, ws),
-        "volatility": m.volatility(rs, ws),
-        "return_mean": m.return_mean(g),
-    }
-    for a in alphas:
-        draws[f"rcvar@{format_alpha(a)}"] = m.rcvar(rs, ws, a)
-    if objective is not None:
-        draws["objective"] = jax.vmap(objective.value)(rs, ws)
-    return draws
-
-
-def bootstrap_intervals(
-    rewards, lengths, gamma, horizon, absorbing_reward, objective, alphas, n_bootstrap, seed, confidence
-):
-    n = rewards.shape[0]
-    idx = np.random.default_rng(seed).integers(0, n, size=(n_bootstrap, n))
-    lengths = np.full(n, rewards.shape[1]) if lengths is None else np.asarray(lengths)
-    if absorbing_reward is not None and np.ndim(absorbing_reward) > 0:  # one tail reward per episode
-        absorbing_reward = jnp.asarray(np.asarray(absorbing_reward)[idx])
-    draws = _bootstrap_draws(
-        jnp.asarray(rewards[idx]),
-        jnp.asarray(lengths[idx]),
-        absorbing_reward,
-        objective,
-        gamma=float(gamma),
-        horizon=horizon,
-        alphas=tuple(float(a) for a in alphas),
-    )
-    lo, hi = 100 * (1 - confidence) / 2, 100 * (1 + confidence) / 2
-    return {k: [float(np.percentile(v, lo)), float(np.percentile(v, hi))] for k, v in draws.items()}
 
 
 def occupancy_samples(
@@ -250,16 +212,26 @@ def run_evaluations(env, policy, policy_params, obs_norms, n_episodes: int, n_sa
 
 @run_evaluations.register
 def _(env: FunctionalEnv, policy, policy_params, obs_norms, n_episodes: int, n_samples: int, gamma: float, seed: int):
-    """The runs at once, in vmapped programs."""
-    keys = jax.random.split(jax.random.PRNGKey(seed), jax.tree.leaves(policy_params)[0].shape[0])
+    """The runs at once, in one vmapped program, cut into one block per device as training is."""
+    n_runs = jax.tree.leaves(policy_params)[0].shape[0]
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
+    program = _evaluation_program(env, policy, n_episodes, n_samples, float(gamma))
+    placed = training_devices(n_runs)
+    blocks = split_runs((policy_params, np.asarray(keys)), len(placed))
+    outputs = [program(*jax.device_put(block, device)) for block, device in zip(blocks, placed)]
+    return join_runs(outputs, n_runs)
 
-    def run(params, key, deterministic):
-        return evaluation_rollout(env, policy_actor(policy, params, deterministic), key, n_episodes)
 
-    def samples(params, key):
+@functools.lru_cache(maxsize=16)
+def _evaluation_program(env, policy, n_episodes: int, n_samples: int, gamma: float):
+    """(params, keys) [n_runs, ...] -> the deterministic policy's episodes, the stochastic one's, and
+    the deterministic one's occupancy samples, compiled once per env, policy and sizes."""
+
+    def one_run(params, key):
+        det = evaluation_rollout(env, policy_actor(policy, params, True), key, n_episodes)
+        sto = evaluation_rollout(env, policy_actor(policy, params, False), key, n_episodes)
         act = policy_actor(policy, params, True)
-        return occupancy_samples(env, act, key, n_samples, gamma, env_params=env.evaluation_params, as_numpy=False)
+        samples = occupancy_samples(env, act, key, n_samples, gamma, env_params=env.evaluation_params, as_numpy=False)
+        return det, sto, samples
 
-    det = jax.jit(jax.vmap(lambda p, k: run(p, k, True)))(policy_params, keys)
-    sto = jax.jit(jax.vmap(lambda p, k: run(p, k, False)))(policy_params, keys)
-    return det, sto, jax.jit(jax.vmap(samples))(policy_params, keys)
+    return jax.jit(jax.vmap(one_run))

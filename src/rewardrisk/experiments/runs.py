@@ -22,10 +22,7 @@ import pandas as pd
 from rewardrisk import interrupts
 from rewardrisk.errors import RewardRiskError, quiet_coherence
 from rewardrisk.evaluation import run_evaluations
-from rewardrisk.evaluation.episodes import (
-    episodes_sample,
-    evaluate_episodes,
-)
+from rewardrisk.evaluation.measured import EpisodeBatch, at_alphas, measure_runs
 from rewardrisk.evaluation.records import Context, Evaluation, env_extras
 from rewardrisk.io import (
     DamagedFile,
@@ -81,34 +78,29 @@ def evaluate_runs(
     """
     trainer = Trainer(config, env=env)
     env, algo, policy = trainer.env, trainer.algo, trainer.policy
-    n_runs = len(run_seeds)
     det, sto, samples = run_evaluations(
         env, policy, policy_params, obs_norms, episodes, histogram_samples, trainer.gamma, seed
     )
-    tails = env.absorbing_termination
     objectives = [algo.make_objective(float(level)) for level in run_levels]
     extras = env_extras(Context(env, policy, policy_params, objectives, det, seed))  # the env's capabilities
+    run_alphas = [float(getattr(objective, "alpha", config.metric_alpha)) for objective in objectives]
+    grid = sorted({float(a) for a in alphas} | set(run_alphas))  # every run's alphas, in one program
+    measured = measure_runs(
+        _batch(env, det),
+        trainer.gamma,
+        env.horizon,
+        grid,
+        objectives=objectives,
+        stochastic=_batch(env, sto),
+        n_bootstrap=n_bootstrap,
+    )
     out = []
-    for i in range(n_runs):
-        level = float(run_levels[i])
-        objective = objectives[i]
-        alpha = float(getattr(objective, "alpha", config.metric_alpha))
-        grid = sorted({float(a) for a in alphas} | {alpha})
-        ev = evaluate_episodes(
-            np.asarray(det.rewards[i]),
-            np.asarray(det.lengths[i]),
-            trainer.gamma,
-            horizon=env.horizon,
-            absorbing_reward=np.asarray(det.tail_reward[i]) if tails else None,
-            objective=objective,
-            alphas=grid,
-            n_bootstrap=n_bootstrap,
-        )
+    for i, (ev, alpha) in enumerate(zip(measured, run_alphas)):
+        ev = at_alphas(ev, sorted({float(a) for a in alphas} | {alpha}))  # the run's own grid
         density, edges = np.histogram(np.asarray(samples[i]), bins=HISTOGRAM_BINS, density=True)
-        stochastic = objective.value(*episodes_sample(env, jax.tree.map(lambda x: x[i], sto), trainer.gamma))
         out.append(
             Evaluation(
-                level=level if algo.risk_param else None,
+                level=float(run_levels[i]) if algo.risk_param else None,
                 seed=int(run_seeds[i]),
                 objective=ev["objective"],
                 objective_ci=ev["ci"]["objective"],
@@ -118,14 +110,18 @@ def evaluate_runs(
                 rcvar_alpha=alpha,
                 rcvar=ev["rcvar"][format_alpha(alpha)],
                 return_mean=ev["return_mean"],
-                stochastic_objective=float(stochastic),
-                rcvar_curve={format_alpha(a): ev["rcvar"][format_alpha(a)] for a in grid},
+                stochastic_objective=ev.pop("stochastic_objective"),
+                rcvar_curve=dict(ev["rcvar"]),
                 histogram={"edges": edges.tolist(), "density": density.tolist()},
                 measures=ev,
                 extras=extras[i],
             )
         )
     return out
+
+
+def _batch(env, episodes) -> EpisodeBatch:
+    return EpisodeBatch(episodes.rewards, episodes.lengths, episodes.tail_reward if env.absorbing_termination else None)
 
 
 TRAIN_OUTPUTS = ("training.npz", "metrics.parquet", "metrics.csv", "evaluation.json", "policies")

@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -62,6 +63,8 @@ RETURN_MEASURES = (
     "return_std",
 )
 PER_ALPHA = ("rvar", "rcvar", "return_var", "return_cvar")
+# the order of `measure_episodes`' entries: these, then PER_ALPHA's
+SCALAR_MEASURES = tuple(m for m in REWARD_MEASURES + RETURN_MEASURES if m not in PER_ALPHA)
 
 
 def format_alpha(alpha: float) -> str:
@@ -94,6 +97,35 @@ def measure_episodes(
     theta: float = 1.0,
 ) -> dict:
     """All reward- and return-based measures of an episode batch [N, T_max]."""
+    rewards = checked_episodes(
+        rewards,
+        gamma,
+        horizon=horizon,
+        absorbing_reward=absorbing_reward,
+        alphas=alphas,
+        lam=lam,
+        beta=beta,
+        theta=theta,
+    )
+    values = _measures_program(
+        jnp.asarray(rewards, jnp.result_type(float)),
+        gamma,
+        None if lengths is None else jnp.asarray(lengths),
+        horizon,
+        None if absorbing_reward is None else jnp.asarray(absorbing_reward, jnp.result_type(float)),
+        jnp.asarray(alphas, jnp.result_type(float)),
+        lam,
+        beta,
+        theta,
+    )
+    return measures_dict(jax.device_get(values), alphas)
+
+
+def checked_episodes(
+    rewards, gamma, *, horizon=None, absorbing_reward=None, alphas=(), lam=0.5, beta=1.0, theta=1.0
+) -> np.ndarray:
+    """`rewards` as a float array [N, T_max], once it and every parameter is known valid (else one
+    `RewardRiskError` naming it)."""
     try:
         rewards = np.asarray(rewards, dtype=float)
     except (ValueError, TypeError):
@@ -114,10 +146,15 @@ def measure_episodes(
         check_finite(absorbing_reward, "absorbing_reward")
     if horizon is not None and horizon < rewards.shape[1]:
         raise RewardRiskError(f"horizon must be >= the longest episode ({rewards.shape[1]} steps), got {horizon}")
+    return rewards
 
+
+def episode_measures(rewards, gamma, lengths, horizon, absorbing_reward, alphas, lam=0.5, beta=1.0, theta=1.0):
+    """Every measure of `measure_episodes` as arrays, traceable (gamma, alphas [A] and the
+    parameters may be traced; `horizon` is a shape): the per-alpha entries are [A]."""
     r, w = episode_sample(rewards, gamma, lengths=lengths, horizon=horizon, absorbing_reward=absorbing_reward)
     g = episode_returns(rewards, gamma, lengths, horizon, absorbing_reward)
-    scalar = {
+    values = {
         "expected_reward": m.expected_reward(r, w),
         "rmad": m.rmad(r, w),
         "mean_rmad": m.mean_rmad(r, w, lam),
@@ -137,14 +174,23 @@ def measure_episodes(
         "return_semi_variance": m.return_semi_variance(g),
         "return_std": m.return_std(g),
     }
-    out: dict[str, Any] = {k: float(v) for k, v in scalar.items()}
-    alpha_grid = jnp.asarray(alphas, r.dtype)
-    per_alpha = {
-        "rvar": m.rvar(r[None], w[None], alpha_grid),
-        "rcvar": m.rcvar(r[None], w[None], alpha_grid),
-        "return_var": m.return_var(jnp.broadcast_to(g, (len(alphas), *g.shape)), alpha_grid),
-        "return_cvar": m.return_cvar(jnp.broadcast_to(g, (len(alphas), *g.shape)), alpha_grid),
-    }
-    for key, values in per_alpha.items():  # one entry per alpha
-        out[key] = {format_alpha(al): float(v) for al, v in zip(alphas, np.asarray(values))}
+    n_alphas = alphas.shape[0]
+    returns = jnp.broadcast_to(g, (n_alphas, *g.shape))
+    values["rvar"] = m.rvar(r[None], w[None], alphas)
+    values["rcvar"] = m.rcvar(r[None], w[None], alphas)
+    values["return_var"] = m.return_var(returns, alphas)
+    values["return_cvar"] = m.return_cvar(returns, alphas)
+    return values
+
+
+# One compiled program (op by op, each call lowered ~300 small programs: most of a short command)
+_measures_program = jax.jit(episode_measures, static_argnames=("horizon",))
+
+
+def measures_dict(values, alphas: Sequence[float]) -> dict:
+    """`episode_measures`' arrays as `measure_episodes` returns them: floats, and a dict keyed by
+    alpha for each per-alpha measure."""
+    out: dict[str, Any] = {key: float(values[key]) for key in SCALAR_MEASURES}
+    for key in PER_ALPHA:
+        out[key] = {format_alpha(a): float(v) for a, v in zip(alphas, np.asarray(values[key]))}
     return out
