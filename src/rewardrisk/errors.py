@@ -19,6 +19,15 @@ class RewardRiskError(ValueError):
     """Invalid user input. The CLI prints its message on one line and exits 2."""
 
 
+class EnvError(RewardRiskError):
+    """A user's (gymnasium) env raised, or its worker process died: the env's own message, and,
+    once the trainer knows it, the run and iteration (`iteration`: in the chunk that failed)."""
+
+    def __init__(self, message: str, iteration: int | None = None):
+        super().__init__(message)
+        self.iteration = iteration
+
+
 def missing_extra(what: str, extra: str, otherwise: str = "") -> RewardRiskError:
     """The error for a feature whose optional dependencies are not installed (one line, exit 2)."""
     return RewardRiskError(

@@ -231,6 +231,7 @@ def _run_sweep(
     max_parallel=None,
     set_pairs=(),
     gamma=None,
+    fail_fast=False,
 ):
     from rewardrisk.experiments.config import load_config
     from rewardrisk.experiments.sweep import sweep as run_sweep
@@ -258,6 +259,7 @@ def _run_sweep(
         backend=backend,
         address=address,
         max_parallel=max_parallel,
+        fail_fast=fail_fast,
     )
     return out_dir, index
 
@@ -279,6 +281,12 @@ _SWEEP_OPTIONS = [
     ),
     click.option("--force", is_flag=True, help="Start afresh: replace the results directory's sweep."),
     click.option("--no-progress", is_flag=True, help="No progress display."),
+    click.option(
+        "--fail-fast",
+        is_flag=True,
+        help="Stop at the first run whose env fails (or meets a non-finite number). [default: mark it failed in "
+        "the index and train the others]",
+    ),
     click.option(
         "--gamma", type=float, default=None, help="Discount factor of every algorithm. [default: the config's]"
     ),
@@ -327,6 +335,7 @@ def sweep(
     jobs,
     force,
     no_progress,
+    fail_fast,
     gamma,
     set_pairs,
     tensorboard,
@@ -340,7 +349,18 @@ def sweep(
     unfinished group restarts from its last checkpoint.
     """
     out_dir, index = _run_sweep(
-        config_name, profile, out_dir, jobs, force, no_progress, backend, address, max_parallel, set_pairs, gamma
+        config_name,
+        profile,
+        out_dir,
+        jobs,
+        force,
+        no_progress,
+        backend,
+        address,
+        max_parallel,
+        set_pairs,
+        gamma,
+        fail_fast,
     )
     _write_tensorboard(out_dir, tensorboard)
     print_summary(index, f"sweep results ({out_dir}/index.csv)")
@@ -378,7 +398,7 @@ def report(results_dir, tolerance):
 @click.option("--quick", is_flag=True, help="The config's quick profile: a reduced budget.")
 @click.option("--profile", default=None, help="Another profile of the config (--quick is --profile quick).")
 @_sweep_options
-def reproduce(name, quick, profile, out_dir, jobs, force, no_progress, gamma, set_pairs, tensorboard):
+def reproduce(name, quick, profile, out_dir, jobs, force, no_progress, fail_fast, gamma, set_pairs, tensorboard):
     """Sweep + evaluation + optimum + figures + report for NAME: a bundled experiment
     (bandit, noisy-point-reacher, bridge, ...) or the path to your own .toml config."""
     from rewardrisk.experiments.config import resolve
@@ -388,7 +408,9 @@ def reproduce(name, quick, profile, out_dir, jobs, force, no_progress, gamma, se
         raise RewardRiskError(f"--quick is --profile quick; it cannot be combined with --profile {profile}")
     profile = "quick" if quick else profile
     resolve(name)  # an unknown name lists the bundled experiments
-    out_dir, index = _run_sweep(name, profile, out_dir, jobs, force, no_progress, set_pairs=set_pairs, gamma=gamma)
+    out_dir, index = _run_sweep(
+        name, profile, out_dir, jobs, force, no_progress, set_pairs=set_pairs, gamma=gamma, fail_fast=fail_fast
+    )
     _write_tensorboard(out_dir, tensorboard)
     path = write_report(out_dir)
     suffix = f" ({profile})" if profile else ""

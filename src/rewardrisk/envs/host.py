@@ -36,6 +36,7 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from rewardrisk import interrupts
 from rewardrisk.envs.base import Box, Discrete
+from rewardrisk.envs.vector import GuardedVectorEnv
 from rewardrisk.envs.wrappers import (
     AbsorbingTermination,
     ActionNoise,
@@ -201,8 +202,8 @@ class HostEnv:
         mode = AutoresetMode.SAME_STEP
         if asynchronous and not self.single_instance:
             with interrupts.children_ignore_sigint():  # Ctrl-C stops the trainer, which closes its envs
-                return AsyncVectorEnv(fns, autoreset_mode=mode, context="spawn")
-        return SyncVectorEnv(fns, autoreset_mode=mode)
+                return GuardedVectorEnv(AsyncVectorEnv(fns, autoreset_mode=mode, context="spawn"), self.name)
+        return GuardedVectorEnv(SyncVectorEnv(fns, autoreset_mode=mode), self.name)
 
     def _checked_raw(self) -> gymnasium.Env:
         try:

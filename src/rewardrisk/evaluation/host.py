@@ -13,6 +13,7 @@ import jax
 import numpy as np
 
 from rewardrisk.envs.host import HostEnv
+from rewardrisk.envs.vector import GuardedVectorEnv
 from rewardrisk.envs.wrappers import OccupancySampler
 from rewardrisk.evaluation.episodes import Episodes, policy_episodes, run_evaluations
 from rewardrisk.rl.host_rollout import env_action, normalise_obs
@@ -67,9 +68,12 @@ def host_occupancy_samples(env, act, n_samples: int, gamma: float, seed: int, n_
     too (its steps pay the absorbing reward, each followed by a restart with
     probability 1 - gamma). The first T steps of each env are a burn-in."""
     n_envs = 1 if env.single_instance else n_envs
-    vec = gymnasium.vector.SyncVectorEnv(
-        [lambda: OccupancySampler(env.make_env(), gamma)] * n_envs,
-        autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
+    vec = GuardedVectorEnv(
+        gymnasium.vector.SyncVectorEnv(
+            [lambda: OccupancySampler(env.make_env(), gamma)] * n_envs,
+            autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
+        ),
+        env.name,
     )
     rng = np.random.default_rng([seed, 7])
     T = env.horizon

@@ -17,6 +17,7 @@ Without an address a local Ray is started on this machine and shut down afterwar
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
 import socket
@@ -27,7 +28,14 @@ from pathlib import Path
 from rewardrisk import interrupts
 from rewardrisk.errors import RewardRiskError, missing_extra
 from rewardrisk.experiments.store import ResultsStore
-from rewardrisk.experiments.units import pending_runs, store_unit, train_unit, write_optimum
+from rewardrisk.experiments.units import (
+    RUN_FAILURES,
+    mark_unit_failed,
+    pending_runs,
+    store_unit,
+    train_unit,
+    write_optimum,
+)
 
 MAX_RETRIES = 3  # a task whose worker dies is run again up to this many times
 
@@ -102,7 +110,18 @@ def _task(config, algo, only, pending, queue, cache_dir=None):
     def report(algo, done, total, n_runs, phase="training"):
         queue.put_nowait((algo, done, total, n_runs, phase, os.getpid()))
 
-    return train_unit(config, algo, only, pending, report=report, echo=lambda line: None)
+    try:
+        return train_unit(config, algo, only, pending, report=report, echo=lambda line: None)
+    except RUN_FAILURES as err:  # the run's env failed: the driver marks it, the sweep goes on
+        return UnitFailure(algo, only, pending, str(err))
+
+
+@dataclasses.dataclass
+class UnitFailure:
+    algo: str
+    only: int | None
+    pending: list[int]
+    error: str
 
 
 def run_on_ray(
@@ -116,8 +135,10 @@ def run_on_ray(
     gpus_per_task: float = 0,
     bar=None,
     echo=print,
+    fail_fast: bool = False,
 ) -> dict:
-    """Run the units' pending runs as Ray tasks, storing each unit's runs as it returns.
+    """Run the units' pending runs as Ray tasks, storing each unit's runs as it returns (a unit whose
+    env failed: marked failed, or with `fail_fast` raised).
     Returns throughput figures: units, env steps, wall seconds."""
     ray = import_ray()
     work = [(algo, only, pending_runs(store, config, algo, only)) for algo, only in units]
@@ -149,6 +170,13 @@ def run_on_ray(
             for ref in ready:
                 algo, only, started = in_flight.pop(ref)
                 result = ray.get(ref)
+                if isinstance(result, UnitFailure):
+                    if fail_fast:
+                        raise RewardRiskError(result.error)
+                    mark_unit_failed(store, config, algo, only, result.pending, result.error)
+                    store.write_index()
+                    echo(f"failed: {result.error}")
+                    continue
                 store_unit(store, config, result)
                 write_optimum(store, config, next(g for g in config.algorithms if g.algo == algo))
                 store.write_index()

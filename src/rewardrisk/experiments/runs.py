@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from rewardrisk import interrupts
-from rewardrisk.errors import RewardRiskError, quiet_coherence
+from rewardrisk.errors import EnvError, RewardRiskError, quiet_coherence
 from rewardrisk.evaluation import run_evaluations
 from rewardrisk.evaluation.measured import EpisodeBatch, at_alphas, measure_runs
 from rewardrisk.evaluation.records import Context, Evaluation, env_extras
@@ -78,9 +78,12 @@ def evaluate_runs(
     """
     trainer = Trainer(config, env=env)
     env, algo, policy = trainer.env, trainer.algo, trainer.policy
-    det, sto, samples = run_evaluations(
-        env, policy, policy_params, obs_norms, episodes, histogram_samples, trainer.gamma, seed
-    )
+    try:
+        det, sto, samples = run_evaluations(
+            env, policy, policy_params, obs_norms, episodes, histogram_samples, trainer.gamma, seed
+        )
+    except EnvError as err:  # a user's env that fails on its validation episodes
+        raise EnvError(f"{err}, evaluating {algo.name}'s trained policies (training finished and kept)") from None
     objectives = [algo.make_objective(float(level)) for level in run_levels]
     extras = env_extras(Context(env, policy, policy_params, objectives, det, seed))  # the env's capabilities
     run_alphas = [float(getattr(objective, "alpha", config.metric_alpha)) for objective in objectives]

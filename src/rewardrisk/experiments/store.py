@@ -35,6 +35,7 @@ from rewardrisk.training.tensorboard import write_curve
 
 SWEEP_FILE = "sweep.json"
 EXACT_CURVES = Path("optimum") / "exact.json"
+FAILED = "failed.json"  # a run that stopped on an error: its message
 INDEX_COLUMNS = [
     "run",
     "algo",
@@ -89,6 +90,21 @@ class ResultsStore:
 
     def is_done(self, run: Run) -> bool:
         return (self.run_dir(run) / "evaluation.json").is_file()
+
+    def mark_failed(self, run: Run, error: str) -> None:
+        """The run stopped on an error of its env (or a non-finite number): kept as pending with the
+        message, which the index shows; the next sweep trains it again."""
+        self.write_json(Path("runs") / run.id / FAILED, {"error": error})
+
+    def failure(self, run: Run) -> str | None:
+        """Why the run last failed, None if it did not (or has finished since)."""
+        if self.is_done(run):
+            return None
+        try:
+            stored = self.read_json(Path("runs") / run.id / FAILED)
+        except DamagedFile:
+            return "failed (its failure record is damaged)"
+        return str(stored.get("error", "failed")) if isinstance(stored, dict) else None
 
     def read_json(self, relative: str | Path):
         """The JSON file, None if absent; a damaged one is a `DamagedFile` naming it."""
@@ -241,6 +257,7 @@ class ResultsStore:
     def index(self) -> pd.DataFrame:
         """One row per run, finished or pending (what index.csv holds)."""
         rows, optima, columns = [], {}, self.columns()
+        failed = False
         for run in self.runs():
             ev = self.evaluation(run)
             if run.algo not in optima:
@@ -254,6 +271,10 @@ class ResultsStore:
                 "seed": run.seed,
                 "status": "done" if ev else "pending",
             }
+            error = None if ev else self.failure(run)
+            if error is not None:
+                row |= {"status": "failed", "error": error}
+                failed = True
             if ev:
                 trained = ev.get("exact_objective", ev["objective"])
                 row.update({k: ev.get(k) for k in columns if k in ev and k not in ("level", "seed")})
@@ -264,7 +285,7 @@ class ResultsStore:
                     if "optimal_action" in columns:
                         row["optimal_action"] = best.get("action")
             rows.append(row)
-        return pd.DataFrame(rows, columns=columns)
+        return pd.DataFrame(rows, columns=columns + (["error"] if failed else []))
 
     def write_index(self) -> pd.DataFrame:
         frame = self.index()

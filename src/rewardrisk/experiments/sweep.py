@@ -19,6 +19,7 @@ import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
 
 import pandas as pd
 from rich.console import Console
@@ -30,7 +31,15 @@ from rewardrisk.evaluation.optimum import family_measures, has_optimum
 from rewardrisk.experiments.config import ExperimentConfig
 from rewardrisk.experiments.ray_backend import run_on_ray, session
 from rewardrisk.experiments.store import ResultsStore, group_runs
-from rewardrisk.experiments.units import pending_runs, store_unit, train_unit, unit_runs, write_optimum
+from rewardrisk.experiments.units import (
+    RUN_FAILURES,
+    mark_unit_failed,
+    pending_runs,
+    store_unit,
+    train_unit,
+    unit_runs,
+    write_optimum,
+)
 from rewardrisk.io import DirectoryLock, ensure_writable, remove_stale_temporaries
 from rewardrisk.rl import rollout_type
 from rewardrisk.training.devices import available_cores, use_cpu_devices
@@ -46,26 +55,41 @@ def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
 
 
 def run_group(
-    root, config: ExperimentConfig, algo: str, report=None, progress: bool = False, only: int | None = None, echo=print
+    root,
+    config: ExperimentConfig,
+    algo: str,
+    report=None,
+    progress: bool = False,
+    only: int | None = None,
+    echo=print,
+    fail_fast: bool = False,
 ) -> dict:
     """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint;
     a damaged checkpoint is set aside and the group trained afresh), or only its run number
-    `only` (a host env's unit of work)."""
+    `only` (a host env's unit of work). Runs whose env fails (or meets a non-finite number) are
+    marked failed with the message, unless `fail_fast`, which raises it."""
     store = ResultsStore(root)
     group, runs = unit_runs(config, algo, only)
     pending = pending_runs(store, config, algo, only)
     started = time.perf_counter()
     if pending:
-        result = train_unit(
-            config,
-            algo,
-            only,
-            pending,
-            checkpoint_dir=store.group_dir(algo),
-            report=report,
-            progress=progress,
-            echo=echo,
-        )
+        try:
+            result = train_unit(
+                config,
+                algo,
+                only,
+                pending,
+                checkpoint_dir=store.group_dir(algo),
+                report=report,
+                progress=progress,
+                echo=echo,
+            )
+        except RUN_FAILURES as err:
+            if fail_fast:
+                raise
+            mark_unit_failed(store, config, algo, only, pending, str(err))
+            echo(f"failed: {err}")
+            return {"algo": algo, "trained": 0, "failed": len(pending), "kept": len(runs) - len(pending)}
         store_unit(store, config, result)
     if report:
         report(algo, 1, 1, len(runs), phase="optimum")
@@ -94,6 +118,7 @@ def sweep(
     backend: str = "local",
     address: str | None = None,
     max_parallel: int | None = None,
+    fail_fast: bool = False,
 ) -> pd.DataFrame:
     """Run (or resume) every run of `config` into `out_dir`; returns the index.
 
@@ -101,7 +126,10 @@ def sweep(
     refused) before any work; temporary files an interrupted sweep left are removed and
     finished runs with a damaged file are redone. After each chunk and each run is a safe
     point to stop at on SIGINT / SIGTERM (`interrupts`). `backend="ray"` runs the units as
-    Ray tasks (`experiments.ray_backend`; `address`, `max_parallel`); the store is the same."""
+    Ray tasks (`experiments.ray_backend`; `address`, `max_parallel`); the store is the same.
+    A run whose env raises (or meets a non-finite number) is marked failed in the index with its
+    message while the others go on, and the sweep then ends with a `RewardRiskError` saying how many
+    failed (the same command trains them again); `fail_fast` stops at the first instead."""
     if jobs < 1:
         raise RewardRiskError(f"--jobs must be >= 1, got {jobs}")
     if backend not in BACKENDS:
@@ -110,13 +138,13 @@ def sweep(
         if max_parallel is not None and max_parallel < 1:
             raise RewardRiskError(f"--max-parallel must be >= 1, got {max_parallel}")
         with session(address):  # Ray missing or unreachable: one line, before any file is touched
-            return _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel)
+            return _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel, fail_fast)
     if address is not None or max_parallel is not None:
         raise RewardRiskError("--address and --max-parallel apply to --backend ray")
-    return _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel)
+    return _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel, fail_fast)
 
 
-def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel) -> pd.DataFrame:
+def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel, fail_fast) -> pd.DataFrame:
     ensure_writable(out_dir)
     with DirectoryLock(out_dir):
         store = ResultsStore(out_dir)
@@ -135,17 +163,34 @@ def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_p
         units = work_units(config, store)
         with _GroupProgress(progress, config, algos) as bar:
             if backend == "ray":
-                run_on_ray(store, config, units, address=address, max_parallel=max_parallel, bar=bar, echo=echo)
+                run_on_ray(
+                    store,
+                    config,
+                    units,
+                    address=address,
+                    max_parallel=max_parallel,
+                    bar=bar,
+                    echo=echo,
+                    fail_fast=fail_fast,
+                )
                 for group in config.algorithms:  # units with nothing left to train still get their optimum
                     write_optimum(store, config, group)
             elif jobs == 1 or len(units) <= 1:
                 for algo, only in units:
-                    run_group(store.root, config, algo, report=bar.update, only=only, echo=echo)
+                    run_group(store.root, config, algo, report=bar.update, only=only, echo=echo, fail_fast=fail_fast)
                     store.write_index()
                     interrupts.check()
             else:
-                _run_parallel(store, config, units, jobs, bar, echo)
-        return store.write_index()
+                _run_parallel(store, config, units, jobs, bar, echo, fail_fast)
+        index = store.write_index()
+    failed = index[index.status == "failed"]
+    if len(failed):
+        raise RewardRiskError(
+            f"{len(failed)} of {len(index)} runs failed ({failed.run.iloc[0]}: {failed.error.iloc[0]}); each is marked "
+            f"failed in {Path(out_dir) / 'index.csv'} with its error, the others are stored; the same command trains "
+            "the failed ones again"
+        )
+    return index
 
 
 def work_units(config: ExperimentConfig, store: ResultsStore) -> list[tuple[str, int | None]]:
@@ -161,7 +206,7 @@ def work_units(config: ExperimentConfig, store: ResultsStore) -> list[tuple[str,
     ]
 
 
-def _run_parallel(store, config, units, jobs, bar, echo) -> None:
+def _run_parallel(store, config, units, jobs, bar, echo, fail_fast) -> None:
     """Units in `jobs` worker processes. On SIGINT / SIGTERM the workers are sent SIGTERM (they
     ignore Ctrl-C themselves), stop at their next safe point, and the sweep stops; a second
     signal kills them with the sweep."""
@@ -172,7 +217,9 @@ def _run_parallel(store, config, units, jobs, bar, echo) -> None:
         with ProcessPoolExecutor(
             max_workers=jobs, mp_context=ctx, initializer=_start_worker, initargs=(per_worker,)
         ) as pool:
-            pending = {pool.submit(_worker, str(store.root), config, algo, only, messages) for algo, only in units}
+            pending = {
+                pool.submit(_worker, str(store.root), config, algo, only, messages, fail_fast) for algo, only in units
+            }
             manager_pid = manager._process.pid  # type: ignore[attr-defined]  # killed with the workers at a second ^C
             interrupts.kill_at_once([*getattr(pool, "_processes", {}), manager_pid])
             told = False
@@ -209,12 +256,12 @@ def _start_worker(devices: int) -> None:
     use_cpu_devices(devices)
 
 
-def _worker(root, config, algo, only, messages):
+def _worker(root, config, algo, only, messages, fail_fast):
     def report(algo, done, total, n_runs, phase="training"):
         messages.put((algo, done, total, n_runs, phase))
 
     echo = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-    return run_group(root, config, algo, report=report, only=only, echo=echo)
+    return run_group(root, config, algo, report=report, only=only, echo=echo, fail_fast=fail_fast)
 
 
 class _GroupProgress:

@@ -11,13 +11,14 @@ import jax
 import numpy as np
 
 from rewardrisk import envs, interrupts
-from rewardrisk.errors import quiet_coherence
+from rewardrisk.errors import EnvError, quiet_coherence
 from rewardrisk.evaluation.optimum import has_optimum, optimum
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
 from rewardrisk.experiments.runs import evaluate_runs, runs_frame
-from rewardrisk.experiments.store import ResultsStore, group_runs
+from rewardrisk.experiments.store import FAILED, ResultsStore, group_runs
 from rewardrisk.io import DamagedFile, write_metrics
 from rewardrisk.training import checkpoint, train_runs
+from rewardrisk.training.faults import NonFiniteError
 
 
 def write_optimum(store: ResultsStore, config: ExperimentConfig, group: AlgorithmRuns) -> None:
@@ -141,8 +142,18 @@ def store_unit(store: ResultsStore, config: ExperimentConfig, result: UnitResult
             folder / "policy.npz", group.config, item["level"], item["run"].seed, item["policy"], item["obs_norm"]
         )
         store.write_json(relative / "evaluation.json", item["evaluation"])
+        (folder / FAILED).unlink(missing_ok=True)
 
 
 def pending_runs(store: ResultsStore, config: ExperimentConfig, algo: str, only: int | None = None) -> list[int]:
     _, runs = unit_runs(config, algo, only)
     return [i for i, r in enumerate(runs) if not store.is_done(r)]
+
+
+RUN_FAILURES = (EnvError, NonFiniteError)  # what stops a unit from outside the library: its env, its numbers
+
+
+def mark_unit_failed(store: ResultsStore, config: ExperimentConfig, algo: str, only, pending, error: str) -> None:
+    _, runs = unit_runs(config, algo, only)
+    for i in pending:
+        store.mark_failed(runs[i], error)

@@ -23,8 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.errors import EnvError
 from rewardrisk.training import checkpoint
 from rewardrisk.training.devices import join_runs, split_runs, training_devices
+from rewardrisk.training.faults import FAULT_CODE
 from rewardrisk.training.trainer import RunnerState, Trainer, warm_start
 
 Metrics = dict[str, np.ndarray]  # each [runs of the group, iterations]
@@ -166,9 +168,15 @@ class _HostRun:
 
     def run(self, n_iterations, advance) -> Metrics:
         chunk: list[dict[str, Any]] = []
-        for _ in range(n_iterations):
-            self._state, metrics = self.trainer.iteration(self._state, self.level, self.update)
+        for i in range(n_iterations):
+            try:
+                self._state, metrics = self.trainer.iteration(self._state, self.level, self.update)
+            except EnvError as err:
+                err.iteration = i
+                raise
             chunk.append(jax.device_get(metrics))
+            if chunk[-1][FAULT_CODE]:  # a non-finite number: the runner stops here
+                break
             advance(1)
         return {k: np.stack([np.asarray(m[k]) for m in chunk])[None] for k in chunk[0]}
 

@@ -18,9 +18,9 @@ import jax
 import numpy as np
 
 from rewardrisk import interrupts
-from rewardrisk.errors import RewardRiskError, quiet_coherence
+from rewardrisk.errors import EnvError, RewardRiskError, quiet_coherence
 from rewardrisk.rl import Algorithm
-from rewardrisk.training import checkpoint
+from rewardrisk.training import checkpoint, faults
 from rewardrisk.training.config import TrainConfig
 from rewardrisk.training.engines import make_engine
 from rewardrisk.training.progress import StepsProgress, chunk_length
@@ -207,11 +207,23 @@ def _train_group(engine, config, levels, seeds, chunk, bar, checkpoint_dir, on_c
     bar.advance(done * batch)
     if done >= total:
         return state, history, False
-    group = engine.start(state, levels, seeds, done)
+    run = faults.RunContext(
+        name, trainer.env.name, levels, seeds, bool(trainer.algo.risk_param), checkpoint_dir is not None, done
+    )
+    try:
+        group = engine.start(state, levels, seeds, done)
+    except EnvError as err:
+        raise faults.env_failure(err, run) from None
     try:
         while done < total:
-            history.append(group.run(chunk, lambda n: bar.advance(n * batch)))
+            try:
+                metrics = group.run(chunk, lambda n: bar.advance(n * batch))
+            except EnvError as err:
+                raise faults.env_failure(err, run) from None
+            faults.check_chunk(metrics, run)  # before anything of the chunk is kept
+            history.append(faults.drop_fault_keys(metrics))
             done += chunk
+            run.done = done
             if checkpoint_dir is not None:
                 checkpoint.save_training(
                     checkpoint_dir, config, levels, seeds, group.state(), done, history, name, file

@@ -28,6 +28,7 @@ from rewardrisk.rl.minibatches import Batch
 from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy, init_critic
 from rewardrisk.rl.optimisers import Optimiser, make_optimiser
 from rewardrisk.training.config import TrainConfig, validate_config
+from rewardrisk.training.faults import fault_metrics, keep_if_faulty
 
 
 class RunnerState(NamedTuple):
@@ -203,8 +204,12 @@ class Trainer:
             key,
             line_search=lambda ratio, advantages: objective.surrogate(ratio, advantages, stats),
         )
+        faults = fault_metrics(trans, info, (pi, vf))  # a non-finite number: this update is not taken
+        pi, vf, opt_state = keep_if_faulty(
+            faults, (state.policy_params, state.critic_params, state.opt_state), (pi, vf, opt_state)
+        )
         new_state = RunnerState(pi, vf, opt_state, state.env, state.key, state.iteration + 1)
-        return new_state, self.metrics(state, objective, trans, r, w, info)
+        return new_state, self.metrics(state, objective, trans, r, w, info) | faults
 
     def surrogate_weights(self, w):
         """The surrogates' per-step weights: None (a plain batch mean), or with "occupancy" each
