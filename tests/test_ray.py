@@ -57,6 +57,30 @@ def test_ray_backend_writes_the_same_store_as_the_local_one(tiny, local, tmp_pat
     assert lines[-1].startswith("ray: 24,000 env steps in ")  # 6 runs x 10 iterations of 400
 
 
+SPLIT = TINY.replace("total_steps = 4000", "total_steps = 8000").replace(
+    "[algorithms.rcvar-ppo]", "[algorithms.rcvar-trpo]"
+)
+
+
+@pytest.mark.slow  # two sweeps and a Ray of its own
+def test_ray_equals_the_local_backend_bit_for_bit_when_it_splits_runs_over_two_devices(tmp_path, monkeypatch):
+    """The local backend cuts each group's runs into one block per device; a Ray task cuts them the
+    same way on whatever devices its worker has, so every number is the same bit for bit."""
+    monkeypatch.setenv("REWARDRISK_DEVICES", "2")  # the driver's split: rmad-ppo's 4 runs in 2 blocks of 2
+    (tmp_path / "split.toml").write_text(SPLIT)
+    config = load_config(tmp_path / "split.toml")
+    assert [g.algo for g in config.algorithms] == ["rmad-ppo", "rcvar-trpo"] and list(config.seeds) == [0, 1]
+    sweep(config, tmp_path / "local", progress=False, echo=lambda _: None)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        sweep(config, tmp_path / "ray", progress=False, echo=lambda _: None, backend="ray")
+    finally:
+        ray.shutdown()
+    assert_same_sweep(tmp_path / "ray", tmp_path / "local")
+    for path in (tmp_path / "local").glob("runs/**/evaluation.json"):
+        assert (tmp_path / "ray" / path.relative_to(tmp_path / "local")).read_text() == path.read_text()
+
+
 def _ray_sweep(config, out):
     return subprocess.Popen(
         [

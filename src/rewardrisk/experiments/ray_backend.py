@@ -36,6 +36,7 @@ from rewardrisk.experiments.units import (
     train_unit,
     write_optimum,
 )
+from rewardrisk.training.devices import DEVICES_VARIABLE, available_cores, device_count, use_cpu_devices
 
 MAX_RETRIES = 3  # a task whose worker dies is run again up to this many times
 
@@ -93,9 +94,15 @@ def _reachable(address: str, timeout: float = 3.0) -> None:
         raise RewardRiskError(f"cannot connect to the Ray cluster at {address!r}: {err.strerror or err}") from None
 
 
-def _task(config, algo, only, pending, queue, cache_dir=None):
+def _task(config, algo, only, pending, queue, cache_dir=None, devices=1):
     """One unit on a Ray worker: train and evaluate, report progress, return the runs. With the
-    driver's compile cache directory, the worker caches there too (where it can write it)."""
+    driver's compile cache directory, the worker caches there too (where it can write it). The runs
+    are cut into the driver's `devices` blocks, so that they compute what the local backend's do,
+    bit for bit (`training.devices.training_devices`), on however many devices the worker has."""
+    os.environ[DEVICES_VARIABLE] = str(devices)
+    with warnings.catch_warnings():  # a reused worker keeps the devices it started with
+        warnings.simplefilter("ignore")
+        use_cpu_devices(min(devices, available_cores()))
     if cache_dir:
         import jax
 
@@ -151,13 +158,14 @@ def run_on_ray(
         import jax
 
         cache_dir = jax.config.jax_compilation_cache_dir  # type: ignore[attr-defined]  # the driver's, if any
+        blocks = device_count()  # the local backend's split of a unit's runs
         remote = ray.remote(num_cpus=cpus_per_task, num_gpus=gpus_per_task, max_retries=MAX_RETRIES)(_task)
         limit = max_parallel or max(1, int(ray.cluster_resources().get("CPU", 1) // max(cpus_per_task, 1e-9)))
         in_flight: dict = {}
         while work or in_flight:
             while work and len(in_flight) < limit:
                 algo, only, pending = work.pop(0)
-                in_flight[remote.remote(config, algo, only, pending, queue, cache_dir)] = (
+                in_flight[remote.remote(config, algo, only, pending, queue, cache_dir, blocks)] = (
                     algo,
                     only,
                     time.perf_counter(),

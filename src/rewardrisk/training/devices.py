@@ -57,10 +57,9 @@ def use_cpu_devices(n: int | None = None) -> int:
     return n
 
 
-def training_devices(n_runs: int, devices: int | None = None) -> list:
-    """The devices `n_runs` vmapped runs are spread over: `devices` of the local ones (default: the
-    REWARDRISK_DEVICES environment variable, else all), never more than there are runs."""
-    local = jax.local_devices()
+def device_count(devices: int | None = None) -> int:
+    """How many blocks runs are cut into: `devices`, else the REWARDRISK_DEVICES environment variable,
+    else one per local device."""
     if devices is None and os.environ.get(DEVICES_VARIABLE):
         try:
             devices = int(os.environ[DEVICES_VARIABLE])
@@ -70,8 +69,17 @@ def training_devices(n_runs: int, devices: int | None = None) -> list:
             ) from None
     if devices is not None and devices < 1:
         raise RewardRiskError(f"devices must be >= 1, got {devices}")
-    count = len(local) if devices is None else min(devices, len(local))
-    return local[: max(1, min(count, n_runs))]
+    return jax.local_device_count() if devices is None else devices
+
+
+def training_devices(n_runs: int, devices: int | None = None) -> list:
+    """The device of each block `n_runs` vmapped runs are cut into: `device_count(devices)` blocks,
+    never more than there are runs. Asked for more blocks than there are local devices, the blocks
+    take turns on them: each block is the same program, so every run computes what it computes
+    with one device a block (a Ray task's runs, on a worker with fewer devices, equal the driver's)."""
+    local = jax.local_devices()
+    count = max(1, min(device_count(devices), n_runs))
+    return [local[i % len(local)] for i in range(count)]
 
 
 def split_runs(tree, n_blocks: int):
