@@ -212,6 +212,13 @@ class HostEnv:
             raise RewardRiskError(f"environment {self.name!r}: {err}") from None
         except TypeError as err:
             raise RewardRiskError(f"environment {self.name!r} does not take these arguments: {err}") from None
+        except RewardRiskError:
+            raise
+        except Exception as err:  # a user's constructor, or gymnasium's checks of its arguments
+            text = str(err).strip().splitlines()
+            raise RewardRiskError(
+                f"environment {self.name!r} could not be built: {type(err).__name__}: {text[0] if text else ''}"
+            ) from None
         if not isinstance(env, gymnasium.Env):
             raise RewardRiskError(
                 f"environment {self.name!r}: the constructor returned {type(env).__name__}, not a gymnasium.Env"
