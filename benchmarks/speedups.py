@@ -9,7 +9,9 @@
 2. Every core in one process: one `train` of 25 bandit runs (rmad-ppo, 5
    levels x 5 seeds, 100k steps each) on every device against one, wall time of
    `train` (its programs loaded from the on-disk cache, as a repeated CLI call does).
-3. No compile tax: `rewardrisk train --env bandit --algo rmad-ppo --lam 0.58
+3. Evaluation on every device: the evaluation of rmad-ppo's 25 runs of the bandit quick sweep
+   (as `sweep` evaluates them) on every device against one, its programs compiled.
+4. No compile tax: `rewardrisk train --env bandit --algo rmad-ppo --lam 0.58
    --steps 4000` in a new process, three times: with an empty compile cache,
    with the cache (`--force` retrains), and finished (read back).
 Every figure is the median of 3 (min-max in brackets), repeats taken in turns.
@@ -82,6 +84,58 @@ def devices_speedup(cores: int, repeats: int) -> tuple[list, dict]:
     return rows, {"walls": {str(d): w for d, w in walls.items()}}
 
 
+def evaluation_devices(cores: int, repeats: int) -> tuple[list, dict]:
+    """The evaluation of one algorithm of the bandit quick sweep (its 25 runs as `sweep` evaluates them:
+    the config's episodes, alphas, histogram samples and bootstrap) on every device against one."""
+    import jax
+    import numpy as np
+
+    from rewardrisk.errors import quiet_coherence
+    from rewardrisk.experiments.config import load_config
+    from rewardrisk.experiments.runs import evaluate_runs
+    from rewardrisk.training import Trainer
+
+    config = load_config("bandit", "quick")
+    group = next(g for g in config.algorithms if g.algo == "rmad-ppo")
+    levels = np.repeat(np.asarray(group.levels, float), len(config.seeds))
+    seeds = np.tile(np.asarray(config.seeds), len(group.levels))
+    trainer = Trainer(group.config)
+    params = jax.jit(jax.vmap(trainer.init))(jax.vmap(jax.random.PRNGKey)(np.asarray(seeds))).policy_params
+    ev = config.evaluation
+    walls: dict[int, list[float]] = {1: [], cores: []}
+
+    def evaluate(devices):
+        os.environ["REWARDRISK_DEVICES"] = str(devices)
+        t0 = time.perf_counter()
+        with quiet_coherence():
+            evaluate_runs(
+                group.config,
+                params,
+                levels,
+                seeds,
+                episodes=ev.episodes,
+                alphas=ev.alphas,
+                histogram_samples=ev.histogram_samples,
+                n_bootstrap=ev.bootstrap,
+                env=trainer.env,
+            )
+        return time.perf_counter() - t0
+
+    for devices in walls:  # warm-up: each block shape compiles once
+        evaluate(devices)
+    for _ in range(repeats):
+        for devices in walls:
+            walls[devices].append(evaluate(devices))
+    os.environ.pop("REWARDRISK_DEVICES", None)
+    median = {d: statistics.median(w) for d, w in walls.items()}
+    rows = [
+        [d, len(seeds), f"{median[d]:.2f} ({min(w):.2f}-{max(w):.2f})", f"{median[1] / median[d]:.2f}x"]
+        for d, w in walls.items()
+    ]
+    print(rows, flush=True)
+    return rows, {"walls": {str(d): w for d, w in walls.items()}}
+
+
 def second_train(repeats: int) -> tuple[list, dict]:
     exe = Path(sys.executable).with_name("rewardrisk")
     args = ["train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.58", "--steps", "4000"]
@@ -104,7 +158,8 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default="../results/bench")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--only", choices=["trpo", "devices", "train"], nargs="*", default=["trpo", "devices", "train"])
+    parts_all = ["trpo", "devices", "evaluation", "train"]
+    parser.add_argument("--only", choices=parts_all, nargs="*", default=parts_all)
     args = parser.parse_args()
     import jax
 
@@ -122,6 +177,9 @@ def main():
     if "devices" in args.only:
         rows, data["devices"] = devices_speedup(cores, args.repeats)
         parts.append(table(["devices", "train wall s (25 runs x 100k steps)", "steps/s", "speed-up"], rows))
+    if "evaluation" in args.only:
+        rows, data["evaluation"] = evaluation_devices(cores, args.repeats)
+        parts.append(table(["devices", "runs", "evaluation wall s (one algorithm, quick profile)", "speed-up"], rows))
     if "train" in args.only:
         rows, data["train"] = second_train(args.repeats)
         parts.append(table(["second `rewardrisk train` (4,000 steps)", "wall s"], rows))
@@ -129,7 +187,7 @@ def main():
     print(text)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    suffix = "" if len(args.only) == 3 else "-" + "-".join(args.only)
+    suffix = "" if len(args.only) == len(parts_all) else "-" + "-".join(args.only)
     (out / f"speedups{suffix}.md").write_text(text + "\n")
     (out / f"speedups{suffix}.json").write_text(json.dumps(data, indent=1))
 

@@ -125,6 +125,7 @@ def test_a_run_is_the_same_alone_in_a_grid_in_any_chunks_and_on_two_devices(tmp_
     assert jax.local_device_count() == 2  # tests/conftest.py splits the CPU in two
     assert len(training_devices(3, None)) == 1  # REWARDRISK_DEVICES=1 in the tests: one unless asked
     assert [d.id for d in training_devices(3, 2)] == [0, 1] and len(training_devices(1, 2)) == 1
+    assert [d.id for d in training_devices(5, 4)] == [0, 1, 0, 1]  # more blocks than devices: they take turns
     config = paper_config("bandit", "rmad-ppo", total_steps=4000)
     levels = [0.58, 1.2, 10.0]
     one = train(config, levels, seeds=[0], progress=False, chunks=2, devices=1)

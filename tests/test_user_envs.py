@@ -43,7 +43,8 @@ class Flaky(gym.Env):
     def step(self, action):
         Flaky.n += 1
         at = lambda name: Flaky.n == int(os.environ.get(name, "0"))
-        if at("RR_RAISE_AT"):
+        every = int(os.environ.get("RR_RAISE_EVERY", "0"))
+        if at("RR_RAISE_AT") or every and Flaky.n % every == 0:
             raise ValueError("simulator exploded\\nsee its log")
         if at("RR_KILL_AT"):
             os.kill(os.getpid(), signal.SIGKILL)
@@ -65,7 +66,7 @@ def user_module(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.delitem(sys.modules, "rr_flaky", raising=False)
-    for name in ("RR_RAISE_AT", "RR_KILL_AT", "RR_HANG_AT", "RR_NAN_AT"):
+    for name in ("RR_RAISE_AT", "RR_RAISE_EVERY", "RR_KILL_AT", "RR_HANG_AT", "RR_NAN_AT"):
         monkeypatch.delenv(name, raising=False)
     yield tmp_path
     gym.registry.pop("RRFlaky-v0", None)
@@ -141,7 +142,7 @@ def test_a_non_finite_reward_or_observation_stops_the_agent_with_its_policy_unto
 
 
 class NaNBandit(FunctionalEnv):
-    """A one-step task paying -|a|, but NaN with probability 1/10000 a step (deterministic by key)."""
+    """A one-step task paying -|a|, but NaN with probability 1/4000 a step (deterministic by key)."""
 
     name, horizon, gamma = "nan-bandit", 1, 0.9
     action_space, observation_size, observation_bounds = Box(-1.0, 1.0, (1,)), 1, ((1.0,), (1.0,))
@@ -151,7 +152,7 @@ class NaNBandit(FunctionalEnv):
         return jnp.zeros(())
 
     def _step(self, key, inner, action, params):
-        bad = jax.random.uniform(key) < 1 / 10_000
+        bad = jax.random.uniform(key) < 1 / 4000
         return inner, jnp.where(bad, jnp.nan, -jnp.abs(action[0])), jnp.zeros((), bool)
 
     def _observe(self, inner, params):
@@ -161,13 +162,13 @@ class NaNBandit(FunctionalEnv):
 def test_on_a_jax_env_a_nan_stops_the_compiled_runs_and_keeps_the_last_good_checkpoint(tmp_path):
     """Checked in the compiled program, read once a chunk: the error names the run and iteration,
     the checkpoint of the chunks before it stays, with finite parameters, and no chunk after."""
-    config = paper_config("bandit", "rmad-ppo", total_steps=20_000, batch_size=200, n_envs=200)
+    config = paper_config("bandit", "rmad-ppo", total_steps=8000, batch_size=200, n_envs=200)
     with pytest.raises(NonFiniteError) as caught:
         train(config, [0.2, 0.4], [0, 1], progress=False, checkpoint_dir=tmp_path, env=NaNBandit(), chunks=20)
     text = str(caught.value)
     assert text.startswith("non-finite reward in rmad-ppo on nan-bandit (run level ")
     iteration = int(text.split(" at iteration ")[1].split(",")[0])
-    kept = iteration // 5 * 5  # 100 iterations in 20 chunks of 5, checkpointed after each
+    kept = iteration // 2 * 2  # 40 iterations in 20 chunks of 2, checkpointed after each
     assert kept > 0 and text.endswith(f"its checkpoint after {kept} iterations kept")
     leaves, meta = checkpoint.load_training(tmp_path, config, np.repeat([0.2, 0.4], 2), np.tile([0, 1], 2), "rmad-ppo")
     assert meta["iterations_done"] == kept
@@ -216,7 +217,11 @@ def test_a_nan_reward_stops_train_with_one_line_before_its_chunk_is_kept(capsys,
     ("variable", "message"),
     [
         ("RR_KILL_AT", "a worker process died during step"),
-        ("RR_HANG_AT", "a worker process did not answer within 3 s (REWARDRISK_ENV_TIMEOUT sets the limit)"),
+        pytest.param(
+            "RR_HANG_AT",
+            "a worker process did not answer within 3 s (REWARDRISK_ENV_TIMEOUT sets the limit)",
+            marks=pytest.mark.slow,  # the same path as a dead worker's, plus 3 s of waiting
+        ),
     ],
 )
 def test_an_async_worker_that_dies_or_hangs_is_one_line_with_no_process_left(
@@ -276,3 +281,23 @@ def test_a_sweep_marks_the_run_whose_env_fails_trains_the_others_and_retries_it(
     with pytest.raises(EnvError, match=r"simulator exploded during step in rmad-ppo \(run level 0.3, seed 0\)"):
         sweep(config, user_module / "s2", progress=False, echo=lines.append, fail_fast=True)
     assert ResultsStore(user_module / "s2").index().status.tolist() == ["pending", "pending"]
+
+
+@pytest.mark.slow  # a Ray of its own
+def test_on_ray_a_failing_run_is_marked_and_the_others_are_stored(user_module, monkeypatch):
+    ray = pytest.importorskip("ray")
+    (user_module / "flaky.toml").write_text(SWEEP)
+    config = load_config(user_module / "flaky.toml")
+    monkeypatch.setenv("RR_RAISE_EVERY", "450")  # every worker's env fails within any run (one run a task)
+    monkeypatch.setenv("PYTHONPATH", str(user_module))  # the workers import the user's module too
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        with pytest.raises(rewardrisk.RewardRiskError, match="^2 of 2 runs failed"):
+            sweep(config, user_module / "s", progress=False, echo=lambda _: None, backend="ray")
+        index = ResultsStore(user_module / "s").index()
+        assert index.status.tolist() == ["failed", "failed"]
+        assert index.error.str.contains("raised ValueError: simulator exploded during step in rmad-ppo").all()
+        with pytest.raises(rewardrisk.RewardRiskError, match="simulator exploded"):  # --fail-fast: at the first
+            sweep(config, user_module / "s2", progress=False, echo=lambda _: None, backend="ray", fail_fast=True)
+    finally:
+        ray.shutdown()
