@@ -1,5 +1,6 @@
 import os
 import uuid
+from pathlib import Path
 
 import jax
 import pytest
@@ -45,26 +46,61 @@ jax.config.update("jax_num_cpu_devices", 2)
 os.environ["REWARDRISK_DEVICES"] = "1"
 
 
+# The default suite compiles with XLA's backend optimisation off: compiling is most of its time, and
+# what it checks is what the programs compute, not how fast (about 60 s of its 7 min). The slow suite,
+# which CI runs too, compiles as users' programs do. Set before any backend starts; the workers and
+# the CLI subprocesses that tests start inherit it, so every process of a session compiles alike.
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+
+def pytest_configure(config):
+    if config.option.markexpr == "not slow" and FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+
+
+def _session_owns_cache() -> bool:
+    """The cache directory is this session's own (not a caller's), removed at its end."""
+    return os.path.basename(_CACHE).startswith("rewardrisk-test-jax-cache-") and "MUTANT_UNDER_TEST" not in os.environ
+
+
 def pytest_sessionfinish(session, exitstatus):
-    """The session's compilation cache goes with the session (the controller, after its workers)."""
-    mine = os.path.basename(_CACHE).startswith("rewardrisk-test-jax-cache-")
-    if mine and "PYTEST_XDIST_WORKER" not in os.environ and "MUTANT_UNDER_TEST" not in os.environ:
+    """The session's compilation cache and shared fixtures go with the session (the controller,
+    after its workers)."""
+    if _session_owns_cache() and "PYTEST_XDIST_WORKER" not in os.environ:
         import shutil
 
         shutil.rmtree(_CACHE, ignore_errors=True)
+        shutil.rmtree(_CACHE + "-tiny", ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
 def tiny_sweep(tmp_path_factory):
-    """The tiny bandit sweep (`test_sweep.TINY`, written to tiny.toml beside its out directory), run
-    once per test process: the reference the sweep, figure, fault and resume tests compare with.
-    -> (out directory, index). Tests copy it before they damage or change it."""
+    """The tiny bandit sweep (`test_sweep.TINY`, written to tiny.toml beside its out directory): the
+    reference the sweep, figure, fault and resume tests compare with. Run once per test session,
+    by whichever worker needs it first, into a directory the workers share; each worker gets its
+    own copy. -> (out directory, index). Tests copy it before they damage or change it."""
+    import fcntl
+    import shutil
+
     from test_sweep import TINY
 
     from rewardrisk.experiments.config import load_config
+    from rewardrisk.experiments.store import ResultsStore
     from rewardrisk.experiments.sweep import sweep
 
     root = tmp_path_factory.mktemp("tiny")
-    (root / "tiny.toml").write_text(TINY)
-    index = sweep(load_config(root / "tiny.toml"), root / "out", progress=False, echo=lambda _: None)
-    return root / "out", index
+    if not _session_owns_cache():  # a cache that outlives the session (`make mutate`'s): no sharing
+        (root / "tiny.toml").write_text(TINY)
+        sweep(load_config(root / "tiny.toml"), root / "out", progress=False, echo=lambda _: None)
+        return root / "out", ResultsStore(root / "out").index()
+    shared = Path(_CACHE + "-tiny")
+    shared.mkdir(parents=True, exist_ok=True)
+    with open(shared / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # the other worker waits for the first one's sweep
+        if not (shared / "done").exists():
+            (shared / "tiny.toml").write_text(TINY)
+            sweep(load_config(shared / "tiny.toml"), shared / "out", progress=False, echo=lambda _: None)
+            (shared / "done").touch()
+    shutil.copy(shared / "tiny.toml", root / "tiny.toml")
+    shutil.copytree(shared / "out", root / "out")
+    return root / "out", ResultsStore(root / "out").index()  # the index the sweep returned
