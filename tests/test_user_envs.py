@@ -15,6 +15,7 @@ import pytest
 from test_cli import run
 
 import rewardrisk
+from rewardrisk import envs
 from rewardrisk.envs.base import Box, FunctionalEnv
 from rewardrisk.errors import EnvError
 from rewardrisk.experiments.config import load_config
@@ -237,6 +238,11 @@ def test_an_async_worker_that_dies_or_hangs_is_one_line_with_no_process_left(
     assert text.startswith(f"environment 'gym:rr_flaky:RRFlaky-v0': {message} in rmad-ppo (run level 0.3, seed 0)")
     assert text.endswith("; training stopped; its checkpoint after 4 iterations kept")  # 250 steps of each env
     assert multiprocessing.active_children() == []  # every worker terminated, none left behind
+    monkeypatch.setenv("REWARDRISK_ENV_TIMEOUT", "soon")
+    with pytest.raises(
+        rewardrisk.RewardRiskError, match="REWARDRISK_ENV_TIMEOUT must be a number of seconds > 0, got 'soon'"
+    ):
+        envs.make(ENV).vector_env(2, asynchronous=True)
 
 
 SWEEP = """

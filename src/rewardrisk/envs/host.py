@@ -36,7 +36,7 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from rewardrisk import interrupts
 from rewardrisk.envs.base import Box, Discrete
-from rewardrisk.envs.vector import GuardedVectorEnv
+from rewardrisk.envs.vector import GuardedVectorEnv, step_timeout
 from rewardrisk.envs.wrappers import (
     AbsorbingTermination,
     ActionNoise,
@@ -201,6 +201,7 @@ class HostEnv:
         fns = [self.make_env] * n_envs
         mode = AutoresetMode.SAME_STEP
         if asynchronous and not self.single_instance:
+            step_timeout()  # a malformed REWARDRISK_ENV_TIMEOUT is refused before any worker starts
             with interrupts.children_ignore_sigint():  # Ctrl-C stops the trainer, which closes its envs
                 return GuardedVectorEnv(AsyncVectorEnv(fns, autoreset_mode=mode, context="spawn"), self.name)
         return GuardedVectorEnv(SyncVectorEnv(fns, autoreset_mode=mode), self.name)
