@@ -45,7 +45,8 @@ def fault_metrics(transitions, info, new_params) -> dict[str, jax.Array]:
     n_steps, n_envs = transitions.reward.shape
     bad_reward = ~jnp.isfinite(transitions.reward) | ~jnp.isfinite(transitions.tail_reward)
     obs = transitions.obs.reshape(n_steps, n_envs, -1)
-    bad_obs = jnp.any(~jnp.isfinite(obs), axis=-1) if jnp.issubdtype(obs.dtype, jnp.inexact) else bad_reward & False
+    inexact = jnp.issubdtype(obs.dtype, jnp.inexact)  # integer observations are always finite
+    bad_obs = jnp.any(~jnp.isfinite(obs), axis=-1) if inexact else jnp.zeros_like(bad_reward)
     bad_loss = ~jnp.isfinite(info["policy_loss"]) | ~jnp.isfinite(info["value_loss"])
     flags = (jnp.any(bad_reward), jnp.any(bad_obs), bad_loss, _any_nonfinite(new_params))
     code = jnp.sum(jnp.stack([flag.astype(jnp.int32) << bit for bit, flag in enumerate(flags)]))
