@@ -8,6 +8,7 @@ For 1, 2 and 8 envs (sync; 8 also async, one subprocess per env):
            distribution, Normal(0, 1) clipped (no learner);
   ours     rmad-ppo (lam 0.5) steps/s in steady state (after the first, compiling,
            iteration), rollout and update included; overhead = 1 - ours / raw;
+           raw and ours are medians of 5 turns taken in one process (`steady_rates`);
   e2e      wall seconds of `train_runs` for --steps steps, compilation included;
   sb3      SB3 PPO's wall seconds for the same steps on the same wrapped envs
            (DummyVecEnv, or SubprocVecEnv where ours is async), same settings:
@@ -30,19 +31,14 @@ from rewardrisk.training import Trainer, paper_config, train_runs
 SETTINGS = [(1, "sync"), (2, "sync"), (8, "sync"), (8, "async")]
 
 
-def raw_rate(env, n_envs, mode, steps):
-    vec = env.vector_env(n_envs, asynchronous=mode == "async")
-    vec.reset(seed=0)
-    rng = np.random.default_rng(0)
+def raw_seconds(env, vec, n_vector_steps, rng):
+    """Seconds for n_vector_steps steps of `vec` under Normal(0, 1) actions, clipped (the initial policy's)."""
     low, high = np.asarray(env.action_space.low), np.asarray(env.action_space.high)
-    n = steps // n_envs
+    shape = (vec.num_envs,) + env.action_space.shape
     start = time.perf_counter()
-    for _ in range(n):
-        # the initial policy's actions: Normal(0, 1) per component (log-std 0), clipped to the bounds
-        vec.step(np.clip(rng.standard_normal((n_envs,) + env.action_space.shape), low, high).astype(np.float32))
-    elapsed = time.perf_counter() - start
-    vec.close()
-    return n * n_envs / elapsed
+    for _ in range(n_vector_steps):
+        vec.step(np.clip(rng.standard_normal(shape), low, high).astype(np.float32))
+    return time.perf_counter() - start
 
 
 def config_for(name, n_envs, mode, steps):
@@ -50,21 +46,32 @@ def config_for(name, n_envs, mode, steps):
     return paper_config(name, "rmad-ppo", total_steps=steps, batch_size=batch, n_envs=n_envs, vectorization=mode)
 
 
-def steady_rate(name, n_envs, mode, iterations=4):
+def steady_rates(name, n_envs, mode, repeats=5):
+    """(raw, ours) steps/s, medians of `repeats` turns in one process: a batch of raw steps of a
+    second vector of the same wrapped envs, then one training iteration (rollout and update) of
+    the same number of steps, after the first, compiling, iteration. Taking turns keeps a
+    machine's drift in speed out of the ratio."""
     config = config_for(name, n_envs, mode, 10**9)
     trainer = Trainer(config)
     update = jax.jit(trainer.update)
     state = trainer.init(jax.random.PRNGKey(0))
     host = trainer.rollout  # the trainer's HostRollout (config.vectorization picks sync or async)
     state = state._replace(env=host.open(0, state.env))
-    times = []
-    for _ in range(iterations + 1):
+    raw_vec = host.env.vector_env(n_envs, asynchronous=mode == "async")
+    raw_vec.reset(seed=1)
+    rng = np.random.default_rng(0)
+    state, metrics = trainer.iteration(state, jnp.float32(0.5), update)  # compiles
+    jax.block_until_ready(metrics)
+    raw_times, ours_times = [], []
+    for _ in range(repeats):
+        raw_times.append(raw_seconds(host.env, raw_vec, trainer.n_steps, rng))
         start = time.perf_counter()
         state, metrics = trainer.iteration(state, jnp.float32(0.5), update)
         jax.block_until_ready(metrics)
-        times.append(time.perf_counter() - start)
+        ours_times.append(time.perf_counter() - start)
     host.close()
-    return trainer.batch_size / np.median(times[1:])
+    raw_vec.close()
+    return trainer.batch_size / np.median(raw_times), trainer.batch_size / np.median(ours_times)
 
 
 def ours_e2e(name, n_envs, mode, steps):
@@ -114,19 +121,22 @@ def main():
     parser.add_argument("--steps", type=int, default=16_000, help="steps of each end-to-end run")
     parser.add_argument("--out", default="results/bench")
     parser.add_argument("--no-sb3", action="store_true")
+    parser.add_argument("--steady-only", action="store_true", help="raw and steady rates only, no end-to-end runs")
+    parser.add_argument("--envs", type=int, nargs="*", help="only these vector sizes (default 1, 2, 8)")
     args = parser.parse_args()
-    env = envs.make(args.env)
     rows = []
     for n_envs, mode in SETTINGS:
+        if args.envs and n_envs not in args.envs:
+            continue
         row = {
             "envs": n_envs,
             "mode": mode,
-            "raw": raw_rate(env, n_envs, mode, 8000),
-            "ours": steady_rate(args.env, n_envs, mode),
         }
+        row["raw"], row["ours"] = steady_rates(args.env, n_envs, mode)
         row["overhead"] = 1 - row["ours"] / row["raw"]
-        row["ours_e2e_s"] = ours_e2e(args.env, n_envs, mode, args.steps)
-        if not args.no_sb3:
+        if not args.steady_only:
+            row["ours_e2e_s"] = ours_e2e(args.env, n_envs, mode, args.steps)
+        if not (args.no_sb3 or args.steady_only):
             row["sb3_e2e_s"] = sb3_e2e(args.env, n_envs, mode, args.steps)
             row["vs_sb3"] = row["sb3_e2e_s"] / row["ours_e2e_s"]
         print(json.dumps(row), flush=True)
@@ -139,10 +149,11 @@ def main():
         "| SB3 PPO e2e s | ours vs SB3 |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    nan = float("nan")
     for r in rows:
         lines.append(
             f"| {r['envs']} | {r['mode']} | {r['raw']:,.0f} | {r['ours']:,.0f} | {100 * r['overhead']:.0f} % | "
-            f"{r['ours_e2e_s']:.1f} | {r.get('sb3_e2e_s', float('nan')):.1f} | {r.get('vs_sb3', float('nan')):.2f}x |"
+            f"{r.get('ours_e2e_s', nan):.1f} | {r.get('sb3_e2e_s', nan):.1f} | {r.get('vs_sb3', nan):.2f}x |"
         )
     table = "\n".join(lines)
     (out / f"host-{args.env}.md").write_text(table + "\n")

@@ -216,6 +216,15 @@ def test_host_rollout_records_time_returns_and_the_horizon_by_hand():
     from rewardrisk.rl.networks import critic
 
     assert np.asarray(t.value) == pytest.approx(np.asarray(critic(state.critic_params, t.obs)), abs=1e-6)
+    # actions and log-probabilities: the policy's sample under the keys `rollout` splits for each step
+    step_keys = jax.random.split(jax.random.PRNGKey(1), 7)
+    for i in range(7):
+        dist = trainer.policy.distribution(state.policy_params, t.obs[i])
+        action = trainer.policy.sample(jax.random.split(step_keys[i])[0], dist)
+        np.testing.assert_allclose(np.asarray(t.action[i]), np.asarray(action), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            np.asarray(t.log_prob[i]), np.asarray(trainer.policy.log_prob(dist, action)), rtol=1e-5, atol=1e-6
+        )
 
 
 def test_a_fall_yields_the_analytic_tail_in_statistics_and_advantages():

@@ -74,3 +74,43 @@ def test_categorical_policy():
 def test_critic_has_one_output_per_channel():
     params = init_critic(jax.random.PRNGKey(0), 4, 2)
     assert critic(params, jnp.ones((7, 4))).shape == (7, 2)
+
+
+@pytest.mark.parametrize(
+    "policy", [GaussianPolicy(3, log_std_init=-0.5), CategoricalPolicy(5)], ids=["gaussian", "categorical"]
+)
+def test_numpy_forward_is_the_jax_forward_and_noise_makes_the_sample(policy):
+    """The host rollout's per-step call (numpy) against the compiled one (jnp): the same
+    distribution, action and log-probability to float32 rounding; a sample from precomputed
+    noise is the one sample(key, ...) draws (the categorical's exactly: argmax of Gumbel noise)."""
+    params = policy.init(jax.random.PRNGKey(0), 6)
+    params = jax.tree.map(lambda x: x + 0.3 * jax.random.normal(jax.random.PRNGKey(1), x.shape), params)
+    obs = np.asarray(jax.random.normal(jax.random.PRNGKey(2), (7, 6)))
+    keys = jax.random.split(jax.random.PRNGKey(3), 50)
+    dist = policy.distribution(params, jnp.asarray(obs))
+    host = jax.tree.map(np.asarray, params)
+    dist_np = policy.distribution(host, obs, np)
+    for a, b in zip(jax.tree.leaves(dist), jax.tree.leaves(dist_np)):
+        assert b.dtype == np.float32
+        np.testing.assert_allclose(b, np.asarray(a), rtol=1e-5, atol=1e-6)
+    for key in keys:
+        noise = policy.noise(key, (7,))
+        sampled = np.asarray(policy.sample(key, dist))
+        if policy.discrete:
+            np.testing.assert_array_equal(np.asarray(policy.sample_with(dist, noise)), sampled)
+            np.testing.assert_array_equal(policy.sample_with(dist_np, np.asarray(noise), np), sampled)
+        else:
+            np.testing.assert_allclose(
+                policy.sample_with(dist_np, np.asarray(noise), np), sampled, rtol=1e-5, atol=1e-6
+            )
+        np.testing.assert_allclose(
+            policy.log_prob(dist_np, np.asarray(sampled), np), np.asarray(policy.log_prob(dist, sampled)), rtol=1e-5
+        )
+
+
+def test_numpy_critic_is_the_jax_critic():
+    params = init_critic(jax.random.PRNGKey(0), 4, 3)
+    obs = np.asarray(jax.random.normal(jax.random.PRNGKey(1), (5, 4)))
+    values = critic(jax.tree.map(np.asarray, params), obs, np)
+    assert values.shape == (5, 3) and values.dtype == np.float32
+    np.testing.assert_allclose(values, np.asarray(critic(params, jnp.asarray(obs))), rtol=1e-5, atol=1e-6)

@@ -1,8 +1,10 @@
 """Rollouts over gymnasium vector envs on the host, for the same update as `rollout`.
 
-The policy step (sample, log-probability, critic values) is one jit-compiled call
-per vector step; the envs step in this process (`SyncVectorEnv`) or in
-subprocesses (`AsyncVectorEnv`). A segment comes back as the very `Transition`
+The segment's sampling noise is drawn in one compiled call, from the keys the
+`lax.scan` rollout splits; each vector step's policy step (action, log-probability,
+critic values) is then the networks' numpy forward pass, which costs a fraction of
+a jit call's dispatch (docs/benchmarks.md §7). The envs step in this process
+(`SyncVectorEnv`) or in subprocesses (`AsyncVectorEnv`). A segment comes back as the very `Transition`
 the `lax.scan` rollout builds, so occupancy weights, advantages and the PPO/TRPO
 update are shared. Beyond it the host path reports *cuts*: an env's own
 truncation before the horizon, bootstrapped from the critic's value of the final
@@ -71,10 +73,24 @@ def env_action(action_space, action) -> np.ndarray:
     return np.clip(action, np.asarray(action_space.low), np.asarray(action_space.high)).astype(np.float32)
 
 
-@functools.partial(jax.jit, static_argnums=1)
-def _action_keys(key, n_steps: int):
-    """The k_act of each step, as `rollout` splits them: split(split(key, n)[i])[0]."""
-    return jax.vmap(lambda k: jax.random.split(k)[0])(jax.random.split(key, n_steps))
+@functools.partial(jax.jit, static_argnums=(0, 2, 3))
+def _segment_noise(policy, key, n_steps: int, n_envs: int):
+    """The sampling noise of each step, from the k_act `rollout` splits for it:
+    split(split(key, n)[i])[0]. One call a segment; a step then only transforms its noise."""
+    act_keys = jax.vmap(lambda k: jax.random.split(k)[0])(jax.random.split(key, n_steps))
+    return jax.vmap(lambda k: policy.noise(k, (n_envs,)))(act_keys)
+
+
+@functools.partial(jax.jit, static_argnums=(6, 7, 8))
+def _episode_returns(running, reward, time, terminated, done, tail, horizon: int, absorbing: bool, gamma: float):
+    """Each ending episode's discounted return over a segment [T, E], by the `lax.scan`
+    rollout's own step (`close_returns`), in one call -> (running returns after it, returns)."""
+
+    def step(ret, xs):
+        reward, time, terminated, done, tail = xs
+        return close_returns(ret, reward, time, terminated, done, tail, gamma, horizon, absorbing)
+
+    return jax.lax.scan(step, running, (reward, time, terminated, done, tail))
 
 
 class HostRollout:
@@ -99,7 +115,9 @@ class HostRollout:
         self.norm: ObsNorm | None = None
         space = env.action_space
         self._continuous = isinstance(space, Box)
-        self._act = jax.jit(self._act_fn)
+        self._n_act = space.shape[0] if isinstance(space, Box) else 1
+        if isinstance(space, Box):  # the bounds once, not converted every step
+            self._low, self._high = np.asarray(space.low, np.float32), np.asarray(space.high, np.float32)
         self._values = jax.jit(critic)
 
     def init_state(self, key) -> ObsNorm | None:
@@ -113,15 +131,22 @@ class HostRollout:
         self._raw = np.asarray(raw, np.float64)
         self._observe_raw(self._raw)
         self.time = np.zeros(self.n_envs, np.int64)
-        self.discounted_return = np.zeros(self.n_envs)
+        self.discounted_return = jnp.zeros(self.n_envs, jnp.float32)
         return self.norm
 
-    def _act_fn(self, policy_params, critic_params, obs, key):
-        """[E, action + 1 + C]: action, log-probability, values packed in one array (one transfer a step)."""
-        dist = self.policy.distribution(policy_params, obs)
-        action = self.policy.sample(key, dist)
-        flat = action.reshape(obs.shape[0], -1).astype(jnp.float32)
-        return jnp.concatenate([flat, self.policy.log_prob(dist, action)[:, None], critic(critic_params, obs)], axis=-1)
+    def _act(self, policy_params, critic_params, obs, noise) -> np.ndarray:
+        """[E, action + 1 + C]: action, log-probability, values; in numpy, on numpy parameters
+        (no dispatch a step; see `networks`)."""
+        dist = self.policy.distribution(policy_params, obs, np)
+        action = self.policy.sample_with(dist, noise, np)
+        flat = action.reshape(obs.shape[0], -1).astype(np.float32)
+        log_prob = self.policy.log_prob(dist, action, np)[:, None]
+        return np.concatenate([flat, log_prob, critic(critic_params, obs, np)], axis=-1, dtype=np.float32)
+
+    def _env_action(self, action) -> np.ndarray:
+        if not self._continuous:
+            return action.astype(np.int64)
+        return np.clip(action, self._low, self._high)
 
     def _observe_raw(self, raw):
         if self.norm is not None:
@@ -131,19 +156,18 @@ class HostRollout:
         return normalise_obs(self.norm, self._raw)
 
     def collect(self, state, policy_params, critic_params, key, n_steps: int) -> tuple[Segment, ObsNorm | None]:
-        """n_steps vector steps; keys split as `rollout` splits them (k_act of each step).
+        """n_steps vector steps; each step's sampling noise from the k_act `rollout` splits for it.
 
-        The loop only acts and steps; time indices, returns and tails follow in one
-        vectorised pass over the segment. `state`: the statistics `open` or the last
-        segment returned (the rollout keeps them in float64 between steps)."""
+        The loop only acts and steps (the noise of the whole segment drawn in one call, not one a
+        step); returns and tails follow in one pass over the segment. `state`: the statistics
+        `open` or the last segment returned (the rollout keeps them in float64 between steps)."""
         if self.vec is None:
             raise RuntimeError("HostRollout.collect before open")
         if self.normalize_obs:
             self.norm = state
-        E, T = self.n_envs, self.env.horizon
-        act_keys = np.asarray(_action_keys(key, n_steps))  # one call for the segment, not one a step
-        space = self.env.action_space
-        n_act = space.shape[0] if isinstance(space, Box) else 1
+        E, T, n_act = self.n_envs, self.env.horizon, self._n_act
+        noise = np.asarray(_segment_noise(self.policy, key, n_steps, E))
+        policy_np, critic_np = jax.tree.map(np.asarray, (policy_params, critic_params))  # once a segment
         obs_l: list[np.ndarray] = []
         packed_l: list[np.ndarray] = []
         reward_l: list[np.ndarray] = []
@@ -153,9 +177,9 @@ class HostRollout:
         cut_value = None
         for i in range(n_steps):
             obs = self.observation()
-            packed = np.asarray(self._act(policy_params, critic_params, obs, act_keys[i]))
+            packed = self._act(policy_np, critic_np, obs, noise[i])
             action = packed[:, :n_act] if self._continuous else packed[:, 0]
-            raw, reward, terminated, truncated, info = self.vec.step(env_action(self.env.action_space, action))
+            raw, reward, terminated, truncated, info = self.vec.step(self._env_action(action))
             truncated = truncated & ~terminated
             if truncated.any():
                 cut = truncated & (self.time + 1 < T)
@@ -164,59 +188,50 @@ class HostRollout:
                     values = np.asarray(self._values(critic_params, normalise_obs(self.norm, final)))
                     cut_value = np.zeros((n_steps,) + values.shape, np.float32) if cut_value is None else cut_value
                     cut_value[i] = np.where(cut[:, None], values, 0.0)
-            for store, value in zip(
-                (obs_l, packed_l, reward_l, term_l, trunc_l, time_l),
-                (obs, packed, reward, terminated, truncated, self.time),
-            ):
-                store.append(value)
+            obs_l.append(obs)
+            packed_l.append(packed)
+            reward_l.append(reward)
+            term_l.append(terminated)
+            trunc_l.append(truncated)
+            time_l.append(self.time)
             self.time = np.where(terminated | truncated, 0, self.time + 1)
             self._raw = raw
             self._observe_raw(raw)
         packed = np.stack(packed_l)
-        reward, terminated, truncated = np.stack(reward_l).astype(np.float64), np.stack(term_l), np.stack(trunc_l)
-        time = np.stack(time_l)
+        reward = jnp.asarray(np.stack(reward_l), jnp.float32)
+        terminated, truncated, time = np.stack(term_l), np.stack(trunc_l), np.stack(time_l)
         at_horizon = truncated & (time + 1 >= T)
         cut = truncated & ~at_horizon
-        tail = np.where(terminated, self.env.absorbing_reward, 0.0)
-        episode_return = self._episode_returns(reward, time, terminated | truncated, terminated, tail)
+        tail = jnp.asarray(np.where(terminated, self.env.absorbing_reward, 0.0), jnp.float32)
+        time_j, terminated_j = jnp.asarray(time, jnp.int32), jnp.asarray(terminated)
+        self.discounted_return, episode_return = _episode_returns(
+            self.discounted_return,
+            reward,
+            time_j,
+            terminated_j,
+            jnp.asarray(terminated | truncated),
+            tail,
+            T,
+            self.env.absorbing_termination,
+            self.gamma,
+        )
         action = packed[..., :n_act] if self._continuous else packed[..., 0].astype(np.int32)
         trans = Transition(
             obs=jnp.asarray(np.stack(obs_l)),
             action=jnp.asarray(action),
             log_prob=jnp.asarray(packed[..., n_act]),
-            reward=jnp.asarray(reward, jnp.float32),
-            time=jnp.asarray(time, jnp.int32),
-            terminated=jnp.asarray(terminated),
+            reward=reward,
+            time=time_j,
+            terminated=terminated_j,
             truncated=jnp.asarray(at_horizon),
             value=jnp.asarray(packed[..., n_act + 1 :]),
-            episode_return=jnp.asarray(episode_return, jnp.float32),
-            tail_reward=jnp.asarray(tail, jnp.float32),
+            episode_return=episode_return,
+            tail_reward=tail,
         )
         last_value = self._values(critic_params, self.observation())
         if cut_value is None:
             cut_value = np.zeros(packed.shape[:2] + (packed.shape[-1] - n_act - 1,), np.float32)
         return Segment(trans, last_value, jnp.asarray(cut), jnp.asarray(cut_value)), self.norm
-
-    def _episode_returns(self, reward, time, done, terminated, tail):
-        """Each ending episode's discounted return (its absorbing tail included), else 0, step by
-        step as the `lax.scan` rollout computes it; the running returns carry over to the next segment."""
-        out = np.zeros_like(reward)
-        ret = self.discounted_return
-        for i in range(reward.shape[0]):
-            ret, out[i] = close_returns(
-                ret,
-                reward[i],
-                time[i],
-                terminated[i],
-                done[i],
-                tail[i],
-                self.gamma,
-                self.env.horizon,
-                self.env.absorbing_termination,
-                np,
-            )
-        self.discounted_return = ret
-        return out
 
     def close(self) -> None:
         if self.vec is not None:

@@ -5,6 +5,11 @@
 - Categorical ("Boltzmann") for discrete actions: logits from the MLP.
 - Critic: a separate 2x64 tanh MLP with one output per advantage channel.
 Orthogonal initialisation (gain sqrt 2 hidden, 0.01 policy head, 1 value head).
+
+The forward functions take `xp`, the array module: `jax.numpy` (the default, traced into
+the compiled programs) or `numpy`, for the host rollout's one step: an env step on the
+host pays a jit call's dispatch (about 60 us once the simulator has run) on every step,
+numpy's forward pass of these small nets about half of that. Both are the same function.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 HIDDEN = (64, 64)
 
@@ -53,9 +59,9 @@ def init_mlp(key, sizes, out_gain):
     return layers
 
 
-def mlp(layers, x):
+def mlp(layers, x, xp=jnp):
     for layer in layers[:-1]:
-        x = jnp.tanh(x @ layer["w"] + layer["b"])
+        x = xp.tanh(x @ layer["w"] + layer["b"])
     return x @ layers[-1]["w"] + layers[-1]["b"]
 
 
@@ -74,23 +80,34 @@ class GaussianPolicy:
         layers[-1]["b"] = jnp.full(self.action_dim, self.mean_bias, jnp.float32)
         return {"mlp": layers, "log_std": jnp.full(self.action_dim, self.log_std_init, jnp.float32)}
 
-    def distribution(self, params, obs):
+    def distribution(self, params, obs, xp=jnp):
         """(mean, log_std) broadcast to the batch."""
-        mean = mlp(params["mlp"], obs)
-        log_std = params["log_std"] if self.trainable_std else jax.lax.stop_gradient(params["log_std"])
-        return mean, jnp.broadcast_to(log_std, mean.shape)
+        mean = mlp(params["mlp"], obs, xp)
+        log_std = params["log_std"]
+        if xp is jnp and not self.trainable_std:
+            log_std = jax.lax.stop_gradient(log_std)
+        return mean, xp.broadcast_to(log_std, mean.shape)
 
     def sample(self, key, dist):
         mean, log_std = dist
-        return mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+        return mean + jnp.exp(log_std) * self.noise(key, mean.shape[:-1])  # = sample_with(dist, noise(key, ...))
+
+    def noise(self, key, batch_shape):
+        """The randomness of one sample for each state of `batch_shape`: standard normals."""
+        return jax.random.normal(key, (*batch_shape, self.action_dim))
+
+    def sample_with(self, dist, noise, xp=jnp):
+        """The sample `noise` (from `noise`) makes: sample(key, d) == sample_with(d, noise(key, ...))."""
+        mean, log_std = dist
+        return mean + xp.exp(log_std) * noise
 
     def mode(self, dist):
         return dist[0]
 
-    def log_prob(self, dist, action):
+    def log_prob(self, dist, action, xp=jnp):
         mean, log_std = dist
-        z = (action - mean) * jnp.exp(-log_std)
-        return jnp.sum(-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi), axis=-1)
+        z = (action - mean) * xp.exp(-log_std)
+        return xp.sum(-0.5 * z**2 - log_std - 0.5 * math.log(2 * math.pi), axis=-1)
 
     def entropy(self, dist):
         return jnp.sum(dist[1] + 0.5 * math.log(2 * math.pi * math.e), axis=-1)
@@ -111,17 +128,29 @@ class CategoricalPolicy:
     def init(self, key, obs_size):
         return {"mlp": init_mlp(key, (obs_size, *HIDDEN, self.n_actions), 0.01)}
 
-    def distribution(self, params, obs):
-        return jax.nn.log_softmax(mlp(params["mlp"], obs))
+    def distribution(self, params, obs, xp=jnp):
+        """Log-probabilities of the actions (normalised logits)."""
+        logits = mlp(params["mlp"], obs, xp)
+        if xp is jnp:
+            return jax.nn.log_softmax(logits)
+        shifted = logits - logits.max(axis=-1, keepdims=True)  # log_softmax as jax.nn computes it
+        return shifted - np.log(np.exp(shifted).sum(axis=-1, keepdims=True))
 
     def sample(self, key, logits):
         return jax.random.categorical(key, logits)
 
+    def noise(self, key, batch_shape):
+        """Gumbel noise per action: jax.random.categorical is argmax(logits + gumbel(key))."""
+        return jax.random.gumbel(key, (*batch_shape, self.n_actions))
+
+    def sample_with(self, logits, noise, xp=jnp):
+        return xp.argmax(logits + noise, axis=-1)
+
     def mode(self, logits):
         return jnp.argmax(logits, axis=-1)
 
-    def log_prob(self, logits, action):
-        return jnp.take_along_axis(logits, action[..., None].astype(jnp.int32), axis=-1)[..., 0]
+    def log_prob(self, logits, action, xp=jnp):
+        return xp.take_along_axis(logits, action[..., None].astype(xp.int32), axis=-1)[..., 0]
 
     def entropy(self, logits):
         return -jnp.sum(jnp.exp(logits) * logits, axis=-1)
@@ -134,6 +163,6 @@ def init_critic(key, obs_size, n_channels):
     return init_mlp(key, (obs_size, *HIDDEN, n_channels), 1.0)
 
 
-def critic(params, obs):
+def critic(params, obs, xp=jnp):
     """[..., n_channels] value estimates."""
-    return mlp(params, obs)
+    return mlp(params, obs, xp)
