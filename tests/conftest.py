@@ -70,6 +70,7 @@ def pytest_sessionfinish(session, exitstatus):
         import shutil
 
         shutil.rmtree(_CACHE, ignore_errors=True)
+        shutil.rmtree(_CACHE + "-programs", ignore_errors=True)  # rewardrisk.training.programs' lowered programs
         shutil.rmtree(_CACHE + "-tiny", ignore_errors=True)
 
 

@@ -22,6 +22,7 @@ from rewardrisk.evaluation.measured import EpisodeBatch, measure_runs
 from rewardrisk.risk.occupancy import episode_sample
 from rewardrisk.risk.summary import DEFAULT_ALPHAS, checked_episodes
 from rewardrisk.rl.rollout import EnvCarry, reset_envs, step_envs
+from rewardrisk.training import programs
 from rewardrisk.training.devices import join_runs, split_runs, training_devices
 
 Actor = Callable[[jax.Array, jax.Array], jax.Array]
@@ -234,4 +235,5 @@ def _evaluation_program(env, policy, n_episodes: int, n_samples: int, gamma: flo
         samples = occupancy_samples(env, act, key, n_samples, gamma, env_params=env.evaluation_params, as_numpy=False)
         return det, sto, samples
 
-    return jax.jit(jax.vmap(one_run))
+    key = programs.key_of(env, policy, n_episodes, n_samples, gamma)
+    return programs.CachedProgram(jax.vmap(one_run), key, "evaluation")

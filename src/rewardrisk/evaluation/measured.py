@@ -20,6 +20,7 @@ import numpy as np
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import episode_sample
 from rewardrisk.risk.summary import PER_ALPHA, episode_measures, episode_returns, format_alpha, measures_dict
+from rewardrisk.training import programs
 from rewardrisk.training.devices import join_runs, split_runs, training_devices
 
 BOOTSTRAPPED = ("expected_reward", "rmad", "volatility", "return_mean")  # and RCVaR at each alpha, the objective
@@ -72,13 +73,19 @@ def _one_run(episodes, stochastic, objective, indices, alphas, gamma, lam, beta,
     return out
 
 
-@functools.partial(jax.jit, static_argnames=("horizon", "confidence"))
-def _measure_runs(episodes, stochastic, objectives, indices, alphas, gamma, lam, beta, *, horizon, confidence):
-    def one(run):
-        det, sto, objective = run
-        return _one_run(det, sto, objective, indices, alphas, gamma, lam, beta, horizon, confidence)
+@functools.lru_cache(maxsize=32)
+def _measure_program(horizon: int, confidence: float) -> programs.CachedProgram:
+    """(episodes, stochastic, objectives, indices, alphas, gamma, lam, beta) -> every run's measures,
+    the runs one after another (`lax.map`); compiled once per horizon and confidence."""
 
-    return jax.lax.map(one, (episodes, stochastic, objectives))
+    def measure_runs(episodes, stochastic, objectives, indices, alphas, gamma, lam, beta):
+        def one(run):
+            det, sto, objective = run
+            return _one_run(det, sto, objective, indices, alphas, gamma, lam, beta, horizon, confidence)
+
+        return jax.lax.map(one, (episodes, stochastic, objectives))
+
+    return programs.CachedProgram(measure_runs, programs.key_of(horizon, confidence), "measures")
 
 
 def measure_runs(
@@ -111,10 +118,9 @@ def measure_runs(
     shared = (indices, *(np.asarray(x, dtype) for x in (alphas, gamma, lam, beta)))
     placed = training_devices(n_runs, devices)
     blocks = split_runs((episodes, stochastic, stacked), len(placed))
+    program = _measure_program(int(horizon), float(confidence))
     results = [
-        _measure_runs(
-            *jax.device_put(block, device), *jax.device_put(shared, device), horizon=horizon, confidence=confidence
-        )
+        program(*jax.device_put(block, device), *jax.device_put(shared, device))
         for block, device in zip(blocks, placed)
     ]  # all dispatched before any is awaited
     joined = join_runs(results, n_runs)

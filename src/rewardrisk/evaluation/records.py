@@ -25,6 +25,7 @@ import numpy as np
 from rewardrisk.evaluation.episodes import Episodes
 from rewardrisk.evaluation.exact import exact_evaluations
 from rewardrisk.evaluation.trading import position_evaluations
+from rewardrisk.training import programs
 
 
 @dataclasses.dataclass
@@ -83,7 +84,10 @@ def start_actions(env, policy, policy_params, seed: int, n_starts: int = 256) ->
         actions = jax.vmap(lambda x: policy.mode(policy.distribution(params, x)))(obs)
         return jnp.mean(jnp.abs(jnp.clip(actions, low, high)))
 
-    return [float(v) for v in np.asarray(jax.jit(jax.vmap(mean_action))(policy_params))]
+    program = programs.CachedProgram(
+        jax.vmap(mean_action), programs.key_of(env, policy, seed, n_starts), "start-actions"
+    )
+    return [float(v) for v in np.asarray(program(policy_params))]
 
 
 def start_action(ctx: Context) -> list[dict]:

@@ -27,6 +27,7 @@ from rewardrisk.errors import EnvError
 from rewardrisk.training import checkpoint
 from rewardrisk.training.devices import join_runs, split_runs, training_devices
 from rewardrisk.training.faults import FAULT_CODE
+from rewardrisk.training.programs import CachedProgram
 from rewardrisk.training.trainer import RunnerState, Trainer, warm_start
 
 Metrics = dict[str, np.ndarray]  # each [runs of the group, iterations]
@@ -79,7 +80,9 @@ class CompiledRuns:
     def init(self, seeds, *, compiled: bool = True) -> RunnerState:
         """Fresh states [runs, ...]; `compiled=False` builds the template a checkpoint restores into."""
         init = jax.vmap(self.trainer.init)
-        return (jax.jit(init) if compiled else init)(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
+        if compiled:
+            init = CachedProgram(init, self.trainer.program_key, "init")
+        return init(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
 
     def warm_start(self, state, init_params, n_runs) -> RunnerState:
         return warm_start(state, init_params, n_runs)
@@ -94,7 +97,10 @@ class CompiledRuns:
     def chunk_program(self, n_iterations: int) -> Callable:
         if n_iterations not in self._chunks:
             trainer = self.trainer
-            self._chunks[n_iterations] = jax.jit(jax.vmap(lambda s, lv: trainer.run(s, lv, n_iterations)))
+            key = None if trainer.program_key is None else f"{trainer.program_key}|iterations={n_iterations}"
+            self._chunks[n_iterations] = CachedProgram(
+                jax.vmap(lambda s, lv: trainer.run(s, lv, n_iterations)), key, "chunk"
+            )
         return self._chunks[n_iterations]
 
 

@@ -11,6 +11,7 @@ Everything jit-compiles and vmaps over keys and risk levels (`training.runner`).
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, NamedTuple
 
@@ -27,6 +28,7 @@ from rewardrisk.rl.advantages import gae, tail_value
 from rewardrisk.rl.minibatches import Batch
 from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy, init_critic
 from rewardrisk.rl.optimisers import Optimiser, make_optimiser
+from rewardrisk.training import programs
 from rewardrisk.training.config import TrainConfig, validate_config
 from rewardrisk.training.faults import fault_metrics, keep_if_faulty
 
@@ -72,6 +74,7 @@ class Trainer:
     ):
         """`flat_optimizer`: Adam over one flat vector, for programs that train a single run
         (`rl.optimisers.flat_adam`; `train_runs` decides)."""
+        self._flat_optimizer, self._algorithm_given = flat_optimizer, algorithm is not None
         env = envs.as_env(env) if env is not None else None  # a user's gymnasium env or constructor
         self.env = env if env is not None else envs.make(config.env, **config.env_kwargs)  # built once
         validate_config(config, self.env)
@@ -106,6 +109,15 @@ class Trainer:
         self.optimiser: Optimiser = make_optimiser(
             settings, self.policy, n_updates=self.n_iterations, batch_size=self.batch_size, flat=flat_optimizer
         )
+
+    @functools.cached_property
+    def program_key(self) -> str | None:
+        """What this trainer's programs are a function of, as plain data (`programs.describe`): its
+        config, optimiser layout and env object; None where it runs code given as an object (an
+        algorithm, or an env of a user's class), whose programs are then never kept on disk."""
+        if self._algorithm_given:
+            return None
+        return programs.key_of(self.config, self._flat_optimizer, self.env)
 
     def init(self, key) -> RunnerState:
         k_pi, k_v, k_env, key = jax.random.split(key, 4)

@@ -1,0 +1,120 @@
+"""Lowered programs kept on disk (`rewardrisk.training.programs`): a program is traced once per key and
+argument signature, read back bit for bit the same, and never kept for what is not plain data."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_trading import minute_csv
+
+from rewardrisk import envs
+from rewardrisk.training import Trainer, paper_config, programs
+
+
+@pytest.fixture
+def kept(tmp_path, monkeypatch):
+    """A fresh programs directory for the test (JAX's cache directory setting, restored after)."""
+    monkeypatch.delenv("MUTANT_UNDER_TEST", raising=False)
+    monkeypatch.delenv(programs.SWITCH, raising=False)
+    before = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "jax"))
+    yield tmp_path / "jax-programs"
+    jax.config.update("jax_compilation_cache_dir", before)
+
+
+class State(dataclasses.dataclass(frozen=True)(type("Base", (), {}))):  # not this package's: undescribable
+    pass
+
+
+def test_describe_is_the_data_and_refuses_code(tmp_path):
+    bandit = envs.make("bandit")
+    assert programs.describe(bandit) == programs.describe(envs.make("bandit"))
+    assert programs.describe(envs.make("bridge")) != programs.describe(envs.make("bridge", absorbing_termination=True))
+    # a price file rewritten under the same name is another env: an env is described by its data
+    minute_csv(tmp_path / "p.csv", days=("2020-03-02", "2020-03-03", "2020-03-04"), bars=70, seed=0)
+    before = programs.describe(envs.make(f"trading:{tmp_path / 'p.csv'}", validation_per_month=0))
+    minute_csv(tmp_path / "p.csv", days=("2020-03-02", "2020-03-03", "2020-03-04"), bars=70, seed=1)
+    assert programs.describe(envs.make(f"trading:{tmp_path / 'p.csv'}", validation_per_month=0)) != before
+    a = np.arange(4.0)
+    assert programs.describe(a) != programs.describe(a + 1e-9)  # arrays by their bytes
+    assert programs.describe(a) != programs.describe(a.astype(np.float32))
+    assert programs.describe({"b": 1, "a": (1.0, "x")}) == programs.describe({"a": (1.0, "x"), "b": 1})
+    for code in (lambda x: x, State(), object()):
+        with pytest.raises(programs.Undescribable):
+            programs.describe(code)
+    assert programs.key_of(bandit, lambda x: x) is None
+
+
+def counted(calls):
+    def f(x, tree):
+        calls.append(1)  # runs only while tracing
+        return {"y": jnp.sin(x) * tree["scale"] + tree["shift"][0]}
+
+    return f
+
+
+def test_a_kept_program_is_traced_once_and_read_back_the_same(kept):
+    x = jnp.linspace(0.0, 1.0, 5)
+    tree = {"scale": jnp.float32(2.0), "shift": (jnp.ones(5),)}
+    calls = []
+    first = programs.CachedProgram(counted(calls), "test-key", "test")(x, tree)
+    assert len(calls) == 1 and len(list(kept.glob(f"test-*{programs.SUFFIX}"))) == 1
+    again = programs.CachedProgram(counted(calls), "test-key", "test")  # as a new process would
+    out = again(x, tree)
+    assert len(calls) == 1  # read from disk, not traced
+    np.testing.assert_array_equal(np.asarray(out["y"]), np.asarray(first["y"]))
+    again(x[:3], {"scale": jnp.float32(2.0), "shift": (jnp.ones(3),)})  # another signature: traced and kept
+    assert len(calls) == 2 and len(list(kept.glob(f"test-*{programs.SUFFIX}"))) == 2
+    programs.CachedProgram(counted(calls), "other-key", "test")(x, tree)  # another key: traced
+    assert len(calls) == 3
+
+
+def test_a_damaged_file_is_traced_again_and_replaced(kept):
+    x = jnp.arange(3.0)
+    tree = {"scale": jnp.float32(1.0), "shift": (jnp.zeros(3),)}
+    calls = []
+    programs.CachedProgram(counted(calls), "k", "test")(x, tree)
+    (path,) = kept.glob(f"test-*{programs.SUFFIX}")
+    path.write_bytes(b'{"types": []}\nnot a program')
+    out = programs.CachedProgram(counted(calls), "k", "test")(x, tree)
+    assert len(calls) == 2 and path.read_bytes() != b'{"types": []}\nnot a program'
+    np.testing.assert_allclose(np.asarray(out["y"]), np.sin(np.arange(3.0)), rtol=1e-6)
+    path.write_bytes(b'{"types": ["os:system"]}\n')  # a file may only name this package's (and optax's) types
+    programs.CachedProgram(counted(calls), "k", "test")(x, tree)
+    assert len(calls) == 3
+
+
+def test_nothing_is_kept_without_a_key_a_cache_or_under_a_mutant(kept, monkeypatch):
+    x, tree = jnp.arange(3.0), {"scale": jnp.float32(1.0), "shift": (jnp.zeros(3),)}
+    calls = []
+    programs.CachedProgram(counted(calls), None, "test")(x, tree)
+    monkeypatch.setenv(programs.SWITCH, "0")
+    programs.CachedProgram(counted(calls), "k", "test")(x, tree)
+    monkeypatch.delenv(programs.SWITCH)
+    monkeypatch.setenv("MUTANT_UNDER_TEST", "rewardrisk.x__mutmut_1")
+    programs.CachedProgram(counted(calls), "k", "test")(x, tree)
+    assert len(calls) == 3 and not kept.exists()
+
+
+def test_a_trainer_is_keyed_by_its_data_and_a_given_algorithm_is_not_kept(kept):
+    from rewardrisk.rl import get_algorithm
+    from rewardrisk.training.engines import CompiledRuns
+
+    config = paper_config("bandit", "rmad-ppo", total_steps=800, batch_size=400)
+    assert Trainer(config).program_key == Trainer(config).program_key
+    assert Trainer(config).program_key != Trainer(config.with_overrides({"ppo": {"learning_rate": 1e-4}})).program_key
+    assert Trainer(config).program_key != Trainer(config, flat_optimizer=True).program_key
+    assert Trainer(config, algorithm=get_algorithm("rmad-ppo")).program_key is None
+    engine = CompiledRuns(Trainer(config), 1)
+    state = engine.init(np.arange(2))
+    levels = jnp.asarray([0.1, 0.4], jnp.float32)
+    first = engine.chunk_program(2)(state, levels)
+    second = CompiledRuns(Trainer(config), 1).chunk_program(2)(state, levels)  # read back
+    assert {p.name.split("-")[0] for p in kept.iterdir()} == {"init", "chunk"}
+    for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(second)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    plain = jax.jit(jax.vmap(lambda s, lv: Trainer(config).run(s, lv, 2)))(state, levels)
+    for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(plain)):  # the kept program is the program
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
