@@ -69,6 +69,10 @@ def test_a_kept_program_is_traced_once_and_read_back_the_same(kept):
     assert len(calls) == 2 and len(list(kept.glob(f"test-*{programs.SUFFIX}"))) == 2
     programs.CachedProgram(counted(calls), "other-key", "test")(x, tree)  # another key: traced
     assert len(calls) == 3
+    second = jax.devices()[1]  # one lowered program serves every device, each compiled where its inputs are
+    moved = programs.CachedProgram(counted(calls), "test-key", "test")(*jax.device_put((x, tree), second))
+    assert len(calls) == 3 and moved["y"].devices() == {second}
+    np.testing.assert_array_equal(np.asarray(moved["y"]), np.asarray(first["y"]))
 
 
 def test_a_damaged_file_is_traced_again_and_replaced(kept):

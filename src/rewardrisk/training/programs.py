@@ -10,7 +10,7 @@ command's time. `CachedProgram(fn, key)` is `jax.jit(fn)` that keeps each lowere
   only (numbers, text, arrays by their bytes, and this package's dataclasses and env objects
   by their fields). Anything else (a user's env class, a function) cannot be described, and
   the program is then an ordinary jit;
-- the arguments' tree, shapes, dtypes and devices;
+- the arguments' tree, shapes and dtypes;
 - a digest of this package's source, the versions of jax, jaxlib, optax and numpy, and the
   configuration flags that change tracing.
 
@@ -116,12 +116,10 @@ def programs_dir() -> Path | None:
 
 
 def _signature(args) -> str:
+    """The arguments' tree, shapes and dtypes (not their devices: one lowered program serves
+    every device, compiled for each as `jax.jit` compiles it)."""
     leaves, tree = jax.tree.flatten(args)
-    avals = []
-    for leaf in leaves:
-        aval = jax.typeof(leaf)
-        devices = sorted(d.id for d in leaf.devices()) if isinstance(leaf, jax.Array) else None
-        avals.append(f"{aval.str_short()}:{getattr(aval, 'weak_type', False)}:{devices}")
+    avals = [f"{jax.typeof(leaf).str_short()}:{getattr(jax.typeof(leaf), 'weak_type', False)}" for leaf in leaves]
     return f"{tree}|{';'.join(avals)}"
 
 
