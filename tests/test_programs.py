@@ -122,3 +122,10 @@ def test_a_trainer_is_keyed_by_its_data_and_a_given_algorithm_is_not_kept(kept):
     plain = jax.jit(jax.vmap(lambda s, lv: Trainer(config).run(s, lv, 2)))(state, levels)
     for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(plain)):  # the kept program is the program
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_an_error_while_tracing_is_the_functions_own(kept):
+    """A program that fails to trace is not kept, and its error reaches the caller as jax.jit raises it."""
+    with pytest.raises(TypeError, match="dot_general requires contracting dimensions to have the same shape"):
+        programs.CachedProgram(lambda a, b: a @ b, "k", "test")(jnp.ones(3), jnp.ones(4))
+    assert not kept.exists() or not list(kept.glob(f"*{programs.SUFFIX}"))

@@ -205,7 +205,7 @@ class CachedProgram:
                     return self._jit
                 _register(kinds)
                 blob = exported.serialize()
-            except (ValueError, TypeError, NotImplementedError, ImportError):  # not exportable: jitted as it is
+            except Exception:  # not exportable (or a bug, which the jit then raises as it would): jitted
                 return self._jit
             header = json.dumps({"types": sorted(f"{k.__module__}:{k.__qualname__}" for k in kinds)})
             data = header.encode() + b"\n" + bytes(blob)
