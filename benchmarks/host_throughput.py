@@ -41,17 +41,25 @@ def raw_seconds(env, vec, n_vector_steps, rng):
     return time.perf_counter() - start
 
 
-def config_for(name, n_envs, mode, steps):
+def config_for(name, n_envs, mode, steps, normalize_obs=False):
     batch = 500 * n_envs if n_envs > 1 else 2000
-    return paper_config(name, "rmad-ppo", total_steps=steps, batch_size=batch, n_envs=n_envs, vectorization=mode)
+    return paper_config(
+        name,
+        "rmad-ppo",
+        total_steps=steps,
+        batch_size=batch,
+        n_envs=n_envs,
+        vectorization=mode,
+        normalize_obs=normalize_obs,
+    )
 
 
-def steady_rates(name, n_envs, mode, repeats=5):
+def steady_rates(name, n_envs, mode, repeats=5, normalize_obs=False):
     """(raw, ours) steps/s, medians of `repeats` turns in one process: a batch of raw steps of a
     second vector of the same wrapped envs, then one training iteration (rollout and update) of
     the same number of steps, after the first, compiling, iteration. Taking turns keeps a
     machine's drift in speed out of the ratio."""
-    config = config_for(name, n_envs, mode, 10**9)
+    config = config_for(name, n_envs, mode, 10**9, normalize_obs)
     trainer = Trainer(config)
     update = jax.jit(trainer.update)
     state = trainer.init(jax.random.PRNGKey(0))
@@ -123,6 +131,7 @@ def main():
     parser.add_argument("--no-sb3", action="store_true")
     parser.add_argument("--steady-only", action="store_true", help="raw and steady rates only, no end-to-end runs")
     parser.add_argument("--envs", type=int, nargs="*", help="only these vector sizes (default 1, 2, 8)")
+    parser.add_argument("--normalize-obs", action="store_true", help="steady rates with observation normalisation")
     args = parser.parse_args()
     rows = []
     for n_envs, mode in SETTINGS:
@@ -132,7 +141,7 @@ def main():
             "envs": n_envs,
             "mode": mode,
         }
-        row["raw"], row["ours"] = steady_rates(args.env, n_envs, mode)
+        row["raw"], row["ours"] = steady_rates(args.env, n_envs, mode, normalize_obs=args.normalize_obs)
         row["overhead"] = 1 - row["ours"] / row["raw"]
         if not args.steady_only:
             row["ours_e2e_s"] = ours_e2e(args.env, n_envs, mode, args.steps)
