@@ -24,8 +24,9 @@ def kept(tmp_path, monkeypatch):
     jax.config.update("jax_compilation_cache_dir", before)
 
 
-class State(dataclasses.dataclass(frozen=True)(type("Base", (), {}))):  # not this package's: undescribable
-    pass
+@dataclasses.dataclass(frozen=True)
+class State:  # a dataclass of another module than this package's: undescribable
+    x: int = 0
 
 
 def test_describe_is_the_data_and_refuses_code(tmp_path):

@@ -4,8 +4,8 @@ The segment's sampling noise is drawn in one compiled call, from the keys the
 `lax.scan` rollout splits; each vector step's policy step (action, log-probability,
 critic values) is then the networks' numpy forward pass, which costs a fraction of
 a jit call's dispatch (docs/benchmarks.md §7). The envs step in this process
-(`SyncVectorEnv`) or in subprocesses (`AsyncVectorEnv`). A segment comes back as the very `Transition`
-the `lax.scan` rollout builds, so occupancy weights, advantages and the PPO/TRPO
+(`SyncVectorEnv`) or in subprocesses (`AsyncVectorEnv`). A segment comes back as
+the very `Transition` the `lax.scan` rollout builds, so occupancy weights, advantages and the PPO/TRPO
 update are shared. Beyond it the host path reports *cuts*: an env's own
 truncation before the horizon, bootstrapped from the critic's value of the final
 observation (a truncation is not a termination, docs/math.md §5.1).
@@ -66,11 +66,17 @@ def normalise_obs(norm: ObsNorm | None, obs) -> np.ndarray:
     return np.clip(scaled, -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
 
-def env_action(action_space, action) -> np.ndarray:
-    """A policy's action as a gymnasium env takes it: clipped to a Box's bounds, or an integer."""
+def action_bounds(action_space: Box) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(action_space.low, np.float32), np.asarray(action_space.high, np.float32)
+
+
+def env_action(action_space, action, bounds=None) -> np.ndarray:
+    """A policy's action as a gymnasium env takes it: clipped to a Box's bounds (`bounds`: its
+    `action_bounds`, converted once by a caller that steps often), or an integer."""
     if not isinstance(action_space, Box):
         return np.asarray(action).astype(np.int64)
-    return np.clip(action, np.asarray(action_space.low), np.asarray(action_space.high)).astype(np.float32)
+    low, high = bounds if bounds is not None else action_bounds(action_space)
+    return np.clip(action, low, high).astype(np.float32, copy=False)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 2, 3))
@@ -116,8 +122,7 @@ class HostRollout:
         space = env.action_space
         self._continuous = isinstance(space, Box)
         self._n_act = space.shape[0] if isinstance(space, Box) else 1
-        if isinstance(space, Box):  # the bounds once, not converted every step
-            self._low, self._high = np.asarray(space.low, np.float32), np.asarray(space.high, np.float32)
+        self._bounds = action_bounds(space) if isinstance(space, Box) else None  # once, not every step
         self._values = jax.jit(critic)
 
     def init_state(self, key) -> ObsNorm | None:
@@ -142,11 +147,6 @@ class HostRollout:
         flat = action.reshape(obs.shape[0], -1).astype(np.float32)
         log_prob = self.policy.log_prob(dist, action, np)[:, None]
         return np.concatenate([flat, log_prob, critic(critic_params, obs, np)], axis=-1, dtype=np.float32)
-
-    def _env_action(self, action) -> np.ndarray:
-        if not self._continuous:
-            return action.astype(np.int64)
-        return np.clip(action, self._low, self._high)
 
     def _observe_raw(self, raw):
         if self.norm is not None:
@@ -179,7 +179,9 @@ class HostRollout:
             obs = self.observation()
             packed = self._act(policy_np, critic_np, obs, noise[i])
             action = packed[:, :n_act] if self._continuous else packed[:, 0]
-            raw, reward, terminated, truncated, info = self.vec.step(self._env_action(action))
+            raw, reward, terminated, truncated, info = self.vec.step(
+                env_action(self.env.action_space, action, self._bounds)
+            )
             truncated = truncated & ~terminated
             if truncated.any():
                 cut = truncated & (self.time + 1 < T)

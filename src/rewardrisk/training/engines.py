@@ -70,6 +70,7 @@ class CompiledRuns:
     def __init__(self, trainer: Trainer, devices: int | None):
         self.trainer, self.devices = trainer, devices
         self._chunks: dict[int, Callable] = {}
+        self._init = CachedProgram(jax.vmap(trainer.init), trainer.program_key, "init")  # one per engine
 
     def groups(self, n_runs: int) -> list[np.ndarray]:
         return [np.arange(n_runs)]
@@ -79,9 +80,7 @@ class CompiledRuns:
 
     def init(self, seeds, *, compiled: bool = True) -> RunnerState:
         """Fresh states [runs, ...]; `compiled=False` builds the template a checkpoint restores into."""
-        init = jax.vmap(self.trainer.init)
-        if compiled:
-            init = CachedProgram(init, self.trainer.program_key, "init")
+        init = self._init if compiled else jax.vmap(self.trainer.init)
         return init(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
 
     def warm_start(self, state, init_params, n_runs) -> RunnerState:

@@ -119,8 +119,8 @@ def _signature(args) -> str:
     """The arguments' tree, shapes and dtypes (not their devices: one lowered program serves
     every device, compiled for each as `jax.jit` compiles it)."""
     leaves, tree = jax.tree.flatten(args)
-    avals = [f"{jax.typeof(leaf).str_short()}:{getattr(jax.typeof(leaf), 'weak_type', False)}" for leaf in leaves]
-    return f"{tree}|{';'.join(avals)}"
+    avals = [jax.typeof(leaf) for leaf in leaves]
+    return f"{tree}|" + ";".join(f"{a.str_short()}:{getattr(a, 'weak_type', False)}" for a in avals)
 
 
 def _node_types(trees) -> set[type]:
