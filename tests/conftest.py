@@ -46,16 +46,26 @@ jax.config.update("jax_num_cpu_devices", 2)
 os.environ["REWARDRISK_DEVICES"] = "1"
 
 
-# The default suite compiles with XLA's backend optimisation off: compiling is most of its time, and
-# what it checks is what the programs compute, not how fast (about 60 s of its 7 min). The slow suite,
-# which CI runs too, compiles as users' programs do. Set before any backend starts; the workers and
-# the CLI subprocesses that tests start inherit it, so every process of a session compiles alike.
-FAST_COMPILE = "--xla_backend_optimization_level=0"
+# The default suite compiles fast: XLA's backend optimisation off and its older CPU code generator
+# (the loop emitters, not the fusion emitters). Compiling is most of its time, and what it checks is
+# what the programs compute, not how fast: together they take its 8 min to 6 on this machine. The
+# slow suite, which CI runs too, compiles as users' programs do. Set before any backend starts; the
+# workers and the CLI subprocesses that tests start inherit it, so every process of a session
+# compiles alike. One difference is tested: the older generator rounds a block of 2 runs and one of
+# 3 differently in the last bit, so runs split over devices are bitwise equal only as users compile
+# (the `compiled_as_users` fixture below).
+FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
 
 
 def pytest_configure(config):
     if config.option.markexpr == "not slow" and FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+
+
+@pytest.fixture
+def compiled_as_users() -> bool:
+    """Whether this session compiles as users' programs do (False under FAST_COMPILE)."""
+    return FAST_COMPILE not in os.environ.get("XLA_FLAGS", "")
 
 
 def _session_owns_cache() -> bool:

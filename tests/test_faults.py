@@ -142,6 +142,7 @@ def sweep_seconds(tmp_path) -> float:
 # --- signals and kills --------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # 4 subprocess sweeps; the default suite stops a sweep (SIGINT) and a train (SIGTERM)
 def test_sigint_sigterm_and_sigkill_in_turn_then_resume_equals_an_uninterrupted_sweep(tmp_path, reference):
     """One of each signal at a known point (random moments: the slow suite's 10 SIGINT/SIGTERM and 20
     SIGKILL): in the first group's training, in the second's, and while the second writes its runs."""
@@ -231,9 +232,9 @@ def test_train_interrupted_then_resumed_says_so_and_equals_an_uninterrupted_trai
     started(proc)
     while not (cut / "training.npz").exists():
         time.sleep(0.01)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGTERM)  # as a scheduler stops a job (Ctrl-C: the test above)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and err.strip().splitlines()[-1] == INTERRUPTED, err
+    assert proc.returncode in (130, 143) and err.strip().splitlines()[-1] == INTERRUPTED, err
     capsys.readouterr()
     assert main([*TRAIN, "--out", str(cut)]) == 0
     said = capsys.readouterr().err  # stopped mid-training, or after it, before the evaluation

@@ -120,6 +120,7 @@ def mean_semi_deviation(r, w, c):
     return J[..., 0] - c * jnp.sqrt(jnp.sum(w * jnp.maximum(J - r, 0.0) ** 2, axis=-1))
 
 
+@pytest.mark.slow  # a learning check; a custom objective's R~ is the closed form's in test_objectives
 def test_a_custom_objective_trains_like_its_closed_form():
     """The user's measure gets R~ by autodiff; the library's Mean-sqrt-Semi-Volatility has the same
     measure in closed form. Trained with the same seeds they agree step by step, and both reach

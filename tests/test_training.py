@@ -2,6 +2,7 @@
 checkpoints and resume; evaluation; the occupancy sampler; the train/optimum CLI."""
 
 import dataclasses
+import functools
 import json
 
 import jax
@@ -93,6 +94,7 @@ def test_rcvar_offset_shifts_the_advantages_by_rho_alone():
     np.testing.assert_allclose(normalise(np.asarray(a_on)), normalise(np.asarray(a_off)), rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.slow  # resuming bitwise is the default suite's in the test below, and the CLI's in test_faults
 def test_resume_after_interruption_equals_uninterrupted(tmp_path, monkeypatch):
     config = paper_config("bandit", "rcvar-ppo", total_steps=8000)
     full = train(config, [0.5], seeds=[0, 1], progress=False, chunks=4)
@@ -116,10 +118,22 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, monkeypatch):
         train(config, [0.6], seeds=[0, 1], progress=False, chunks=4, checkpoint_dir=tmp_path)
 
 
-def test_a_run_is_the_same_alone_in_a_grid_in_any_chunks_and_on_two_devices(tmp_path, monkeypatch):
+def test_a_run_is_the_same_alone_in_a_grid_in_any_chunks_and_on_two_devices(tmp_path, monkeypatch, compiled_as_users):
     """3 runs (levels) trained by one program equal each alone, in 2 chunks or 5, and spread over 2 CPU
     devices (blocks of 2, the last padded), interrupted and resumed from a checkpoint: every metric
-    and parameter bitwise, but a run alone: its Adam sums the gradient norm in another order (1e-5)."""
+    and parameter bitwise, but a run alone: its Adam sums the gradient norm in another order (1e-5).
+    Over devices bitwise as users compile; to 1e-5 (a run alone's tolerance) under the default suite's fast
+    compile (tests/conftest.py), whose older code generator rounds blocks of 2 and 3 runs apart."""
+    runs_alone_in_a_grid_in_chunks_and_on_two_devices(tmp_path, monkeypatch, exact=compiled_as_users)
+
+
+@pytest.mark.slow  # the same, compiled as users compile: bitwise over devices
+def test_runs_on_two_devices_are_bitwise_those_on_one_as_users_compile(tmp_path, monkeypatch, compiled_as_users):
+    assert compiled_as_users
+    runs_alone_in_a_grid_in_chunks_and_on_two_devices(tmp_path, monkeypatch, exact=True)
+
+
+def runs_alone_in_a_grid_in_chunks_and_on_two_devices(tmp_path, monkeypatch, exact: bool):
     from rewardrisk.training.devices import training_devices
 
     assert jax.local_device_count() == 2  # tests/conftest.py splits the CPU in two
@@ -150,9 +164,12 @@ def test_a_run_is_the_same_alone_in_a_grid_in_any_chunks_and_on_two_devices(tmp_
     monkeypatch.setattr(checkpoint, "save_training", original)
     two = train(config, levels, seeds=[0], progress=False, chunks=2, devices=2, checkpoint_dir=tmp_path)
     assert set(one.metrics) == set(two.metrics)
+    same = (
+        np.testing.assert_array_equal if exact else functools.partial(np.testing.assert_allclose, rtol=1e-5, atol=1e-6)
+    )
     for k in one.metrics:
-        np.testing.assert_array_equal(one.metrics[k], two.metrics[k])
-    jax.tree.map(np.testing.assert_array_equal, one.state, two.state)
+        same(one.metrics[k], two.metrics[k])
+    jax.tree.map(same, one.state, two.state)
     with pytest.raises(RewardRiskError, match="devices must be >= 1"):
         train(config, [0.58], seeds=[0], progress=False, devices=0)
 
