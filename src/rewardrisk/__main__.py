@@ -1,7 +1,5 @@
 """`python -m rewardrisk`: the command line, as the `rewardrisk` script runs it."""
 
-import sys
+from rewardrisk.cli import run
 
-from rewardrisk.cli import main
-
-sys.exit(main())
+run()

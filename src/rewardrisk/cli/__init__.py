@@ -6,7 +6,12 @@ stderr and exits with status 2; nothing is written.
 
 from __future__ import annotations
 
+import atexit
+import os
+import sys
+import threading
 import warnings
+from typing import NoReturn
 
 import click
 
@@ -14,7 +19,7 @@ from rewardrisk.cli import measure, training  # noqa: F401  (register their comm
 from rewardrisk.cli.app import EXIT_USAGE, cli
 from rewardrisk.errors import CoherenceWarning, RewardRiskError
 
-__all__ = ["cli", "main"]
+__all__ = ["cli", "main", "run"]
 
 
 def main(argv=None) -> int:
@@ -44,6 +49,24 @@ def main(argv=None) -> int:
         click.echo(f"error: {where}{err.strerror or err}", err=True)
         return EXIT_USAGE
     return 0
+
+
+def run() -> NoReturn:
+    """The `rewardrisk` script and `python -m rewardrisk`: `main`, then the process ends at once.
+    Once a command has written and flushed everything, the interpreter's own teardown (freeing
+    JAX's and XLA's objects one by one) takes 0.5-0.7 s here, as long as a short command's
+    training; it is skipped when no other thread is running. What registered itself to run at
+    exit still runs first (Ray's shutdown, multiprocessing's and logging's cleanups)."""
+    code = main()
+    if threading.active_count() == 1:
+        atexit._run_exitfuncs()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a reader that has gone (`| head`), a closed stream
+                pass
+        os._exit(code)
+    sys.exit(code)
 
 
 _shown: set[str] = set()

@@ -1,7 +1,5 @@
 """`python -m rewardrisk.cli`, the same as `rewardrisk`."""
 
-import sys
+from rewardrisk.cli import run
 
-from rewardrisk.cli import main
-
-sys.exit(main())
+run()

@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 from rewardrisk.evaluation import tabular
+from rewardrisk.training import programs
 
 
 def exact_evaluations(env, policy, policy_params, objectives) -> list[dict]:
@@ -24,8 +25,13 @@ def exact_evaluations(env, policy, policy_params, objectives) -> list[dict]:
     n_runs = len(objectives)
     rows: list[dict] = [{} for _ in range(n_runs)]
     if env.has_closed_form:
-        obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
-        actions = np.asarray(jax.vmap(lambda p: policy.mode(policy.distribution(p, obs))[0])(policy_params))
+
+        def mode_actions(stacked_params):  # at the one observation the env ever shows, in one compiled call
+            obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
+            return jax.vmap(lambda p: policy.mode(policy.distribution(p, obs))[0])(stacked_params)
+
+        program = programs.CachedProgram(mode_actions, programs.key_of(env, policy), "closed-form-actions")
+        actions = np.asarray(program(policy_params))
         for row, action, objective in zip(rows, actions, objectives):
             action = float(np.clip(action, env.action_space.low, env.action_space.high))
             row["exact_objective"] = float(env.closed_form(action, objective))

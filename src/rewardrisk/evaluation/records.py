@@ -77,16 +77,18 @@ def start_actions(env, policy, policy_params, seed: int, n_starts: int = 256) ->
     """Per run, the deterministic policy's mean |action| at `n_starts` start states: the bandit's one
     action (its observation never changes), a Point Reacher's speed as it sets off (from farther than
     2 from 0, where a fixed-speed policy moves at its full speed)."""
-    obs, _ = env.evaluation_starts(jax.random.PRNGKey(seed), n_starts)
     low, high = env.action_space.low, env.action_space.high
 
-    def mean_action(params):
-        actions = jax.vmap(lambda x: policy.mode(policy.distribution(params, x)))(obs)
-        return jnp.mean(jnp.abs(jnp.clip(actions, low, high)))
+    def mean_actions(stacked_params):  # the starts drawn inside the program: one compiled call
+        obs, _ = env.evaluation_starts(jax.random.PRNGKey(seed), n_starts)
 
-    program = programs.CachedProgram(
-        jax.vmap(mean_action), programs.key_of(env, policy, seed, n_starts), "start-actions"
-    )
+        def mean_action(params):
+            actions = jax.vmap(lambda x: policy.mode(policy.distribution(params, x)))(obs)
+            return jnp.mean(jnp.abs(jnp.clip(actions, low, high)))
+
+        return jax.vmap(mean_action)(stacked_params)
+
+    program = programs.CachedProgram(mean_actions, programs.key_of(env, policy, seed, n_starts), "start-actions")
     return [float(v) for v in np.asarray(program(policy_params))]
 
 
