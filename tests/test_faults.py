@@ -234,7 +234,7 @@ def test_train_interrupted_then_resumed_says_so_and_equals_an_uninterrupted_trai
         time.sleep(0.01)
     proc.send_signal(signal.SIGTERM)  # as a scheduler stops a job (Ctrl-C: the test above)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode in (130, 143) and err.strip().splitlines()[-1] == INTERRUPTED, err
+    assert proc.returncode == 143 and err.strip().splitlines()[-1] == INTERRUPTED, err  # 128 + SIGTERM
     capsys.readouterr()
     assert main([*TRAIN, "--out", str(cut)]) == 0
     said = capsys.readouterr().err  # stopped mid-training, or after it, before the evaluation

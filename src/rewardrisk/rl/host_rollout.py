@@ -5,8 +5,8 @@ The segment's sampling noise is drawn in one compiled call, from the keys the
 critic values) is then the networks' numpy forward pass, which costs a fraction of
 a jit call's dispatch (docs/benchmarks.md §7). The envs step in this process
 (`SyncVectorEnv`) or in subprocesses (`AsyncVectorEnv`). A segment comes back as
-the very `Transition` the `lax.scan` rollout builds, so occupancy weights, advantages and the PPO/TRPO
-update are shared. Beyond it the host path reports *cuts*: an env's own
+the very `Transition` the `lax.scan` rollout builds, so occupancy weights,
+advantages and the PPO/TRPO update are shared. Beyond it the host path reports *cuts*: an env's own
 truncation before the horizon, bootstrapped from the critic's value of the final
 observation (a truncation is not a termination, docs/math.md §5.1).
 
