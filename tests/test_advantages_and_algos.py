@@ -288,6 +288,7 @@ def test_check_levels_refuses_what_an_algorithm_does_not_take():
             get_algorithm("rcvar-ppo").check_levels(empty)
     levels = get_algorithm("rcvar-ppo").check_levels([1, 0.5])
     assert levels.dtype == np.float64 and levels.tolist() == [1.0, 0.5]
+    assert get_algorithm("rcvar-ppo").check_levels([1]).dtype == np.float64  # integers too
     with pytest.raises(RewardRiskError, match=r"alpha must lie in \(0, 1\]"):
         get_algorithm("rcvar-trpo").check_levels([0.5, 1.5])
     with pytest.raises(RewardRiskError, match="beta must be >= 0"):
@@ -314,3 +315,10 @@ def test_one_level_parser_for_the_cli_the_agent_and_configs():
         rmad.levels(lam="high")
     with pytest.raises(RewardRiskError, match=r"lam must be >= 0"):
         rmad.levels(lam=[0.1, -1.0])
+    with pytest.raises(RewardRiskError, match=r"^algorithm rmad-ppo takes --lam, not --alpha, --beta$"):
+        rmad.levels(alpha=0.5, beta=[1.0], spelling="--{}")
+    for bad in ((v for v in (0.1,)), [True], [0.2, "x"], [0.2, None]):  # no length; a bool; not numbers
+        with pytest.raises(RewardRiskError, match=r"^lam must be a number or a list of numbers, got"):
+            rmad.levels(lam=bad)
+    assert rmad.levels(lam=np.array([0.5, 0.25], np.float32)) == (0.5, 0.25)  # numpy numbers are numbers
+    assert rmad.levels(lam=0) == (0.0,) and isinstance(rmad.levels(lam=0)[0], float)

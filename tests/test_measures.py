@@ -172,3 +172,13 @@ def test_lam_above_half_warns():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         m.mean_rmad(R4, U4, 0.5)
+
+
+def test_discounted_returns_of_one_episode_of_a_batch_and_of_a_grid_keep_the_rewards_float_type():
+    one = m.discounted_returns(jnp.array([1.0, 2.0, 4.0]), 0.5)
+    assert float(one) == pytest.approx(1 + 1 + 1)
+    grid = np.arange(24.0).reshape(2, 3, 4)
+    expected = np.sum(grid * 0.9 ** np.arange(4), -1)
+    np.testing.assert_allclose(m.discounted_returns(jnp.asarray(grid), 0.9), expected, rtol=1e-6)
+    with jax.enable_x64(True):
+        assert m.discounted_returns(jnp.ones((2, 3), jnp.float32), 0.9).dtype == jnp.float32

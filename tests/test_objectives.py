@@ -191,3 +191,41 @@ def test_an_objective_from_a_policys_measures_is_its_value(objective):
     assert np.asarray(objective.from_measures(measures)) == pytest.approx(np.asarray(objective.value(r, w)), abs=1e-6)
     assert o.MeanSqrtSemiVolatility(beta=0.5).from_measures(measures) is None  # needs the semi-volatility
     assert o.RCVaR(alpha=0.5).from_measures(measures) is None  # an alpha the measures lack
+
+
+def test_custom_transform_at_rewards_outside_the_sample_and_of_a_rollouts_shape():
+    r, w = sample(6)
+    custom, closed = o.Custom(m.mean_rmad, (0.3,)), o.MeanRMAD(0.3)
+    at = jnp.array([[-3.0, 0.1], [2.5, 0.7]])  # [T, E], none of them in the sample
+    np.testing.assert_allclose(
+        custom.transform(at, custom.stats(r, w)), closed.transform(at, closed.stats(r, w)), atol=1e-12
+    )
+
+
+def test_safe_inverse_is_zero_with_a_zero_gradient_at_zero():
+    from rewardrisk.risk.objectives import _safe_inverse
+
+    np.testing.assert_array_equal(np.asarray(_safe_inverse(jnp.array([0.0, 0.5, 4.0]))), [0.0, 2.0, 0.25])
+    grad = jax.vmap(jax.grad(_safe_inverse))(jnp.array([0.0, 0.5]))
+    np.testing.assert_array_equal(np.asarray(grad), [0.0, -4.0])  # finite at 0, where 1/x is not
+
+
+def test_objectives_from_reported_measures_are_floats_and_rcvar_needs_its_level():
+    measures = {"J": [1, 2], "rmad": [1, 0], "volatility": [4, 1], "rcvar": {0.25: [0, 1]}}
+    for obj, expected in [
+        (o.Neutral(), [1.0, 2.0]),
+        (o.MeanRMAD(0.5), [0.5, 2.0]),
+        (o.MeanVolatility(0.5), [-1.0, 1.5]),
+        (o.MeanSqrtVolatility(0.5), [0.0, 1.5]),
+        (o.RCVaR(0.25), [0.0, 1.0]),
+    ]:
+        value = obj.from_measures(measures)
+        assert value.dtype == np.float64 and value.tolist() == expected, obj
+    assert o.RCVaR(0.5).from_measures(measures) is None  # reported at other levels only
+    assert o.RCVaR(0.25).from_measures({"J": [1.0]}) is None
+
+
+def test_a_negative_beta_is_refused_by_name():
+    for cls in (o.MeanVolatility, o.MeanSqrtVolatility):
+        with pytest.raises(RewardRiskError, match="^beta must be >= 0"):
+            cls(beta=-0.1)

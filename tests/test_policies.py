@@ -114,3 +114,48 @@ def test_numpy_critic_is_the_jax_critic():
     values = critic(jax.tree.map(np.asarray, params), obs, np)
     assert values.shape == (5, 3) and values.dtype == np.float32
     np.testing.assert_allclose(values, np.asarray(critic(params, jnp.asarray(obs))), rtol=1e-5, atol=1e-6)
+
+
+def test_the_mode_is_the_gaussians_mean_and_the_categoricals_most_likely_action():
+    gaussian = GaussianPolicy(2)
+    mean = jnp.array([[0.5, -1.0], [2.0, 0.0]])
+    np.testing.assert_array_equal(np.asarray(gaussian.mode((mean, jnp.zeros_like(mean)))), np.asarray(mean))
+    categorical = CategoricalPolicy(3)
+    logits = jnp.log(jnp.array([[[0.2, 0.5, 0.3], [0.6, 0.1, 0.3]], [[0.1, 0.2, 0.7], [0.3, 0.3, 0.4]]]))
+    assert np.asarray(categorical.mode(logits)).tolist() == [[1, 0], [2, 2]]  # over the last axis, batch kept
+
+
+def test_each_kind_of_env_gets_its_rollout():
+    from rewardrisk.envs.base import FunctionalEnv
+    from rewardrisk.envs.host import HostEnv
+    from rewardrisk.rl.host_rollout import HostRollout
+    from rewardrisk.rl.rollout import ScanRollout, rollout_type
+
+    assert rollout_type(FunctionalEnv) is ScanRollout and ScanRollout.compiled
+    assert rollout_type(HostEnv) is HostRollout and not HostRollout.compiled
+
+
+def test_per_state_quantities_reduce_the_action_axis_only_on_a_rollouts_t_e_batch():
+    """On [T, E, A] distributions (a rollout's shape) each quantity is per state, [T, E], by hand."""
+    rng = np.random.default_rng(0)
+    probs = rng.dirichlet(np.ones(3), size=(2, 4))
+    other = rng.dirichlet(np.ones(3), size=(2, 4))
+    categorical = CategoricalPolicy(3)
+    old, new = jnp.log(jnp.asarray(probs)), jnp.log(jnp.asarray(other))
+    np.testing.assert_allclose(categorical.kl(old, new), np.sum(probs * np.log(probs / other), -1), rtol=1e-5)
+    np.testing.assert_allclose(categorical.entropy(old), -np.sum(probs * np.log(probs), -1), rtol=1e-5)
+    noise = jnp.asarray(rng.gumbel(size=(2, 4, 3)))
+    for xp in (jnp, np):
+        drawn = categorical.sample_with(
+            old if xp is jnp else np.log(probs), noise if xp is jnp else np.asarray(noise), xp
+        )
+        assert np.asarray(drawn).tolist() == np.argmax(np.log(probs) + np.asarray(noise), -1).tolist()
+    gaussian = GaussianPolicy(3)
+    m0, m1 = rng.normal(size=(2, 4, 3)), rng.normal(size=(2, 4, 3))
+    s0, s1 = rng.normal(-0.5, 0.2, (2, 4, 3)), rng.normal(-0.5, 0.2, (2, 4, 3))
+    kl = np.sum(s1 - s0 + (np.exp(2 * s0) + (m0 - m1) ** 2) / (2 * np.exp(2 * s1)) - 0.5, -1)
+    np.testing.assert_allclose(
+        gaussian.kl((jnp.asarray(m0), jnp.asarray(s0)), (jnp.asarray(m1), jnp.asarray(s1))), kl, rtol=1e-5
+    )
+    entropy = np.sum(s0 + 0.5 * np.log(2 * np.pi * np.e), -1)
+    np.testing.assert_allclose(gaussian.entropy((jnp.asarray(m0), jnp.asarray(s0))), entropy, rtol=1e-5)

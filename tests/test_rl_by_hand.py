@@ -711,3 +711,308 @@ def test_shuffled_indices_are_uniform_permutations(n):
         assert stats.chisquare(counts).pvalue > 1e-3
     first = np.mean(np.argmax(draws == 0, axis=1) < np.argmax(draws == 1, axis=1))
     assert abs(first - 0.5) < 4 * 0.5 / math.sqrt(3000)
+
+
+# --- the trainer's construction -----------------------------------------------------------------
+
+
+def test_default_n_envs_makes_whole_episodes_per_batch_where_the_horizon_divides_it():
+    from rewardrisk.training.trainer import default_n_envs
+
+    assert default_n_envs(64, 8) == 8 and default_n_envs(64, 64) == 1 and default_n_envs(64, 1) == 64
+    # otherwise the batch's largest power-of-two divisor up to 16
+    assert [default_n_envs(b, h) for b, h in ((64, 5), (10, 20), (12, 5), (7, 7), (9, 2), (48, 100))] == [
+        16,
+        2,
+        4,
+        1,
+        1,
+        16,
+    ]
+
+
+def test_the_policy_follows_the_action_space_and_the_configs_gaussian_settings():
+    from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy
+    from rewardrisk.training import TrainConfig
+    from rewardrisk.training.trainer import make_policy
+
+    config = TrainConfig(env="bandit", algo="ppo", log_std_init=-0.5, trainable_std=False, mean_bias=0.25)
+    assert make_policy(envs.make("bandit"), config) == GaussianPolicy(1, -0.5, False, 0.25)
+    assert make_policy(envs.make("point-reacher"), TrainConfig(env="point-reacher", algo="ppo")) == GaussianPolicy(1)
+    assert make_policy(envs.make("bridge"), TrainConfig(env="bridge", algo="ppo")) == CategoricalPolicy(4)
+
+
+def test_trainer_sizes_its_batch_gamma_and_iterations_from_the_config():
+    from rewardrisk.training import TrainConfig
+
+    bandit = Trainer(TrainConfig(env="bandit", algo="ppo", batch_size=10, n_envs=3, total_steps=95))
+    assert (bandit.n_envs, bandit.n_steps, bandit.batch_size, bandit.n_iterations) == (3, 3, 9, 10)
+    assert bandit.gamma == envs.make("bandit").gamma and bandit.rollout.n_envs == 3
+    few = Trainer(TrainConfig(env="bandit", algo="ppo", batch_size=64, total_steps=10, gamma=0.5))
+    assert (few.n_envs, few.n_steps, few.n_iterations, few.gamma) == (64, 1, 1, 0.5)  # horizon 1: 64 episodes
+    reacher = Trainer(TrainConfig(env="point-reacher", algo="trpo", batch_size=1000, total_steps=5000))
+    horizon = reacher.env.horizon
+    assert reacher.n_envs == (1000 // horizon if 1000 % horizon == 0 else 8) and reacher.n_iterations == 5
+    assert isinstance(reacher.optimiser.config, TRPOConfig) and isinstance(bandit.optimiser.config, PPOConfig)
+    # PPO's learning rate reaches 0 after exactly n_iterations updates of its minibatches (one here)
+    assert bandit.optimiser.n_updates == 10 and bandit.optimiser.batch_size == 9
+    from rewardrisk.rl import get_algorithm
+
+    given = TrainConfig(env="bandit", algo="trpo", optimiser=TRPOConfig())  # valid for its own algo
+    with pytest.raises(RewardRiskError, match="optimiser: ppo takes PPOConfig settings, got TRPOConfig"):
+        Trainer(given, algorithm=get_algorithm("ppo"))
+
+
+def test_trainer_init_draws_each_network_from_its_own_key():
+    from rewardrisk.rl.networks import init_critic
+    from rewardrisk.training import TrainConfig
+
+    trainer = Trainer(TrainConfig(env="bandit", algo="rcvar-ppo", batch_size=8, total_steps=8))
+    key = jax.random.PRNGKey(5)
+    state = trainer.init(key)
+    k_pi, k_v, _, k_next = jax.random.split(key, 4)
+    expected_pi = trainer.policy.init(k_pi, trainer.env.observation_size)
+    expected_vf = init_critic(k_v, trainer.env.observation_size, trainer.algo.n_channels)
+    jax.tree.map(np.testing.assert_array_equal, state.policy_params, expected_pi)
+    jax.tree.map(np.testing.assert_array_equal, state.critic_params, expected_vf)
+    assert state.critic_params[-1]["w"].shape[-1] == trainer.algo.n_channels
+    np.testing.assert_array_equal(np.asarray(state.key), np.asarray(k_next))
+    assert int(state.iteration) == 0 and state.iteration.dtype == jnp.int32 and state.iteration.shape == ()
+    jax.tree.map(
+        np.testing.assert_array_equal,
+        jax.tree.leaves(state.opt_state),
+        jax.tree.leaves(trainer.optimiser.init(expected_pi, expected_vf)),
+    )
+
+
+def test_ppo_optimizer_clips_the_global_norm_then_steps_adam_on_its_schedule():
+    """make_optimizer by hand on given gradients: clip to max_grad_norm, Adam (b1 0.9, b2 0.999,
+    eps 1e-5) at a rate falling linearly to 0 over n_updates * n_epochs * minibatches steps."""
+    cfg = PPOConfig(learning_rate=0.1, n_epochs=2, minibatch_size=3, max_grad_norm=0.5)
+    optimizer = make_optimizer(cfg, n_updates=2, batch_size=7)  # 2 minibatches: 8 steps in all
+    grads = [np.array([30.0, -40.0]), np.array([0.03, 0.04]), np.array([-1e-6, 2e-6])]
+    params = jnp.zeros(2)
+    state = optimizer.init(params)
+    m, v, x = np.zeros(2), np.zeros(2), np.zeros(2)
+    for t, g in enumerate(grads, start=1):
+        updates, state = optimizer.update(jnp.asarray(g), state, params)
+        params = params + updates
+        g = g * min(1.0, 0.5 / np.linalg.norm(g))
+        m, v = 0.9 * m + 0.1 * g, 0.999 * v + 0.001 * g**2
+        rate = 0.1 * (1 - (t - 1) / 8)
+        x = x - rate * (m / (1 - 0.9**t)) / (np.sqrt(v / (1 - 0.999**t)) + 1e-5)
+        np.testing.assert_allclose(np.asarray(params), x, rtol=1e-6, atol=1e-12)  # the rate in float32
+    single = make_optimizer(PPOConfig(learning_rate=0.1, minibatch_size=64), n_updates=1, batch_size=10)
+    state = single.init(jnp.zeros(1))
+    for _ in range(10):  # one minibatch (10 < 64) a step, 10 epochs: the rate is 0 after 10 steps
+        _, state = single.update(jnp.ones(1), state, jnp.zeros(1))
+    assert float(single.update(jnp.ones(1), state, jnp.zeros(1))[0][0]) == 0.0
+
+
+# --- one iteration of the trainer, composed by hand ------------------------------------------------
+
+
+@pytest.fixture
+def x32():
+    """A trainer's programs as users run them: float32 (inside the module's x64)."""
+    with jax.enable_x64(False):
+        yield
+
+
+def _tiny_trainer(algo, **extra):
+    from rewardrisk.training import TrainConfig
+
+    settings = PPOConfig(n_epochs=1, minibatch_size=8) if "ppo" in algo else TRPOConfig(vf_iters=1, minibatch_size=8)
+    return Trainer(TrainConfig(env="bandit", algo=algo, batch_size=8, total_steps=16, optimiser=settings, **extra))
+
+
+@pytest.mark.parametrize("algo, level", [("rmad-ppo", 0.3), ("rcvar-trpo", 0.4)])
+def test_trainer_update_steps_the_optimiser_on_the_batch_its_statistics_make(x32, algo, level):
+    """update = occupancy weights -> the objective's statistics -> GAE -> the optimiser's step on the
+    flattened batch, with the iteration's metrics the measures of that weighted sample."""
+    from rewardrisk.risk import measures as m
+    from rewardrisk.rl.ppo import ppo_update as ppo_step
+    from rewardrisk.rl.trpo import fit_critic
+
+    trainer = _tiny_trainer(algo)
+    state = trainer.init(jax.random.PRNGKey(0))
+    segment, _ = trainer.rollout.collect(
+        state.env, state.policy_params, state.critic_params, jax.random.PRNGKey(1), trainer.n_steps
+    )
+    key = jax.random.PRNGKey(2)
+    new, metrics = jax.jit(trainer.update)(state, segment, level, key)
+
+    t = segment.transitions
+    objective = trainer.objective(level, 0)
+    r, w = t.reward.reshape(-1), jnp.full(8, 1 / 8)  # the bandit: one-step episodes, k = 0 throughout
+    adv, targets, stats = trainer.advantages(objective, t, segment.last_value, r, w, None)
+    batch = Batch(
+        obs=t.obs.reshape(8, -1),
+        action=t.action.reshape(8, -1),
+        log_prob=t.log_prob.reshape(8),
+        advantage=objective.direction_advantage(adv, stats).reshape(8),
+        advantages=adv.reshape(8, -1),
+        targets=targets.reshape(8, -1),
+    )
+    cfg = trainer.optimiser.config
+    if algo == "rmad-ppo":
+        params = {"policy": state.policy_params, "critic": state.critic_params}
+        params, opt_state, info = ppo_step(
+            params, state.opt_state, trainer.optimiser._adam(), trainer.policy, batch, key, cfg
+        )
+        pi, vf = params["policy"], params["critic"]
+    else:
+        k_critic, k_fisher = jax.random.split(key)
+        line_search = lambda ratio, advantages: objective.surrogate(ratio, advantages, stats)  # noqa: E731
+        pi, info = trpo_policy_step(trainer.policy, state.policy_params, batch, cfg, line_search, k_fisher)
+        vf, opt_state, info["value_loss"] = fit_critic(
+            state.critic_params, state.opt_state, trainer.optimiser._adam(), batch.obs, batch.targets, k_critic, cfg
+        )
+    close = lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)  # noqa: E731
+    jax.tree.map(close, (new.policy_params, new.critic_params, new.opt_state), (pi, vf, opt_state))
+    assert not np.allclose(
+        np.asarray(new.policy_params["mlp"][-1]["w"]), np.asarray(state.policy_params["mlp"][-1]["w"])
+    )
+    assert int(new.iteration) == 1
+    jax.tree.map(np.testing.assert_array_equal, new.env, state.env)  # the rollout's state is the iteration's
+    np.testing.assert_array_equal(np.asarray(new.key), np.asarray(state.key))
+
+    rn, alpha = np.asarray(r, np.float64), level if algo == "rcvar-trpo" else trainer.config.metric_alpha
+    assert int(metrics["env_steps"]) == 8 and float(metrics["alpha"]) == pytest.approx(alpha)
+    assert float(metrics["J"]) == pytest.approx(rn.mean(), rel=1e-5)
+    assert float(metrics["rmad"]) == pytest.approx(np.abs(rn - rn.mean()).mean(), rel=1e-4)
+    assert float(metrics["volatility"]) == pytest.approx(float(m.volatility(r, w)), rel=1e-5)
+    assert float(metrics["rcvar"]) == pytest.approx(float(m.rcvar(r, w, alpha)), rel=1e-5)
+    assert float(metrics["objective"]) == pytest.approx(float(objective.value(r, w)), rel=1e-5)
+    assert float(metrics["episode_return"]) == pytest.approx(rn.mean(), rel=1e-5)  # 8 episodes of one step
+    for name in ("kl", "policy_loss", "value_loss", "entropy"):
+        assert float(metrics[name]) == pytest.approx(float(info[name]), rel=1e-5, abs=1e-9), name
+    from rewardrisk.training.faults import FAULT_CODE, FAULT_KEYS
+
+    assert set(metrics) == {
+        *("env_steps", "J", "rmad", "volatility", "rcvar", "alpha", "objective", "episode_return"),
+        *("kl", "policy_loss", "value_loss", "entropy", *FAULT_KEYS),
+    }
+    assert int(metrics[FAULT_CODE]) == 0  # nothing non-finite
+    _, later = jax.jit(trainer.update)(new, segment, level, key)
+    assert int(later["env_steps"]) == 16
+
+
+def test_an_iteration_is_the_rollout_then_the_update_on_split_keys_and_run_scans_it(x32):
+    trainer = _tiny_trainer("rmad-ppo")
+    state = trainer.init(jax.random.PRNGKey(0))
+    one, metrics = jax.jit(trainer.iteration)(state, 0.2)
+    key, k_roll, k_update = jax.random.split(state.key, 3)
+    segment, env_state = trainer.rollout.collect(
+        state.env, state.policy_params, state.critic_params, k_roll, trainer.n_steps
+    )
+    by_hand, hand_metrics = jax.jit(trainer.update)(state._replace(env=env_state, key=key), segment, 0.2, k_update)
+    close = lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)  # noqa: E731
+    jax.tree.map(close, one, by_hand._replace(env=env_state))
+    jax.tree.map(close, metrics, hand_metrics)
+    np.testing.assert_array_equal(np.asarray(one.key), np.asarray(key))
+    two, _ = jax.jit(trainer.iteration)(one, 0.2)
+    scanned, stacked = jax.jit(trainer.run, static_argnums=2)(state, 0.2, 2)
+    jax.tree.map(close, scanned, two)
+    assert stacked["J"].shape == (2,) and stacked["env_steps"].tolist() == [8, 16]
+    assert float(stacked["J"][0]) == pytest.approx(float(metrics["J"]), rel=1e-6)
+
+
+def test_warm_start_replaces_the_networks_and_broadcasts_them_to_the_runs():
+    from rewardrisk.training.trainer import warm_start
+
+    trainer = _tiny_trainer("rmad-ppo")
+    state = trainer.init(jax.random.PRNGKey(0))
+    given = trainer.init(jax.random.PRNGKey(1))
+    init = (given.policy_params, given.critic_params, None)
+    same = warm_start(state, init)
+    jax.tree.map(np.testing.assert_array_equal, (same.policy_params, same.critic_params), init[:2])
+    assert same.env is state.env and same.opt_state is state.opt_state and same.key is state.key
+    runs = warm_start(jax.tree.map(lambda x: jnp.stack([x] * 3), state), init, n_runs=3)
+    for leaf, one in zip(jax.tree.leaves(runs.policy_params), jax.tree.leaves(given.policy_params)):
+        assert leaf.shape == (3,) + one.shape
+        np.testing.assert_array_equal(np.asarray(leaf), np.broadcast_to(np.asarray(one), leaf.shape))
+    obs_norm = {"mean": jnp.ones(2)}
+    assert warm_start(state, (*init[:2], obs_norm)).env is obs_norm
+
+
+def test_fit_critic_takes_each_step_on_its_minibatch_not_the_batch():
+    """One minibatch of 3 of the 4 samples (the 4th is left over): the loss is that minibatch's,
+    0 or 16/3 with targets [0, 0, 0, 4] at 0, never the whole batch's 4."""
+    cfg = TRPOConfig(vf_iters=1, vf_lr=0.0, minibatch_size=3)
+    optimizer = make_critic_optimizer(cfg)
+    params = constant_critic(0.0)
+    obs, targets = jnp.arange(4.0)[:, None], jnp.array([[0.0], [0.0], [0.0], [4.0]])
+    for seed in range(4):
+        _, _, loss = fit_critic(params, optimizer.init(params), optimizer, obs, targets, jax.random.PRNGKey(seed), cfg)
+        assert float(loss) in (0.0, pytest.approx(16 / 3))
+
+
+def test_ppo_loss_of_a_gaussian_policy_by_hand():
+    """The clipped surrogate, value loss and entropy of a real policy on a batch whose advantages have
+    a non-zero mean: each term recomputed in numpy from the policy's log-density."""
+    from rewardrisk.rl.networks import GaussianPolicy, init_critic
+
+    policy = GaussianPolicy(2, log_std_init=-0.5)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    params = {"policy": policy.init(k1, 3), "critic": init_critic(k2, 3, 2)}
+    rng = np.random.default_rng(0)
+    obs, action = rng.normal(size=(5, 3)), rng.normal(size=(5, 2))
+    old_log_prob, adv, targets = rng.normal(-2.0, 0.3, 5), rng.normal(3.0, 2.0, 5), rng.normal(size=(5, 2))
+    batch = Batch(
+        obs=jnp.asarray(obs),
+        action=jnp.asarray(action),
+        log_prob=jnp.asarray(old_log_prob),
+        advantage=jnp.asarray(adv),
+        advantages=jnp.asarray(adv)[:, None],
+        targets=jnp.asarray(targets),
+    )
+    cfg = PPOConfig(clip=0.2, vf_coef=0.5, ent_coef=0.01)
+    loss, info = ppo_loss(params, policy, batch, cfg)
+    mean = np.asarray(policy.distribution(params["policy"], jnp.asarray(obs))[0])
+    log_std = -0.5
+    log_prob = np.sum(-0.5 * ((action - mean) / np.exp(log_std)) ** 2 - log_std - 0.5 * LOG_2PI, axis=-1)
+    ratio = np.exp(log_prob - old_log_prob)
+    a = (adv - adv.mean()) / (adv.std() + 1e-8)
+    policy_loss = -np.mean(np.minimum(ratio * a, np.clip(ratio, 0.8, 1.2) * a))
+    values = np.asarray(critic_of(params["critic"], obs))
+    value_loss = np.mean(np.sum((values - targets) ** 2, axis=-1))
+    entropy = 2 * (log_std + 0.5 * math.log(2 * math.pi * math.e))
+    # the networks are float32
+    np.testing.assert_allclose(float(info["policy_loss"]), policy_loss, rtol=1e-6)
+    np.testing.assert_allclose(float(info["value_loss"]), value_loss, rtol=1e-6)
+    np.testing.assert_allclose(float(info["entropy"]), entropy, rtol=1e-6)
+    np.testing.assert_allclose(float(loss), policy_loss + 0.5 * value_loss - 0.01 * entropy, rtol=1e-6)
+    np.testing.assert_allclose(float(info["kl"]), np.mean((ratio - 1) - np.log(ratio)), rtol=1e-6)
+
+
+def critic_of(params, obs):
+    from rewardrisk.rl.networks import critic
+
+    return critic(params, jnp.asarray(obs), np)
+
+
+def test_the_packed_shuffle_is_the_sort_of_its_keys_random_bits_round_by_round():
+    """Each round sorts (random bits with the index's bits cleared) | index and keeps the order of the
+    indices: recomputed here from the same bits, for one round (n = 6) and two (n = 90)."""
+    from rewardrisk.rl.minibatches import packed_rounds, shuffled_indices
+
+    for n, rounds in ((6, 1), (90, 2)):
+        assert packed_rounds(n) == rounds
+        key = jax.random.PRNGKey(11)
+        index_bits = (n - 1).bit_length()
+        mask = (1 << index_bits) - 1
+        order = np.arange(n)
+        for round_key in jax.random.split(key, rounds):
+            bits = np.asarray(jax.random.bits(round_key, (n,), jnp.uint32)).astype(np.int64)
+            packed = (bits & ~mask & 0xFFFFFFFF) | np.arange(n)
+            order = order[np.sort(packed) & mask]
+        drawn = shuffled_indices(key, n)
+        assert drawn.dtype == jnp.int32 and np.asarray(drawn).tolist() == order.tolist()
+
+
+def test_the_trainers_objective_carries_the_configs_line_search_and_offset():
+    assert Trainer(paper_config("bandit", "rmad-trpo")).objective(0.3, 0).line_search == "bound"
+    first_order = Trainer(paper_config("bandit", "rmad-trpo", rmad_line_search="first-order")).objective(0.3, 0)
+    assert first_order.line_search == "first-order" and float(first_order.lam) == pytest.approx(0.3)
+    assert Trainer(paper_config("bandit", "rcvar-trpo", offset=False)).objective(0.2, 0).offset is False

@@ -369,3 +369,75 @@ def test_importing_the_adapter_registers_the_bundled_ids():
         "env = gymnasium.make('rewardrisk/Bandit-v0'); print(env.spec.max_episode_steps)"
     )
     assert in_fresh_interpreter(code) == "1"  # the bandit's horizon
+
+
+# --- the adapter's parts by hand -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("horizon", [0, -3, 2.5, True, "500", None])
+def test_a_horizon_is_an_integer_or_one_of_the_two_words(horizon):
+    with pytest.raises(RewardRiskError, match=r"^horizon must be an integer >= 1, 'time-limit' .* or 'infinite', got "):
+        RiskPPO("MlpPolicy", make_vec_env(TimedEnv, n_envs=1), objective=MeanRMAD(lam=0.1), horizon=horizon)
+
+
+def test_the_task_horizon_absorbing_rewards_and_the_buffer_class_come_from_the_envs():
+    from rewardrisk.envs.wrappers import AbsorbingTermination
+
+    def model(env, **kwargs):
+        return RiskPPO("MlpPolicy", env, objective=MeanRMAD(lam=0.1), n_steps=8, batch_size=8, device="cpu", **kwargs)
+
+    limited = lambda n: gym.wrappers.TimeLimit(TimedEnv(), max_episode_steps=n)  # noqa: E731
+    assert model(make_vec_env(TimedEnv, n_envs=1), horizon=7).task_horizon() == 7.0
+    assert model(make_vec_env(TimedEnv, n_envs=1), horizon=np.int64(3)).task_horizon() == 3.0
+    assert model(make_vec_env(lambda: limited(6), n_envs=2), horizon="infinite").task_horizon() == np.inf
+    assert model(make_vec_env(lambda: limited(6), n_envs=2)).task_horizon() == 6.0
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    two = model(DummyVecEnv([lambda: limited(6), lambda: limited(9)]))
+    with pytest.raises(RewardRiskError, match=r"^the envs have different time limits \[6, 9\]; give horizon=T$"):
+        two.task_horizon()
+    assert model(make_vec_env(TimedEnv, n_envs=2)).absorbing_rewards().tolist() == [0.0, 0.0]
+    paying = model(make_vec_env(lambda: AbsorbingTermination(TimedEnv(), reward=-0.5), n_envs=2))
+    assert paying.absorbing_rewards().tolist() == [-0.5, -0.5]
+    with pytest.raises(RewardRiskError, match="rollout_buffer_class is RiskRolloutBuffer here"):
+        model(make_vec_env(TimedEnv, n_envs=1), rollout_buffer_class=object)
+    from rewardrisk.sb3 import RiskRolloutBuffer, StepClock
+
+    plain = model(make_vec_env(TimedEnv, n_envs=1), rollout_buffer_class=RiskRolloutBuffer)
+    assert isinstance(plain.rollout_buffer, RiskRolloutBuffer) and isinstance(plain.env, StepClock)
+    assert plain.rollout_buffer.clock is plain.env
+    other = make_vec_env(TimedEnv, n_envs=1)
+    plain.set_env(other)  # a new env: the buffer's clock is the new env's
+    assert plain.rollout_buffer.clock is plain.env and plain.env.venv is not None and plain.env is not other
+
+
+def test_the_step_clock_counts_each_envs_time_and_keeps_the_last_step():
+    from rewardrisk.sb3 import StepClock
+
+    venv = make_vec_env(lambda: gym.wrappers.TimeLimit(TimedEnv(), max_episode_steps=3), n_envs=2)
+    clock = StepClock(venv)
+    clock.reset()
+    seen = []
+    for actions in ([1, 1], [2, 0], [1, 2], [1, 1]):  # env 1 terminates at its 2nd step; env 0 is cut at 3
+        _, rewards, dones, _ = clock.step(np.array(actions))
+        last = (clock.last_time, np.round(clock.last_rewards, 5), clock.last_terminated, clock.last_truncated)
+        seen.append(tuple(x.tolist() for x in (*last, clock.time)))
+        assert np.asarray(rewards).tolist() == clock.last_rewards.tolist()
+    assert seen == [
+        ([0, 0], [0.0, 0.0], [False, False], [False, False], [1, 1]),
+        ([1, 1], [2.1, -1.9], [False, True], [False, False], [2, 0]),
+        ([2, 0], [0.2, 1.0], [False, False], [True, False], [0, 1]),
+        ([0, 1], [0.0, 0.1], [False, False], [False, False], [1, 2]),
+    ]
+    clock.reset()
+    assert clock.time.tolist() == [0, 0]
+
+
+def test_an_episode_past_the_horizon_is_refused_by_name():
+    env = make_vec_env(TimedEnv, n_envs=1, seed=0)
+    model = RiskPPO(
+        "MlpPolicy", env, objective=MeanRMAD(lam=0.1), n_steps=16, batch_size=16, device="cpu", horizon=2, seed=0
+    )
+    with pytest.raises(RewardRiskError, match=r"^an episode ran past the horizon 2: end it there"):
+        for _ in range(20):  # until a rollout has an episode of 3 or more steps
+            model.learn(16, reset_num_timesteps=False)

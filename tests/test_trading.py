@@ -2,6 +2,7 @@
 validation split, the reward of scripted positions by hand, the env under vmap, the
 packaged datasets' row and day counts, the positions' summary, and bad input."""
 
+import dataclasses
 import json
 
 import jax
@@ -466,3 +467,111 @@ def test_bundled_trading_configs_carry_the_papers_settings():
     assert by_algo["trvo"].levels == (250.0, 2500.0)
     assert load_config("trading-eurusd", "quick").algorithms[0].config.batch_size == 2300
     assert paper_config("trading:prices.csv", "ppo").batch_size == 9352  # a user's file: the minute settings
+
+
+# --- the env's construction by hand ---------------------------------------------------------------
+
+
+def test_fees_must_be_finite_non_negative_numbers_given_once():
+    prices = [100.0, 101.0, 103.0, 102.0]
+    for what, bad in [("fee_bps", np.nan), ("fee_bps", "1"), ("fee", -0.1), ("fee", np.inf), ("fee", "0.5")]:
+        kwargs = {"fee": None, what: bad}
+        with pytest.raises(RewardRiskError, match=f"^{what} must be a finite number >= 0, got "):
+            series_env(prices, bars_per_day=4, validation_per_month=0, **kwargs)
+    free = series_env(prices, bars_per_day=4, fee=0, validation_per_month=0)
+    assert float(free.default_params.fee[0]) == 0.0
+    assert (
+        float(series_env(prices, bars_per_day=4, fee=None, fee_bps=0, validation_per_month=0).default_params.fee[0])
+        == 0
+    )
+
+
+def test_normalising_or_basis_points_need_positive_prices():
+    prices = [1.0, 2.0, -1.0, 3.0]  # window 2: the first decision is at the price -1
+    for kwargs, need in (({"normalize_prices": True}, "normalize_prices"), ({"fee": None}, "a fee in basis points")):
+        with pytest.raises(RewardRiskError, match=f"^test: {need} needs positive prices; give fee in price units"):
+            series_env(prices, bars_per_day=4, validation_per_month=0, **kwargs)
+    env = series_env(prices, bars_per_day=4, fee=0.25, validation_per_month=0)  # price units: fine
+    assert float(env.default_params.fee[0]) == 0.25
+    assert np.asarray(env.default_params.diffs)[0].tolist() == pytest.approx([1.0, -3.0, 4.0], abs=1e-6)
+
+
+def test_observations_are_the_scaled_window_the_last_position_and_the_time_left():
+    prices = [10.0, 11.0, 13.0, 12.0, 16.0, 15.0, 15.0, 14.0, 20.0, 10.0]  # two days of 5 bars, window 2
+    env = series_env(prices, bars_per_day=5, window=2, validation_per_month=0)
+    assert env.window == 2 and env.observation_size == 4 and env.horizon == 2
+    assert env.observation_bounds == ((-10.0, -10.0, -1.0, 0.0), (10.0, 10.0, 1.0, 1.0))
+    traded = np.array([-1.0, 4.0, 6.0, -10.0])  # each day's differences at its decisions (bars 2, 3)
+    assert float(env.default_params.scale) == pytest.approx(np.std(traded), rel=1e-6)
+    obs, state = env.reset(jax.random.PRNGKey(0))
+    day = int(state.inner[0])
+    window = np.diff(prices[5 * day : 5 * day + 3])
+    assert np.asarray(obs) == pytest.approx([*(window / np.std(traded)), 0.0, 1.0], rel=1e-6)
+    flat = series_env([5.0] * 10, bars_per_day=5, window=2, validation_per_month=0)
+    assert float(flat.default_params.scale) == 1.0  # constant prices: no scaling rather than a division by 0
+    far = series_env([10.0, 1000.0, 1000.0, 1001.0, 1000.0], bars_per_day=5, window=2, validation_per_month=0)
+    far_obs, far_state = far.reset(jax.random.PRNGKey(0))
+    assert float(far.default_params.scale) == 1.0 and np.asarray(far_obs)[:2].tolist() == [10.0, 0.0]  # 990 clipped
+    far_obs, *_ = far.step(jax.random.PRNGKey(0), far_state, jnp.int32(0))
+    assert np.asarray(far_obs)[:3].tolist() == [0.0, 1.0, -1.0]  # the window moves on; the position is short
+
+
+def test_evaluation_starts_visit_the_validation_days_in_turn_at_their_first_decision():
+    prices = 100 + np.cumsum(np.random.default_rng(4).normal(size=6 * 5))
+    env = series_env(prices, bars_per_day=5, window=2, validation_per_month=2)
+    val = np.flatnonzero(env.validation)
+    assert len(val) == 2 and env.evaluation_episode_count(1000) == 2
+    obs, state = env.evaluation_starts(jax.random.PRNGKey(0), 5)
+    assert np.asarray(state.inner[0]).tolist() == [val[0], val[1], val[0], val[1], val[0]]
+    assert np.asarray(state.inner[1]).tolist() == [0] * 5 and np.asarray(state.inner[2]).tolist() == [1] * 5
+    assert np.asarray(state.time).tolist() == [0] * 5
+    for i, day in enumerate(np.asarray(state.inner[0])):
+        window = np.diff(prices[5 * day : 5 * day + 3]) / float(env.default_params.scale)
+        assert np.asarray(obs[i]) == pytest.approx([*window, 0.0, 1.0], rel=1e-5)
+    training = np.flatnonzero(~env.validation)
+    assert np.asarray(env.default_params.days).tolist() == training.tolist()
+    traded = np.diff(prices.reshape(6, 5), axis=1)[training][:, 2:]
+    assert float(env.default_params.scale) == pytest.approx(np.std(traded), rel=1e-6)  # the training days' only
+    # given params are the ones used: the training days, observed at another scale
+    given = dataclasses.replace(env.default_params, scale=jnp.float32(2.0))
+    obs, state = env.evaluation_starts(jax.random.PRNGKey(0), 2, given)
+    assert np.asarray(state.inner[0]).tolist() == training[:2].tolist()
+    assert np.asarray(obs[0, :2]) == pytest.approx(np.diff(prices[5 * training[0] : 5 * training[0] + 3]) / 2, rel=1e-5)
+    everything = series_env(prices, bars_per_day=5, window=2, validation_per_month=0)
+    assert everything.validation.all() and np.asarray(everything.evaluation_params.days).tolist() == list(range(6))
+    assert np.asarray(everything.default_params.days).tolist() == list(range(6))
+
+
+def test_too_few_days_to_split_is_refused_and_the_day_table_and_description_say_what_was_loaded():
+    with pytest.raises(RewardRiskError, match=r"^test: 1 trading days cannot be split into training and validation"):
+        series_env([1.0, 2.0, 3.0, 4.0], bars_per_day=4, validation_per_month=3)
+    prices = 100 + np.cumsum(np.random.default_rng(5).normal(size=4 * 5))
+    env = series_env(prices, bars_per_day=5, window=2, validation_per_month=1)
+    val = np.flatnonzero(env.validation)
+    table = env.day_table()
+    assert table["dates"] == [str(np.datetime64("2021-01-04") + int(d)) for d in val]
+    assert table["steps"] == [2] * len(val) and table["times"] == ["10:02", "10:03"]
+    assert env.describe() == (
+        f"trading: 4 trading days from test ({len(val)} for validation), up to 2 decisions a day, "
+        "window 2 (inside the day)"
+    )
+    env.days.dropped["short"] = 2
+    assert "(1 for validation, 2 left out (short))" in env.describe()
+    eurusd = envs.make("trading-eurusd")
+    assert eurusd.describe().endswith("window 60 (reaching into earlier bars)")
+    assert ", 18 left out (short), 3 left out (no history)" in eurusd.describe()
+
+
+def test_make_trading_keeps_loader_options_for_files_and_refuses_them_for_packaged_data(tmp_path):
+    from rewardrisk.envs.trading import make_trading
+
+    with pytest.raises(RewardRiskError, match=r"^environment 'trading:' needs a price file"):
+        make_trading("trading:")
+    with pytest.raises(RewardRiskError, match=r"^trading-spy reads a packaged dataset; \['price_column', 'start'\]"):
+        make_trading("trading-spy", start="2017-02-01", price_column="close")
+    path = tmp_path / "p.csv"
+    minute_csv(path, days=("2020-03-02", "2020-03-03", "2020-03-04"), bars=8, price="last")
+    env = make_trading(f"trading:{path}", price_column="last", window=3, validation_per_month=1)
+    assert env.name == f"trading:{path}" and env.window == 3 and len(env.days.steps) == 3
+    packaged = make_trading("trading-eurusd")
+    assert packaged.name == "trading-eurusd" and packaged.days.window_from == "series"  # its packaged day start
