@@ -137,7 +137,7 @@ def test_normalised_observations_are_scaled_clipped_both_ways_and_float32():
 def test_env_actions_are_clipped_to_each_bound_or_made_integers():
     space = Box(np.array([-1.0, 0.0]), np.array([1.0, 2.0]), (2,))
     low, high = action_bounds(space)
-    assert low.dtype == np.float32 and low.tolist() == [-1, 0] and high.tolist() == [1, 2]
+    assert low.dtype == high.dtype == np.float32 and low.tolist() == [-1, 0] and high.tolist() == [1, 2]
     action = np.array([[-3.0, 5.0], [0.5, -1.0], [2.0, 1.5]])
     expected = [[-1, 2], [0.5, 0], [1, 1.5]]
     assert env_action(space, action).tolist() == expected
@@ -190,6 +190,14 @@ def test_a_segment_records_what_the_envs_were_sent_and_returned():
     assert np.asarray(seg.cut_value).shape == (5, 2, 1) and not np.asarray(seg.cut_value).any()
     assert np.asarray(t.obs)[:, 0, 0].tolist() == [0, 1, 2, 0, 1]
     noise = np.asarray(_segment_noise(policy, jax.random.PRNGKey(1), 5, 2))
+    params_np, critic_np = jax.tree.map(np.asarray, (params, critic_params))
+    for i in range(5):  # the numpy forward pass, exactly
+        obs_i = np.asarray(t.obs[i])
+        dist_np = policy.distribution(params_np, obs_i, np)
+        np.testing.assert_array_equal(np.asarray(t.action[i]), policy.sample_with(dist_np, noise[i], np))
+        np.testing.assert_array_equal(np.asarray(t.value[i]), critic(critic_np, obs_i, np).astype(np.float32))
+        log_prob = policy.log_prob(dist_np, policy.sample_with(dist_np, noise[i], np), np)
+        np.testing.assert_array_equal(np.asarray(t.log_prob[i]), log_prob.astype(np.float32))
     for i in range(5):
         dist = policy.distribution(params, t.obs[i])
         action = np.asarray(policy.sample_with(dist, noise[i], np))
@@ -279,7 +287,7 @@ def test_a_second_segment_continues_the_envs_and_the_statistics():
     policy = policy_for(env)
     params, critic_params = networks(env, policy)
     rollout = HostRollout(env, policy, 1, GAMMA, normalize_obs=True)
-    with pytest.raises(RuntimeError, match="before open"):
+    with pytest.raises(RuntimeError, match="^HostRollout.collect before open$"):
         rollout.collect(None, params, critic_params, jax.random.PRNGKey(0), 1)
     state = rollout.open(0)
     try:
@@ -509,3 +517,54 @@ def test_pybullet_hopper_reward_from_its_components_by_hand():
     env.reset()
     assert env.floor == 0.5 and env.step(action)[1] == pytest.approx(expected, rel=1e-15)
     assert HopperReward(Walker([0.0, -1.0, 0.0, 0.0, 0.0])).step(action)[1] == 0.5  # floored
+
+
+class Drawn(Counter):
+    """Starts at a random point of its own seeded stream: the first observation shows the seed."""
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        return np.array([self.np_random.uniform(), 0.0], np.float32), info
+
+
+def test_open_seeds_the_envs_and_asynchronous_rollouts_step_in_subprocesses():
+    env = HostEnv(Drawn, name="user:drawn", gamma=GAMMA, horizon=3)
+    policy = policy_for(env)
+
+    def first_obs(seed):
+        rollout = HostRollout(env, policy, 2, GAMMA)
+        rollout.open(seed)
+        obs = rollout.observation()
+        rollout.close()
+        return obs
+
+    np.testing.assert_array_equal(first_obs(3), first_obs(3))
+    assert not np.allclose(first_obs(3)[:, 0], first_obs(4)[:, 0]) and first_obs(3)[0, 0] != first_obs(3)[1, 0]
+    rollout = HostRollout(env, policy, 2, GAMMA, asynchronous=True)
+    rollout.open(3)
+    try:
+        assert isinstance(rollout.vec.unwrapped, gymnasium.vector.AsyncVectorEnv)
+        np.testing.assert_array_equal(rollout.observation(), first_obs(3))  # the same seeds in subprocesses
+    finally:
+        rollout.close()
+
+
+def test_a_cut_in_one_env_bootstraps_it_alone_from_its_normalised_final_observation():
+    class EvenSeedCuts(Counter):  # seeded 0 (env 0) it cuts itself after 2 steps; seeded 1 (env 1) it runs on
+        def reset(self, *, seed=None, options=None):
+            if seed is not None:
+                self.cut_at = 2 if seed % 2 == 0 else None
+            return super().reset(seed=seed, options=options)
+
+    env = HostEnv(EvenSeedCuts, name="user:one-cut", gamma=GAMMA, horizon=4)
+    seg, norm, _, (_, _, critic_params, _) = segment(env, n_envs=2, n_steps=3, normalize_obs=True)
+    assert np.asarray(seg.cut).tolist() == [[False, False], [True, False], [False, False]]
+    final = np.array([[2.0, 20.0, 2 / 4]])
+    raw = [np.array([[k, 10.0 * k, (4 - k) / 4]] * 2) for k in range(3)]
+    stats = init_obs_norm(3)
+    for batch in raw[:2]:  # the reset's and the first step's observations, then the second step's:
+        stats = update_obs_norm(stats, batch)
+    expected = np.asarray(critic(critic_params, normalise_obs(stats, final)))[0]
+    cut_value = np.asarray(seg.cut_value)
+    assert cut_value[1, 0] == pytest.approx(expected, abs=1e-6)  # statistics before the cut's observation
+    assert cut_value[1, 1].tolist() == [0.0] and not cut_value[[0, 2]].any()

@@ -95,3 +95,40 @@ def test_long_format_sample_equals_matrix_sample():
     # two steps (0.25 + 0.125): J = (1 + 1 + 1.25 - 0.125 + 3 + 2 - 0.375) / (1.75 + 0.125 + 1.5 + 0.375)
     r, w = long_format_sample(episode, step, reward, 0.5, horizon=4, absorbing_reward=-1.0)
     np.testing.assert_allclose(m.expected_reward(r, w), 7.75 / 3.75, rtol=1e-12)
+
+
+def _episode_sample_by_hand(rewards, lengths, gamma, horizon, absorbing_reward):
+    """One batch element [N, T]: step k < L of each episode weighs gamma^k, a terminated episode's
+    tail sum_{j=L}^{H-1} gamma^j at the absorbing reward, padding 0; normalised."""
+    n, t = rewards.shape
+    mass = np.array([[gamma**k if k < lengths[e] else 0.0 for k in range(t)] for e in range(n)]).reshape(-1)
+    r = rewards.reshape(-1)
+    if absorbing_reward is not None:
+        tail = np.array([sum(gamma**j for j in range(lengths[e], horizon)) for e in range(n)])
+        mass, r = np.concatenate([mass, tail]), np.concatenate([r, np.full(n, absorbing_reward)])
+    return r, mass / mass.sum()
+
+
+@pytest.mark.parametrize("absorbing_reward", [None, 0.5])
+def test_episode_sample_of_a_batch_of_padded_episodes_by_hand(absorbing_reward):
+    rng = np.random.default_rng(0)
+    rewards = rng.normal(size=(2, 3, 4))  # 2 independent batches of 3 episodes, up to 4 steps
+    lengths = np.array([[4, 2, 3], [1, 4, 4]])
+    for horizon in (None, 6):
+        r, w = episode_sample(
+            jnp.asarray(rewards), 0.9, lengths=jnp.asarray(lengths), horizon=horizon, absorbing_reward=absorbing_reward
+        )
+        for b in range(2):
+            r_b, w_b = _episode_sample_by_hand(rewards[b], lengths[b], 0.9, horizon or 4, absorbing_reward)
+            kept = w_b > 0
+            np.testing.assert_allclose(np.asarray(w[b]), w_b, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(np.asarray(r[b])[kept], r_b[kept], rtol=1e-12)
+    full_r, full_w = episode_sample(jnp.asarray(rewards), 0.9, absorbing_reward=absorbing_reward)
+    for b in range(2):  # no lengths: every episode runs T_max = 4 steps, the horizon, and none has a tail
+        r_b, w_b = _episode_sample_by_hand(rewards[b], [4, 4, 4], 0.9, 4, absorbing_reward)
+        np.testing.assert_allclose(np.asarray(full_w[b]), w_b, rtol=1e-12, atol=1e-15)
+
+
+def test_episode_sample_keeps_the_rewards_float_type():
+    r, w = episode_sample(jnp.ones((2, 3), jnp.float32), 0.9, lengths=jnp.array([3, 1]), absorbing_reward=0.5)
+    assert r.dtype == jnp.float32

@@ -159,3 +159,9 @@ def test_per_state_quantities_reduce_the_action_axis_only_on_a_rollouts_t_e_batc
     )
     entropy = np.sum(s0 + 0.5 * np.log(2 * np.pi * np.e), -1)
     np.testing.assert_allclose(gaussian.entropy((jnp.asarray(m0), jnp.asarray(s0))), entropy, rtol=1e-5)
+
+
+def test_a_gaussian_sample_has_the_distributions_shape_on_any_batch():
+    gaussian = GaussianPolicy(2)
+    mean = jnp.zeros((3, 4, 2))
+    assert gaussian.sample(jax.random.PRNGKey(0), (mean, jnp.zeros_like(mean))).shape == (3, 4, 2)

@@ -822,7 +822,11 @@ def x32():
 def _tiny_trainer(algo, **extra):
     from rewardrisk.training import TrainConfig
 
-    settings = PPOConfig(n_epochs=1, minibatch_size=8) if "ppo" in algo else TRPOConfig(vf_iters=1, minibatch_size=8)
+    settings = (
+        PPOConfig(n_epochs=1, minibatch_size=8)
+        if "ppo" in algo
+        else TRPOConfig(vf_iters=1, minibatch_size=8, fvp_subsample=2)  # the Fisher products on 4 drawn states
+    )
     return Trainer(TrainConfig(env="bandit", algo=algo, batch_size=8, total_steps=16, optimiser=settings, **extra))
 
 
@@ -929,6 +933,7 @@ def test_warm_start_replaces_the_networks_and_broadcasts_them_to_the_runs():
     jax.tree.map(np.testing.assert_array_equal, (same.policy_params, same.critic_params), init[:2])
     assert same.env is state.env and same.opt_state is state.opt_state and same.key is state.key
     runs = warm_start(jax.tree.map(lambda x: jnp.stack([x] * 3), state), init, n_runs=3)
+    assert len(jax.tree.leaves(runs.policy_params)) == len(jax.tree.leaves(given.policy_params)) > 0
     for leaf, one in zip(jax.tree.leaves(runs.policy_params), jax.tree.leaves(given.policy_params)):
         assert leaf.shape == (3,) + one.shape
         np.testing.assert_array_equal(np.asarray(leaf), np.broadcast_to(np.asarray(one), leaf.shape))
@@ -1016,3 +1021,25 @@ def test_the_trainers_objective_carries_the_configs_line_search_and_offset():
     first_order = Trainer(paper_config("bandit", "rmad-trpo", rmad_line_search="first-order")).objective(0.3, 0)
     assert first_order.line_search == "first-order" and float(first_order.lam) == pytest.approx(0.3)
     assert Trainer(paper_config("bandit", "rcvar-trpo", offset=False)).objective(0.2, 0).offset is False
+
+
+def test_packed_rounds_switch_at_their_tie_bounds_and_index_bits_fit_the_largest_index():
+    from rewardrisk.rl.minibatches import _index_bits, packed_rounds
+
+    assert [_index_bits(n) for n in (1, 2, 3, 8, 9, 1024, 1025)] == [1, 1, 2, 3, 4, 10, 11]
+    # 1 round while a tie in it is below 1e-4, 2 while two are, else none (a tie bound of 1 or more included)
+    assert [packed_rounds(n) for n in (82, 83, 410, 411, 2048, 2049, 5000)] == [1, 2, 2, 0, 0, 0, 0]
+
+
+def test_the_update_follows_the_curriculum_at_the_states_iteration_and_trpo_needs_its_line_search(x32):
+    from rewardrisk.risk.objectives import alpha_curriculum
+
+    trainer = _tiny_trainer("rcvar-ppo", curriculum_tau=2.0)
+    state = trainer.init(jax.random.PRNGKey(0))._replace(iteration=jnp.int32(3))
+    segment, _ = trainer.rollout.collect(state.env, state.policy_params, state.critic_params, jax.random.PRNGKey(1), 1)
+    _, metrics = jax.jit(trainer.update)(state, segment, 0.4, jax.random.PRNGKey(2))
+    assert float(metrics["alpha"]) == pytest.approx(float(alpha_curriculum(3, 0.4, 2.0)), rel=1e-6)
+    assert int(metrics["env_steps"]) == 4 * 8
+    trpo = _tiny_trainer("rcvar-trpo")
+    with pytest.raises(TypeError, match="^TRPO.update needs the batch's line-search objective$"):
+        trpo.optimiser.update(None, None, None, None, None)

@@ -347,11 +347,17 @@ def test_logger_records_the_measures_and_the_curriculum_moves_alpha():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({}, "objective is required"),
-        ({"objective": "rmad"}, "must be a rewardrisk.risk.objectives objective"),
-        ({"objective": MeanRMAD(lam=0.5, two_channels=True)}, "2 advantage channels"),
-        ({"objective": MeanVolatility(beta=1.0), "curriculum_tau": 5.0}, "curriculum_tau applies to RCVaR"),
-        ({"objective": RCVaR(alpha=0.5), "curriculum_tau": 0.0}, "curriculum_tau must be > 0"),
+        ({}, r"^objective is required: a rewardrisk objective, e\.g\. MeanRMAD\(lam=0\.5\) or RCVaR\(alpha=0\.2\)$"),
+        ({"objective": "rmad"}, "^objective must be a rewardrisk.risk.objectives objective, got str$"),
+        (
+            {"objective": MeanRMAD(lam=0.5, two_channels=True)},
+            r"^SB3's algorithms learn one value; this objective has 2 advantage channels \(two_channels=False",
+        ),
+        (
+            {"objective": MeanVolatility(beta=1.0), "curriculum_tau": 5.0},
+            "^curriculum_tau applies to RCVaR, not MeanVolatility$",
+        ),
+        ({"objective": RCVaR(alpha=0.5), "curriculum_tau": 0.0}, "^curriculum_tau must be > 0, got 0.0$"),
         ({"objective": MeanRMAD(lam=0.5), "metric_alpha": 0.0}, r"metric_alpha must lie in \(0, 1\]"),
     ],
 )
@@ -376,8 +382,26 @@ def test_importing_the_adapter_registers_the_bundled_ids():
 
 @pytest.mark.parametrize("horizon", [0, -3, 2.5, True, "500", None])
 def test_a_horizon_is_an_integer_or_one_of_the_two_words(horizon):
-    with pytest.raises(RewardRiskError, match=r"^horizon must be an integer >= 1, 'time-limit' .* or 'infinite', got "):
+    message = (
+        rf"^horizon must be an integer >= 1, 'time-limit' \(the env's time limit\) or 'infinite', got {horizon!r}$"
+    )
+    with pytest.raises(RewardRiskError, match=message):
         RiskPPO("MlpPolicy", make_vec_env(TimedEnv, n_envs=1), objective=MeanRMAD(lam=0.1), horizon=horizon)
+
+
+def test_a_horizon_of_one_step_is_taken_and_a_model_saves_and_loads_with_its_objective(tmp_path):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from rewardrisk.sb3 import StepClock, _clock_of
+
+    model = RiskPPO("MlpPolicy", make_vec_env(TimedEnv, n_envs=1), objective=RCVaR(alpha=0.3), horizon=1, device="cpu")
+    assert model.task_horizon() == 1.0
+    model.save(tmp_path / "m.zip")
+    loaded = RiskPPO.load(tmp_path / "m.zip", env=make_vec_env(TimedEnv, n_envs=1), device="cpu")
+    assert isinstance(loaded.objective, RCVaR) and float(loaded.objective.alpha) == pytest.approx(0.3)
+    assert loaded.horizon == 1 and loaded.rollout_buffer.clock is _clock_of(loaded.env)
+    inner = StepClock(make_vec_env(TimedEnv, n_envs=1))
+    assert _clock_of(VecNormalize(inner)) is inner and _clock_of(make_vec_env(TimedEnv, n_envs=1)) is None
 
 
 def test_the_task_horizon_absorbing_rewards_and_the_buffer_class_come_from_the_envs():
@@ -391,6 +415,7 @@ def test_the_task_horizon_absorbing_rewards_and_the_buffer_class_come_from_the_e
     assert model(make_vec_env(TimedEnv, n_envs=1), horizon=np.int64(3)).task_horizon() == 3.0
     assert model(make_vec_env(lambda: limited(6), n_envs=2), horizon="infinite").task_horizon() == np.inf
     assert model(make_vec_env(lambda: limited(6), n_envs=2)).task_horizon() == 6.0
+    assert model(make_vec_env(lambda: limited(5), n_envs=1)).task_horizon() == 5.0
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     two = model(DummyVecEnv([lambda: limited(6), lambda: limited(9)]))
@@ -399,7 +424,9 @@ def test_the_task_horizon_absorbing_rewards_and_the_buffer_class_come_from_the_e
     assert model(make_vec_env(TimedEnv, n_envs=2)).absorbing_rewards().tolist() == [0.0, 0.0]
     paying = model(make_vec_env(lambda: AbsorbingTermination(TimedEnv(), reward=-0.5), n_envs=2))
     assert paying.absorbing_rewards().tolist() == [-0.5, -0.5]
-    with pytest.raises(RewardRiskError, match="rollout_buffer_class is RiskRolloutBuffer here"):
+    with pytest.raises(
+        RewardRiskError, match="^rollout_buffer_class is RiskRolloutBuffer here; it carries the transformed reward$"
+    ):
         model(make_vec_env(TimedEnv, n_envs=1), rollout_buffer_class=object)
     from rewardrisk.sb3 import RiskRolloutBuffer, StepClock
 
@@ -407,7 +434,9 @@ def test_the_task_horizon_absorbing_rewards_and_the_buffer_class_come_from_the_e
     assert isinstance(plain.rollout_buffer, RiskRolloutBuffer) and isinstance(plain.env, StepClock)
     assert plain.rollout_buffer.clock is plain.env
     other = make_vec_env(TimedEnv, n_envs=1)
-    plain.set_env(other)  # a new env: the buffer's clock is the new env's
+    plain._last_obs = np.zeros((1, 1), np.float32)
+    plain.set_env(other)  # a new env: the buffer's clock is the new env's, and the next learn resets it
+    assert plain._last_obs is None
     assert plain.rollout_buffer.clock is plain.env and plain.env.venv is not None and plain.env is not other
 
 
@@ -416,6 +445,14 @@ def test_the_step_clock_counts_each_envs_time_and_keeps_the_last_step():
 
     venv = make_vec_env(lambda: gym.wrappers.TimeLimit(TimedEnv(), max_episode_steps=3), n_envs=2)
     clock = StepClock(venv)
+    for name, dtype in (
+        ("time", np.int64),
+        ("last_time", np.int64),
+        ("last_rewards", np.float64),
+        ("last_terminated", bool),
+        ("last_truncated", bool),
+    ):
+        assert getattr(clock, name).dtype == dtype and getattr(clock, name).tolist() == [0, 0], name
     clock.reset()
     seen = []
     for actions in ([1, 1], [2, 0], [1, 2], [1, 1]):  # env 1 terminates at its 2nd step; env 0 is cut at 3
@@ -423,6 +460,7 @@ def test_the_step_clock_counts_each_envs_time_and_keeps_the_last_step():
         last = (clock.last_time, np.round(clock.last_rewards, 5), clock.last_terminated, clock.last_truncated)
         seen.append(tuple(x.tolist() for x in (*last, clock.time)))
         assert np.asarray(rewards).tolist() == clock.last_rewards.tolist()
+    assert clock.last_rewards.dtype == np.float64 and clock.last_time.dtype == np.int64
     assert seen == [
         ([0, 0], [0.0, 0.0], [False, False], [False, False], [1, 1]),
         ([1, 1], [2.1, -1.9], [False, True], [False, False], [2, 0]),
@@ -438,6 +476,79 @@ def test_an_episode_past_the_horizon_is_refused_by_name():
     model = RiskPPO(
         "MlpPolicy", env, objective=MeanRMAD(lam=0.1), n_steps=16, batch_size=16, device="cpu", horizon=2, seed=0
     )
-    with pytest.raises(RewardRiskError, match=r"^an episode ran past the horizon 2: end it there"):
+    with pytest.raises(
+        RewardRiskError,
+        match=r"^an episode ran past the horizon 2: end it there \(gymnasium's TimeLimit\), or give horizon='infinite'",
+    ):
         for _ in range(20):  # until a rollout has an episode of 3 or more steps
             model.learn(16, reset_num_timesteps=False)
+
+
+def test_the_buffer_keeps_integer_times_and_the_horizon_check_starts_at_t():
+    env = make_vec_env(TimedEnv, n_envs=1, seed=0)
+    model = RiskPPO("MlpPolicy", env, objective=MeanRMAD(lam=0.1), n_steps=4, batch_size=4, device="cpu", horizon=3)
+    buffer = model.rollout_buffer
+    assert buffer.times.dtype == np.int64 and buffer.raw_rewards.dtype == np.float64
+    assert buffer.terminated.dtype == bool and buffer.truncated.dtype == bool
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    buffer.times[:, 0] = [0, 1, 2, 0]  # the last step of a 3-step task: fine
+    model._transform_rewards(buffer)
+    assert buffer.rewards.dtype == np.float32  # SB3's own dtype kept
+    buffer.times[:, 0] = [0, 1, 2, 3]  # k = T: one step past it
+    with pytest.raises(RewardRiskError, match="ran past the horizon 3"):
+        model._transform_rewards(buffer)
+
+
+GAMMA_SB3 = 0.99  # SB3's default gamma
+
+
+def test_the_transform_adds_sb3s_bootstrap_before_the_horizon_and_the_absorbing_rewards_tail():
+    from stable_baselines3.common.logger import Logger
+
+    from rewardrisk.envs.wrappers import AbsorbingTermination
+
+    def transformed(absorbing, truncate_at=None, bootstrap=0.0):
+        env = make_vec_env(lambda: AbsorbingTermination(TimedEnv(), reward=absorbing), n_envs=1)
+        model = RiskPPO("MlpPolicy", env, objective=MeanRMAD(lam=0.2), n_steps=4, batch_size=4, device="cpu", horizon=3)
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        buffer = model.rollout_buffer
+        buffer.times[:, 0] = [0, 1, 0, 1]
+        buffer.raw_rewards[:, 0] = [1.0, -1.0, 0.5, 2.0]
+        buffer.terminated[:, 0] = [False, True, False, False]  # the first episode falls at k = 1
+        buffer.rewards[:] = buffer.raw_rewards
+        if truncate_at is not None:  # an env's own cut at k = truncate_at, below T - 1: SB3 bootstrapped it
+            buffer.truncated[truncate_at, 0] = True
+            buffer.rewards[truncate_at, 0] += bootstrap
+        model._transform_rewards(buffer)
+        recorded.clear()
+        recorded.update(model.logger.name_to_value)
+        return buffer.rewards[:, 0].astype(np.float64)
+
+    recorded = {}
+
+    plain, paying = transformed(0.0), transformed(-0.5)
+    assert paying[1] != pytest.approx(plain[1], abs=1e-3)  # the fall's tail pays the absorbing reward
+    logged = dict(recorded)  # what the logger got for the paying env: the tail is a sample at -0.5
+    mass = np.array([1.0, GAMMA_SB3, 1.0, GAMMA_SB3, GAMMA_SB3**2])  # k = 0, 1, 0, 1 and the tail (1 step)
+    r = np.array([1.0, -1.0, 0.5, 2.0, -0.5])
+    w = mass / mass.sum()
+    j = np.sum(w * r)
+    rmad = np.sum(w * np.abs(r - j))
+    assert logged["risk/J"] == pytest.approx(j, rel=1e-5) and logged["risk/rmad"] == pytest.approx(rmad, rel=1e-5)
+    assert logged["risk/objective"] == pytest.approx(j - 0.2 * rmad, rel=1e-5)
+    cut = transformed(0.0, truncate_at=3, bootstrap=0.7)  # k + 1 = 2 < T = 3: bootstrapped
+    assert cut[3] - transformed(0.0)[3] == pytest.approx(0.7, abs=1e-5)
+
+
+def test_a_gymnasium_env_is_wrapped_in_a_monitor_then_the_clock():
+    from stable_baselines3.common.monitor import Monitor
+
+    from rewardrisk.sb3 import StepClock
+
+    model = RiskPPO("MlpPolicy", TimedEnv(), objective=MeanRMAD(lam=0.1), n_steps=8, batch_size=8, device="cpu")
+    assert isinstance(model.env, StepClock) and isinstance(model.env.venv.envs[0], Monitor)
+    clocked = StepClock(make_vec_env(TimedEnv, n_envs=1))
+    again = RiskPPO("MlpPolicy", clocked, objective=MeanRMAD(lam=0.1), n_steps=8, batch_size=8, device="cpu")
+    assert again.env is clocked  # an env that has its clock keeps it

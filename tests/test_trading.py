@@ -476,9 +476,14 @@ def test_fees_must_be_finite_non_negative_numbers_given_once():
     prices = [100.0, 101.0, 103.0, 102.0]
     for what, bad in [("fee_bps", np.nan), ("fee_bps", "1"), ("fee", -0.1), ("fee", np.inf), ("fee", "0.5")]:
         kwargs = {"fee": None, what: bad}
-        with pytest.raises(RewardRiskError, match=f"^{what} must be a finite number >= 0, got "):
+        with pytest.raises(RewardRiskError, match=f"^{what} must be a finite number >= 0, got {bad!r}$"):
             series_env(prices, bars_per_day=4, validation_per_month=0, **kwargs)
+    with pytest.raises(
+        RewardRiskError, match=r"^give the fee once: fee_bps \(basis points of the price\) or fee \(price units\)$"
+    ):
+        series_env(prices, bars_per_day=4, fee=0.1, fee_bps=1.0, validation_per_month=0)
     free = series_env(prices, bars_per_day=4, fee=0, validation_per_month=0)
+    assert free.name == "trading" and free.describe().startswith("trading: 1 trading days")
     assert float(free.default_params.fee[0]) == 0.0
     assert (
         float(series_env(prices, bars_per_day=4, fee=None, fee_bps=0, validation_per_month=0).default_params.fee[0])
@@ -489,8 +494,15 @@ def test_fees_must_be_finite_non_negative_numbers_given_once():
 def test_normalising_or_basis_points_need_positive_prices():
     prices = [1.0, 2.0, -1.0, 3.0]  # window 2: the first decision is at the price -1
     for kwargs, need in (({"normalize_prices": True}, "normalize_prices"), ({"fee": None}, "a fee in basis points")):
-        with pytest.raises(RewardRiskError, match=f"^test: {need} needs positive prices; give fee in price units"):
+        message = f"^test: {need} needs positive prices; give fee in price units with normalize_prices=False$"
+        with pytest.raises(RewardRiskError, match=message):
             series_env(prices, bars_per_day=4, validation_per_month=0, **kwargs)
+    with pytest.raises(RewardRiskError, match="normalize_prices needs positive prices"):
+        series_env([1.0, 2.0, 0.0, 3.0], bars_per_day=4, normalize_prices=True, validation_per_month=0)
+    below_one = series_env(
+        [0.5, 0.6, 0.7, 0.8], bars_per_day=4, fee=None, normalize_prices=True, validation_per_month=0
+    )
+    assert float(below_one.default_params.diffs[0, 2]) == pytest.approx(0.1 / 0.7, rel=1e-5)  # positive is enough
     env = series_env(prices, bars_per_day=4, fee=0.25, validation_per_month=0)  # price units: fine
     assert float(env.default_params.fee[0]) == 0.25
     assert np.asarray(env.default_params.diffs)[0].tolist() == pytest.approx([1.0, -3.0, 4.0], abs=1e-6)
@@ -507,11 +519,15 @@ def test_observations_are_the_scaled_window_the_last_position_and_the_time_left(
     day = int(state.inner[0])
     window = np.diff(prices[5 * day : 5 * day + 3])
     assert np.asarray(obs) == pytest.approx([*(window / np.std(traded)), 0.0, 1.0], rel=1e-6)
+    started = jax.vmap(lambda k: env.reset(k)[1].inner[0])(jax.random.split(jax.random.PRNGKey(1), 64))
+    assert set(np.asarray(started).tolist()) == {0, 1}  # episodes start on either day
     flat = series_env([5.0] * 10, bars_per_day=5, window=2, validation_per_month=0)
     assert float(flat.default_params.scale) == 1.0  # constant prices: no scaling rather than a division by 0
     far = series_env([10.0, 1000.0, 1000.0, 1001.0, 1000.0], bars_per_day=5, window=2, validation_per_month=0)
     far_obs, far_state = far.reset(jax.random.PRNGKey(0))
     assert float(far.default_params.scale) == 1.0 and np.asarray(far_obs)[:2].tolist() == [10.0, 0.0]  # 990 clipped
+    low = series_env([1000.0, 10.0, 10.0, 11.0, 10.0], bars_per_day=5, window=2, validation_per_month=0)
+    assert np.asarray(low.reset(jax.random.PRNGKey(0))[0])[:2].tolist() == [-10.0, 0.0]  # -990 clipped
     far_obs, *_ = far.step(jax.random.PRNGKey(0), far_state, jnp.int32(0))
     assert np.asarray(far_obs)[:3].tolist() == [0.0, 1.0, -1.0]  # the window moves on; the position is short
 
@@ -543,7 +559,11 @@ def test_evaluation_starts_visit_the_validation_days_in_turn_at_their_first_deci
 
 
 def test_too_few_days_to_split_is_refused_and_the_day_table_and_description_say_what_was_loaded():
-    with pytest.raises(RewardRiskError, match=r"^test: 1 trading days cannot be split into training and validation"):
+    with pytest.raises(
+        RewardRiskError,
+        match=r"^test: 1 trading days cannot be split into training and validation days \(3 a month\); "
+        r"validation_per_month=0 evaluates on the training days$",
+    ):
         series_env([1.0, 2.0, 3.0, 4.0], bars_per_day=4, validation_per_month=3)
     prices = 100 + np.cumsum(np.random.default_rng(5).normal(size=4 * 5))
     env = series_env(prices, bars_per_day=5, window=2, validation_per_month=1)
@@ -573,5 +593,46 @@ def test_make_trading_keeps_loader_options_for_files_and_refuses_them_for_packag
     minute_csv(path, days=("2020-03-02", "2020-03-03", "2020-03-04"), bars=8, price="last")
     env = make_trading(f"trading:{path}", price_column="last", window=3, validation_per_month=1)
     assert env.name == f"trading:{path}" and env.window == 3 and len(env.days.steps) == 3
+    # the defaults: prices relative to each day's first decision, validation days drawn with seed 0
+    first = env.days.first_prices
+    np.testing.assert_allclose(np.asarray(env.default_params.diffs), env.days.diffs / first[:, None], rtol=1e-5)
+    np.testing.assert_array_equal(env.validation, validation_mask(env.days.dates, 1, 0))
+    ten = tmp_path / "ten.csv"
+    minute_csv(ten, days=[f"2020-03-{d:02d}" for d in range(2, 12)], bars=8, price="last")
+    for seed in (0, 3):
+        seeded = make_trading(f"trading:{ten}", price_column="last", window=3, validation_per_month=3, split_seed=seed)
+        np.testing.assert_array_equal(seeded.validation, validation_mask(seeded.days.dates, 3, seed))
+    assert not np.array_equal(validation_mask(seeded.days.dates, 3, 0), seeded.validation)  # the seed matters here
+    series = make_trading(f"trading:{ten}", price_column="last", window=3, window_from="series")
+    assert series.days.window_from == "series"
+    with pytest.raises(RewardRiskError):  # every day has 8 bars: none is left at 9
+        make_trading(f"trading:{ten}", price_column="last", window=3, window_from="day", min_day_bars=9)
+    inside = make_trading(f"trading:{path}", price_column="last", window=3, window_from="day", validation_per_month=1)
+    assert inside.days.window_from == "day" and inside.horizon == 8 - 3 - 1
     packaged = make_trading("trading-eurusd")
     assert packaged.name == "trading-eurusd" and packaged.days.window_from == "series"  # its packaged day start
+
+
+def test_the_observation_scale_counts_each_training_days_own_decisions_only():
+    from rewardrisk.envs.prices import PriceSeries
+
+    prices = [10.0, 11.0, 13.0, 12.0, 16.0] + [20.0, 21.0, 19.0, 25.0]  # days of 5 and 4 bars, window 2
+    times = [np.datetime64("2021-01-04T10:00") + np.timedelta64(i, "m") for i in range(5)]
+    times += [np.datetime64("2021-01-05T10:00") + np.timedelta64(i, "m") for i in range(4)]
+    series = PriceSeries(np.array(times, "datetime64[s]"), np.array(prices), np.arange(9) + 2, "test")
+    env = TradingEnv(series, window=2, fee=0.0, window_from="day", normalize_prices=False, validation_per_month=0)
+    assert env.days.steps.tolist() == [2, 1] and env.horizon == 2
+    traded = [-1.0, 4.0, 6.0]  # day 0 at bars 2 and 3, day 1 at bar 2 (not the zero past its end)
+    assert float(env.default_params.scale) == pytest.approx(np.std(traded), rel=1e-6)
+
+
+def test_the_day_table_times_the_decisions_of_the_longest_validation_day():
+    from rewardrisk.envs.prices import PriceSeries
+
+    prices = [20.0, 21.0, 19.0, 25.0] + [10.0, 11.0, 13.0, 12.0, 16.0]  # a day of 4 bars, then one of 5
+    times = [np.datetime64("2021-01-04T10:00") + np.timedelta64(i, "m") for i in range(4)]
+    times += [np.datetime64("2021-01-05T09:58") + np.timedelta64(i, "m") for i in range(5)]
+    series = PriceSeries(np.array(times, "datetime64[s]"), np.array(prices), np.arange(9) + 2, "test")
+    env = TradingEnv(series, window=2, fee=0.0, window_from="day", normalize_prices=False, validation_per_month=0)
+    table = env.day_table()
+    assert table["steps"] == [1, 2] and table["times"] == ["10:00", "10:01"]  # the second day's decision bars
