@@ -956,7 +956,7 @@ def test_fit_critic_takes_each_step_on_its_minibatch_not_the_batch():
 def test_ppo_loss_of_a_gaussian_policy_by_hand():
     """The clipped surrogate, value loss and entropy of a real policy on a batch whose advantages have
     a non-zero mean: each term recomputed in numpy from the policy's log-density."""
-    from rewardrisk.rl.networks import GaussianPolicy, init_critic
+    from rewardrisk.rl.networks import GaussianPolicy, critic, init_critic
 
     policy = GaussianPolicy(2, log_std_init=-0.5)
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
@@ -980,7 +980,7 @@ def test_ppo_loss_of_a_gaussian_policy_by_hand():
     ratio = np.exp(log_prob - old_log_prob)
     a = (adv - adv.mean()) / (adv.std() + 1e-8)
     policy_loss = -np.mean(np.minimum(ratio * a, np.clip(ratio, 0.8, 1.2) * a))
-    values = np.asarray(critic_of(params["critic"], obs))
+    values = critic(params["critic"], obs, np)
     value_loss = np.mean(np.sum((values - targets) ** 2, axis=-1))
     entropy = 2 * (log_std + 0.5 * math.log(2 * math.pi * math.e))
     # the networks are float32
@@ -989,12 +989,6 @@ def test_ppo_loss_of_a_gaussian_policy_by_hand():
     np.testing.assert_allclose(float(info["entropy"]), entropy, rtol=1e-6)
     np.testing.assert_allclose(float(loss), policy_loss + 0.5 * value_loss - 0.01 * entropy, rtol=1e-6)
     np.testing.assert_allclose(float(info["kl"]), np.mean((ratio - 1) - np.log(ratio)), rtol=1e-6)
-
-
-def critic_of(params, obs):
-    from rewardrisk.rl.networks import critic
-
-    return critic(params, jnp.asarray(obs), np)
 
 
 def test_the_packed_shuffle_is_the_sort_of_its_keys_random_bits_round_by_round():

@@ -522,15 +522,11 @@ def test_the_transform_adds_sb3s_bootstrap_before_the_horizon_and_the_absorbing_
             buffer.truncated[truncate_at, 0] = True
             buffer.rewards[truncate_at, 0] += bootstrap
         model._transform_rewards(buffer)
-        recorded.clear()
-        recorded.update(model.logger.name_to_value)
-        return buffer.rewards[:, 0].astype(np.float64)
+        return buffer.rewards[:, 0].astype(np.float64), dict(model.logger.name_to_value)
 
-    recorded = {}
-
-    plain, paying = transformed(0.0), transformed(-0.5)
+    (plain, _), (paying, logged) = transformed(0.0), transformed(-0.5)
     assert paying[1] != pytest.approx(plain[1], abs=1e-3)  # the fall's tail pays the absorbing reward
-    logged = dict(recorded)  # what the logger got for the paying env: the tail is a sample at -0.5
+    # what the logger got for the paying env: the tail is a sample at -0.5
     mass = np.array([1.0, GAMMA_SB3, 1.0, GAMMA_SB3, GAMMA_SB3**2])  # k = 0, 1, 0, 1 and the tail (1 step)
     r = np.array([1.0, -1.0, 0.5, 2.0, -0.5])
     w = mass / mass.sum()
@@ -538,8 +534,8 @@ def test_the_transform_adds_sb3s_bootstrap_before_the_horizon_and_the_absorbing_
     rmad = np.sum(w * np.abs(r - j))
     assert logged["risk/J"] == pytest.approx(j, rel=1e-5) and logged["risk/rmad"] == pytest.approx(rmad, rel=1e-5)
     assert logged["risk/objective"] == pytest.approx(j - 0.2 * rmad, rel=1e-5)
-    cut = transformed(0.0, truncate_at=3, bootstrap=0.7)  # k + 1 = 2 < T = 3: bootstrapped
-    assert cut[3] - transformed(0.0)[3] == pytest.approx(0.7, abs=1e-5)
+    cut, _ = transformed(0.0, truncate_at=3, bootstrap=0.7)  # k + 1 = 2 < T = 3: bootstrapped
+    assert cut[3] - plain[3] == pytest.approx(0.7, abs=1e-5)
 
 
 def test_a_gymnasium_env_is_wrapped_in_a_monitor_then_the_clock():
