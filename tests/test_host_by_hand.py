@@ -356,15 +356,29 @@ def test_time_remaining_bounds_feature_and_the_step_a_termination_wins():
     truncating.reset()
     assert truncating.step(np.zeros(2))[3] is True  # the env's own truncation passes through
     for bad in (0, -1):
-        with pytest.raises(ValueError, match="horizon must be >= 1"):
+        with pytest.raises(ValueError, match=rf"^horizon must be >= 1, got {bad}$"):
             TimeRemaining(Fixed(), horizon=bad)
+    single = TimeRemaining(Fixed(), horizon=1)  # one step, then the horizon
+    single.reset()
+    obs, *_, trunc, _ = single.step(np.zeros(2))
+    assert trunc is True and obs[-1] == 0.0
     image = Fixed()
     image.observation_space = spaces.Box(0, 1, (2, 2), np.float32)
-    with pytest.raises(ValueError, match="flat Box"):
+    with pytest.raises(ValueError, match=r"^TimeRemaining needs a flat Box observation, got Box\(0\.0, 1\.0, \(2, 2\)"):
         TimeRemaining(image, horizon=3)
     image.observation_space = spaces.Discrete(4)
-    with pytest.raises(ValueError, match="flat Box"):
+    with pytest.raises(ValueError, match=r"^TimeRemaining needs a flat Box observation, got Discrete\(4\)$"):
         TimeRemaining(image, horizon=3)
+
+
+def test_time_remaining_gives_float32_observations_of_a_float64_env():
+    class Float64(Fixed):
+        def reset(self, *, seed=None, options=None):
+            obs, info = super().reset(seed=seed, options=options)
+            return obs.astype(np.float64) + 1e-9, info
+
+    obs, _ = TimeRemaining(Float64(), horizon=4).reset()
+    assert obs.dtype == np.float32 and obs.tolist() == [np.float32(0.5 + 1e-9), np.float32(-0.5 + 1e-9), 1.0]
 
 
 def test_absorbing_termination_marks_only_terminations_and_refuses_non_finite_rewards():

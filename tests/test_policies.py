@@ -108,6 +108,22 @@ def test_numpy_forward_is_the_jax_forward_and_noise_makes_the_sample(policy):
         )
 
 
+def test_numpy_log_softmax_shifts_each_row_by_its_own_largest_logit():
+    """Rows of logits 600 apart: shifted by any other constant than the row's own largest logit,
+    one row's exponentials underflow (float32) and its log-probabilities are no longer finite."""
+    layer = {"w": np.array([[300.0, 301.0, 299.0], [0.0, 0.0, 0.0]], np.float32), "b": np.zeros(3, np.float32)}
+    obs = np.array([[1.0, 0.0], [-1.0, 0.0], [0.5, 0.0]], np.float32)
+    policy = CategoricalPolicy(3)
+    dist_np = policy.distribution({"mlp": [layer]}, obs, np)
+    dist = policy.distribution(jax.tree.map(jnp.asarray, {"mlp": [layer]}), jnp.asarray(obs))
+    assert np.isfinite(dist_np).all() and dist_np.dtype == np.float32
+    np.testing.assert_allclose(np.exp(dist_np).sum(axis=-1), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(dist_np, np.asarray(dist), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        dist_np[1], np.asarray(jax.nn.log_softmax(jnp.array([-300.0, -301.0, -299.0]))), rtol=1e-6
+    )
+
+
 def test_numpy_critic_is_the_jax_critic():
     params = init_critic(jax.random.PRNGKey(0), 4, 3)
     obs = np.asarray(jax.random.normal(jax.random.PRNGKey(1), (5, 4)))

@@ -902,6 +902,181 @@ def test_trainer_update_steps_the_optimiser_on_the_batch_its_statistics_make(x32
     assert int(later["env_steps"]) == 16
 
 
+def _segment_with_a_fall_a_cut_and_the_horizon(trainer, seed=0):
+    """Bridge (absorbing, horizon 7, gamma 0.86), 7 steps of 2 envs, drawn observations, actions and
+    critic values. Env 0 falls at k = 0 (6 tail steps of -1), walks, is cut by its own time limit at
+    step 4 (k = 3: bootstrapped from `cut_value`), starts again. Env 1 reaches the horizon at step 2
+    and falls at step 6 (k = 3, 3 tail steps of -1)."""
+    from rewardrisk.rl.rollout import Segment, Transition
+
+    rng = np.random.default_rng(seed)
+    n_steps, n_envs, n_channels = 7, 2, trainer.algo.n_channels
+    reward = np.array([[-1.0, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, -1.0]])
+    time = np.array([[0, 4], [0, 5], [1, 6], [2, 0], [3, 1], [0, 2], [1, 3]], np.int32)
+    terminated = np.zeros((n_steps, n_envs), bool)
+    terminated[0, 0] = terminated[6, 1] = True
+    truncated = np.zeros((n_steps, n_envs), bool)
+    truncated[2, 1] = True
+    cut = np.zeros((n_steps, n_envs), bool)
+    cut[4, 0] = True
+    episode_return = np.zeros((n_steps, n_envs))
+    episode_return[0, 0], episode_return[2, 1], episode_return[6, 1] = -5.0, 2.0, -1.5
+    obs = rng.normal(size=(n_steps, n_envs, trainer.env.observation_size))
+    action = rng.integers(0, 4, size=(n_steps, n_envs))
+    return Segment(
+        Transition(
+            obs=jnp.asarray(obs, jnp.float32),
+            action=jnp.asarray(action, jnp.int32),
+            log_prob=jnp.asarray(np.log(rng.uniform(0.15, 0.35, size=(n_steps, n_envs))), jnp.float32),
+            reward=jnp.asarray(reward, jnp.float32),
+            time=jnp.asarray(time),
+            terminated=jnp.asarray(terminated),
+            truncated=jnp.asarray(truncated),
+            value=jnp.asarray(rng.normal(size=(n_steps, n_envs, n_channels)), jnp.float32),
+            episode_return=jnp.asarray(episode_return, jnp.float32),
+            tail_reward=jnp.asarray(np.where(terminated, -1.0, 0.0), jnp.float32),
+        ),
+        last_value=jnp.asarray(rng.normal(size=(n_envs, n_channels)), jnp.float32),
+        cut=jnp.asarray(cut),
+        cut_value=jnp.asarray(np.where(cut[..., None], 2.5, 0.0) * np.ones(n_channels), jnp.float32),
+    )
+
+
+@pytest.mark.parametrize("algo, level", [("rmad-trpo", 0.3), ("rcvar-ppo", 0.4)])
+def test_trainer_update_weights_tails_cuts_and_occupancy_into_the_optimisers_step(x32, algo, level):
+    """The update on a host-like segment, each part composed by hand: the tail lengths T - k - 1 of
+    the falls, the occupancy weights with their tail pseudo-samples, the channel rewards and tail
+    values at the batch's statistics, GAE cut where the env cut itself, the gamma^k surrogate weights
+    at mean 1, and the line search at those statistics. A segment where one or no episode ends
+    reports the one episode's return, or NaN."""
+    from rewardrisk.rl.advantages import gae, tail_value
+
+    settings = (
+        PPOConfig(n_epochs=1, minibatch_size=7)
+        if "ppo" in algo
+        else TRPOConfig(vf_iters=1, minibatch_size=7, fvp_subsample=2)
+    )
+    config = paper_config(
+        "bridge",
+        algo,
+        batch_size=14,
+        n_envs=2,
+        total_steps=28,
+        env_kwargs={"absorbing_termination": True},
+        surrogate_weights="occupancy",
+        rmad_line_search="first-order",
+        optimiser=settings,
+    )
+    trainer = Trainer(config)
+    state = trainer.init(jax.random.PRNGKey(0))
+    segment = _segment_with_a_fall_a_cut_and_the_horizon(trainer)
+    key = jax.random.PRNGKey(3)
+    new, metrics = jax.jit(trainer.update)(state, segment, level, key)
+
+    t, g = segment.transitions, 0.86
+    tail_length = np.zeros((7, 2), np.int32)
+    tail_length[0, 0], tail_length[6, 1] = 6, 3
+    r = jnp.concatenate([t.reward.reshape(-1), t.tail_reward.reshape(-1)])
+    w = occupancy_weights(t.time.reshape(-1), g, absorbing_tail=jnp.asarray(tail_length.reshape(-1)))
+    objective = trainer.objective(level, 0)
+    stats = objective.stats(r, w)
+    tails = tail_value(objective.channel_rewards(t.tail_reward, stats), g, jnp.asarray(tail_length)[..., None])
+    channels = objective.channel_rewards(t.reward, stats)
+    lam_gae = trainer.config.gae_lambda
+    adv, targets = gae(
+        channels,
+        t.value,
+        segment.last_value,
+        t.terminated,
+        t.truncated,
+        tails,
+        g,
+        lam_gae,
+        segment.cut,
+        segment.cut_value,
+    )
+    steps = np.asarray(w[:14], np.float64)
+    batch = Batch(
+        obs=t.obs.reshape(14, -1),
+        action=t.action.reshape(14),
+        log_prob=t.log_prob.reshape(14),
+        advantage=objective.direction_advantage(adv, stats).reshape(14),
+        advantages=adv.reshape(14, -1),
+        targets=targets.reshape(14, -1),
+        weight=jnp.asarray(steps / steps.mean(), jnp.float32),
+    )
+    pi, vf, opt_state, info = trainer.optimiser.update(
+        state.opt_state,
+        state.policy_params,
+        state.critic_params,
+        batch,
+        key,
+        line_search=lambda ratio, advantages: objective.surrogate(ratio, advantages, stats),
+    )
+    close = lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=1e-6)  # noqa: E731
+    jax.tree.map(close, (new.policy_params, new.critic_params, new.opt_state), (pi, vf, opt_state))
+    assert not np.allclose(
+        np.asarray(new.policy_params["mlp"][-1]["w"]), np.asarray(state.policy_params["mlp"][-1]["w"])
+    )
+    for name in ("kl", "policy_loss", "value_loss", "entropy"):
+        assert float(metrics[name]) == pytest.approx(float(info[name]), rel=1e-4, abs=1e-7), name
+    from rewardrisk.risk import measures as m
+
+    assert float(metrics["J"]) == pytest.approx(float(m.expected_reward(r, w)), rel=1e-5)
+    assert float(metrics["rmad"]) == pytest.approx(float(m.rmad(r, w)), rel=1e-5)
+    assert float(metrics["objective"]) == pytest.approx(float(objective.value(r, w)), rel=1e-5)
+    assert float(metrics["episode_return"]) == pytest.approx(-4.5 / 3, rel=1e-6)  # three ends: two falls, a horizon
+
+    one_end = t._replace(  # env 1's fall alone ends an episode
+        terminated=t.terminated.at[0, 0].set(False),
+        truncated=t.truncated.at[2, 1].set(False),
+        episode_return=t.episode_return.at[0, 0].set(0.0).at[2, 1].set(0.0),
+    )
+    _, once = jax.jit(trainer.update)(state, segment._replace(transitions=one_end), level, key)
+    assert float(once["episode_return"]) == pytest.approx(-1.5, rel=1e-6)
+    no_end = one_end._replace(terminated=jnp.zeros((7, 2), bool))
+    _, never = jax.jit(trainer.update)(state, segment._replace(transitions=no_end), level, key)
+    assert math.isnan(float(never["episode_return"]))
+
+
+def test_trpo_update_draws_its_fisher_states_and_critic_minibatches_from_split_keys(x32):
+    """TRPO.update = trpo_policy_step on the second half of split(key) (its Fisher states) and
+    fit_critic on the first; on distinct observations the drawn states change the step."""
+    from rewardrisk.rl.networks import CategoricalPolicy, init_critic
+    from rewardrisk.rl.optimisers import make_optimiser
+
+    rng = np.random.default_rng(4)
+    policy, cfg = CategoricalPolicy(3), TRPOConfig(vf_iters=1, minibatch_size=4, fvp_subsample=2)
+    trpo = make_optimiser(cfg, policy, n_updates=1, batch_size=8)
+    pi, vf = policy.init(jax.random.PRNGKey(0), 5), init_critic(jax.random.PRNGKey(1), 5, 1)
+    adv = jnp.asarray(rng.normal(size=(8, 1)), jnp.float32)
+    batch = Batch(
+        obs=jnp.asarray(rng.normal(size=(8, 5)), jnp.float32),
+        action=jnp.asarray(rng.integers(0, 3, size=8), jnp.int32),
+        log_prob=jnp.full(8, np.log(1 / 3), jnp.float32),
+        advantage=adv[:, 0],
+        advantages=adv,
+        targets=jnp.asarray(rng.normal(size=(8, 1)), jnp.float32),
+    )
+    line_search = lambda ratio, a: jnp.mean(ratio * a[..., 0])  # noqa: E731
+    key = jax.random.PRNGKey(7)
+    new_pi, new_vf, state, info = trpo.update(trpo.init(pi, vf), pi, vf, batch, key, line_search=line_search)
+    k_critic, k_fisher = jax.random.split(key)
+    hand_pi, hand_info = trpo_policy_step(policy, pi, batch, cfg, line_search, k_fisher)
+    hand_vf, hand_state, value_loss = fit_critic(
+        vf, trpo.init(pi, vf), trpo._adam(), batch.obs, batch.targets, k_critic, cfg
+    )
+    close = lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-8)  # noqa: E731
+    jax.tree.map(close, (new_pi, new_vf, state), (hand_pi, hand_vf, hand_state))
+    jax.tree.map(close, info, {**hand_info, "value_loss": value_loss})
+    strided, _ = trpo_policy_step(policy, pi, batch, cfg, line_search, None)
+    other, _ = trpo_policy_step(policy, pi, batch, cfg, line_search, k_critic)
+    for changed in (strided, other):
+        assert not np.allclose(np.asarray(changed["mlp"][-1]["w"]), np.asarray(new_pi["mlp"][-1]["w"]), rtol=1e-4)
+    with pytest.raises(TypeError, match="TRPO.update needs the batch's line-search objective"):
+        trpo.update(trpo.init(pi, vf), pi, vf, batch, key)
+
+
 def test_an_iteration_is_the_rollout_then_the_update_on_split_keys_and_run_scans_it(x32):
     trainer = _tiny_trainer("rmad-ppo")
     state = trainer.init(jax.random.PRNGKey(0))

@@ -131,6 +131,23 @@ def test_forex_days_start_in_the_evening():
     assert days.decision_times[0, 0].astype(str) == "2021-01-04T21:00:00"
 
 
+def test_the_envs_trading_days_are_calendar_days_unless_shifted():
+    """TradingEnv's days start at midnight by default: hourly bars from 00:00 over two days make
+    two days of 24 bars; day_start=1 moves each day's first hour to the day before."""
+    from rewardrisk.envs.prices import PriceSeries
+
+    times = np.arange(np.datetime64("2021-01-04T00:00"), np.datetime64("2021-01-06T00:00"), np.timedelta64(1, "h"))
+    series = PriceSeries(times.astype("datetime64[s]"), np.linspace(1, 2, len(times)), np.arange(len(times)), "t")
+    plain = TradingEnv(series, window=2, fee=0.0, window_from="day", validation_per_month=0)
+    assert plain.days.dates.astype(str).tolist() == ["2021-01-04", "2021-01-05"]
+    assert plain.days.steps.tolist() == [21, 21]  # 24 bars - 1 - the window
+    shifted = TradingEnv(
+        series, window=2, fee=0.0, window_from="day", validation_per_month=0, day_start=1.0, min_day_bars=4
+    )
+    assert shifted.days.dates.astype(str).tolist() == ["2021-01-04", "2021-01-05"]  # the 3rd's one bar left out
+    assert shifted.days.steps.tolist() == [21, 20]  # 01:00 to the 5th's 00:00, then 01:00 to 23:00
+
+
 @pytest.mark.parametrize(
     "text, message",
     [
