@@ -14,6 +14,11 @@
 4. No compile tax: `rewardrisk train --env bandit --algo rmad-ppo --lam 0.58
    --steps 4000` in a new process, three times: with an empty compile cache,
    with the cache (`--force` retrains), and finished (read back).
+5. One compile for every device: a first two-device `rewardrisk train` (4 runs,
+   8,000 steps, empty compile caches) with each program's second device copy
+   loaded from the first one's compile (`training.devices.share_cpu_executables`,
+   as the CLI runs) against each device compiling its own copy (the same command
+   with that function turned into a no-op).
 Every figure is the median of 3 (min-max in brackets), repeats taken in turns.
 """
 
@@ -154,11 +159,37 @@ def second_train(repeats: int) -> tuple[list, dict]:
     return rows, walls
 
 
+CLI = "import sys; from rewardrisk.cli import run; sys.argv[0] = 'rewardrisk'; run()"  # the script's entry point
+APART = "import rewardrisk.training.devices as d; d.share_cpu_executables = lambda: False; " + CLI
+
+
+def first_train_on_devices(repeats: int) -> tuple[list, dict]:
+    args = ["train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.58", "--seeds", "4", "--steps", "8000"]
+    commands = {"shared (the CLI)": CLI, "each device its own copy": APART}
+    walls: dict[str, list[float]] = {name: [] for name in commands}
+    for _ in range(repeats):
+        for name, command in commands.items():
+            with tempfile.TemporaryDirectory() as tmp:
+                env = {**os.environ, "REWARDRISK_CACHE_DIR": str(Path(tmp) / "cache"), "REWARDRISK_DEVICES": "2"}
+                env.pop("JAX_COMPILATION_CACHE_DIR", None)
+                t0 = time.perf_counter()
+                subprocess.run(
+                    [sys.executable, "-c", command, *args, "--out", str(Path(tmp) / "run"), "--no-progress"],
+                    env=env,
+                    check=True,
+                    capture_output=True,
+                )
+                walls[name].append(time.perf_counter() - t0)
+    rows = [[name, f"{statistics.median(w):.1f} ({min(w):.1f}-{max(w):.1f})"] for name, w in walls.items()]
+    print(rows, flush=True)
+    return rows, walls
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default="../results/bench")
     parser.add_argument("--repeats", type=int, default=3)
-    parts_all = ["trpo", "devices", "evaluation", "train"]
+    parts_all = ["trpo", "devices", "evaluation", "train", "compile"]
     parser.add_argument("--only", choices=parts_all, nargs="*", default=parts_all)
     args = parser.parse_args()
     import jax
@@ -183,6 +214,9 @@ def main():
     if "train" in args.only:
         rows, data["train"] = second_train(args.repeats)
         parts.append(table(["second `rewardrisk train` (4,000 steps)", "wall s"], rows))
+    if "compile" in args.only:
+        rows, data["compile"] = first_train_on_devices(args.repeats)
+        parts.append(table(["first two-device `rewardrisk train` (4 runs, 8,000 steps)", "wall s"], rows))
     text = "\n\n".join(parts)
     print(text)
     out = Path(args.out)

@@ -41,8 +41,12 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 # Two CPU devices in every test process, so that spreading runs over devices is tested in-process;
-# one is used unless a test asks for more (each device compiles its own copy of a program).
+# one is used unless a test asks for more (the second device's copy of a program loaded from the
+# cache the first one's compile filled, as the CLI's are: `share_cpu_executables`).
 jax.config.update("jax_num_cpu_devices", 2)
+from rewardrisk.training.devices import share_cpu_executables  # noqa: E402  (after the cache's settings)
+
+share_cpu_executables()
 os.environ["REWARDRISK_DEVICES"] = "1"
 
 

@@ -4,6 +4,7 @@ checkpoints and resume; evaluation; the occupancy sampler; the train/optimum CLI
 import dataclasses
 import functools
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -182,6 +183,46 @@ def test_use_cpu_devices_after_jax_started_keeps_what_is():
     assert use_cpu_devices(2) == 2  # what is already in effect: no warning
     with pytest.raises(RewardRiskError, match="devices must be >= 1, got 0"):
         use_cpu_devices(0)
+
+
+SHARED_COMPILE = """
+import sys
+from pathlib import Path
+import jax, jax.numpy as jnp, numpy as np
+from rewardrisk.training.devices import share_cpu_executables
+jax.config.update("jax_num_cpu_devices", 2)
+if sys.argv[2] == "shared":
+    assert share_cpu_executables() and share_cpu_executables()  # once, however often asked
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+program = jax.jit(lambda x: jnp.cumsum(jnp.sin(x) * 3.0 + x**2))
+x = np.linspace(-2.0, 2.0, 50, dtype=np.float32)
+out = [program(jax.device_put(x, d)) for d in jax.local_devices()]
+assert [o.devices() for o in out] == [{d} for d in jax.local_devices()]
+assert np.asarray(out[0]).tobytes() == np.asarray(out[1]).tobytes()
+print(len([p for p in Path(sys.argv[1]).iterdir() if "cumsum" in p.name or "lambda" in p.name]))
+"""
+
+
+@pytest.mark.parametrize("how, entries", [("shared", 1), ("apart", 2)])
+def test_a_programs_copies_on_cpu_devices_compile_once(tmp_path, how, entries):
+    """With `share_cpu_executables` (use_cpu_devices installs it) the second device's copy of a
+    program is the first device's, loaded from the compilation cache, bitwise the same; without
+    it each device compiles and keeps its own."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    done = subprocess.run(
+        [sys.executable, "-c", SHARED_COMPILE, str(tmp_path / "cache"), how],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert int(done.stdout.split()[-1]) == entries
 
 
 def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():

@@ -9,11 +9,15 @@ independent and the per-device program is that program at a smaller batch.
 
     from rewardrisk.training import use_cpu_devices
     use_cpu_devices()          # before JAX computes anything: one device per available core
+
+Each device's copy of a program is compiled once: `share_cpu_executables`.
 """
 
 from __future__ import annotations
 
+import inspect
 import os
+import threading
 import warnings
 
 import jax
@@ -44,6 +48,7 @@ def use_cpu_devices(n: int | None = None) -> int:
     if n is not None and n < 1:
         raise RewardRiskError(f"devices must be >= 1, got {n}")
     n = available_cores() if n is None else n
+    share_cpu_executables()
     if _backends_started():
         have = jax.local_device_count()
         if have != n:
@@ -55,6 +60,54 @@ def use_cpu_devices(n: int | None = None) -> int:
         return have
     jax.config.update("jax_num_cpu_devices", n)  # the CPU platform's; an accelerator keeps its own
     return n
+
+
+_keying = threading.local()  # set while JAX keys a single-device CPU program
+
+
+def share_cpu_executables() -> bool:
+    """One compile of a program for every CPU device. JAX's persistent compilation cache keys a
+    program by the devices it was compiled for, except on GPU, so each device's copy of one
+    training program compiled again (about half of a first sweep's compiling). A single-device
+    CPU executable is the same machine code whichever device runs it, and JAX loads a cached one
+    for the device asking, so the key of such a program here leaves the device out: the first
+    device's compile serves the others from the cache, with bitwise the same numbers (tested).
+    Installed once; returns whether it is in effect (False where JAX's internals differ from
+    those of the pinned version: then every device compiles its own copy, as before)."""
+    try:
+        from jax._src import cache_key
+    except ImportError:
+        return False
+    key, hash_options = getattr(cache_key, "get", None), getattr(cache_key, "_hash_serialized_compile_options", None)
+    if key is None or hash_options is None:
+        return False
+    if getattr(key, "_rewardrisk_shared", False):
+        return True
+    try:
+        key_takes, hash_takes = inspect.signature(key).parameters, inspect.signature(hash_options).parameters
+    except (TypeError, ValueError):
+        return False
+    if (
+        not {"module", "devices", "compile_options", "backend"} <= set(key_takes)
+        or "strip_device_assignment" not in hash_takes
+    ):
+        return False
+
+    def shared_key(module, devices, compile_options, backend, *args, **kwargs):
+        _keying.single_cpu = getattr(backend, "platform", None) == "cpu" and np.size(devices) == 1
+        try:
+            return key(module, devices, compile_options, backend, *args, **kwargs)
+        finally:
+            _keying.single_cpu = False
+
+    def hash_without_the_device(hash_obj, compile_options, strip_device_assignment=False):
+        strip = strip_device_assignment or getattr(_keying, "single_cpu", False)
+        return hash_options(hash_obj, compile_options, strip_device_assignment=strip)
+
+    shared_key._rewardrisk_shared = True  # type: ignore[attr-defined]
+    cache_key._hash_serialized_compile_options = hash_without_the_device
+    cache_key.get = shared_key
+    return True
 
 
 def device_count(devices: int | None = None) -> int:
