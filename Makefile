@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run lint test test-slow docs mutate bench clean
+.PHONY: run lint test test-slow docs mutate mutate-continue bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,13 +34,25 @@ docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site
 
 # Mutation testing of the mathematics and RL modules (docs/mutation.md). XLA programs are cached on
-# disk across mutants, keyed by the program itself, so only programs a mutant changes compile again.
+# disk across mutants, keyed by the program itself, so only programs a mutant changes compile again;
+# they compile as the default suite's do (tests/conftest.py's FAST_COMPILE). `mutate` starts afresh;
+# `mutate-continue` goes on with mutants/, or in a fresh clone with tests/mutation_record.json's
+# verdicts (scripts/mutation_record.py). Both keep the verdicts in that record at the end.
 MUTATE_CACHE := results/mutmut-jax-cache
+MUTMUT := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/$(MUTATE_CACHE) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
+  JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0 \
+  XLA_FLAGS="--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false" \
+  $(VENV)/bin/mutmut run --max-children 2
 mutate: $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev,mutate]'
 	rm -rf mutants $(MUTATE_CACHE) && mkdir -p results
-	JAX_COMPILATION_CACHE_DIR=$(CURDIR)/$(MUTATE_CACHE) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
-	  JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0 $(VENV)/bin/mutmut run --max-children 2 > results/mutmut-run.log 2>&1
+	$(MUTMUT) > results/mutmut-run.log 2>&1; code=$$?; $(PY) scripts/mutation_record.py save; exit $$code
+	$(PY) scripts/mutation_score.py
+
+mutate-continue: $(STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev,mutate]'
+	mkdir -p results && ([ -d mutants ] || $(PY) scripts/mutation_record.py restore)
+	$(MUTMUT) > results/mutmut-run.log 2>&1; code=$$?; $(PY) scripts/mutation_record.py save; exit $$code
 	$(PY) scripts/mutation_score.py
 
 # Benchmarks against SB3 / sb3-contrib and rejax (docs/benchmarks.md); installs the `bench` extra first.

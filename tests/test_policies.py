@@ -91,7 +91,7 @@ def test_numpy_forward_is_the_jax_forward_and_noise_makes_the_sample(policy):
     host = jax.tree.map(np.asarray, params)
     dist_np = policy.distribution(host, obs, np)
     for a, b in zip(jax.tree.leaves(dist), jax.tree.leaves(dist_np)):
-        assert b.dtype == np.float32
+        assert type(b) is np.ndarray and b.dtype == np.float32  # numpy throughout: no JAX dispatch per host step
         np.testing.assert_allclose(b, np.asarray(a), rtol=1e-5, atol=1e-6)
     for key in keys:
         noise = policy.noise(key, (7,))

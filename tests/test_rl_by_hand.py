@@ -372,6 +372,33 @@ def test_episode_return_counts_the_absorbing_tail():
     assert bool(trans.terminated[2, 0]) and float(trans.tail_reward[2, 0]) == 10.0
 
 
+class ParamStart(Clock):
+    """Starts at k-independent `params`, terminates every step, and its tail pays 10 x params."""
+
+    default_params = 0.0
+
+    def _reset(self, key, params):
+        return jnp.asarray(params, jnp.float32)
+
+    def _step(self, key, inner, action, params):
+        return inner + 1.0, inner, jnp.bool_(True)
+
+    def tail_reward(self, state, params=None):
+        return 10.0 * jnp.asarray(self.default_params if params is None else params, jnp.float32)
+
+
+def test_the_rollout_passes_env_params_to_the_resets_after_an_end_and_to_the_tail_reward():
+    from rewardrisk.rl.networks import GaussianPolicy
+
+    env, policy = ParamStart(), GaussianPolicy(1)
+    pi, vf = policy.init(jax.random.PRNGKey(0), 2), constant_critic(0.0, obs_size=2)
+    carry = reset_envs(env, jax.random.PRNGKey(1), 2, 3.0)
+    trans, *_ = rollout(env, policy, pi, vf, carry, jax.random.PRNGKey(2), 2, 0.5, 3.0)
+    np.testing.assert_array_equal(np.asarray(trans.tail_reward), 30.0)  # the given params', not the default's 0
+    np.testing.assert_array_equal(np.asarray(trans.obs[1, :, 0]), 3.0)  # reset with them after the first end
+    np.testing.assert_array_equal(np.asarray(trans.reward), 3.0)
+
+
 # --- the absorbing tail in training, on a bundled env ------------------------------------
 
 
@@ -1212,3 +1239,111 @@ def test_the_update_follows_the_curriculum_at_the_states_iteration_and_trpo_need
     trpo = _tiny_trainer("rcvar-trpo")
     with pytest.raises(TypeError, match="^TRPO.update needs the batch's line-search objective$"):
         trpo.optimiser.update(None, None, None, None, None)
+
+
+def test_an_update_that_makes_non_finite_parameters_is_not_taken_and_says_so(x32):
+    """A NaN in the policy's parameters makes the policy loss and the new parameters non-finite:
+    the fault code has both bits (loss and parameters, no reward or observation), no step is
+    named, and the update keeps the state's networks and optimiser state."""
+    from rewardrisk.training.faults import FAULT_CODE, FAULT_ENV, FAULT_STEP, KINDS
+
+    trainer = _tiny_trainer("rmad-ppo")
+    state = trainer.init(jax.random.PRNGKey(0))
+    leaves, tree = jax.tree.flatten(state.policy_params)
+    leaves[0] = leaves[0].reshape(-1).at[0].set(jnp.nan).reshape(leaves[0].shape)
+    poisoned = state._replace(policy_params=jax.tree.unflatten(tree, leaves))
+    segment, _ = trainer.rollout.collect(
+        state.env, state.policy_params, state.critic_params, jax.random.PRNGKey(1), trainer.n_steps
+    )
+    new, metrics = jax.jit(trainer.update)(poisoned, segment, 0.3, jax.random.PRNGKey(2))
+    assert int(metrics[FAULT_CODE]) == (1 << KINDS.index("loss")) | (1 << KINDS.index("parameters"))
+    assert int(metrics[FAULT_STEP]) == int(metrics[FAULT_ENV]) == -1
+    same = lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # noqa: E731
+    jax.tree.map(same, (new.policy_params, new.critic_params, new.opt_state), poisoned[:3])
+
+
+def test_ppo_steps_adam_over_one_flat_vector_when_asked():
+    """`flat`: optax.flatten's Adam, one moment vector for all parameters, not one per array."""
+    from rewardrisk.rl.networks import CategoricalPolicy, init_critic
+    from rewardrisk.rl.optimisers import make_optimiser
+
+    policy = CategoricalPolicy(3)
+    pi, vf = policy.init(jax.random.PRNGKey(0), 4), init_critic(jax.random.PRNGKey(1), 4, 1)
+    n_params = sum(x.size for x in jax.tree.leaves((pi, vf)))
+    for flat, sizes in ((True, [n_params]), (False, sorted(x.size for x in jax.tree.leaves((pi, vf))))):
+        ppo = make_optimiser(PPOConfig(), policy, n_updates=2, batch_size=8, flat=flat)
+        moments = [s for s in jax.tree.leaves(ppo.init(pi, vf), is_leaf=lambda x: hasattr(x, "mu")) if hasattr(s, "mu")]
+        assert len(moments) == 1
+        assert sorted(x.size for x in jax.tree.leaves(moments[0].mu)) == sizes
+
+
+def _trpo_case(seed=5, n=8):
+    from rewardrisk.rl.networks import CategoricalPolicy
+
+    rng = np.random.default_rng(seed)
+    policy = CategoricalPolicy(3)
+    params = policy.init(jax.random.PRNGKey(seed), 5)
+    last = params["mlp"][-1]
+    params = {
+        "mlp": [*params["mlp"][:-1], {"w": 100.0 * last["w"], "b": jnp.array([0.5, 0.0, -0.5])}]
+    }  # far from uniform
+    obs = jnp.asarray(rng.normal(size=(n, 5)), jnp.float32)
+    action = jnp.asarray(rng.integers(0, 3, size=n), jnp.int32)
+    log_prob = policy.log_prob(policy.distribution(params, obs), action)
+    adv = jnp.asarray(rng.normal(size=n), jnp.float32)
+    batch = Batch(obs, action, log_prob, adv, adv[:, None], jnp.zeros((n, 1)))
+    line_search = lambda ratio, a: jnp.mean(ratio * a[..., 0])  # noqa: E731
+    return policy, params, batch, line_search
+
+
+def test_trpo_step_is_invariant_to_an_affine_change_of_the_direction_advantage_with_an_entropy_bonus(x32):
+    """The direction's advantages are normalised (mean 0, std 1) before the entropy bonus is added,
+    so 3 A + 5 gives the step A gives; the bonus makes the scale visible (without it TRPO's step is
+    scale-free anyway)."""
+    policy, params, batch, line_search = _trpo_case()
+    cfg = TRPOConfig(ent_coef=0.05, fvp_subsample=1)
+    step, info = trpo_policy_step(policy, params, batch, cfg, line_search)
+    moved = batch._replace(advantage=3.0 * batch.advantage + 5.0)
+    same, _ = trpo_policy_step(policy, params, moved, cfg, line_search)
+    assert float(info["step_accepted"]) == 1.0
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6), step, same
+    )
+    without, _ = trpo_policy_step(policy, params, batch, TRPOConfig(fvp_subsample=1), line_search)
+    assert not np.allclose(np.asarray(without["mlp"][-1]["w"]), np.asarray(step["mlp"][-1]["w"]), atol=1e-5)
+
+
+def test_trpo_step_with_zero_advantages_follows_the_entropy_bonus(x32):
+    """With every advantage 0 the surrogate is the entropy bonus alone: the accepted step raises the
+    policy's mean entropy, within max_kl."""
+    policy, params, batch, line_search = _trpo_case()
+    zero = batch._replace(advantage=jnp.zeros(8), advantages=jnp.zeros((8, 1)))
+    cfg = TRPOConfig(ent_coef=0.1, fvp_subsample=1)
+    step, info = trpo_policy_step(policy, params, zero, cfg, line_search)
+    entropy = lambda p: float(jnp.mean(policy.entropy(policy.distribution(p, batch.obs))))  # noqa: E731
+    assert float(info["step_accepted"]) == 1.0 and float(info["kl"]) <= cfg.max_kl
+    assert entropy(step) > entropy(params) + 1e-4
+
+
+def test_trpo_surrogate_weights_count_each_state_as_often_as_its_weight(x32):
+    """Weights 2 on four states and 0 on copies of them, whose advantages mirror theirs about the same
+    mean (so the batch's mean and std are theirs): the step is the one the four states make alone."""
+    policy, params, half, line_search = _trpo_case(n=4)
+    mirrored = 2.0 * half.advantage.mean() - half.advantage
+    twice = lambda x, y=None: jnp.concatenate([x, x if y is None else y])  # noqa: E731
+    batch = Batch(
+        twice(half.obs),
+        twice(half.action),
+        twice(half.log_prob),
+        twice(half.advantage, mirrored),
+        twice(half.advantages, mirrored[:, None]),
+        twice(half.targets),
+        weight=jnp.array([2.0] * 4 + [0.0] * 4),
+    )
+    cfg = TRPOConfig(fvp_subsample=1)
+    weighted, info = trpo_policy_step(policy, params, batch, cfg, line_search)
+    alone, alone_info = trpo_policy_step(policy, params, half, cfg, line_search)
+    assert float(info["step_accepted"]) == 1.0
+    close = lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)  # noqa: E731
+    jax.tree.map(close, weighted, alone)
+    close(info["kl"], alone_info["kl"])
