@@ -43,17 +43,17 @@ MUTMUT := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/$(MUTATE_CACHE) JAX_PERSISTENT_CAC
   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0 \
   XLA_FLAGS="--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false" \
   $(VENV)/bin/mutmut run --max-children 2
+MUTATE_AND_RECORD := $(MUTMUT) > results/mutmut-run.log 2>&1; code=$$?; $(PY) scripts/mutation_record.py save; \
+  [ $$code = 0 ] && $(PY) scripts/mutation_score.py
 mutate: $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev,mutate]'
 	rm -rf mutants $(MUTATE_CACHE) && mkdir -p results
-	$(MUTMUT) > results/mutmut-run.log 2>&1; code=$$?; $(PY) scripts/mutation_record.py save; exit $$code
-	$(PY) scripts/mutation_score.py
+	$(MUTATE_AND_RECORD)
 
 mutate-continue: $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev,mutate]'
 	mkdir -p results && ([ -d mutants ] || $(PY) scripts/mutation_record.py restore)
-	$(MUTMUT) > results/mutmut-run.log 2>&1; code=$$?; $(PY) scripts/mutation_record.py save; exit $$code
-	$(PY) scripts/mutation_score.py
+	$(MUTATE_AND_RECORD)
 
 # Benchmarks against SB3 / sb3-contrib and rejax (docs/benchmarks.md); installs the `bench` extra first.
 bench: $(STAMP)

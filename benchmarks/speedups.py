@@ -18,7 +18,8 @@
    8,000 steps, empty compile caches) with each program's second device copy
    loaded from the first one's compile (`training.devices.share_cpu_executables`,
    as the CLI runs) against each device compiling its own copy (the same command
-   with that function turned into a no-op).
+   with that function turned into a no-op). `--only make-run`: the same for `make
+   run`'s `rewardrisk reproduce bandit --quick`.
 Every figure is the median of 3 (min-max in brackets), repeats taken in turns.
 """
 
@@ -163,8 +164,11 @@ CLI = "import sys; from rewardrisk.cli import run; sys.argv[0] = 'rewardrisk'; r
 APART = "import rewardrisk.training.devices as d; d.share_cpu_executables = lambda: False; " + CLI
 
 
-def first_train_on_devices(repeats: int) -> tuple[list, dict]:
-    args = ["train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.58", "--seeds", "4", "--steps", "8000"]
+FIRST_TRAIN = ["train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.58", "--seeds", "4", "--steps", "8000"]
+REPRODUCE = ["reproduce", "bandit", "--quick"]  # `make run`'s command
+
+
+def first_command_on_devices(args: list[str], repeats: int) -> tuple[list, dict]:
     commands = {"shared (the CLI)": CLI, "each device its own copy": APART}
     walls: dict[str, list[float]] = {name: [] for name in commands}
     for _ in range(repeats):
@@ -189,7 +193,7 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default="../results/bench")
     parser.add_argument("--repeats", type=int, default=3)
-    parts_all = ["trpo", "devices", "evaluation", "train", "compile"]
+    parts_all = ["trpo", "devices", "evaluation", "train", "compile", "make-run"]
     parser.add_argument("--only", choices=parts_all, nargs="*", default=parts_all)
     args = parser.parse_args()
     import jax
@@ -215,8 +219,11 @@ def main():
         rows, data["train"] = second_train(args.repeats)
         parts.append(table(["second `rewardrisk train` (4,000 steps)", "wall s"], rows))
     if "compile" in args.only:
-        rows, data["compile"] = first_train_on_devices(args.repeats)
+        rows, data["compile"] = first_command_on_devices(FIRST_TRAIN, args.repeats)
         parts.append(table(["first two-device `rewardrisk train` (4 runs, 8,000 steps)", "wall s"], rows))
+    if "make-run" in args.only:
+        rows, data["make-run"] = first_command_on_devices(REPRODUCE, args.repeats)
+        parts.append(table(["first `rewardrisk reproduce bandit --quick` (`make run`)", "wall s"], rows))
     text = "\n\n".join(parts)
     print(text)
     out = Path(args.out)

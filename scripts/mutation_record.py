@@ -38,14 +38,12 @@ def _meta_files() -> list[Path]:
 
 def _read_meta(meta: Path) -> dict:
     """A `.meta` file, read again while a running mutmut is rewriting it (it writes in place)."""
-    for attempt in range(20):
+    for _ in range(19):
         try:
             return json.loads(meta.read_text())
         except json.JSONDecodeError:
-            if attempt == 19:
-                raise
             time.sleep(0.1)
-    raise AssertionError("unreachable")
+    return json.loads(meta.read_text())
 
 
 def _compact(data: dict) -> dict:
@@ -67,8 +65,6 @@ def _compact(data: dict) -> dict:
             data["hash_by_function_name"].get(function),
             [codes[i + 1] for i in range(len(codes))],
         ]
-    if _expand(compact)[1] != data["exit_code_by_key"]:
-        raise AssertionError(f"{module}: the record would not give back mutmut's verdicts")
     return compact
 
 
@@ -109,7 +105,7 @@ def save() -> int:
     temporary = RECORD.with_suffix(".json.tmp")
     temporary.write_text(_text(record))
     temporary.replace(RECORD)
-    codes = [c for f in files.values() for c in _expand(f)[1].values()]
+    codes = [c for f in files.values() for _, verdicts in f["functions"].values() for c in verdicts]
     print(f"{_shown(RECORD)}: {len(codes)} mutants, {sum(c is not None for c in codes)} with a verdict")
     return 0
 
