@@ -215,6 +215,9 @@ def test_single_channel_algorithms_use_the_transformed_reward():
         ratio = jnp.array([1.2, 0.5, 2.0])
         np.testing.assert_allclose(obj.surrogate(ratio, adv), (1.2 - 1.0 + 1.0) / 3)
     assert ALGORITHMS["rcvar-trpo"].make_objective(0.3, offset=False).offset is False
+    assert ALGORITHMS["rcvar-trpo"].make_objective(0.3).offset is True  # the offset form by default
+    start = ALGORITHMS["rcvar-ppo"].make_objective(0.2, curriculum_tau=8.0)  # iteration 0 by default
+    np.testing.assert_allclose(start.alpha, 1.0)  # the curriculum starts at alpha = 1
     curriculum = ALGORITHMS["rcvar-ppo"].make_objective(0.2, iteration=8, curriculum_tau=8.0)
     np.testing.assert_allclose(curriculum.alpha, 0.6)  # 0.5 (1 - 0.2) + 0.2
     assert float(ALGORITHMS["rcvar-ppo"].make_objective(0.2, iteration=8).alpha) == 0.2  # no curriculum

@@ -5,6 +5,8 @@ These are the fast unit tests the mutation run (docs/mutation.md) uses for `rl/h
 and `envs/wrappers.py`; `test_host.py` trains through them end to end.
 """
 
+import re
+
 import gymnasium
 import jax
 import jax.numpy as jnp
@@ -21,6 +23,7 @@ from rewardrisk.envs.wrappers import (
     RewardNoise,
     TimeRemaining,
 )
+from rewardrisk.errors import RewardRiskError
 from rewardrisk.rl.host_rollout import (
     OBS_CLIP,
     HostRollout,
@@ -582,3 +585,34 @@ def test_a_cut_in_one_env_bootstraps_it_alone_from_its_normalised_final_observat
     cut_value = np.asarray(seg.cut_value)
     assert cut_value[1, 0] == pytest.approx(expected, abs=1e-6)  # statistics before the cut's observation
     assert cut_value[1, 1].tolist() == [0.0] and not cut_value[[0, 2]].any()
+
+
+def test_a_host_trainer_takes_its_rollout_settings_and_one_env_for_one_instance():
+    from rewardrisk.training import TrainConfig
+    from rewardrisk.training.trainer import Trainer, default_n_envs
+
+    config = TrainConfig(env="user:counter", algo="ppo", batch_size=8, total_steps=8)
+    plain = Trainer(config, env=host_env())
+    assert (plain.rollout.asynchronous, plain.rollout.normalize_obs) == (False, False)
+    assert plain.n_envs == default_n_envs(8, 5) == 8
+    told = Trainer(config.replace(vectorization="async", normalize_obs=True), env=host_env())
+    assert (told.rollout.asynchronous, told.rollout.normalize_obs) == (True, True)
+    one = Trainer(config, env=HostEnv.from_instance(Counter(), gamma=GAMMA, horizon=5))
+    assert one.env.single_instance and (one.n_envs, one.n_steps) == (1, 8)
+
+
+def test_a_trainer_refuses_another_gamma_for_an_env_without_a_time_limit():
+    from rewardrisk.envs.host import InfiniteHorizonWarning
+    from rewardrisk.training import TrainConfig
+    from rewardrisk.training.trainer import Trainer
+
+    with pytest.warns(InfiniteHorizonWarning):
+        endless = HostEnv(Counter, name="user:counter", gamma=GAMMA)
+    config = TrainConfig(env="user:counter", algo="ppo", batch_size=8, total_steps=8)
+    assert Trainer(config.replace(gamma=GAMMA), env=endless).gamma == GAMMA
+    message = (
+        "gamma: user:counter has no time limit and was built for gamma=0.9; build it with gamma=0.5 "
+        "(Agent(..., gamma=) does), or give it a horizon"
+    )
+    with pytest.raises(RewardRiskError, match=f"^{re.escape(message)}$"):
+        Trainer(config.replace(gamma=0.5), env=endless)

@@ -148,7 +148,22 @@ def test_jit():
 
 def test_float32_default_dtype():
     with jax.enable_x64(False):
-        assert m.rcvar(np.array([1, 2, 3, 4]), np.ones(4), 0.5).dtype == jnp.float32
+        cvar = m.rcvar(np.array([1, 2, 3, 4]), np.ones(4), 0.5)  # integer rewards: measured as floats
+        assert cvar.dtype == jnp.float32 and float(cvar) == 1.5
+
+
+def test_a_float32_sample_keeps_float32_and_its_own_rounding_slack_under_x64():
+    """With 64-bit mode on, a float32 sample's measures stay float32, and the quantile's slack is
+    float32's: eight weights of 0.7, normalised and summed in float32, reach 6/8 only within an ulp,
+    and alpha = 0.75 still picks the sixth value."""
+    r, w = jnp.arange(8, dtype=jnp.float32), jnp.full(8, 0.7, jnp.float32)
+    cum = jnp.cumsum(m.normalise(w))
+    assert float((cum / cum[-1:])[5]) < 0.75  # the rounding the slack absorbs
+    assert float(m.rvar(r, w, 0.75)) == 5.0
+    cvar = m.rcvar(r, w, 0.75)
+    assert cvar.dtype == jnp.float32
+    np.testing.assert_allclose(float(cvar), 2.5, rtol=1e-6)  # (0 + 1 + ... + 5) / 6
+    assert m.expected_reward(r, np.ones(8)).dtype == jnp.float32  # float64 weights take the rewards' type
 
 
 @pytest.mark.parametrize("alpha", [0.0, -0.1, 1.5, float("nan")])

@@ -132,3 +132,13 @@ def test_episode_sample_of_a_batch_of_padded_episodes_by_hand(absorbing_reward):
 def test_episode_sample_keeps_the_rewards_float_type():
     r, w = episode_sample(jnp.ones((2, 3), jnp.float32), 0.9, lengths=jnp.array([3, 1]), absorbing_reward=0.5)
     assert r.dtype == jnp.float32
+
+
+def test_occupancy_weights_are_in_the_default_float_type_whatever_gammas_type():
+    """Under x64 a float32 gamma (a traced level's array, say) still gives float64 weights, g^k
+    computed in float64 from that gamma's value."""
+    gamma = jnp.float32(0.9)
+    w = occupancy_weights(jnp.arange(3), gamma)
+    assert w.dtype == jnp.float64
+    g = float(gamma)
+    np.testing.assert_allclose(np.asarray(w), np.array([1.0, g, g * g]) / (1 + g + g * g), rtol=1e-15)

@@ -128,6 +128,7 @@ def test_numpy_critic_is_the_jax_critic():
     params = init_critic(jax.random.PRNGKey(0), 4, 3)
     obs = np.asarray(jax.random.normal(jax.random.PRNGKey(1), (5, 4)))
     values = critic(jax.tree.map(np.asarray, params), obs, np)
+    assert type(values) is np.ndarray  # the host path's values: numpy throughout, no JAX dispatch
     assert values.shape == (5, 3) and values.dtype == np.float32
     np.testing.assert_allclose(values, np.asarray(critic(params, jnp.asarray(obs))), rtol=1e-5, atol=1e-6)
 

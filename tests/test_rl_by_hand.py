@@ -594,6 +594,14 @@ def test_network_initialisation_layers_gains_and_biases():
     x = jnp.ones((2, 5))
     h = jnp.tanh(jnp.tanh(x @ vf[0]["w"] + vf[0]["b"]) @ vf[1]["w"] + vf[1]["b"])
     np.testing.assert_allclose(mlp(vf, x), h @ vf[2]["w"] + vf[2]["b"], rtol=1e-5)
+    # each layer draws from its own one of the key's splits, one per layer
+    from rewardrisk.rl.networks import init_mlp, orthogonal
+
+    key, sizes = jax.random.PRNGKey(3), (5, 4, 3, 2)
+    drawn = init_mlp(key, sizes, 0.5)
+    for i, k in enumerate(jax.random.split(key, 3)):
+        expected = orthogonal(k, sizes[i : i + 2], 0.5 if i == 2 else math.sqrt(2))
+        np.testing.assert_array_equal(np.asarray(drawn[i]["w"]), np.asarray(expected))
 
 
 # --- TRPO's cheaper paths: Fisher-vector products on a subsample, one candidate at a time -----------
@@ -788,6 +796,17 @@ def test_trainer_sizes_its_batch_gamma_and_iterations_from_the_config():
     given = TrainConfig(env="bandit", algo="trpo", optimiser=TRPOConfig())  # valid for its own algo
     with pytest.raises(RewardRiskError, match="optimiser: ppo takes PPOConfig settings, got TRPOConfig"):
         Trainer(given, algorithm=get_algorithm("ppo"))
+
+
+def test_trainer_keeps_its_programs_on_disk_and_its_adam_per_array_unless_told():
+    from rewardrisk.rl import get_algorithm
+    from rewardrisk.training import TrainConfig
+
+    config = TrainConfig(env="bandit", algo="ppo", batch_size=8, total_steps=8)
+    trainer = Trainer(config)
+    assert trainer.optimiser.flat is False and trainer.program_key is not None
+    assert Trainer(config, flat_optimizer=True).optimiser.flat is True
+    assert Trainer(config, algorithm=get_algorithm("ppo")).program_key is None  # code given as an object
 
 
 def test_trainer_init_draws_each_network_from_its_own_key():
@@ -1323,6 +1342,16 @@ def test_trpo_step_with_zero_advantages_follows_the_entropy_bonus(x32):
     entropy = lambda p: float(jnp.mean(policy.entropy(policy.distribution(p, batch.obs))))  # noqa: E731
     assert float(info["step_accepted"]) == 1.0 and float(info["kl"]) <= cfg.max_kl
     assert entropy(step) > entropy(params) + 1e-4
+
+
+def test_trpo_rejects_every_candidate_that_only_ties_the_old_objective(x32):
+    """A line-search objective that no step changes (every candidate ties L(theta_old)): no
+    candidate improves on it, so no step is taken, though each is within max_kl."""
+    policy, params, batch, _ = _trpo_case()
+    flat_objective = lambda ratio, a: jnp.zeros(())  # noqa: E731
+    step, info = trpo_policy_step(policy, params, batch, TRPOConfig(fvp_subsample=1), flat_objective)
+    assert float(info["step_accepted"]) == 0.0 and float(info["step_fraction"]) == 0.0
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b)), step, params)
 
 
 def test_trpo_surrogate_weights_count_each_state_as_often_as_its_weight(x32):

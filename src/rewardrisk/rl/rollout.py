@@ -119,15 +119,16 @@ def step_envs(env, key, carry: EnvCarry, action, gamma, env_params=None):
     return new, reward, terminated, truncated, time, ended, tail, info
 
 
-def close_returns(running, reward, time, terminated, done, tail, gamma, horizon: int, absorbing: bool, xp=jnp):
-    """One step of every env's discounted episode return, for both rollout paths (`xp`: jnp or np).
+def close_returns(running, reward, time, terminated, done, tail, gamma, horizon: int, absorbing: bool):
+    """One step of every env's discounted episode return, for both rollout paths (the host path
+    scans it over a segment in one compiled call).
 
     -> (the running returns after the step, 0 where an episode ended; each ending
     episode's return, its absorbing tail until the horizon included, else 0)."""
     ret = running + gamma**time * reward
     if absorbing:
-        ret = ret + xp.where(terminated, tail * discount_sum(gamma, time + 1, horizon, xp), 0.0)
-    return xp.where(done, 0.0, ret), xp.where(done, ret, 0.0)
+        ret = ret + jnp.where(terminated, tail * discount_sum(gamma, time + 1, horizon), 0.0)
+    return jnp.where(done, 0.0, ret), jnp.where(done, ret, 0.0)
 
 
 def rollout(env, policy, policy_params, critic_params, carry: EnvCarry, key, n_steps, gamma, env_params=None):
