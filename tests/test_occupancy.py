@@ -135,7 +135,7 @@ def test_episode_sample_keeps_the_rewards_float_type():
 
 
 def test_occupancy_weights_are_in_the_default_float_type_whatever_gammas_type():
-    """Under x64 a float32 gamma (a traced level's array, say) still gives float64 weights, g^k
+    """Under x64 a float32 gamma (an array built in float32, say) still gives float64 weights, g^k
     computed in float64 from that gamma's value."""
     gamma = jnp.float32(0.9)
     w = occupancy_weights(jnp.arange(3), gamma)

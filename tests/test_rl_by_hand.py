@@ -1346,7 +1346,7 @@ def test_trpo_step_with_zero_advantages_follows_the_entropy_bonus(x32):
 
 def test_trpo_rejects_every_candidate_that_only_ties_the_old_objective(x32):
     """A line-search objective that no step changes (every candidate ties L(theta_old)): no
-    candidate improves on it, so no step is taken, though each is within max_kl."""
+    candidate improves on it, so no step is taken, though the shorter candidates are within max_kl."""
     policy, params, batch, _ = _trpo_case()
     flat_objective = lambda ratio, a: jnp.zeros(())  # noqa: E731
     step, info = trpo_policy_step(policy, params, batch, TRPOConfig(fvp_subsample=1), flat_objective)
