@@ -101,6 +101,8 @@ def save() -> int:
         if data["exit_code_by_key"]:
             files[str(meta.relative_to(MUTANTS).with_suffix(""))] = _compact(data)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    if subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "src"], cwd=ROOT).returncode:
+        commit += "+uncommitted"  # the verdicts are of a source tree that commit does not hold
     record = {"format": FORMAT, "source_commit": commit, "files": files}
     temporary = RECORD.with_suffix(".json.tmp")
     temporary.write_text(_text(record))
@@ -137,7 +139,7 @@ def restore() -> int:
                 indent=4,
             )
         )
-    print(f"mutants/: the verdicts of {len(record['files'])} files from {record['source_commit'][:12]}")
+    print(f"mutants/: the verdicts of {len(record['files'])} files, saved at {record['source_commit']}")
     return 0
 
 
