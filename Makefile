@@ -60,6 +60,7 @@ bench: $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[all,dev,bench]'
 	cd benchmarks && ../$(PY) throughput.py --env bandit --out ../results/bench
 	cd benchmarks && ../$(PY) sample_efficiency.py --jobs 2 --out ../results/bench
+	cd benchmarks && ../$(PY) rejax_peer.py --one-core --out ../results/bench
 	cd benchmarks && ../$(PY) rejax_peer.py --out ../results/bench
 	cd benchmarks && ../$(PY) speedups.py --out ../results/bench
 	cd benchmarks && ../$(PY) sb3_adapter.py --out ../results/bench

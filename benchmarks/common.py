@@ -10,6 +10,7 @@ registration of the same environment, with the same hyper-parameters.
 
 from __future__ import annotations
 
+import os
 import platform
 import statistics
 import subprocess
@@ -36,18 +37,28 @@ def levels_for(env: str, algo: str, n_levels: int) -> list[float]:
     return [table[i % len(table)] for i in range(n_levels)]
 
 
-def prepare(env: str, algo: str, n_runs: int, iterations: int, devices: int = 1, **overrides):
-    """Our vmapped program of `n_runs` runs x `iterations` iterations, compiled and run once, as
-    train_runs runs it (a single run's Adam flat; the runs cut into one block per device).
+def pin_to_one_core() -> int:
+    """Keep this process, and the threads XLA starts later, on one core (call it before JAX starts):
+    unpinned, XLA:CPU may run a program's independent operations on an idle core."""
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
+    return core
+
+
+def prepare(env: str, algo: str, n_runs: int, iterations: int, devices: int = 1, single=None, **overrides):
+    """Our program of `n_runs` runs x `iterations` iterations, compiled and run once, as train_runs
+    runs it (a single run's Adam flat, and the run trained unvmapped unless `single=False`; the runs
+    cut into one block per device).
     Returns (run: a call that runs it once and waits, env steps it makes, compile seconds)."""
     from rewardrisk.training.devices import split_runs
+    from rewardrisk.training.engines import chunk_function
 
     config = paper_config(env, algo, total_steps=10**9, **overrides)
     trainer = Trainer(config, flat_optimizer=n_runs == 1)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(n_runs))
     levels = jnp.asarray(levels_for(env, algo, n_runs), jnp.float32)
     state = jax.jit(jax.vmap(trainer.init))(keys)
-    program = jax.jit(jax.vmap(lambda s, lv: trainer.run(s, lv, iterations)))
+    program = jax.jit(chunk_function(trainer, iterations, single=n_runs == 1 if single is None else single))
     placed = jax.local_devices()[: max(1, min(devices, n_runs))]
     blocks = [jax.device_put(b, d) for b, d in zip(split_runs((state, levels), len(placed)), placed)]
 
@@ -64,17 +75,27 @@ def prepare(env: str, algo: str, n_runs: int, iterations: int, devices: int = 1,
 
 def side_by_side(programs: dict, repeats: int = 3) -> dict:
     """Env steps/s of each prepared program, timed in turns (A B C, A B C, ...) so that a machine
-    whose speed drifts affects all of them alike: {name: {rate, min, max, compile_s}}."""
+    whose speed drifts affects all of them alike: {name: {rate, min, max, compile_s, cores}}, where
+    `cores` is the median of the process's CPU time over the wall time of a run (about 1 for a
+    program on one core; more where XLA spreads its operations over other cores)."""
     times = {name: [] for name in programs}
+    cores = {name: [] for name in programs}
     for _ in range(repeats):
         for name, (run, _, _) in programs.items():
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), time.process_time()
             run()
             times[name].append(time.perf_counter() - t0)
+            cores[name].append((time.process_time() - cpu0) / times[name][-1])
     out = {}
     for name, (_, steps, compile_s) in programs.items():
         rates = [steps / t for t in times[name]]
-        out[name] = {"rate": statistics.median(rates), "min": min(rates), "max": max(rates), "compile_s": compile_s}
+        out[name] = {
+            "rate": statistics.median(rates),
+            "min": min(rates),
+            "max": max(rates),
+            "compile_s": compile_s,
+            "cores": statistics.median(cores[name]),
+        }
     return out
 
 
@@ -157,4 +178,15 @@ def table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["machine", "ours", "prepare", "side_by_side", "sb3", "sb3_kwargs", "fmt_rate", "table", "np"]
+__all__ = [
+    "machine",
+    "ours",
+    "pin_to_one_core",
+    "prepare",
+    "side_by_side",
+    "sb3",
+    "sb3_kwargs",
+    "fmt_rate",
+    "table",
+    "np",
+]

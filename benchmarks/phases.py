@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from rewardrisk.training import Trainer, paper_config
+from rewardrisk.training.engines import chunk_function
 
 
 def ms_per_iteration(runs: int, iterations: int, **ppo) -> float:
@@ -27,7 +28,7 @@ def ms_per_iteration(runs: int, iterations: int, **ppo) -> float:
     trainer = Trainer(config)
     state = jax.jit(jax.vmap(trainer.init))(jax.vmap(jax.random.PRNGKey)(jnp.arange(runs)))
     levels = jnp.full((runs,), 0.58, jnp.float32)
-    program = jax.jit(jax.vmap(lambda s, lv: trainer.run(s, lv, iterations))).lower(state, levels).compile()
+    program = jax.jit(chunk_function(trainer, iterations, single=runs == 1)).lower(state, levels).compile()
     jax.block_until_ready(program(state, levels))
     best = float("inf")
     for _ in range(3):

@@ -10,6 +10,13 @@ entropy bonus, 2x64 tanh. rejax learns its log-std (ours is fixed at -2 for the
 bandit, as docs/math.md §6 says): one parameter more, the same networks. Both timed
 after compiling, in turns, median of 3: one run, and 25 seeds vmapped; ours on
 one device, and with 25 runs also on every core (`training.devices`).
+
+    ../.venv/bin/python rejax_peer.py --one-core [--steps 100000]
+
+pins the whole process to one core before JAX starts, so that "on one core" holds for both
+programs: unpinned, XLA:CPU may spread a program's operations over an idle core (rejax's 25
+vmapped runs use about 1.6 cores here). The `cores` column is the process's CPU time over
+the wall time of each program's runs.
 """
 
 import argparse
@@ -19,7 +26,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-from common import fmt_rate, machine, prepare, side_by_side, table
+from common import fmt_rate, machine, pin_to_one_core, prepare, side_by_side, table
 from flax import struct
 from gymnax.environments import environment, spaces
 
@@ -99,10 +106,12 @@ IDENTICAL = dict(ppo=PPOConfig(minibatch_size=80))  # 5 minibatches of 80, as re
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--one-core", action="store_true", help="pin the process to one core before JAX starts")
     parser.add_argument("--out", default=None, help="also write the rows as JSON here")
     args = parser.parse_args()
+    where = f", pinned to core {pin_to_one_core()}" if args.one_core else ""
     cores = use_cpu_devices()  # before JAX's first computation: one device per core for ours
-    print(machine(), f"devices {cores}", flush=True)
+    print(machine() + where, f"devices {cores}", flush=True)
     rows, results = [], {}
     for n in (1, 25):
         programs = {
@@ -120,15 +129,19 @@ def main():
                         n,
                         name,
                         fmt_rate(timed[name]),
+                        f"{timed[name]['cores']:.2f}",
                         fmt_rate(timed["rejax"]),
+                        f"{timed['rejax']['cores']:.2f}",
                         f"{timed[name]['rate'] / timed['rejax']['rate']:.2f}x",
                     ]
                 )
                 print(rows[-1], flush=True)
-    print(table(["runs", "ours", "ours steps/s", "rejax PPO steps/s", "ours / rejax"], rows))
+    header = ["runs", "ours", "ours steps/s", "cores", "rejax PPO steps/s", "cores", "ours / rejax"]
+    print(table(header, rows))
     if args.out:
         Path(args.out).mkdir(parents=True, exist_ok=True)
-        (Path(args.out) / "rejax.json").write_text(json.dumps(results, indent=1))
+        name = "rejax-one-core.json" if args.one_core else "rejax.json"
+        (Path(args.out) / name).write_text(json.dumps(results, indent=1))
 
 
 if __name__ == "__main__":

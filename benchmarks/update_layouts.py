@@ -8,8 +8,11 @@ figures can be reproduced: other layouts of PPO's update, side by side with ours
 - `stacked`: policy and critic hidden layers stacked, one batched matmul per layer for
   both (a timing probe: its Adam state restarts every update, the work per step is the same);
 - `block-diagonal`: one matmul per layer for both networks, the hidden weights placed in
-  one block-diagonal matrix.
-Identical settings to `rejax_peer.py`; every program on one device, timed in turns, median of 3.
+  one block-diagonal matrix;
+- `vmapped`: a single run vmapped over a leading axis of one, as train_runs ran it before it
+  trained a lone run unvmapped (`training.engines.chunk_function`).
+Identical settings to `rejax_peer.py`; every program on one device, timed in turns, median of 3;
+`--one-core` pins the process to one core first, as `rejax_peer.py --one-core` does.
 """
 
 import argparse
@@ -17,7 +20,7 @@ import argparse
 import jax
 import jax.numpy as jnp
 import optax
-from common import prepare, side_by_side, table
+from common import pin_to_one_core, prepare, side_by_side, table
 from rejax_peer import IDENTICAL, prepare_rejax
 
 from rewardrisk.rl import ppo
@@ -109,7 +112,7 @@ def block_diagonal(params, opt_state, optimizer, policy, batch, key, cfg):
     return params, opt_state, jax.tree.map(jnp.mean, info)
 
 
-LAYOUTS = {"gathers": gathers, "stacked": stacked, "block-diagonal": block_diagonal}
+LAYOUTS = {"gathers": gathers, "stacked": stacked, "block-diagonal": block_diagonal, "vmapped": None}
 
 
 def main():
@@ -117,7 +120,10 @@ def main():
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--runs", type=int, nargs="*", default=[1, 25])
     parser.add_argument("--layouts", nargs="*", choices=list(LAYOUTS), default=list(LAYOUTS))
+    parser.add_argument("--one-core", action="store_true", help="pin the process to one core before JAX starts")
     args = parser.parse_args()
+    if args.one_core:
+        print(f"pinned to core {pin_to_one_core()}", flush=True)
     use_cpu_devices()
     ours, rows = ppo.ppo_update, []
     for n in args.runs:
@@ -126,6 +132,10 @@ def main():
             "ours": prepare("bandit", "ppo", n, args.steps // 400, 1, **IDENTICAL),
         }
         for name in args.layouts:
+            if name == "vmapped":
+                if n == 1:
+                    programs[name] = prepare("bandit", "ppo", n, args.steps // 400, 1, single=False, **IDENTICAL)
+                continue
             ppo.ppo_update = LAYOUTS[name]  # traced by `prepare`, then put back
             try:
                 programs[name] = prepare("bandit", "ppo", n, args.steps // 400, 1, **IDENTICAL)

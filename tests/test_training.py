@@ -225,6 +225,31 @@ def test_a_programs_copies_on_cpu_devices_compile_once(tmp_path, how, entries):
     assert int(done.stdout.split()[-1]) == entries
 
 
+def test_a_training_of_one_run_trains_it_unvmapped_and_a_block_of_one_stays_vmapped():
+    """A training of one run is trained by a program of that run alone: no batched products (over one
+    run, XLA:CPU keeps the transposes of their weight gradients), the vmapped program's numbers up to
+    rounding. A block of one cut from a training of two runs (one per device) stays vmapped, so that
+    its numbers are the one-device program's."""
+    from rewardrisk.training.engines import CompiledRuns, chunk_function
+
+    trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), flat_optimizer=True)
+    engine = CompiledRuns(trainer, 2)
+    state, levels = engine.init(np.arange(1)), jnp.asarray([0.58], jnp.float32)
+    single, vmapped = (jax.jit(chunk_function(trainer, 2, single=s)) for s in (True, False))
+    assert "batching_dims" not in single.lower(state, levels).as_text()
+    assert "batching_dims" in vmapped.lower(state, levels).as_text()
+    alone, batched = single(state, levels), vmapped(state, levels)
+    assert alone[1]["J"].shape == batched[1]["J"].shape == (1, 2)
+    for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves(batched), strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    engine.start(state, np.asarray([0.58]), np.arange(1), 0).run(2, lambda n: None)
+    two = engine.start(engine.init(np.arange(2)), np.asarray([0.58, 0.58]), np.arange(2), 0)
+    two.run(2, lambda n: None)
+    assert len(two.states) == 2  # a block of one on each device
+    assert set(engine._chunks) == {(2, True), (2, False)}
+
+
 def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
     """One run's Adam over a single raveled vector (train_runs' choice for a program of one run):
     the same parameters after 10 epochs, but for the order in which the gradient norm is summed."""

@@ -69,7 +69,7 @@ def make_engine(trainer: Trainer, devices: int | None = None) -> Engine:
 class CompiledRuns:
     def __init__(self, trainer: Trainer, devices: int | None):
         self.trainer, self.devices = trainer, devices
-        self._chunks: dict[int, Callable] = {}
+        self._chunks: dict[tuple[int, bool], Callable] = {}
         self._init = CachedProgram(jax.vmap(trainer.init), trainer.program_key, "init")  # one per engine
 
     def groups(self, n_runs: int) -> list[np.ndarray]:
@@ -93,14 +93,29 @@ class CompiledRuns:
         (state,) = states
         return state
 
-    def chunk_program(self, n_iterations: int) -> Callable:
-        if n_iterations not in self._chunks:
+    def chunk_program(self, n_iterations: int, single: bool = False) -> Callable:
+        """The program of `n_iterations` of a block of runs (`chunk_function`)."""
+        if (n_iterations, single) not in self._chunks:
             trainer = self.trainer
             key = None if trainer.program_key is None else f"{trainer.program_key}|iterations={n_iterations}"
-            self._chunks[n_iterations] = CachedProgram(
-                jax.vmap(lambda s, lv: trainer.run(s, lv, n_iterations)), key, "chunk"
-            )
-        return self._chunks[n_iterations]
+            name = "chunk-single" if single else "chunk"
+            self._chunks[n_iterations, single] = CachedProgram(chunk_function(trainer, n_iterations, single), key, name)
+        return self._chunks[n_iterations, single]
+
+
+def chunk_function(trainer: Trainer, n_iterations: int, single: bool = False) -> Callable:
+    """`n_iterations` of every run of a block (states and levels [runs, ...]), vmapped; with `single`
+    (a training of one run), that run trained on its own. XLA:CPU does not fold away the transposes
+    in a vmapped gradient's weight products, even over one run, and they cost a single run about
+    8 % (docs/benchmarks.md section 6). Blocks of one from a training of several runs stay
+    vmapped, so that every run's numbers are those of the one-device program."""
+    many = jax.vmap(lambda s, lv: trainer.run(s, lv, n_iterations))
+
+    def one(state, levels):
+        run_state, level = jax.tree.map(lambda x: x[0], (state, levels))
+        return jax.tree.map(lambda x: x[None], trainer.run(run_state, level, n_iterations))
+
+    return one if single else many
 
 
 class _CompiledGroup:
@@ -114,7 +129,7 @@ class _CompiledGroup:
         self.levels = [jax.device_put(b, d) for b, d in zip(split_runs(levels, len(placed)), placed)]
 
     def run(self, n_iterations, advance) -> Metrics:
-        program = self.engine.chunk_program(n_iterations)
+        program = self.engine.chunk_program(n_iterations, single=self.n_runs == 1)
         states, metrics = zip(*[program(s, lv) for s, lv in zip(self.states, self.levels)])
         self.states = list(states)
         joined = join_runs(metrics, self.n_runs)
