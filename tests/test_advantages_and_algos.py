@@ -36,6 +36,20 @@ def test_gae_by_hand():
     np.testing.assert_allclose(adv[:, 0, 0], [1 + 0.25 * -14.5, -14.5, -27.0, -11.0])
 
 
+def test_gae_keeps_a_float32_critics_type_beside_float64_tails():
+    """Under x64 the tails' values are float64 (`discount_sum` of a Python gamma); the advantages
+    and targets stay in the critic's float32, the float64 numbers rounded."""
+    f32 = lambda x: col(x).astype(jnp.float32)  # noqa: E731
+    rewards, values = f32([1.0, 2.0, 3.0, 4.0]), f32([10.0, 20.0, 30.0, 40.0])
+    terminated = jnp.array([[False], [True], [False], [False]])
+    truncated = jnp.array([[False], [False], [True], [False]])
+    tails = col([0.0, 7.0, 0.0, 0.0])
+    adv, targets = gae(rewards, values, jnp.array([[50.0]], jnp.float32), terminated, truncated, tails, 0.5, 1.0)
+    assert adv.dtype == targets.dtype == jnp.float32
+    np.testing.assert_allclose(adv[:, 0, 0], [-6.25, -14.5, -27.0, -11.0])
+    np.testing.assert_allclose(targets[:, 0, 0], [3.75, 5.5, 3.0, 29.0])
+
+
 def test_gae_cut_bootstraps_from_its_own_value_and_stops_the_trace():
     """A host env's own truncation at step 1 (not the horizon): bootstrap from the final
     observation's value 100, and the trace does not run back across the cut."""

@@ -231,10 +231,15 @@ def test_a_discrete_segment_sends_integers_and_records_them():
     assert np.asarray(t.log_prob) == pytest.approx(np.asarray(policy.log_prob(dist, t.action)), abs=1e-5)
 
 
-def test_a_termination_resets_the_clock_and_pays_the_absorbing_tail():
+@pytest.mark.parametrize("x64", [False, True])
+def test_a_termination_resets_the_clock_and_pays_the_absorbing_tail(x64):
+    """Under x64 as well, in float32: a Python gamma once made the returns float64 there, which the
+    scan over the segment refused."""
     env = host_env(horizon=6, absorbing=0.25, fall_at=2)
-    seg, _, _, _ = segment(env, n_envs=1, n_steps=6)
+    with jax.enable_x64(x64):
+        seg, _, _, _ = segment(env, n_envs=1, n_steps=6)
     t = seg.transitions
+    assert t.episode_return.dtype == jnp.float32
     term = np.asarray(t.terminated)[:, 0]
     assert term.tolist() == [False, True, False, True, False, True]
     assert np.asarray(t.time)[:, 0].tolist() == [0, 1, 0, 1, 0, 1]

@@ -260,6 +260,20 @@ def test_line_search_backtracks_when_the_full_step_exceeds_max_kl():
     np.testing.assert_allclose(float(info["entropy"]), 0.5 * (LOG_2PI + 1.0), rtol=1e-12)  # of the old policy
 
 
+def test_the_line_search_keeps_float32_parameters_under_x64_with_a_float64_objective():
+    """Under x64 the line-search objective is float64 (the batch statistics are) and the policy
+    float32: the step is the backtracking one above, in float32. A Python shrink factor and a KL
+    started in the objective's type once made the candidates float64 there, which the loop refused."""
+    _, _, batch = log_std_case()  # float32: built outside x64
+    cfg = TRPOConfig(max_kl=0.5, cg_iters=3, cg_damping=0.1, line_search_steps=10, line_search_shrink=0.8)
+    with jax.enable_x64(True):
+        surrogate = lambda ratio, advs: jnp.mean(ratio.astype(jnp.float64) * advs[..., 0])  # noqa: E731
+        new, info = trpo_policy_step(LogStdPolicy(), {"s": jnp.zeros((), jnp.float32)}, batch, cfg, surrogate)
+    assert new["s"].dtype == jnp.float32
+    np.testing.assert_allclose(float(new["s"]), -0.8 * math.sqrt(2 * 0.5 / 2.1), rtol=1e-6)
+    assert float(info["step_fraction"]) == pytest.approx(0.8, rel=1e-6)
+
+
 def test_line_search_takes_the_full_step_when_it_is_allowed():
     """Damping 0.5 shortens the full step to -sqrt(2 max_kl / 2.5), whose KL (0.0086) is allowed."""
     actions, adv, batch = log_std_case()

@@ -225,6 +225,18 @@ def test_a_programs_copies_on_cpu_devices_compile_once(tmp_path, how, entries):
     assert int(done.stdout.split()[-1]) == entries
 
 
+def test_training_under_x64_keeps_float32_networks():
+    """With `jax_enable_x64` on, TRPO trains (its GAE and line search were the float64 steps there):
+    the networks stay float32 and every metric is finite (the batch statistics are float64). The
+    host path's own x64 step, the episode returns, is tested in test_host_by_hand.py."""
+    with jax.enable_x64(True):
+        result = train(paper_config("bandit", "rcvar-trpo", total_steps=800), [0.5], progress=False, chunks=2)
+    for leaf in jax.tree.leaves((result.state.policy_params, result.state.critic_params)):
+        assert leaf.dtype == jnp.float32
+    for name in ("J", "rmad", "rcvar", "objective", "kl", "value_loss"):
+        assert np.isfinite(result.metrics[name]).all(), name
+
+
 def test_a_training_of_one_run_trains_it_unvmapped_and_a_block_of_one_stays_vmapped():
     """A training of one run is trained by a program of that run alone: no batched products (over one
     run, XLA:CPU keeps the transposes of their weight gradients), the vmapped program's numbers up to

@@ -40,8 +40,8 @@ def gae(rewards, values, last_value, terminated, truncated, tail_values, gamma, 
     else:
         trunc_or_cut = trunc
     bootstrap = jnp.where(term, tail_values, jnp.where(trunc, 0.0, next_values))
-    deltas = rewards + gamma * bootstrap - values
-    continues = 1.0 - jnp.logical_or(term, trunc_or_cut).astype(rewards.dtype)
+    deltas = (rewards + gamma * bootstrap - values).astype(values.dtype)  # x64's float64 tails: the critic's type
+    continues = 1.0 - jnp.logical_or(term, trunc_or_cut).astype(values.dtype)
 
     def backward(next_adv, x):
         delta, cont = x

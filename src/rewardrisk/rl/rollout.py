@@ -124,7 +124,9 @@ def close_returns(running, reward, time, terminated, done, tail, gamma, horizon:
     scans it over a segment in one compiled call).
 
     -> (the running returns after the step, 0 where an episode ended; each ending
-    episode's return, its absorbing tail until the horizon included, else 0)."""
+    episode's return, its absorbing tail until the horizon included, else 0). In the running
+    returns' type (a Python gamma would make them float64 under x64)."""
+    gamma = jnp.asarray(gamma, running.dtype)
     ret = running + gamma**time * reward
     if absorbing:
         ret = ret + jnp.where(terminated, tail * discount_sum(gamma, time + 1, horizon), 0.0)

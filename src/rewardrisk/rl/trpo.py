@@ -121,7 +121,7 @@ def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_
         return line_search_objective(ratio, line_search_advantages) + entropy_bonus(dist), mean_kl(theta)
 
     old_objective, _ = objective_and_kl(flat)
-    fractions = cfg.line_search_shrink ** jnp.arange(cfg.line_search_steps)
+    fractions = jnp.asarray(cfg.line_search_shrink, flat.dtype) ** jnp.arange(cfg.line_search_steps)
 
     def untried(carry):
         tried, accepted, _, _ = carry
@@ -132,7 +132,8 @@ def trpo_policy_step(policy, policy_params, batch: Batch, cfg: TRPOConfig, line_
         objective, kl = objective_and_kl(flat + fractions[tried] * full_step)
         return tried + 1, (objective > old_objective) & (kl <= cfg.max_kl), objective, kl
 
-    start = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), old_objective, jnp.zeros_like(old_objective))
+    kl_type = jax.eval_shape(mean_kl, flat).dtype  # under x64 not always the objective's
+    start = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), old_objective, jnp.zeros((), kl_type))
     tried, accepted, objective, kl = jax.lax.while_loop(untried, try_next, start)
     fraction = fractions[tried - 1]
     new_flat = jnp.where(accepted, flat + fraction * full_step, flat)
