@@ -39,7 +39,7 @@ def levels_for(env: str, algo: str, n_levels: int) -> list[float]:
 
 def pin_to_one_core() -> int:
     """Keep this process, and the threads XLA starts later, on one core (call it before JAX starts):
-    unpinned, XLA:CPU may run a program's independent operations on an idle core."""
+    unpinned, XLA:CPU's threads may use an idle core too."""
     core = min(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {core})
     return core
@@ -77,7 +77,7 @@ def side_by_side(programs: dict, repeats: int = 3) -> dict:
     """Env steps/s of each prepared program, timed in turns (A B C, A B C, ...) so that a machine
     whose speed drifts affects all of them alike: {name: {rate, min, max, compile_s, cores}}, where
     `cores` is the median of the process's CPU time over the wall time of a run (about 1 for a
-    program on one core; more where XLA spreads its operations over other cores)."""
+    program on one core; more where XLA:CPU's threads use other cores too)."""
     times = {name: [] for name in programs}
     cores = {name: [] for name in programs}
     for _ in range(repeats):

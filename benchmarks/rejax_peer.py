@@ -14,8 +14,8 @@ one device, and with 25 runs also on every core (`training.devices`).
     ../.venv/bin/python rejax_peer.py --one-core [--steps 100000]
 
 pins the whole process to one core before JAX starts, so that "on one core" holds for both
-programs: unpinned, XLA:CPU may spread a program's operations over an idle core (rejax's 25
-vmapped runs use about 1.6 cores here). The `cores` column is the process's CPU time over
+programs: unpinned, XLA:CPU's threads may use an idle core too (with rejax's 25 vmapped runs
+they keep about 1.6 cores busy here). The `cores` column is the process's CPU time over
 the wall time of each program's runs.
 """
 
