@@ -182,3 +182,45 @@ def test_a_gaussian_sample_has_the_distributions_shape_on_any_batch():
     gaussian = GaussianPolicy(2)
     mean = jnp.zeros((3, 4, 2))
     assert gaussian.sample(jax.random.PRNGKey(0), (mean, jnp.zeros_like(mean))).shape == (3, 4, 2)
+
+
+def _plain_mlp(layers, x):
+    for layer in layers[:-1]:
+        x = jnp.tanh(x @ layer["w"] + layer["b"])
+    return x @ layers[-1]["w"] + layers[-1]["b"]
+
+
+@pytest.mark.parametrize("obs_size", [2, 15, 16, 40])
+def test_an_mlp_has_the_plain_formulas_gradients_and_fisher_products_at_any_width(obs_size):
+    """Narrow layers (fewer than 16 inputs) take `narrow_dense`; the values, the gradients of every
+    argument (a critic's inputs too) and forward-over-reverse products are the plain formula's."""
+    from rewardrisk.rl.networks import init_mlp, mlp
+
+    keys = jax.random.split(jax.random.PRNGKey(obs_size), 3)
+    layers = init_mlp(keys[0], (obs_size, 64, 64, 3), 1.0)
+    x = jax.random.normal(keys[1], (80, obs_size))
+    tangent = jax.tree.map(lambda a: jnp.ones_like(a) / a.size, layers)
+    for f in (mlp, _plain_mlp):
+        loss = lambda p, x, f=f: jnp.sum(jnp.sin(f(p, x)))  # noqa: E731
+        got = (f(layers, x), jax.grad(loss, (0, 1))(layers, x), jax.jvp(jax.grad(loss), (layers, x), (tangent, x))[1])
+        if f is mlp:
+            ours = got
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6), ours, got)
+
+
+def test_a_narrow_layers_weight_gradient_is_compiled_as_a_plain_product():
+    """The gradient of w in x @ w (x [80, 2]) as XLA compiles it: a product of x's transposed copy
+    with the cotangent, contracting the copy's second axis; the plain formula's product contracts the
+    first axes of x and of the cotangent."""
+    from rewardrisk.rl.networks import narrow_dense
+
+    x, w, b = jnp.ones((80, 2)), jnp.ones((2, 64)), jnp.zeros(64)
+
+    def weight_gradient_products(dense):
+        grad = jax.jit(jax.grad(lambda w, x: jnp.sum(jnp.tanh(dense(x, w, b)))))
+        hlo = grad.lower(w, x).compile().as_text()
+        lines = [line for line in hlo.splitlines() if "= f32[2,64]{1,0} dot(" in line]
+        return [line.split("lhs_contracting_dims=")[1].split(", metadata")[0] for line in lines]
+
+    assert weight_gradient_products(narrow_dense) == ["{1}, rhs_contracting_dims={0}"]
+    assert weight_gradient_products(lambda x, w, b: x @ w + b) == ["{0}, rhs_contracting_dims={0}"]

@@ -869,6 +869,33 @@ def test_ppo_optimizer_clips_the_global_norm_then_steps_adam_on_its_schedule():
     assert float(single.update(jnp.ones(1), state, jnp.zeros(1))[0][0]) == 0.0
 
 
+def test_clipped_adam_is_optaxs_clip_then_adam_with_its_state():
+    """Against optax.chain(clip_by_global_norm, adam) over a pytree of float32 arrays: the same state
+    (checkpoints load in either), the same moments and updates to float32 rounding, on steps that are
+    clipped (norm 10 and 1e3 against 0.5) and steps that are not; with a schedule and a constant rate;
+    float32 updates under x64."""
+    import optax
+
+    from rewardrisk.rl.optimisers import clipped_adam
+
+    params = {"w": jnp.zeros((3, 2), jnp.float32), "b": [jnp.zeros(4, jnp.float32), jnp.zeros(1, jnp.float32)]}
+    schedule = optax.linear_schedule(0.1, 0.0, 10)
+    for rate in (schedule, 3e-4):
+        ours = clipped_adam(rate, 0.5, eps=1e-5)
+        theirs = optax.chain(optax.clip_by_global_norm(0.5), optax.adam(rate, eps=1e-5))
+        state, reference = ours.init(params), theirs.init(params)
+        assert jax.tree.structure(state) == jax.tree.structure(reference)
+        for t, size in enumerate((10.0, 0.01, 1e3, 0.3)):
+            grads = jax.tree.map(lambda a, t=t: jnp.sin(jnp.arange(a.size, dtype=a.dtype) + t).reshape(a.shape), params)
+            norm = float(optax.tree.norm(grads))
+            grads = jax.tree.map(lambda g, size=size: g * (size / norm), grads)
+            updates, state = ours.update(grads, state, params)
+            expected, reference = theirs.update(grads, reference, params)
+            close = lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-6, atol=1e-12)  # noqa: E731
+            jax.tree.map(close, (updates, state), (expected, reference))
+            assert {u.dtype for u in jax.tree.leaves(updates)} == {jnp.dtype(jnp.float32)}
+
+
 # --- one iteration of the trainer, composed by hand ------------------------------------------------
 
 
@@ -1226,23 +1253,45 @@ def test_ppo_loss_of_a_gaussian_policy_by_hand():
     np.testing.assert_allclose(float(info["kl"]), np.mean((ratio - 1) - np.log(ratio)), rtol=1e-6)
 
 
-def test_the_packed_shuffle_is_the_sort_of_its_keys_random_bits_round_by_round():
+def _packed_order_by_hand(bits, n):
     """Each round sorts (random bits with the index's bits cleared) | index and keeps the order of the
-    indices: recomputed here from the same bits, for one round (n = 6) and two (n = 90)."""
+    indices; `bits` [rounds, n]."""
+    mask = (1 << (n - 1).bit_length()) - 1
+    order = np.arange(n)
+    for round_bits in np.asarray(bits).astype(np.int64):
+        order = order[np.sort((round_bits & ~mask & 0xFFFFFFFF) | np.arange(n)) & mask]
+    return order.tolist()
+
+
+def test_the_packed_shuffle_is_the_sort_of_its_keys_random_bits_round_by_round():
+    """Recomputed from the same bits, one draw of [rounds, n], for one round (n = 6) and two (n = 90)."""
     from rewardrisk.rl.minibatches import packed_rounds, shuffled_indices
 
     for n, rounds in ((6, 1), (90, 2)):
         assert packed_rounds(n) == rounds
         key = jax.random.PRNGKey(11)
-        index_bits = (n - 1).bit_length()
-        mask = (1 << index_bits) - 1
-        order = np.arange(n)
-        for round_key in jax.random.split(key, rounds):
-            bits = np.asarray(jax.random.bits(round_key, (n,), jnp.uint32)).astype(np.int64)
-            packed = (bits & ~mask & 0xFFFFFFFF) | np.arange(n)
-            order = order[np.sort(packed) & mask]
         drawn = shuffled_indices(key, n)
-        assert drawn.dtype == jnp.int32 and np.asarray(drawn).tolist() == order.tolist()
+        bits = jax.random.bits(key, (rounds, n), jnp.uint32)
+        assert drawn.dtype == jnp.int32 and np.asarray(drawn).tolist() == _packed_order_by_hand(bits, n)
+
+
+def test_each_epochs_order_is_the_packed_shuffle_of_its_row_of_one_draw():
+    """epoch_orders draws [n_epochs, rounds, n] bits at once; row e is the packed shuffle of bits[e],
+    so the epochs' orders are independent. Too many items to pack: a permutation per epoch's key."""
+    from rewardrisk.rl.minibatches import epoch_orders, packed_rounds
+
+    key = jax.random.PRNGKey(5)
+    for n in (6, 90):
+        orders = epoch_orders(key, n, n_epochs=4)
+        bits = jax.random.bits(key, (4, packed_rounds(n), n), jnp.uint32)
+        assert orders.shape == (4, n) and orders.dtype == jnp.int32
+        assert np.asarray(orders).tolist() == [_packed_order_by_hand(b, n) for b in bits]
+        assert len({tuple(row) for row in np.asarray(orders).tolist()}) == 4
+    n = 3000
+    assert packed_rounds(n) == 0
+    orders = epoch_orders(key, n, n_epochs=2)
+    expected = [jax.random.permutation(k, n) for k in jax.random.split(key, 2)]
+    np.testing.assert_array_equal(np.asarray(orders), np.asarray(expected))
 
 
 def test_the_trainers_objective_carries_the_configs_line_search_and_offset():

@@ -5,6 +5,7 @@ import dataclasses
 import functools
 import json
 import os
+import re
 
 import jax
 import jax.numpy as jnp
@@ -248,8 +249,9 @@ def test_a_training_of_one_run_trains_it_unvmapped_and_a_block_of_one_stays_vmap
     engine = CompiledRuns(trainer, 2)
     state, levels = engine.init(np.arange(1)), jnp.asarray([0.58], jnp.float32)
     single, vmapped = (jax.jit(chunk_function(trainer, 2, single=s)) for s in (True, False))
-    assert "batching_dims" not in single.lower(state, levels).as_text()
-    assert "batching_dims" in vmapped.lower(state, levels).as_text()
+    batched_products = re.compile(r"dot_general[^\n]* batching_dims")
+    assert not batched_products.search(single.lower(state, levels).as_text())
+    assert batched_products.search(vmapped.lower(state, levels).as_text())
     alone, batched = single(state, levels), vmapped(state, levels)
     assert alone[1]["J"].shape == batched[1]["J"].shape == (1, 2)
     for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves(batched), strict=True):

@@ -20,6 +20,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 HIDDEN = (64, 64)
 
@@ -59,10 +60,50 @@ def init_mlp(key, sizes, out_gain):
     return layers
 
 
+NARROW = 16  # layers with fewer inputs than this are `narrow_dense`
+
+
+@jax.custom_jvp
+def narrow_dense(x, w, b):
+    """x @ w + b, with its weight gradient computed as a plain product.
+
+    Reverse mode makes the weight gradient x^T @ cotangent, a product that contracts x's rows. XLA:CPU
+    computes that one up to twice as slowly as a plain product when x has few columns (a first
+    layer's observations). This tangent multiplies dw by a transposed copy of x that an optimization
+    barrier keeps from being folded back, so that the gradient becomes copy @ cotangent, in the plain
+    order. The values are the same up to rounding, and forward mode (TRPO's Fisher products) works as
+    it does for any function.
+    """
+    return x @ w + b
+
+
+def _narrow_dense_jvp(primals, tangents):
+    x, w, b = primals
+    dx, dw, db = tangents
+    out = x @ w + b
+    terms = []  # JAX calls this with at least one tangent that is not a symbolic zero
+    if not isinstance(dx, SymbolicZero):
+        terms.append(dx @ w)
+    if not isinstance(dw, SymbolicZero):
+        x_rows = jax.lax.optimization_barrier(jnp.swapaxes(x, -1, -2))
+        terms.append(jnp.swapaxes(x_rows, -1, -2) @ dw)
+    if not isinstance(db, SymbolicZero):
+        terms.append(jnp.broadcast_to(db, out.shape))
+    return out, sum(terms[1:], terms[0])
+
+
+narrow_dense.defjvp(_narrow_dense_jvp, symbolic_zeros=True)
+
+
 def mlp(layers, x, xp=jnp):
-    for layer in layers[:-1]:
-        x = xp.tanh(x @ layer["w"] + layer["b"])
-    return x @ layers[-1]["w"] + layers[-1]["b"]
+    for i, layer in enumerate(layers):
+        if xp is jnp and x.shape[-1] < NARROW:
+            x = narrow_dense(x, layer["w"], layer["b"])
+        else:
+            x = x @ layer["w"] + layer["b"]
+        if i < len(layers) - 1:
+            x = xp.tanh(x)
+    return x
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,7 +17,10 @@ import functools
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import jax
+import jax.numpy as jnp
 import optax
+from optax._src.numerics import safe_increment
 
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.rl.minibatches import Batch
@@ -44,3 +47,38 @@ def flat_adam(optimizer, flat: bool):
     That is faster when one run has a device to itself (its small arrays cost per operation, not per
     element) and slower when many vmapped runs share one (the raveling copies)."""
     return optax.flatten(optimizer) if flat else optimizer
+
+
+def clipped_adam(learning_rate, max_norm: float, eps: float, b1: float = 0.9, b2: float = 0.999):
+    """`optax.chain(optax.clip_by_global_norm(max_norm), optax.adam(learning_rate, b1, b2, eps))`
+    with its state (checkpoints load in either), and the same update up to rounding, in fewer passes.
+
+    optax materialises every clipped gradient, g / norm * max_norm, before Adam's moments read it:
+    a pass over every parameter, and on XLA:CPU a kernel for each array. Here the clip is one scalar
+    factor that each array's moment updates apply as they go."""
+    reference = optax.chain(optax.clip_by_global_norm(max_norm), optax.adam(learning_rate, b1, b2, eps))
+
+    def update(grads, state, params=None):
+        clip_state, (adam, rate_state) = state  # rate_state counts steps for a schedule only
+        norm = optax.tree.norm(grads)
+        factor = jnp.where(norm < max_norm, 1.0, max_norm / norm)
+        count = safe_increment(adam.count)
+        mu_scale, nu_scale = 1 / (1 - b1**count), 1 / (1 - b2**count)  # Adam's bias corrections
+        scheduled = callable(learning_rate)
+        rate = learning_rate(rate_state.count) if scheduled else learning_rate
+
+        clipped = lambda g: g * factor.astype(g.dtype)  # noqa: E731
+        mu = jax.tree.map(lambda g, m: (1 - b1) * clipped(g) + b1 * m, grads, adam.mu)
+        nu = jax.tree.map(lambda g, v: (1 - b2) * clipped(g) ** 2 + b2 * v, grads, adam.nu)
+
+        def step(m, v):
+            m_hat, v_hat = m * mu_scale.astype(m.dtype), v * nu_scale.astype(v.dtype)
+            return -jnp.asarray(rate, m.dtype) * (m_hat / (jnp.sqrt(v_hat) + eps))
+
+        updates = jax.tree.map(step, mu, nu)
+        adam = adam._replace(count=count, mu=mu, nu=nu)
+        if scheduled:
+            rate_state = rate_state._replace(count=safe_increment(rate_state.count))
+        return updates, (clip_state, (adam, rate_state))
+
+    return optax.GradientTransformation(reference.init, update)

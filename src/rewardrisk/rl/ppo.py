@@ -18,7 +18,7 @@ import optax
 
 from rewardrisk.rl.minibatches import Batch, minibatch_epochs
 from rewardrisk.rl.networks import critic
-from rewardrisk.rl.optimisers import flat_adam, make_optimiser
+from rewardrisk.rl.optimisers import clipped_adam, flat_adam, make_optimiser
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,7 +35,7 @@ class PPOConfig:
 def make_optimizer(cfg: PPOConfig, n_updates: int, batch_size: int):
     n_minibatches = max(batch_size // cfg.minibatch_size, 1)
     schedule = optax.linear_schedule(cfg.learning_rate, 0.0, n_updates * cfg.n_epochs * n_minibatches)
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(schedule, eps=1e-5))
+    return clipped_adam(schedule, cfg.max_grad_norm, eps=1e-5)
 
 
 def ppo_loss(params, policy, batch: Batch, cfg: PPOConfig):
