@@ -1275,25 +1275,6 @@ def test_the_packed_shuffle_is_the_sort_of_its_keys_random_bits_round_by_round()
         assert drawn.dtype == jnp.int32 and np.asarray(drawn).tolist() == _packed_order_by_hand(bits, n)
 
 
-def test_each_epochs_order_is_the_packed_shuffle_of_its_row_of_one_draw():
-    """epoch_orders draws [n_epochs, rounds, n] bits at once; row e is the packed shuffle of bits[e],
-    so the epochs' orders are independent. Too many items to pack: a permutation per epoch's key."""
-    from rewardrisk.rl.minibatches import epoch_orders, packed_rounds
-
-    key = jax.random.PRNGKey(5)
-    for n in (6, 90):
-        orders = epoch_orders(key, n, n_epochs=4)
-        bits = jax.random.bits(key, (4, packed_rounds(n), n), jnp.uint32)
-        assert orders.shape == (4, n) and orders.dtype == jnp.int32
-        assert np.asarray(orders).tolist() == [_packed_order_by_hand(b, n) for b in bits]
-        assert len({tuple(row) for row in np.asarray(orders).tolist()}) == 4
-    n = 3000
-    assert packed_rounds(n) == 0
-    orders = epoch_orders(key, n, n_epochs=2)
-    expected = [jax.random.permutation(k, n) for k in jax.random.split(key, 2)]
-    np.testing.assert_array_equal(np.asarray(orders), np.asarray(expected))
-
-
 def test_the_trainers_objective_carries_the_configs_line_search_and_offset():
     assert Trainer(paper_config("bandit", "rmad-trpo")).objective(0.3, 0).line_search == "bound"
     first_order = Trainer(paper_config("bandit", "rmad-trpo", rmad_line_search="first-order")).objective(0.3, 0)

@@ -40,15 +40,14 @@ def packed_rounds(n: int) -> int:
     return rounds if rounds <= 2 else 0
 
 
-def _packed_orders(bits, n: int):
-    """The permutations that rounds of packed sorting give: `bits` [..., rounds, n] uint32, one
-    permutation of range(n) per leading index."""
+def _packed_order(bits, n: int):
+    """The permutation of range(n) that rounds of packed sorting give, `bits` [rounds, n] uint32."""
     mask = jnp.uint32((1 << _index_bits(n)) - 1)
     index = jnp.arange(n, dtype=jnp.uint32)
-    order = jnp.broadcast_to(index, bits.shape[:-2] + (n,))
-    for r in range(bits.shape[-2]):
-        picked = (jnp.sort((bits[..., r, :] & ~mask) | index, axis=-1) & mask).astype(jnp.int32)
-        order = jnp.take_along_axis(order, picked, axis=-1)
+    picked = (jnp.sort((bits & ~mask) | index, axis=-1) & mask).astype(jnp.int32)  # every round in one sort
+    order = index
+    for round_picked in picked:
+        order = order[round_picked]
     return order.astype(jnp.int32)
 
 
@@ -65,25 +64,21 @@ def shuffled_indices(key, n: int):
     rounds = packed_rounds(n)
     if rounds == 0:
         return jax.random.permutation(key, n)
-    return _packed_orders(jax.random.bits(key, (rounds, n), jnp.uint32), n)
-
-
-def epoch_orders(key, n: int, n_epochs: int):
-    """[n_epochs, n]: an independent `shuffled_indices` permutation for each epoch, from one draw of
-    random bits (on XLA:CPU each draw is a loop of its own, so one for all epochs costs far less
-    than one per epoch)."""
-    rounds = packed_rounds(n)
-    if rounds == 0:
-        return jax.vmap(lambda k: jax.random.permutation(k, n))(jax.random.split(key, n_epochs))
-    return _packed_orders(jax.random.bits(key, (n_epochs, rounds, n), jnp.uint32), n)
+    return _packed_order(jax.random.bits(key, (rounds, n), jnp.uint32), n)  # one draw for all rounds
 
 
 def minibatch_epochs(step, carry, key, n: int, size: int, n_epochs: int):
     """Scan `step(carry, indices) -> (carry, out)` over n_epochs x (n // size) minibatches; the outputs
-    come back as [n_epochs, n // size, ...]. The epochs' shuffles are drawn up front and all
-    minibatches run in one scan: a scan of scans pays its inner loop's set-up once per epoch."""
+    come back as [n_epochs, n // size, ...].
+
+    Each epoch draws its shuffle inside the scan. Drawn before it (all epochs at once, or in a loop
+    of their own, then one scan over every minibatch), XLA:CPU ran a lone run's program on 1.4
+    cores unpinned, and 25-30 % slower."""
     size = min(size, n)
     n_minibatches = n // size
-    orders = epoch_orders(key, n, n_epochs)[:, : n_minibatches * size]
-    carry, out = jax.lax.scan(step, carry, orders.reshape(n_epochs * n_minibatches, size))
-    return carry, jax.tree.map(lambda x: x.reshape((n_epochs, n_minibatches) + x.shape[1:]), out)
+
+    def epoch(carry, key):
+        order = shuffled_indices(key, n)[: n_minibatches * size].reshape(n_minibatches, size)
+        return jax.lax.scan(step, carry, order)
+
+    return jax.lax.scan(epoch, carry, jax.random.split(key, n_epochs))
