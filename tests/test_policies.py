@@ -211,16 +211,23 @@ def test_an_mlp_has_the_plain_formulas_gradients_and_fisher_products_at_any_widt
 def test_a_narrow_layers_weight_gradient_is_compiled_as_a_plain_product():
     """The gradient of w in x @ w (x [80, 2]) as XLA compiles it: a product of x's transposed copy
     with the cotangent, contracting the copy's second axis; the plain formula's product contracts the
-    first axes of x and of the cotangent."""
-    from rewardrisk.rl.networks import narrow_dense
+    first axes of x and of the cotangent. A narrow `mlp` layer takes the first; its numpy path
+    stays plain numpy."""
+    from rewardrisk.rl.networks import mlp, narrow_dense
 
     x, w, b = jnp.ones((80, 2)), jnp.ones((2, 64)), jnp.zeros(64)
 
-    def weight_gradient_products(dense):
+    def weight_gradient_products(dense, x=x, w=w):
         grad = jax.jit(jax.grad(lambda w, x: jnp.sum(jnp.tanh(dense(x, w, b)))))
         hlo = grad.lower(w, x).compile().as_text()
-        lines = [line for line in hlo.splitlines() if "= f32[2,64]{1,0} dot(" in line]
+        shape = ",".join(map(str, w.shape))
+        lines = [line for line in hlo.splitlines() if f"= f32[{shape}]{{1,0}} dot(" in line]
         return [line.split("lhs_contracting_dims=")[1].split(", metadata")[0] for line in lines]
 
     assert weight_gradient_products(narrow_dense) == ["{1}, rhs_contracting_dims={0}"]
     assert weight_gradient_products(lambda x, w, b: x @ w + b) == ["{0}, rhs_contracting_dims={0}"]
+    assert weight_gradient_products(lambda x, w, b: mlp([{"w": w, "b": b}], x)) == ["{1}, rhs_contracting_dims={0}"]
+    wide = weight_gradient_products(lambda x, w, b: mlp([{"w": w, "b": b}], x), jnp.ones((80, 64)), jnp.ones((64, 64)))
+    assert wide == ["{0}, rhs_contracting_dims={0}"]  # a wide layer keeps the plain formula
+    layer = {"w": np.ones((2, 64), np.float32), "b": np.zeros(64, np.float32)}
+    assert type(mlp([layer], np.ones((80, 2), np.float32), np)) is np.ndarray  # the host's numpy path stays numpy

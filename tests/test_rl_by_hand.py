@@ -873,14 +873,14 @@ def test_clipped_adam_is_optaxs_clip_then_adam_with_its_state():
     """Against optax.chain(clip_by_global_norm, adam) over a pytree of float32 arrays: the same state
     (checkpoints load in either), the same moments and updates to float32 rounding, on steps that are
     clipped (norm 10 and 1e3 against 0.5) and steps that are not; with a schedule and a constant rate;
-    float32 updates under x64."""
+    float32 updates under x64, whatever the rate's type."""
     import optax
 
     from rewardrisk.rl.optimisers import clipped_adam
 
     params = {"w": jnp.zeros((3, 2), jnp.float32), "b": [jnp.zeros(4, jnp.float32), jnp.zeros(1, jnp.float32)]}
     schedule = optax.linear_schedule(0.1, 0.0, 10)
-    for rate in (schedule, 3e-4):
+    for rate in (schedule, 3e-4, jnp.float64(3e-4)):  # a float64 array as the rate too
         ours = clipped_adam(rate, 0.5, eps=1e-5)
         theirs = optax.chain(optax.clip_by_global_norm(0.5), optax.adam(rate, eps=1e-5))
         state, reference = ours.init(params), theirs.init(params)

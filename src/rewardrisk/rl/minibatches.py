@@ -40,17 +40,6 @@ def packed_rounds(n: int) -> int:
     return rounds if rounds <= 2 else 0
 
 
-def _packed_order(bits, n: int):
-    """The permutation of range(n) that rounds of packed sorting give, `bits` [rounds, n] uint32."""
-    mask = jnp.uint32((1 << _index_bits(n)) - 1)
-    index = jnp.arange(n, dtype=jnp.uint32)
-    picked = (jnp.sort((bits & ~mask) | index, axis=-1) & mask).astype(jnp.int32)  # every round in one sort
-    order = index
-    for round_picked in picked:
-        order = order[round_picked]
-    return order.astype(jnp.int32)
-
-
 def shuffled_indices(key, n: int):
     """A uniformly random permutation of range(n), as `jax.random.permutation` draws it, faster.
 
@@ -64,7 +53,14 @@ def shuffled_indices(key, n: int):
     rounds = packed_rounds(n)
     if rounds == 0:
         return jax.random.permutation(key, n)
-    return _packed_order(jax.random.bits(key, (rounds, n), jnp.uint32), n)  # one draw for all rounds
+    mask = jnp.uint32((1 << _index_bits(n)) - 1)
+    index = jnp.arange(n, dtype=jnp.uint32)
+    bits = jax.random.bits(key, (rounds, n), jnp.uint32)  # one draw, one sort for all rounds
+    picked = (jnp.sort((bits & ~mask) | index, axis=-1) & mask).astype(jnp.int32)
+    order = index
+    for round_picked in picked:
+        order = order[round_picked]
+    return order.astype(jnp.int32)
 
 
 def minibatch_epochs(step, carry, key, n: int, size: int, n_epochs: int):
