@@ -200,12 +200,12 @@ def test_an_mlp_has_the_plain_formulas_gradients_and_fisher_products_at_any_widt
     layers = init_mlp(keys[0], (obs_size, 64, 64, 3), 1.0)
     x = jax.random.normal(keys[1], (80, obs_size))
     tangent = jax.tree.map(lambda a: jnp.ones_like(a) / a.size, layers)
-    for f in (mlp, _plain_mlp):
-        loss = lambda p, x, f=f: jnp.sum(jnp.sin(f(p, x)))  # noqa: E731
-        got = (f(layers, x), jax.grad(loss, (0, 1))(layers, x), jax.jvp(jax.grad(loss), (layers, x), (tangent, x))[1])
-        if f is mlp:
-            ours = got
-    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6), ours, got)
+
+    def outputs(f):
+        loss = lambda p, x: jnp.sum(jnp.sin(f(p, x)))  # noqa: E731
+        return f(layers, x), jax.grad(loss, (0, 1))(layers, x), jax.jvp(jax.grad(loss), (layers, x), (tangent, x))[1]
+
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6), outputs(mlp), outputs(_plain_mlp))
 
 
 def test_a_narrow_layers_weight_gradient_is_compiled_as_a_plain_product():
