@@ -62,6 +62,7 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) sample_efficiency.py --jobs 2 --out ../results/bench
 	cd benchmarks && ../$(PY) rejax_peer.py --one-core --out ../results/bench
 	cd benchmarks && ../$(PY) rejax_peer.py --out ../results/bench
+	cd benchmarks && ../$(PY) update_costs.py --out ../results/bench
 	cd benchmarks && ../$(PY) speedups.py --out ../results/bench
 	cd benchmarks && ../$(PY) sb3_adapter.py --out ../results/bench
 	cd benchmarks && ../$(PY) brax_robots.py --out ../results/bench

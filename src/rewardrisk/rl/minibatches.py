@@ -68,8 +68,8 @@ def minibatch_epochs(step, carry, key, n: int, size: int, n_epochs: int):
     come back as [n_epochs, n // size, ...].
 
     Each epoch draws its shuffle inside the scan. Drawn before it (all epochs at once, or in a loop
-    of their own, then one scan over every minibatch), XLA:CPU ran a lone run's program on 1.4
-    cores unpinned, and 25-30 % slower."""
+    of their own, then one scan over every minibatch), XLA:CPU ran a lone run's program on more than
+    one core unpinned, and slower than on one (docs/benchmarks.md §6)."""
     size = min(size, n)
     n_minibatches = n // size
 
