@@ -93,6 +93,8 @@ def main():
     parser.add_argument("--iterations", type=int, default=50, help="iterations of 400 steps per timed run")
     parser.add_argument("--out", default=None, help="also write the results as JSON here")
     args = parser.parse_args()
+    if args.iterations < 1:
+        parser.error(f"--iterations must be at least 1, got {args.iterations}")
     core = pin_to_one_core()
     print(machine() + f", pinned to core {core}", flush=True)
     programs = {
