@@ -13,14 +13,14 @@ same number of times per step; the table says how much of a step they are.
 
 import argparse
 import json
-import statistics
 import time
 from pathlib import Path
 
-from common import machine, pin_to_one_core, prepare, table
+from common import machine, pin_to_one_core, prepare, side_by_side, table
 from rejax_peer import IDENTICAL, prepare_rejax
 
-STEPS_PER_ITERATION = 10 * 5  # epochs x minibatches (rejax_peer.py's settings)
+BATCH = 400  # env steps an iteration (rejax_peer.py's settings)
+MINIBATCH_STEPS = 10 * 5  # an iteration's epochs x minibatches
 TURNS = 20_000
 
 
@@ -77,20 +77,9 @@ def kernel_costs() -> list[tuple[str, str, int, float]]:
     ]
 
 
-def step_microseconds(program) -> tuple[float, float, float]:
-    """(median, min, max) microseconds of a minibatch step in a prepared program, over 3 runs."""
-    run, steps, _ = program
-    per_step = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        run()
-        per_step.append((time.perf_counter() - t0) / (steps / 400 * STEPS_PER_ITERATION) * 1e6)
-    return statistics.median(per_step), min(per_step), max(per_step)
-
-
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--iterations", type=int, default=50, help="iterations of 400 steps per timed run")
+    parser.add_argument("--iterations", type=int, default=50, help="iterations of 400 env steps per timed run")
     parser.add_argument("--out", default=None, help="also write the results as JSON here")
     args = parser.parse_args()
     if args.iterations < 1:
@@ -98,14 +87,11 @@ def main():
     core = pin_to_one_core()
     print(machine() + f", pinned to core {core}", flush=True)
     programs = {
-        "rejax": prepare_rejax(args.iterations * 400, 1),
+        "rejax": prepare_rejax(args.iterations * BATCH, 1),
         "ours": prepare("bandit", "ppo", 1, args.iterations, 1, **IDENTICAL),
     }
-    steps = {name: [] for name in programs}
-    for _ in range(3):  # in turns
-        for name, program in programs.items():
-            steps[name].append(step_microseconds(program)[0])
-    step = {name: statistics.median(times) for name, times in steps.items()}
+    timed = side_by_side(programs)  # in turns, median of 3
+    step = {name: 1e6 * BATCH / (timed[name]["rate"] * MINIBATCH_STEPS) for name in programs}
     kernels = kernel_costs()
     rows = [
         [
@@ -123,7 +109,7 @@ def main():
     rows.append(
         ["all of the above", "", "", "", f"{total:.1f}", f"{total / step['ours']:.0%}", f"{total / step['rejax']:.0%}"]
     )
-    print(f"a minibatch step, all of an iteration over its {STEPS_PER_ITERATION} steps (median of 3, in turns):")
+    print(f"a minibatch step, all of an iteration over its {MINIBATCH_STEPS} steps (median of 3, in turns):")
     print(
         f"  ours {step['ours']:.1f} us, rejax {step['rejax']:.1f} us (ours / rejax {step['rejax'] / step['ours']:.2f}x)"
     )
@@ -133,7 +119,7 @@ def main():
         Path(args.out).mkdir(parents=True, exist_ok=True)
         result = {
             "step_us": step,
-            "step_us_each": steps,
+            "programs": timed,
             "kernels": [dict(zip(("kernel", "shape", "calls", "us"), k)) for k in kernels],
         }
         (Path(args.out) / "update-costs.json").write_text(json.dumps(result, indent=1))
