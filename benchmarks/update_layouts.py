@@ -10,7 +10,11 @@ figures can be reproduced: other layouts of PPO's update, side by side with ours
 - `block-diagonal`: one matmul per layer for both networks, the hidden weights placed in
   one block-diagonal matrix;
 - `vmapped`: a single run vmapped over a leading axis of one, as train_runs ran it before it
-  trained a lone run unvmapped (`training.engines.chunk_function`).
+  trained a lone run unvmapped (`training.engines.chunk_function`);
+- `bias-reduces`: a single run's update traced with its bias gradients as reduces over the
+  minibatch, as before it took `rl.networks.bias_gradients_as_products`;
+- `bias-products`: vmapped runs' update traced with bias gradients as products, which only a
+  single run's update takes.
 Identical settings to `rejax_peer.py`; every program on one device, timed in turns, median of 3;
 `--one-core` pins the process to one core first, as `rejax_peer.py --one-core` does.
 """
@@ -23,7 +27,7 @@ import optax
 from common import pin_to_one_core, prepare, side_by_side, table
 from rejax_peer import IDENTICAL, prepare_rejax
 
-from rewardrisk.rl import ppo
+from rewardrisk.rl import networks, ppo
 from rewardrisk.rl.minibatches import minibatch_epochs, shuffled_indices
 from rewardrisk.training import use_cpu_devices
 
@@ -112,7 +116,39 @@ def block_diagonal(params, opt_state, optimizer, policy, batch, key, cfg):
     return params, opt_state, jax.tree.map(jnp.mean, info)
 
 
-LAYOUTS = {"gathers": gathers, "stacked": stacked, "block-diagonal": block_diagonal, "vmapped": None}
+def _patched(module, name, value, runs=lambda n: True):
+    """A layout that traces ours with `module.name` set to `value` (then put back), for the numbers
+    of runs `runs` admits: prepare(n, steps) -> a prepared program, or None."""
+
+    def prepare_layout(n: int, steps: int):
+        if not runs(n):
+            return None
+        saved = getattr(module, name)
+        setattr(module, name, value)
+        try:
+            return prepare("bandit", "ppo", n, steps // 400, 1, **IDENTICAL)
+        finally:
+            setattr(module, name, saved)
+
+    return prepare_layout
+
+
+def _vmapped(n: int, steps: int):
+    return prepare("bandit", "ppo", n, steps // 400, 1, single=False, **IDENTICAL) if n == 1 else None
+
+
+def _bias_gradients(enabled: bool):
+    return lambda flat: networks.bias_gradients_as_products(enabled)  # whatever PPO's `flat`
+
+
+LAYOUTS = {
+    "gathers": _patched(ppo, "ppo_update", gathers),
+    "stacked": _patched(ppo, "ppo_update", stacked),
+    "block-diagonal": _patched(ppo, "ppo_update", block_diagonal),
+    "vmapped": _vmapped,
+    "bias-reduces": _patched(ppo, "bias_gradients_as_products", _bias_gradients(False), lambda n: n == 1),
+    "bias-products": _patched(ppo, "bias_gradients_as_products", _bias_gradients(True), lambda n: n > 1),
+}
 
 
 def main():
@@ -125,22 +161,16 @@ def main():
     if args.one_core:
         print(f"pinned to core {pin_to_one_core()}", flush=True)
     use_cpu_devices()
-    ours, rows = ppo.ppo_update, []
+    rows = []
     for n in args.runs:
         programs = {
             "rejax": prepare_rejax(args.steps, n),
             "ours": prepare("bandit", "ppo", n, args.steps // 400, 1, **IDENTICAL),
         }
         for name in args.layouts:
-            if name == "vmapped":
-                if n == 1:
-                    programs[name] = prepare("bandit", "ppo", n, args.steps // 400, 1, single=False, **IDENTICAL)
-                continue
-            ppo.ppo_update = LAYOUTS[name]  # traced by `prepare`, then put back
-            try:
-                programs[name] = prepare("bandit", "ppo", n, args.steps // 400, 1, **IDENTICAL)
-            finally:
-                ppo.ppo_update = ours
+            program = LAYOUTS[name](n, args.steps)
+            if program is not None:
+                programs[name] = program
         timed = side_by_side(programs)
         for name, t in timed.items():
             rows.append(

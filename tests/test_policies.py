@@ -190,11 +190,13 @@ def _plain_mlp(layers, x):
     return x @ layers[-1]["w"] + layers[-1]["b"]
 
 
+@pytest.mark.parametrize("bias_products", [False, True])
 @pytest.mark.parametrize("obs_size", [2, 15, 16, 40])
-def test_an_mlp_has_the_plain_formulas_gradients_and_fisher_products_at_any_width(obs_size):
-    """Narrow layers (fewer than 16 inputs) take `narrow_dense`; the values, the gradients of every
-    argument (a critic's inputs too) and forward-over-reverse products are the plain formula's."""
-    from rewardrisk.rl.networks import init_mlp, mlp
+def test_an_mlp_has_the_plain_formulas_gradients_and_fisher_products_at_any_width(obs_size, bias_products):
+    """Narrow layers (fewer than 16 inputs) take `narrow_dense`, and inside `bias_gradients_as_products`
+    every layer takes `dense`'s bias product; the values, the gradients of every argument (a critic's
+    inputs too) and forward-over-reverse products are the plain formula's."""
+    from rewardrisk.rl.networks import bias_gradients_as_products, init_mlp, mlp
 
     keys = jax.random.split(jax.random.PRNGKey(obs_size), 3)
     layers = init_mlp(keys[0], (obs_size, 64, 64, 3), 1.0)
@@ -205,7 +207,9 @@ def test_an_mlp_has_the_plain_formulas_gradients_and_fisher_products_at_any_widt
         loss = lambda p, x: jnp.sum(jnp.sin(f(p, x)))  # noqa: E731
         return f(layers, x), jax.grad(loss, (0, 1))(layers, x), jax.jvp(jax.grad(loss), (layers, x), (tangent, x))[1]
 
-    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6), outputs(mlp), outputs(_plain_mlp))
+    with bias_gradients_as_products(bias_products):
+        ours = outputs(mlp)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6), ours, outputs(_plain_mlp))
 
 
 def test_a_narrow_layers_weight_gradient_is_compiled_as_a_plain_product():
@@ -231,3 +235,31 @@ def test_a_narrow_layers_weight_gradient_is_compiled_as_a_plain_product():
     assert wide == ["{0}, rhs_contracting_dims={0}"]  # a wide layer keeps the plain formula
     layer = {"w": np.ones((2, 64), np.float32), "b": np.zeros(64, np.float32)}
     assert type(mlp([layer], np.ones((80, 2), np.float32), np)) is np.ndarray  # the host's numpy path stays numpy
+
+
+def test_inside_bias_gradients_as_products_a_bias_gradient_is_compiled_as_a_product():
+    """The gradient of b in tanh(x @ w + b) (x [80, 64]) as XLA compiles it: a reduce over the batch
+    outside the switch, a product with a column of ones inside it (and no reduce). The switch holds
+    only while its block runs, an exception's included, and leaves the host's numpy path numpy."""
+    from rewardrisk.rl import networks
+    from rewardrisk.rl.networks import bias_gradients_as_products, mlp
+
+    x, w, b = jnp.ones((80, 64)), jnp.ones((64, 64)) / 64, jnp.zeros(64)
+
+    def bias_gradient_ops(enabled):
+        with bias_gradients_as_products(enabled):
+            grad = jax.jit(jax.grad(lambda b: jnp.sum(jnp.tanh(mlp([{"w": w, "b": b}], x)))))
+            hlo = grad.lower(b).compile().as_text()
+        ops = [line.split("=", 1)[1].split("(")[0].strip() for line in hlo.splitlines() if " = " in line]
+        return [op.split()[-1] for op in ops if op.split()[-1] in ("dot", "reduce", "reduce-window")]
+
+    assert bias_gradient_ops(False) == ["dot", "reduce"]  # the forward product, the bias's sum
+    assert bias_gradient_ops(True) == ["dot", "dot"]
+    assert networks._BIAS_PRODUCTS.get() is False
+    with pytest.raises(ValueError), bias_gradients_as_products():
+        assert networks._BIAS_PRODUCTS.get() is True
+        raise ValueError
+    assert networks._BIAS_PRODUCTS.get() is False
+    layer = {"w": np.ones((64, 64), np.float32), "b": np.zeros(64, np.float32)}
+    with bias_gradients_as_products():
+        assert type(mlp([layer, layer], np.ones((80, 64), np.float32), np)) is np.ndarray

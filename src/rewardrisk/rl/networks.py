@@ -14,7 +14,10 @@ numpy's forward pass of these small nets about half of that. Both are the same f
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
+import functools
 import math
 
 import jax
@@ -60,24 +63,47 @@ def init_mlp(key, sizes, out_gain):
     return layers
 
 
-NARROW = 16  # layers with fewer inputs than this are `narrow_dense`
+NARROW = 16  # layers with fewer inputs than this take `dense`'s plain-order weight gradient
+
+_BIAS_PRODUCTS = contextvars.ContextVar("rewardrisk_bias_products", default=False)
 
 
-@jax.custom_jvp
-def narrow_dense(x, w, b):
-    """x @ w + b, with its weight gradient computed as a plain product.
+@contextlib.contextmanager
+def bias_gradients_as_products(enabled: bool = True):
+    """While tracing inside it, `mlp` computes its layers' bias gradients as products.
 
-    Reverse mode makes the weight gradient x^T @ cotangent, a product that contracts x's rows. XLA:CPU
-    computes that one up to twice as slowly as a plain product when x has few columns (a first
-    layer's observations). This tangent multiplies dw by a transposed copy of x that an optimization
-    barrier keeps from being folded back, so that the gradient becomes copy @ cotangent, in the plain
-    order. The values are the same up to rounding, and forward mode (TRPO's Fisher products) works as
-    it does for any function.
+    Reverse mode sums a bias's cotangent over the batch, which XLA:CPU compiles to a reduce over
+    rows. Inside this, it is the product ones^T @ cotangent instead: a lone run's PPO program is a
+    few per cent faster so. Under vmap that product is a batched one, which XLA:CPU computes slowly,
+    and many runs lose more than one gains, so only programs that train a single run trace their
+    update inside this (PPO's `flat`; docs/benchmarks.md §6). It changes what is traced, so the
+    program cache's key must hold it, as it holds `flat`.
+    """
+    token = _BIAS_PRODUCTS.set(enabled)
+    try:
+        yield
+    finally:
+        _BIAS_PRODUCTS.reset(token)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4))
+def dense(x, w, b, narrow: bool, bias_product: bool):
+    """x @ w + b, with gradients laid out for XLA:CPU; the values are the plain formula's.
+
+    - `narrow`: reverse mode makes the weight gradient x^T @ cotangent, a product that contracts
+      x's rows. XLA:CPU computes that one up to twice as slowly as a plain product when x has few
+      columns (a first layer's observations). The tangent multiplies dw by a transposed copy of x
+      that an optimization barrier keeps from being folded back, so that the gradient becomes
+      copy @ cotangent, in the plain order.
+    - `bias_product`: the bias's tangent is ones @ db, a column of ones times a row, so that its
+      gradient is the product ones^T @ cotangent rather than a reduce (`bias_gradients_as_products`).
+
+    Forward mode (TRPO's Fisher products) works as it does for any function.
     """
     return x @ w + b
 
 
-def _narrow_dense_jvp(primals, tangents):
+def _dense_jvp(narrow, bias_product, primals, tangents):
     x, w, b = primals
     dx, dw, db = tangents
     out = x @ w + b
@@ -85,20 +111,34 @@ def _narrow_dense_jvp(primals, tangents):
     if not isinstance(dx, SymbolicZero):
         terms.append(dx @ w)
     if not isinstance(dw, SymbolicZero):
-        x_rows = jax.lax.optimization_barrier(jnp.swapaxes(x, -1, -2))
-        terms.append(jnp.swapaxes(x_rows, -1, -2) @ dw)
+        if narrow:
+            x_rows = jax.lax.optimization_barrier(jnp.swapaxes(x, -1, -2))
+            terms.append(jnp.swapaxes(x_rows, -1, -2) @ dw)
+        else:
+            terms.append(x @ dw)
     if not isinstance(db, SymbolicZero):
-        terms.append(jnp.broadcast_to(db, out.shape))
+        if bias_product:
+            terms.append(jnp.ones((*out.shape[:-1], 1), out.dtype) @ db[None, :])
+        else:
+            terms.append(jnp.broadcast_to(db, out.shape))
     return out, sum(terms[1:], terms[0])
 
 
-narrow_dense.defjvp(_narrow_dense_jvp, symbolic_zeros=True)
+dense.defjvp(_dense_jvp, symbolic_zeros=True)
+
+
+def narrow_dense(x, w, b):
+    """`dense` with a narrow layer's weight gradient."""
+    return dense(x, w, b, True, False)
 
 
 def mlp(layers, x, xp=jnp):
+    traced = xp is jnp  # numpy (the host's one step) takes no gradients
+    bias_product = traced and _BIAS_PRODUCTS.get()
     for i, layer in enumerate(layers):
-        if xp is jnp and x.shape[-1] < NARROW:
-            x = narrow_dense(x, layer["w"], layer["b"])
+        narrow = traced and x.shape[-1] < NARROW
+        if narrow or bias_product:
+            x = dense(x, layer["w"], layer["b"], narrow, bias_product)
         else:
             x = x @ layer["w"] + layer["b"]
         if i < len(layers) - 1:

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import optax
 
 from rewardrisk.rl.minibatches import Batch, minibatch_epochs
-from rewardrisk.rl.networks import critic
+from rewardrisk.rl.networks import bias_gradients_as_products, critic
 from rewardrisk.rl.optimisers import clipped_adam, flat_adam, make_optimiser
 
 
@@ -79,7 +79,7 @@ class PPO:
     policy: Any
     n_updates: int
     batch_size: int
-    flat: bool = False  # Adam over one flat vector (`flat_adam`)
+    flat: bool = False  # a single run's layout: Adam over one flat vector (`flat_adam`), bias products
 
     def _adam(self):
         return flat_adam(make_optimizer(self.config, self.n_updates, self.batch_size), self.flat)
@@ -90,7 +90,8 @@ class PPO:
     def update(self, state, policy_params, critic_params, batch: Batch, key, line_search=None):
         """Epochs of clipped steps on the batch's direction advantage (no line search)."""
         params = {"policy": policy_params, "critic": critic_params}
-        params, state, info = ppo_update(params, state, self._adam(), self.policy, batch, key, self.config)
+        with bias_gradients_as_products(self.flat):  # faster for one run, slower vmapped
+            params, state, info = ppo_update(params, state, self._adam(), self.policy, batch, key, self.config)
         return params["policy"], params["critic"], state, info
 
 

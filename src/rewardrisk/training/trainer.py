@@ -61,8 +61,9 @@ class Trainer:
       config: the run's settings.
       algorithm: another algorithm than `config.algo` (e.g. `rl.custom_algorithm`).
       env: an env object (or a gymnasium env) instead of `config.env`'s.
-      flat_optimizer: Adam over one flat vector, for programs that train a single run
-        (`rl.optimisers.flat_adam`; `train_runs` decides).
+      flat_optimizer: the optimiser's layout for programs that train a single run: Adam over
+        one flat vector (`rl.optimisers.flat_adam`) and PPO's bias gradients as products
+        (`rl.networks.bias_gradients_as_products`); `train_runs` decides.
 
     `init(key)` gives a `RunnerState`; `iteration(state, level)` one rollout and update,
     returning the new state and the iteration's metrics; `run(state, level, n)` n of them
