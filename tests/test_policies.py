@@ -193,7 +193,7 @@ def _plain_mlp(layers, x):
 @pytest.mark.parametrize("bias_products", [False, True])
 @pytest.mark.parametrize("obs_size", [2, 15, 16, 40])
 def test_an_mlp_has_the_plain_formulas_gradients_and_fisher_products_at_any_width(obs_size, bias_products):
-    """Narrow layers (fewer than 16 inputs) take `narrow_dense`, and inside `bias_gradients_as_products`
+    """Narrow layers (fewer than 16 inputs) take `dense`'s narrow form, and inside `bias_gradients_as_products`
     every layer takes `dense`'s bias product; the values, the gradients of every argument (a critic's
     inputs too) and forward-over-reverse products are the plain formula's."""
     from rewardrisk.rl.networks import bias_gradients_as_products, init_mlp, mlp
@@ -212,23 +212,44 @@ def test_an_mlp_has_the_plain_formulas_gradients_and_fisher_products_at_any_widt
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6), ours, outputs(_plain_mlp))
 
 
+@pytest.mark.parametrize("obs_size", [2, 40])
+def test_inputs_with_more_batch_axes_and_x64_keep_the_plain_formulas_gradients(obs_size):
+    """`dense`'s two forms on inputs of shape [3, 80, obs] (more axes than an update's minibatch), and
+    under x64 with float32 arrays (a user's setting): the plain formula's values and gradients, in
+    float32."""
+    from rewardrisk.rl.networks import bias_gradients_as_products, init_mlp, mlp
+
+    keys = jax.random.split(jax.random.PRNGKey(obs_size), 2)
+    layers = init_mlp(keys[0], (obs_size, 64, 3), 1.0)
+    x = jax.random.normal(keys[1], (3, 80, obs_size))
+
+    def gradients(f):
+        return jax.grad(lambda p, x: jnp.sum(jnp.sin(f(p, x))), (0, 1))(layers, x)
+
+    for x64 in (False, True):
+        with jax.enable_x64(x64), bias_gradients_as_products():
+            ours = gradients(mlp)
+        assert {a.dtype for a in jax.tree.leaves(ours)} == {jnp.dtype(jnp.float32)}
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=2e-5, atol=2e-6), ours, gradients(_plain_mlp))
+
+
 def test_a_narrow_layers_weight_gradient_is_compiled_as_a_plain_product():
     """The gradient of w in x @ w (x [80, 2]) as XLA compiles it: a product of x's transposed copy
     with the cotangent, contracting the copy's second axis; the plain formula's product contracts the
     first axes of x and of the cotangent. A narrow `mlp` layer takes the first; its numpy path
     stays plain numpy."""
-    from rewardrisk.rl.networks import mlp, narrow_dense
+    from rewardrisk.rl.networks import dense, mlp
 
     x, w, b = jnp.ones((80, 2)), jnp.ones((2, 64)), jnp.zeros(64)
 
-    def weight_gradient_products(dense, x=x, w=w):
-        grad = jax.jit(jax.grad(lambda w, x: jnp.sum(jnp.tanh(dense(x, w, b)))))
+    def weight_gradient_products(layer, x=x, w=w):
+        grad = jax.jit(jax.grad(lambda w, x: jnp.sum(jnp.tanh(layer(x, w, b)))))
         hlo = grad.lower(w, x).compile().as_text()
         shape = ",".join(map(str, w.shape))
         lines = [line for line in hlo.splitlines() if f"= f32[{shape}]{{1,0}} dot(" in line]
         return [line.split("lhs_contracting_dims=")[1].split(", metadata")[0] for line in lines]
 
-    assert weight_gradient_products(narrow_dense) == ["{1}, rhs_contracting_dims={0}"]
+    assert weight_gradient_products(lambda x, w, b: dense(x, w, b, True, False)) == ["{1}, rhs_contracting_dims={0}"]
     assert weight_gradient_products(lambda x, w, b: x @ w + b) == ["{0}, rhs_contracting_dims={0}"]
     assert weight_gradient_products(lambda x, w, b: mlp([{"w": w, "b": b}], x)) == ["{1}, rhs_contracting_dims={0}"]
     wide = weight_gradient_products(lambda x, w, b: mlp([{"w": w, "b": b}], x), jnp.ones((80, 64)), jnp.ones((64, 64)))

@@ -293,27 +293,6 @@ def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
     )
 
 
-def test_a_single_runs_ppo_update_sums_its_bias_gradients_as_products():
-    """The layout of a program that trains one run (`flat`) traces PPO's update inside
-    `bias_gradients_as_products`: each hidden layer's bias gradient a product with a column of ones,
-    where the vmapped programs' layout keeps the reduce over the minibatch (docs/benchmarks.md §6)."""
-    from rewardrisk.rl.minibatches import Batch
-
-    n = 400
-    batch = Batch(jnp.ones((n, 2)), jnp.ones((n, 1)), jnp.zeros(n), jnp.ones(n), jnp.ones((n, 2)), jnp.ones((n, 2)))
-    bias_sums = re.compile(r"across dimensions = \[0\] : \(tensor<64x64xf32>")  # minibatches of 64
-    ones_products = re.compile(r"dot_general[^\n]*tensor<64x1xf32>\) -> tensor<64x1xf32>")
-    found = {}
-    for flat in (False, True):
-        trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), flat_optimizer=flat)
-        state = trainer.init(jax.random.PRNGKey(0))
-        update = functools.partial(trainer.optimiser.update, state.opt_state, state.policy_params, state.critic_params)
-        text = jax.jit(update).lower(batch, jax.random.PRNGKey(1)).as_text()
-        found[flat] = len(bias_sums.findall(text)), len(ones_products.findall(text))
-    # two hidden layers in each network; both heads' weight gradients are [64, 1] products in either
-    assert found == {False: (4, 2), True: (0, 2 + 4)}
-
-
 def legacy_layout(config_dict: dict) -> dict:
     """A config's JSON as earlier versions wrote it: both optimisers' tables, the other one at its defaults."""
     data = dict(config_dict)

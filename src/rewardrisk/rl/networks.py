@@ -127,11 +127,6 @@ def _dense_jvp(narrow, bias_product, primals, tangents):
 dense.defjvp(_dense_jvp, symbolic_zeros=True)
 
 
-def narrow_dense(x, w, b):
-    """`dense` with a narrow layer's weight gradient."""
-    return dense(x, w, b, True, False)
-
-
 def mlp(layers, x, xp=jnp):
     traced = xp is jnp  # numpy (the host's one step) takes no gradients
     bias_product = traced and _BIAS_PRODUCTS.get()
