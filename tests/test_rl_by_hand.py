@@ -9,7 +9,9 @@ optimisers under test are the library's own.
 """
 
 import dataclasses
+import functools
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -816,9 +818,6 @@ def test_a_single_runs_ppo_update_sums_its_bias_gradients_as_products():
     """The layout of a program that trains one run (`flat`) traces PPO's update inside
     `bias_gradients_as_products`: each hidden layer's bias gradient a product with a column of ones,
     where the vmapped programs' layout keeps the reduce over the minibatch (docs/benchmarks.md §6)."""
-    import functools
-    import re
-
     n = 400
     f32 = functools.partial(jnp.ones, dtype=jnp.float32)  # the rollout's dtype, under this module's x64 too
     batch = Batch(f32((n, 2)), f32((n, 1)), f32(n) - 1, f32(n), f32((n, 2)), f32((n, 2)))
