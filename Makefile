@@ -63,6 +63,7 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) rejax_peer.py --one-core --out ../results/bench
 	cd benchmarks && ../$(PY) rejax_peer.py --out ../results/bench
 	cd benchmarks && ../$(PY) update_costs.py --out ../results/bench
+	cd benchmarks && ../$(PY) quantile_cost.py --out ../results/bench
 	cd benchmarks && ../$(PY) speedups.py --out ../results/bench
 	cd benchmarks && ../$(PY) sb3_adapter.py --out ../results/bench
 	cd benchmarks && ../$(PY) brax_robots.py --out ../results/bench

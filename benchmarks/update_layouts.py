@@ -14,7 +14,9 @@ figures can be reproduced: other layouts of PPO's update, side by side with ours
 - `bias-reduces`: a single run's update traced with its bias gradients as reduces over the
   minibatch, as before it took `rl.networks.bias_gradients_as_products`;
 - `bias-products`: vmapped runs' update traced with bias gradients as products, which only a
-  single run's update takes.
+  single run's update takes;
+- `argsort-quantile`: each iteration's RCVaR metric with its quantile from `jnp.argsort` and running
+  sums (`quantile_cost.argsort_rvar`), as before `risk.measures.rvar` sorted integer keys.
 Identical settings to `rejax_peer.py`; every program on one device, timed in turns, median of 3;
 `--one-core` pins the process to one core first, as `rejax_peer.py --one-core` does.
 """
@@ -25,8 +27,10 @@ import jax
 import jax.numpy as jnp
 import optax
 from common import pin_to_one_core, prepare, side_by_side, table
+from quantile_cost import argsort_rvar
 from rejax_peer import IDENTICAL, prepare_rejax
 
+from rewardrisk.risk import measures
 from rewardrisk.rl import networks, ppo
 from rewardrisk.rl.minibatches import minibatch_epochs, shuffled_indices
 from rewardrisk.training import use_cpu_devices
@@ -148,6 +152,7 @@ LAYOUTS = {
     "vmapped": _vmapped,
     "bias-reduces": _patched(ppo, "bias_gradients_as_products", _bias_gradients(False), lambda n: n == 1),
     "bias-products": _patched(ppo, "bias_gradients_as_products", _bias_gradients(True), lambda n: n > 1),
+    "argsort-quantile": _patched(measures, "_rvar", argsort_rvar),
 }
 
 

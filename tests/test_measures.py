@@ -7,6 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from rewardrisk.errors import CoherenceWarning, RewardRiskError
 from rewardrisk.risk import measures as m
@@ -83,6 +85,48 @@ def test_rvar_rounding_of_cumulative_weights():
         close(m.rvar(r, w, i / 10), i - 1.0)
 
 
+def _rvar_by_definition(r, w, alpha):
+    """The lower alpha-quantile by its definition (docs/math.md §2): a stable argsort, then running
+    sums of the weights in r's precision (whole-number weights, so that every sum is exact)."""
+    order = np.argsort(r, kind="stable")
+    cum = np.cumsum(w[order]).astype(r.dtype)
+    slack = r.dtype.type(16 * np.finfo(r.dtype).eps)
+    return r[order][np.argmax(cum / cum[-1] >= r.dtype.type(alpha) - slack)]
+
+
+@settings(max_examples=200)
+@given(
+    st.lists(
+        st.tuples(st.sampled_from([-2.0, -1.0, -0.0, 0.0, 0.5, 3.0]) | st.floats(-10, 10, width=32), st.integers(0, 4)),
+        min_size=1,
+        max_size=40,
+    ),
+    st.floats(2**-20, 1.0, width=32),
+    st.sampled_from([np.float32, np.float64]),
+)
+def test_rvar_is_the_lower_quantile_by_its_definition(pairs, alpha, dtype):
+    """Ties, zero weights, both zeros, either precision: the sorted integer keys and the bisection
+    give the value a stable argsort and running sums give."""
+    r = np.array([v for v, _ in pairs], dtype)
+    w = np.array([c for _, c in pairs], dtype)
+    assume(w.sum() > 0)
+    got = m.rvar.raw(jnp.asarray(r), jnp.asarray(w), alpha)
+    assert got.dtype == dtype
+    assert float(got) == float(_rvar_by_definition(r, w, alpha))
+
+
+def test_rvar_sorts_nan_last_and_its_gradient_reaches_the_sample_it_returns():
+    for nan in (np.nan, -np.nan):  # either sign bit
+        r, w = jnp.array([1.0, nan, -2.0, 0.5]), jnp.ones(4)
+        assert [float(m.rvar(r, w, a)) for a in (0.25, 0.5, 0.75)] == [-2.0, 0.5, 1.0]
+        assert np.isnan(m.rvar(r, w, 1.0))  # as in jnp.sort, a NaN is the largest value
+    r = jnp.array([3.0, -1.0, 2.0, 5.0, 2.0])
+    np.testing.assert_array_equal(jax.grad(lambda r: m.rvar(r, jnp.ones(5), 0.5))(r), [0, 0, 1, 0, 0])  # the first 2
+    levels = jax.jacobian(lambda r: m.rvar(r[None], jnp.ones((1, 5)), jnp.array([0.2, 1.0])))(r)
+    np.testing.assert_array_equal(levels, [[0, 1, 0, 0, 0], [0, 0, 0, 1, 0]])
+    np.testing.assert_array_equal(jax.grad(lambda w: m.rvar(r, w, 0.5))(jnp.ones(5)), np.zeros(5))
+
+
 def test_zero_weight_samples_are_ignored():
     r = jnp.array([-100.0, 1.0, 2.0, 100.0])
     w = jnp.array([0.0, 1.0, 1.0, 0.0])
@@ -128,6 +172,7 @@ def test_batch_dimensions_and_broadcast_parameters():
     close(m.rcvar(r, w, jnp.array([0.5, 0.5, 1.0])), [1.5, 3.0, 1.5])
     close(m.mean_rmad(r, w, 0.5), [2.0, 4.0, 1.0])
     close(m.rvar(R4[None], U4[None], jnp.array([0.25, 0.5, 1.0])), [1.0, 2.0, 4.0])
+    close(m.rvar(R4, U4, jnp.array([0.25, 0.5, 1.0])), [1.0, 2.0, 4.0])  # one sample, three levels
 
 
 def test_vmap_over_risk_parameters_and_samples():

@@ -146,23 +146,51 @@ def _semi_volatility(r, w):
     return _sum(w, _neg(r - _expected_reward(r, w)[..., None]) ** 2)
 
 
+def _order_key(r):
+    """Unsigned integers in the order of the floats r (-0 just below +0, NaN last, as in jnp.sort).
+
+    XLA:CPU sorts an unsigned integer array several times faster than floats or an argsort,
+    whose comparators it calls per comparison.
+    """
+    unsigned = jnp.dtype(f"uint{8 * r.dtype.itemsize}").type
+    sign = unsigned(1) << unsigned(8 * r.dtype.itemsize - 1)
+    bits = jax.lax.bitcast_convert_type(r, unsigned)
+    key = jnp.where(bits & sign, ~bits, bits | sign)  # negatives reversed below the positives
+    return jnp.where(jnp.isnan(r), ~unsigned(0), key)
+
+
+def _from_order_key(key, dtype):
+    sign = key.dtype.type(1) << key.dtype.type(8 * key.dtype.itemsize - 1)
+    return jax.lax.bitcast_convert_type(jnp.where(key & sign, key & ~sign, ~key), dtype)
+
+
 def _rvar(r, w, alpha):
     """Lower alpha-quantile: smallest r_i with sum_{r_j <= r_i} w_j >= alpha.
 
-    Piecewise constant in w (zero gradient), so the statistic is held fixed
-    under autodiff as the envelope theorem requires (docs/math.md §3).
+    The sorted values come from one sort of integer keys; a bisection over them finds the
+    first whose weight below reaches alpha (log2 n masked sums, each O(n)), the weights
+    staying in their own order. Piecewise constant in w (zero gradient), so the statistic
+    is held fixed under autodiff as the envelope theorem requires (docs/math.md §3); its
+    gradient in r is 1 at the sample it returns.
     """
-    w = jax.lax.stop_gradient(w)
-    order = jnp.argsort(r, axis=-1)
-    r_sorted = jnp.take_along_axis(r, order, axis=-1)
-    cum = jnp.cumsum(jnp.take_along_axis(w, order, axis=-1), axis=-1)
-    cum = cum / cum[..., -1:]
     # A few ulps of slack so that alpha = 0.3 on ten weights of 0.1 picks the
-    # third value despite rounding in the cumulative sum.
-    slack = 16 * jnp.finfo(cum.dtype).eps
-    reached = cum >= jnp.asarray(alpha, cum.dtype)[..., None] - slack
-    first = jnp.argmax(reached, axis=-1)
-    return jnp.take_along_axis(r_sorted, first[..., None], axis=-1)[..., 0]
+    # third value despite rounding in the sums of weights.
+    target = jnp.asarray(alpha, r.dtype) - 16 * jnp.finfo(r.dtype).eps
+    n = r.shape[-1]
+    batch = jnp.broadcast_shapes(r.shape[:-1], target.shape)  # alpha broadcasts against the samples
+    r, w = jnp.broadcast_to(r, batch + (n,)), jax.lax.stop_gradient(jnp.broadcast_to(w, batch + (n,)))
+    r_sorted = _from_order_key(jnp.sort(_order_key(r), axis=-1), r.dtype)
+    total = jnp.sum(w, axis=-1)
+    lo, hi = jnp.zeros(batch, jnp.int32), jnp.full(batch, n - 1, jnp.int32)  # the answer's index in r_sorted
+    for _ in range((n - 1).bit_length()):  # ceil(log2 n) halvings leave lo == hi
+        mid = (lo + hi) // 2
+        value = jnp.take_along_axis(r_sorted, mid[..., None], axis=-1)
+        reached = jnp.sum(jnp.where(r <= value, w, 0), axis=-1) / total >= target
+        lo, hi = jnp.where(reached, lo, mid + 1), jnp.where(reached, mid, hi)
+    value = jnp.take_along_axis(r_sorted, lo[..., None], axis=-1)
+    first = jnp.argmax(r == value, axis=-1)  # that value's sample in r, so that the gradient reaches it
+    sample = jnp.take_along_axis(r, first[..., None], axis=-1)[..., 0]
+    return jnp.where(jnp.isnan(value[..., 0]), value[..., 0], sample)  # a NaN sorts last and is its own sample
 
 
 def _rcvar(r, w, alpha):
