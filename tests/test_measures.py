@@ -127,6 +127,13 @@ def test_rvar_sorts_nan_last_and_its_gradient_reaches_the_sample_it_returns():
     np.testing.assert_array_equal(jax.grad(lambda w: m.rvar(r, w, 0.5))(jnp.ones(5)), np.zeros(5))
 
 
+def test_rvar_slack_is_sixteen_ulps_of_one():
+    """Two float32 samples of weight 1/2: the first value is reached while alpha <= 1/2 + 16 eps."""
+    r, w = jnp.array([0.0, 1.0], jnp.float32), jnp.ones(2, jnp.float32)
+    eps = float(jnp.finfo(jnp.float32).eps)
+    assert [float(m.rvar(r, w, 0.5 + k * eps)) for k in (15.5, 16.0, 16.5)] == [0.0, 0.0, 1.0]
+
+
 def test_zero_weight_samples_are_ignored():
     r = jnp.array([-100.0, 1.0, 2.0, 100.0])
     w = jnp.array([0.0, 1.0, 1.0, 0.0])
