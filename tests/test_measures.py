@@ -94,7 +94,7 @@ def _rvar_by_definition(r, w, alpha):
     return r[order][np.argmax(cum / cum[-1] >= r.dtype.type(alpha) - slack)]
 
 
-@settings(max_examples=200)
+@settings(max_examples=200)  # also under `make mutate`, whose verdicts for _rvar rest on these examples
 @given(
     st.lists(
         st.tuples(st.sampled_from([-2.0, -1.0, -0.0, 0.0, 0.5, 3.0]) | st.floats(-10, 10, width=32), st.integers(0, 4)),
