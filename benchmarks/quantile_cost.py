@@ -8,7 +8,8 @@ before: `jnp.argsort` of the rewards, the weights gathered in that order, their 
 first index that reaches alpha. Both give the same value on every sample. Each is timed at the
 shapes training meets (one run's batch of 400 steps, 25 vmapped runs' batches, larger batches),
 in a loop whose every turn depends on the last, compiled first, in turns, median of 3, pinned to
-one core. RCVaR calls RVaR once and adds one weighted sum.
+one core. RCVaR calls RVaR once and adds one weighted sum; its peer is the same RCVaR traced
+with the argsort form in place of RVaR.
 """
 
 import argparse
@@ -58,18 +59,18 @@ def main():
     core = pin_to_one_core()
     from rewardrisk.risk import measures as m
 
-    def argsort_rcvar(r, w, alpha):  # the same RCVaR with the argsort's quantile
-        import jax
-
-        rho = jax.lax.stop_gradient(argsort_rvar(r, w, alpha))
-        return rho * w.sum(-1) - (w * m.negative_part(r - rho[..., None])).sum(-1) / alpha
-
+    ours_rvar = m._rvar
     print(machine() + f", pinned to core {core}", flush=True)
     rows, results = [], []
     for shape in SHAPES:
         turns = max(50, 400_000 // (shape[-1] * (shape[0] if len(shape) > 1 else 1)))
-        for name, ours, peer in [("rvar", m.rvar.raw, argsort_rvar), ("rcvar", m.rcvar.raw, argsort_rcvar)]:
-            (run_ours, value_ours), (run_peer, value_peer) = looped(ours, shape, turns), looped(peer, shape, turns)
+        for name, ours, peer in [("rvar", m.rvar.raw, argsort_rvar), ("rcvar", m.rcvar.raw, m.rcvar.raw)]:
+            run_ours, value_ours = looped(ours, shape, turns)
+            m._rvar = argsort_rvar  # RCVaR's peer: the same RCVaR traced with the argsort's quantile
+            try:
+                run_peer, value_peer = looped(peer, shape, turns)
+            finally:
+                m._rvar = ours_rvar
             assert value_ours == value_peer, (name, shape, value_ours, value_peer)  # the same quantile
             times = {"ours": [], "argsort": []}
             for _ in range(3):
