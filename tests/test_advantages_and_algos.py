@@ -1,4 +1,4 @@
-"""GAE with docs/math.md §1's bootstraps, TRPO's pieces, and the RMAD-TRPO channels, by hand."""
+"""GAE with docs/math.md §1.2's bootstraps, TRPO's pieces, and the RMAD-TRPO channels, by hand."""
 
 import jax
 import jax.numpy as jnp
@@ -164,25 +164,36 @@ def test_rmad_trpo_channels_direction_and_line_search_by_hand():
     adv = jnp.array([[1.0, 2.0], [3.0, -1.0]])  # columns: A (of r), A^lam (of r - lam |r - J|)
     np.testing.assert_allclose(obj.direction_advantage(adv, stats), [2.0 + 0.1 * 1.0, -1.0 + 0.1 * 3.0])
     ratio = jnp.array([1.1, 0.9])
-    # mean(ratio A^lam) - lam |mean((ratio - 1) A)| = (2.2 - 0.9) / 2 - 0.5 |0.1 - 0.3| / 2
-    np.testing.assert_allclose(obj.surrogate(ratio, adv), 0.65 - 0.05, rtol=1e-6)
-    # and with mean((ratio - 1) A) > 0 the absolute value gives the same: A = -1, -3
-    flipped = adv.at[:, 0].multiply(-1.0)
-    np.testing.assert_allclose(obj.surrogate(ratio, flipped), 0.65 - 0.05, rtol=1e-6)
+    flipped = adv.at[:, 0].multiply(-1.0)  # A = -1, -3
+    # the default, first-order: mean(ratio A^lam) + lam psi mean((ratio - 1) A) = 0.65 + 0.5 0.2 (0.1 - 0.3) / 2
+    assert obj.line_search == "first-order"
+    np.testing.assert_allclose(obj.surrogate(ratio, adv, stats), 0.65 - 0.01, rtol=1e-6)
+    np.testing.assert_allclose(obj.surrogate(ratio, flipped, stats), 0.65 + 0.01, rtol=1e-6)
+    # the bound: mean(ratio A^lam) - lam |mean((ratio - 1) A)| = (2.2 - 0.9) / 2 - 0.5 |0.1 - 0.3| / 2
+    bound = algo.make_objective(0.5, line_search="bound")
+    np.testing.assert_allclose(bound.surrogate(ratio, adv), 0.65 - 0.05, rtol=1e-6)
+    # and with mean((ratio - 1) A) > 0 the absolute value gives the same
+    np.testing.assert_allclose(bound.surrogate(ratio, flipped), 0.65 - 0.05, rtol=1e-6)
     assert get_algorithm("rmad-ppo").n_channels == 1
 
 
 def test_rmad_trpo_line_search_penalty_is_zero_at_the_old_policy_whatever_the_batch_mean():
-    """The penalty is lam |Delta J|, and Delta J = 0 at theta_k (docs/math.md §4.1). On a batch with
-    mean A = 2 and no gain in A^lam, a step ratio = 1 + d (1, -1) changes L by -lam |d| (rejected); the
-    raw |mean(ratio A)| = 2 - d would have changed it by +lam d, accepting a step that gains nothing."""
-    obj = get_algorithm("rmad-trpo").make_objective(0.5)
+    """Delta J = 0 at theta_k (docs/math.md §4.1), in both line searches. On a batch with mean A = 2
+    and no gain in A^lam, a step ratio = 1 + d (1, -1) has Delta J = -d: the bound changes by
+    -lam |d| (rejected), the first-order estimate by -lam psi d, Mean-RMAD's own first-order change;
+    the raw |mean(ratio A)| = 2 - d would have changed the bound by +lam d, accepting a step that
+    gains nothing."""
+    bound = get_algorithm("rmad-trpo").make_objective(0.5, line_search="bound")
+    first = get_algorithm("rmad-trpo").make_objective(0.5)
+    stats = {"psi": jnp.asarray(0.2)}
     adv = jnp.array([[1.0, 0.0], [3.0, 0.0]])
-    np.testing.assert_allclose(obj.surrogate(jnp.ones(2), adv), 0.0)
+    np.testing.assert_allclose(bound.surrogate(jnp.ones(2), adv), 0.0)
+    np.testing.assert_allclose(first.surrogate(jnp.ones(2), adv, stats), 0.0)
     for d in (0.01, 0.1, -0.05):
         ratio = 1.0 + d * jnp.array([1.0, -1.0])
-        np.testing.assert_allclose(obj.surrogate(ratio, adv), -0.5 * abs(d), rtol=1e-5)
-        assert obj.surrogate(ratio, adv) < obj.surrogate(jnp.ones(2), adv)  # the line search rejects it
+        np.testing.assert_allclose(bound.surrogate(ratio, adv), -0.5 * abs(d), rtol=1e-5)
+        assert bound.surrogate(ratio, adv) < bound.surrogate(jnp.ones(2), adv)  # the line search rejects it
+        np.testing.assert_allclose(first.surrogate(ratio, adv, stats), -0.5 * 0.2 * d, rtol=1e-5)
 
 
 def test_rmad_trpo_first_order_line_search_accepts_what_the_bound_rejects():
@@ -192,8 +203,8 @@ def test_rmad_trpo_first_order_line_search_accepts_what_the_bound_rejects():
     (rejected), the first-order estimate by 0.6 d (accepted), whose sign is Mean-RMAD's."""
     adv = jnp.array([[1.0, 0.6], [-1.0, -0.6]])
     stats = {"psi": jnp.asarray(0.0)}
-    bound = get_algorithm("rmad-trpo").make_objective(1.2)
-    first = get_algorithm("rmad-trpo").make_objective(1.2, line_search="first-order")
+    bound = get_algorithm("rmad-trpo").make_objective(1.2, line_search="bound")
+    first = get_algorithm("rmad-trpo").make_objective(1.2)  # the default
     assert (bound.line_search, first.line_search) == ("bound", "first-order")
     ones = jnp.ones(2)
     for d in (0.05, -0.05):

@@ -68,9 +68,29 @@ def test_reward_noise_is_plus_or_minus_x_with_probability_one_half():
 
 
 def test_hoppers_reweighted_reward_and_its_floor():
-    assert float(br.hopper_reward(1.0, 0.4, -0.002)) == pytest.approx(2.0 + 0.6 - 0.001)
-    assert float(br.hopper_reward(1.0, -2.0, -0.003)) == 0.5  # 2 - 3 - 0.0015 < 0.5: the floor
-    assert float(br.hopper_reward(1.0, -0.6, 0.0)) == pytest.approx(1.1)
+    # 2 healthy + 1.5 forward - 1.5 work - 0.05 stall - 0.1 at_limit
+    assert float(br.hopper_reward(1.0, 0.4, 0.2, 0.5, 1.0)) == pytest.approx(2.0 + 0.6 - 0.3 - 0.025 - 0.1)
+    assert float(br.hopper_reward(1.0, -2.0, 0.1, 0.3, 0.0)) == 0.5  # 2 - 3 - 0.15 - 0.015 < 0.5: the floor
+    assert float(br.hopper_reward(1.0, -0.6, 0.0, 0.0, 2.0)) == pytest.approx(0.9)
+    assert float(br.hopper_reward(1.0, -0.6, 0.0, 0.0, 0.0, floor=-9.0)) == pytest.approx(1.1)
+    # PyBullet's own weights on Walker2d, no floor: 1 + 0.3 - 2 (0.4) - 0.1 (0.6) - 0.1 (3)
+    assert float(br.walker_reward(1.0, 0.3, 0.4, 0.6, 3.0)) == pytest.approx(1.3 - 0.8 - 0.06 - 0.3)
+
+
+def test_pybullet_costs_by_hand():
+    """Three joints with ranges [-2.618, 0], [-2.618, 0], [-0.785, 0.785] (the Hopper's thigh, leg,
+    foot): the first at 0.995 of its range from the middle (at its limit), the others inside."""
+    low = np.array([-2.61799, -2.61799, -0.785398], np.float32)
+    high = np.array([0.0, 0.0, 0.785398], np.float32)
+    position = np.array([-0.0065, -1.3, 0.5], np.float32)  # scaled: 0.995, 0.0069, 0.637
+    velocity = np.array([3.0, -10.0, 0.5], np.float32)
+    a = np.array([0.5, -1.0, 0.2], np.float32)
+    work, stall, at_limit = br.pybullet_costs(a, position, velocity, low, high)
+    assert float(work) == pytest.approx(np.mean(np.abs(a * 0.1 * velocity)), rel=1e-6)  # (0.15 + 1 + 0.01) / 3
+    assert float(stall) == pytest.approx(np.mean(a.astype(np.float64) ** 2), rel=1e-6)
+    assert float(at_limit) == 1.0
+    _, _, both = br.pybullet_costs(a, np.array([-0.0065, -2.612, 0.0], np.float32), velocity, low, high)
+    assert float(both) == 2.0  # the leg's -2.612 is at its lower limit too (scaled -0.995)
 
 
 # --- the env -------------------------------------------------------------------------------------
@@ -78,7 +98,9 @@ def test_hoppers_reweighted_reward_and_its_floor():
 
 def test_a_step_is_brax_with_the_papers_noise_by_hand(hopper):
     """One step at a fixed key against Brax stepped directly: the action the robot received, the
-    re-weighted reward from Brax's own components, the reward noise, the observation and its time."""
+    re-weighted reward from Brax's alive and progress and PyBullet's costs computed by hand from the
+    joints' positions and velocities after the step (the Hopper's thigh, leg and foot are its
+    generalised coordinates 3-5, with the ranges of its model), the reward noise, the observation."""
     key = jax.random.PRNGKey(7)
     _, state = jax.jit(hopper.reset)(jax.random.PRNGKey(0))  # op by op, Brax's reset is 160 compiles
     a = jnp.array([0.9, -0.7, 0.4], jnp.float32)
@@ -94,10 +116,17 @@ def test_a_step_is_brax_with_the_papers_noise_by_hand(hopper):
         key, state, a, jnp.asarray(received, jnp.float32)
     )
     m = {k: float(v) for k, v in brax_next.metrics.items()}
-    assert m["reward_ctrl"] == pytest.approx(-1e-3 * np.sum(received**2), rel=1e-4)  # Brax's control cost
+    q = np.asarray(brax_next.pipeline_state.q, np.float64)[3:]
+    qd = np.asarray(brax_next.pipeline_state.qd, np.float64)[3:]
+    low, high = np.radians([-150.0, -150.0, -45.0]), np.radians([0.0, 0.0, 45.0])
+    work = np.mean(np.abs(received * 0.1 * qd))
+    at_limit = np.sum(np.abs(2 * (q - low) / (high - low) - 1) > 0.99)
+    assert work > 0.01  # the joints moved
     x = min(0.5, 0.5 * np.mean(a64**6))
     noise = x if bool(jax.random.bernoulli(k_reward)) else -x
-    expected = max(0.5, 2 * m["reward_healthy"] + 1.5 * m["reward_forward"] + 0.5 * m["reward_ctrl"]) + noise
+    alive, progress = m["reward_healthy"], m["reward_forward"]
+    reweighted = 2 * alive + 1.5 * progress - 1.5 * work - 0.05 * np.mean(received**2) - 0.1 * at_limit
+    expected = max(0.5, reweighted) + noise
     assert float(reward) == pytest.approx(expected, rel=1e-5)
     np.testing.assert_allclose(np.asarray(obs), np.append(np.asarray(brax_next.obs), (T - 1) / T), rtol=1e-5, atol=1e-6)
     assert bool(terminated) == bool(brax_next.done) and not bool(truncated)
@@ -164,7 +193,11 @@ def test_backends_and_options_are_checked_and_recorded():
         "backend": "positional",
         "noise": False,
     }
-    assert (walker.observation_size, walker.action_space.shape, walker.reweight) == (18, (6,), False)
+    assert (walker.observation_size, walker.action_space.shape) == (18, (6,))
+    q_address, qd_address, low, high = walker.joints  # the six leg joints, PyBullet's order
+    assert q_address.tolist() == qd_address.tolist() == [3, 4, 5, 6, 7, 8]
+    np.testing.assert_allclose(low, np.radians([-150, -150, -45] * 2), rtol=1e-5)  # the model has 6 digits
+    np.testing.assert_allclose(high, np.radians([0, 0, 45] * 2), atol=1e-6)
 
 
 # --- training ------------------------------------------------------------------------------------

@@ -20,8 +20,8 @@ from gymnasium import spaces
 
 import rewardrisk
 from rewardrisk.envs.base import Discrete, FunctionalEnv
-from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples
-from rewardrisk.evaluation.host import host_episodes, host_occupancy_samples
+from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples, rollout_episodes
+from rewardrisk.evaluation.host import host_episodes
 
 T, GAMMA, QUIT, STAY = 5, 0.9, 1.0, 0.5
 
@@ -94,21 +94,19 @@ def test_the_library_reports_an_undeclared_termination_with_its_zero_tail():
             assert out["expected_reward"] == pytest.approx((1 - GAMMA) / (1 - GAMMA**T), rel=1e-5)
 
 
-def test_both_occupancy_samplers_draw_the_absorbing_tail():
-    """The reward histograms' sampler (docs/math.md §5) under 'quit at once': reward 1 at step 0, then
-    the tail's 0, so a sample is 1 with probability 1 / sum_k gamma^k = 0.244. The JAX sampler once
-    restarted straight after a termination, which drew 1 every time. Tolerance: 4 sd of the share at
-    the samples' effective size (each env's samples come in correlated runs of about 1 / (1 - gamma))."""
+def test_both_paths_occupancy_samples_draw_the_absorbing_tail():
+    """The reward histograms' samples (docs/math.md §5) under 'quit at once': reward 1 at step 0, then
+    the tail's 0, so a sample is 1 with probability 1 / sum_k gamma^k = 0.244. Tolerance: 4 sd of the
+    share of independent draws."""
     p = (1 - GAMMA) / (1 - GAMMA**T)
     jax_env = FunctionalQuitOrStay()
-    jax_samples = occupancy_samples(jax_env, lambda key, obs: jnp.int32(0), jax.random.PRNGKey(0), 40_000, GAMMA)
+    jax_episodes = rollout_episodes(jax_env, lambda key, obs: jnp.int32(0), jax.random.PRNGKey(0), 3)
     host_env = rewardrisk.envs.as_env(QuitOrStay, horizon=T, gamma=GAMMA)
-    host_samples = host_occupancy_samples(
-        host_env, lambda key, obs: np.zeros(len(obs), np.int64), 20_000, GAMMA, seed=0
-    )
-    for samples in (jax_samples, host_samples):
+    host_episodes_ = host_episodes(host_env, lambda key, obs: np.zeros(len(obs), np.int64), 3, seed=0)
+    for env, episodes in ((jax_env, jax_episodes), (host_env, host_episodes_)):
+        samples = occupancy_samples(env, episodes, GAMMA, 20_000, seed=0)
         assert set(np.unique(samples)) == {0.0, QUIT}
-        assert abs(np.mean(samples == QUIT) - p) < 4 * np.sqrt(p * (1 - p) / (len(samples) / 10))
+        assert abs(np.mean(samples == QUIT) - p) < 4 * np.sqrt(p * (1 - p) / len(samples))
 
 
 @pytest.mark.parametrize(

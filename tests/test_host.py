@@ -21,12 +21,12 @@ from rewardrisk.envs.wrappers import (
     ActionNoise,
     HopperReward,
     MujocoHopperReward,
-    OccupancySampler,
     RewardNoise,
     TimeRemaining,
 )
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.evaluation.host import host_episodes, host_occupancy_samples
+from rewardrisk.evaluation.episodes import occupancy_samples
+from rewardrisk.evaluation.host import host_episodes
 from rewardrisk.rl.host_rollout import HostRollout, init_obs_norm, normalise_obs, update_obs_norm
 from rewardrisk.rl.rollout import Segment, rollout
 from rewardrisk.training import TrainConfig, Trainer, train_runs
@@ -110,24 +110,6 @@ def test_absorbing_termination_declares_its_reward():
     *_, terminated, _, info = env.step(np.zeros(2))
     assert terminated and info["absorbing_reward"] == -2.0
     assert TimeRemaining(env, 5).get_wrapper_attr("absorbing_reward") == -2.0
-
-
-def test_occupancy_sampler_restarts_with_probability_one_minus_gamma():
-    env = OccupancySampler(TimeRemaining(Recorder(), horizon=1000), gamma=0.9)
-    env.reset(seed=0)
-    lengths, k = [], 0
-    for _ in range(20_000):
-        *_, truncated, info = env.step(np.zeros(2))
-        k += 1
-        if truncated:
-            assert info["occupancy_restart"]
-            lengths.append(k)
-            env.reset()
-            k = 0
-    assert np.mean(lengths) == pytest.approx(1 / (1 - 0.9), rel=0.05)  # geometric; fixed seed
-
-
-# --- the robots ----------------------------------------------------------------------------
 
 
 def test_hopper_reward_is_reweighted_from_its_own_components():
@@ -678,12 +660,13 @@ def test_host_evaluation_episodes_and_occupancy_samples():
     eps = host_episodes(env, lambda key, obs: np.zeros((obs.shape[0], 2)), 7, seed=0, n_envs=3)
     assert eps.rewards.shape == (7, 5) and eps.lengths.tolist() == [2] * 7 and eps.terminated.all()
     assert eps.rewards[0].tolist() == [1, 2, 0, 0, 0] and eps.tail_reward.tolist() == [0.25] * 7
-    samples = host_occupancy_samples(env, lambda key, obs: np.zeros((obs.shape[0], 2)), 30_000, 0.9, seed=0)
+    samples = occupancy_samples(env, eps, 0.9, 30_000, seed=0)
     # the occupancy distribution of one episode: rewards 1, 2, then three tail steps of 0.25
     mass = 0.9 ** np.arange(5)
     expected = {1.0: mass[0], 2.0: mass[1], 0.25: mass[2:].sum()}
-    for value, p in expected.items():
-        assert np.mean(samples == value) == pytest.approx(p / mass.sum(), abs=0.015)  # fixed seed
+    assert set(np.unique(samples)) == set(expected)
+    for value, p in expected.items():  # 4 sd of a share of 30,000 independent draws: 0.011 at most
+        assert np.mean(samples == value) == pytest.approx(p / mass.sum(), abs=0.011)
 
 
 class MultiBinaryActions(BanditTwin):

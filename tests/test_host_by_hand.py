@@ -19,7 +19,6 @@ from rewardrisk.envs.host import HostEnv
 from rewardrisk.envs.wrappers import (
     AbsorbingTermination,
     ActionNoise,
-    OccupancySampler,
     RewardNoise,
     TimeRemaining,
 )
@@ -444,21 +443,6 @@ def test_reward_noise_signs_from_its_stream_and_size_from_the_clipped_action():
     assert clipped.unwrapped.received[0].tolist() == [5.0, 0.0]  # the env gets the action as sent
 
 
-def test_occupancy_sampler_restarts_from_its_stream_and_never_twice():
-    env = OccupancySampler(Fixed(terminate_at=4), gamma=0.5)
-    env.reset(seed=9)
-    rng = np.random.default_rng([9, 3])
-    for _ in range(3):
-        _, _, term, trunc, info = env.step(np.zeros(2))
-        restart = rng.random() >= 0.5
-        assert (term, trunc, info.get("occupancy_restart", False)) == (False, restart, restart)
-    _, _, term, trunc, info = env.step(np.zeros(2))  # a termination is never also a restart
-    assert term and not trunc and "occupancy_restart" not in info
-    for bad in (0.0, 1.0, -0.1, 1.5):
-        with pytest.raises(ValueError, match=r"gamma must lie in \(0, 1\)"):
-            OccupancySampler(Fixed(), gamma=bad)
-
-
 class Components(Fixed):
     """Reports MuJoCo Hopper's reward components in `info`, and PyBullet's in `rewards`."""
 
@@ -491,11 +475,10 @@ def test_mujoco_hopper_reward_weighs_its_components_and_floors_at_one_half(survi
 def test_the_noise_wrappers_default_cap_and_streams():
     assert RewardNoise(Fixed()).cap == 0.5
     assert [w(Fixed())._stream for w in (ActionNoise, RewardNoise)] == [1, 2]
-    assert OccupancySampler(Fixed(), 0.9)._stream == 3 and OccupancySampler(Fixed(), 0.9).gamma == 0.9
 
 
 def test_the_seeded_wrappers_pass_the_seed_and_options_on_and_send_float32_actions():
-    for wrapper in (ActionNoise, RewardNoise, lambda env: OccupancySampler(env, 0.5)):
+    for wrapper in (ActionNoise, RewardNoise):
         env = wrapper(Fixed())
         env.reset(seed=7, options={"level": 2})
         assert env.unwrapped.reset_with == (7, {"level": 2})

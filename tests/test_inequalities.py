@@ -1,4 +1,4 @@
-"""Every relation of docs/math.md §2 on random batches of complete, equal-length episodes."""
+"""Every relation of docs/math.md §2.1 on random batches of complete, equal-length episodes."""
 
 import jax
 import jax.numpy as jnp

@@ -57,12 +57,8 @@ def trained_mean_actions(result):
 )
 def test_bandit_algorithms_reach_the_exact_optimum(algo, level):
     """From the initial mean action 0.8, 40k steps (a tenth of the paper's budget), two seeds.
-    RMAD-TRPO with its first-order line search: the paper's bound rejects nearly every step above
-    lam = 1/2 on the bandit's symmetric rewards (docs/math.md §4.1)."""
-    line_search = {"rmad_line_search": "first-order"} if algo == "rmad-trpo" else {}
-    result = train(
-        paper_config("bandit", algo, total_steps=40_000, **line_search), [level], seeds=[0, 1], progress=False
-    )
+    RMAD-TRPO with its default, first-order line search (docs/math.md §4.1)."""
+    result = train(paper_config("bandit", algo, total_steps=40_000), [level], seeds=[0, 1], progress=False)
     best_action, best_value = bandit_optimum(algo, level)
     assert 0.15 < best_action < 0.75  # an interior optimum, away from the start 0.8
     for a in trained_mean_actions(result)[0]:

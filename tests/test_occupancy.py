@@ -7,7 +7,14 @@ import pytest
 
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.risk import measures as m
-from rewardrisk.risk.occupancy import discount_sum, episode_sample, long_format_sample, occupancy_weights, pad_episodes
+from rewardrisk.risk.occupancy import (
+    discount_sum,
+    episode_sample,
+    long_format_sample,
+    occupancy_weights,
+    pad_episodes,
+    resample,
+)
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -142,3 +149,20 @@ def test_occupancy_weights_are_in_the_default_float_type_whatever_gammas_type():
     assert w.dtype == jnp.float64
     g = float(gamma)
     np.testing.assert_allclose(np.asarray(w), np.array([1.0, g, g * g]) / (1 + g + g * g), rtol=1e-15)
+
+
+def test_resample_draws_each_value_with_its_weight_and_never_a_zero_weight():
+    """Weights (0, 1, 0, 3, 0) over values (9, 1, 9, 2, 9): 1 with probability 1/4, 2 with 3/4, never 9
+    (the zero weights sit first, between and last). 4 sd of a share of 200,000 draws: 0.004."""
+    r, w = np.array([9.0, 1.0, 9.0, 2.0, 9.0]), np.array([0.0, 1.0, 0.0, 3.0, 0.0], np.float32)
+    draws = resample(r, w, 200_000, seed=3)
+    assert draws.dtype == np.float64 and draws.shape == (200_000,)
+    assert set(np.unique(draws)) == {1.0, 2.0}
+    assert np.mean(draws == 1.0) == pytest.approx(0.25, abs=0.004)
+    np.testing.assert_array_equal(draws, resample(r, w, 200_000, seed=3))  # seeded
+    assert not np.array_equal(draws, resample(r, w, 200_000, seed=4))
+    # unnormalised weights as given; a lone value is always drawn
+    assert resample(np.array([5.0]), np.array([2.0]), 3, seed=0).tolist() == [5.0, 5.0, 5.0]
+    # the draw's inverse cumulative sum by hand at the generator's own uniforms
+    u = np.random.default_rng(3).random(5) * 4.0
+    np.testing.assert_array_equal(resample(r, w, 5, seed=3), np.where(u < 1.0, 1.0, 2.0))

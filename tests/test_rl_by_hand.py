@@ -997,13 +997,15 @@ def test_trainer_update_steps_the_optimiser_on_the_batch_its_statistics_make(x32
     assert float(metrics["volatility"]) == pytest.approx(float(m.volatility(r, w)), rel=1e-5)
     assert float(metrics["rcvar"]) == pytest.approx(float(m.rcvar(r, w, alpha)), rel=1e-5)
     assert float(metrics["objective"]) == pytest.approx(float(objective.value(r, w)), rel=1e-5)
+    assert float(metrics["target_objective"]) == float(metrics["objective"])  # no curriculum here
     assert float(metrics["episode_return"]) == pytest.approx(rn.mean(), rel=1e-5)  # 8 episodes of one step
     for name in ("kl", "policy_loss", "value_loss", "entropy"):
         assert float(metrics[name]) == pytest.approx(float(info[name]), rel=1e-5, abs=1e-9), name
     from rewardrisk.training.faults import FAULT_CODE, FAULT_KEYS
 
     assert set(metrics) == {
-        *("env_steps", "J", "rmad", "volatility", "rcvar", "alpha", "objective", "episode_return"),
+        *("env_steps", "J", "rmad", "volatility", "rcvar", "alpha", "objective", "target_objective"),
+        "episode_return",
         *("kl", "policy_loss", "value_loss", "entropy", *FAULT_KEYS),
     }
     assert int(metrics[FAULT_CODE]) == 0  # nothing non-finite
@@ -1298,9 +1300,9 @@ def test_the_packed_shuffle_is_the_sort_of_its_keys_random_bits_round_by_round()
 
 
 def test_the_trainers_objective_carries_the_configs_line_search_and_offset():
-    assert Trainer(paper_config("bandit", "rmad-trpo")).objective(0.3, 0).line_search == "bound"
-    first_order = Trainer(paper_config("bandit", "rmad-trpo", rmad_line_search="first-order")).objective(0.3, 0)
-    assert first_order.line_search == "first-order" and float(first_order.lam) == pytest.approx(0.3)
+    assert Trainer(paper_config("bandit", "rmad-trpo")).objective(0.3, 0).line_search == "first-order"
+    bound = Trainer(paper_config("bandit", "rmad-trpo", rmad_line_search="bound")).objective(0.3, 0)
+    assert bound.line_search == "bound" and float(bound.lam) == pytest.approx(0.3)
     assert Trainer(paper_config("bandit", "rcvar-trpo", offset=False)).objective(0.2, 0).offset is False
 
 
@@ -1324,6 +1326,34 @@ def test_the_update_follows_the_curriculum_at_the_states_iteration_and_trpo_need
     trpo = _tiny_trainer("rcvar-trpo")
     with pytest.raises(TypeError, match="^TRPO.update needs the batch's line-search objective$"):
         trpo.optimiser.update(None, None, None, None, None)
+
+
+def _rcvar_of_equal_weights(r, alpha):
+    """RCVaR_alpha of n equally weighted rewards, by hand: the mean of the lowest alpha n of them."""
+    r = np.sort(np.asarray(r, np.float64))
+    whole = int(np.floor(alpha * len(r)))
+    return (r[:whole].sum() + (alpha * len(r) - whole) * r[whole]) / (alpha * len(r))
+
+
+def test_a_curriculum_logs_the_objective_at_alpha_k_and_at_the_target_level(x32):
+    """The bandit's 8 one-step episodes weigh alike (k = 0): RCVaR at the curriculum's alpha_3 and at
+    the target 0.4, by hand. Without a curriculum the two columns are one number."""
+    from rewardrisk.risk.objectives import alpha_curriculum
+
+    trainer = _tiny_trainer("rcvar-ppo", curriculum_tau=2.0)
+    state = trainer.init(jax.random.PRNGKey(0))._replace(iteration=jnp.int32(3))
+    segment, _ = trainer.rollout.collect(state.env, state.policy_params, state.critic_params, jax.random.PRNGKey(1), 1)
+    _, metrics = jax.jit(trainer.update)(state, segment, 0.4, jax.random.PRNGKey(2))
+    rewards = np.asarray(segment.transitions.reward).reshape(-1)
+    alpha_k = float(alpha_curriculum(3, 0.4, 2.0))
+    assert alpha_k == pytest.approx(0.4 + 0.6 * 0.5**1.5, rel=1e-6)  # 0.612
+    assert float(metrics["objective"]) == pytest.approx(_rcvar_of_equal_weights(rewards, alpha_k), abs=2e-6)
+    assert float(metrics["target_objective"]) == pytest.approx(_rcvar_of_equal_weights(rewards, 0.4), abs=2e-6)
+    assert float(metrics["target_objective"]) < float(metrics["objective"]) - 0.01
+    plain = _tiny_trainer("rcvar-ppo")
+    _, metrics = jax.jit(plain.update)(state, segment, 0.4, jax.random.PRNGKey(2))
+    assert float(metrics["target_objective"]) == float(metrics["objective"])
+    assert float(metrics["objective"]) == pytest.approx(_rcvar_of_equal_weights(rewards, 0.4), abs=2e-6)
 
 
 def test_an_update_that_makes_non_finite_parameters_is_not_taken_and_says_so(x32):

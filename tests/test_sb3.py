@@ -340,8 +340,11 @@ def test_logger_records_the_measures_and_the_curriculum_moves_alpha():
 
     model.learn(3 * 32, callback=Peek())
     assert [round(s["risk/alpha"], 6) for s in seen] == [1.0, round(0.5 * 0.8 + 0.2, 6), round(0.25 * 0.8 + 0.2, 6)]
-    assert all({"risk/J", "risk/rmad", "risk/rcvar", "risk/objective"} <= set(s) for s in seen)
+    assert all({"risk/J", "risk/rmad", "risk/rcvar", "risk/objective", "risk/target_objective"} <= set(s) for s in seen)
     assert all(s["risk/rcvar"] <= s["risk/J"] + 1e-6 for s in seen)  # RCVaR of a sample never exceeds its mean
+    # the objective at the curriculum's alpha (RCVaR at alpha_k = rcvar), and at the target 0.2: lower
+    assert all(s["risk/objective"] == pytest.approx(s["risk/rcvar"], abs=1e-6) for s in seen)
+    assert seen[0]["risk/target_objective"] < seen[0]["risk/objective"] - 1e-3
 
 
 @pytest.mark.parametrize(
@@ -534,6 +537,7 @@ def test_the_transform_adds_sb3s_bootstrap_before_the_horizon_and_the_absorbing_
     rmad = np.sum(w * np.abs(r - j))
     assert logged["risk/J"] == pytest.approx(j, rel=1e-5) and logged["risk/rmad"] == pytest.approx(rmad, rel=1e-5)
     assert logged["risk/objective"] == pytest.approx(j - 0.2 * rmad, rel=1e-5)
+    assert logged["risk/target_objective"] == logged["risk/objective"]  # no curriculum
     cut, _ = transformed(0.0, truncate_at=3, bootstrap=0.7)  # k + 1 = 2 < T = 3: bootstrapped
     assert cut[3] - plain[3] == pytest.approx(0.7, abs=1e-5)
 

@@ -38,6 +38,7 @@ bootstrap = 10
 lam = [0.0, 0.4]
 [algorithms.rcvar-ppo]
 alpha = [0.5]
+train = { curriculum_tau = 3.0 }
 [comparison]
 lam = 0.4
 """
@@ -359,8 +360,17 @@ def test_figures_are_drawn_from_a_sweep(tiny_sweep, capsys, tmp_path):
     store = ResultsStore(out)
     run = next(r for r in store.runs() if r.algo == "rcvar-ppo" and r.seed == 0)
     (panel,) = [p for p in curves["panels"] if p["algo"] == "rcvar-ppo"]
-    seeds = [store.metrics(r)["objective"].to_numpy() for r in store.runs() if r.algo == "rcvar-ppo"]
-    assert panel["curves"][0]["mean"] == pytest.approx(np.mean(seeds, 0).tolist(), abs=1e-12)
+    # under its curriculum the curve is at the target alpha 0.5, the curriculum's alpha_k dotted apart
+    runs = [r for r in store.runs() if r.algo == "rcvar-ppo"]
+    target = [store.metrics(r)["target_objective"].to_numpy() for r in runs]
+    at_alpha_k = [store.metrics(r)["objective"].to_numpy() for r in runs]
+    assert panel["curves"][0]["mean"] == pytest.approx(np.mean(target, 0).tolist(), abs=1e-12)
+    assert panel["curves"][0]["curriculum"] == pytest.approx(np.mean(at_alpha_k, 0).tolist(), abs=1e-12)
+    assert np.all(np.mean(target, 0) < np.mean(at_alpha_k, 0))  # alpha_k > 0.5: a larger RCVaR
+    alpha = store.metrics(run)["alpha"].to_numpy()
+    assert alpha[0] == 1.0 and alpha[1] == pytest.approx(0.5 + 0.5 * 0.5 ** (1 / 3), rel=1e-6)
+    assert np.all(np.diff(alpha) < 0)
+    assert all(c["curriculum"] is None for p in curves["panels"] if p["algo"] == "rmad-ppo" for c in p["curves"])
     assert panel["curves"][0]["steps"] == store.metrics(run)["env_steps"].tolist()
 
 

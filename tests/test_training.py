@@ -12,12 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
-from test_rl_by_hand import Clock
 
 from rewardrisk import envs
 from rewardrisk.cli import main
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.evaluation.episodes import evaluate_episodes, occupancy_samples, policy_actor, rollout_episodes
+from rewardrisk.evaluation.episodes import evaluate_episodes, policy_actor, rollout_episodes
 from rewardrisk.evaluation.optimum import optimum
 from rewardrisk.rl import SETTINGS
 from rewardrisk.rl.ppo import PPOConfig
@@ -367,15 +366,6 @@ def test_deterministic_actor_uses_the_mean():
     np.testing.assert_allclose(act(jax.random.PRNGKey(1), obs), [0.8], atol=0.05)  # docs/math.md §6 mean bias
 
 
-def test_occupancy_sampler_visits_steps_as_gamma_to_the_k():
-    env = Clock()
-    samples = occupancy_samples(env, lambda k, o: jnp.zeros(1), jax.random.PRNGKey(0), 200_000, env.gamma)
-    p = env.gamma ** np.arange(6)
-    p /= p.sum()
-    freq = np.bincount(samples.astype(int), minlength=6) / len(samples)
-    np.testing.assert_allclose(freq, p, atol=0.006)
-
-
 def test_optimum_bandit_brute_force_matches_closed_form():
     out = optimum("bandit", "rcvar-ppo", [0.62], n_episodes=20_000)
     row = out["optimum"][0]
@@ -420,8 +410,12 @@ def test_cli_train_json_and_files(capsys, tmp_path):
     assert all(
         {"objective", "stochastic_objective", "J", "rmad", "mean_action", "exact_objective"} <= set(r) for r in rows
     )
+    for r in rows:  # the fixed-noise policy's own optimum, mu*, and the trained policy's gap to it
+        assert r["stochastic_gap"] == pytest.approx(r["stochastic_optimum"] - r["stochastic_exact_objective"])
+        assert r["stochastic_gap"] >= 0.0 and 0.0 <= r["stochastic_optimal_action"] < 1.0
     frame = pd.read_parquet(tmp_path / "metrics.parquet")
     assert len(frame) == 4 * 5 and {"level", "seed", "iteration", "J", "kl"} <= set(frame.columns)
+    assert (frame.target_objective == frame.objective).all()  # no curriculum: the target is every level
     assert len(list((tmp_path / "policies").glob("*.npz"))) == 4
     assert json.loads((tmp_path / "evaluation.json").read_text())["runs"] == rows
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "metrics.csv"), frame, check_dtype=False)
@@ -435,6 +429,8 @@ def test_cli_train_json_and_files(capsys, tmp_path):
             logged.setdefault(value.tag, []).append((event.step, value.simple_value))
     curve = frame[(frame.level == 0.5) & (frame.seed == 1)]
     assert logged["train/J"] == [(400 * (i + 1), float(np.float32(j))) for i, j in enumerate(curve.J)]
+    target = [(400 * (i + 1), float(np.float32(v))) for i, v in enumerate(curve.target_objective)]
+    assert logged["train/target_objective"] == target
     assert {v for _, v in logged["train/level"]} == {0.5} and all(v > 0 for _, v in logged["train/steps_per_second"])
 
 

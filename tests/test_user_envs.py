@@ -265,7 +265,8 @@ lam = [0.3]
 def test_a_sweep_marks_the_run_whose_env_fails_trains_the_others_and_retries_it(user_module, monkeypatch):
     (user_module / "flaky.toml").write_text(SWEEP)
     config = load_config(user_module / "flaky.toml")
-    monkeypatch.setenv("RR_RAISE_AT", "1450")  # seed 0 trains steps 1-1000, then evaluates: its 450th step fails
+    # seed 0 trains steps 1-1000, then evaluates 2 x 10 episodes of 10 steps: its 150th step fails
+    monkeypatch.setenv("RR_RAISE_AT", "1150")
     lines: list[str] = []
     with pytest.raises(rewardrisk.RewardRiskError) as caught:
         sweep(config, user_module / "s", progress=False, echo=lines.append)

@@ -6,11 +6,12 @@ algorithm as one vmapped program, then scores each trained *deterministic*
 policy (its mean action a) exactly with the closed-form objective of the
 bandit. Reports per level the gap optimum - mean over seeds, the distance
 of the mean |a| from the optimal action, and the share of updates that changed the
-policy ("steps"; a TRPO line search that rejects every candidate changes nothing).
+policy ("steps"; a TRPO line search that rejects every candidate changes nothing), and the training
+policy's gap to mu*, the best mean action at its fixed noise ("gap mu*", exact; docs/math.md §6).
 Targets: gap <= 0.02, action <= 0.05.
 
     .venv/bin/python experiments/acceptance/bandit.py [--steps 500000] [--out results/acceptance-bandit]
-        [--line-search first-order]   # RMAD-TRPO's line search (docs/math.md §4.1; default: the paper's bound)
+        [--line-search bound]   # RMAD-TRPO's line search (docs/math.md §4.1; default: first-order)
 """
 
 import argparse
@@ -22,6 +23,7 @@ import jax
 import numpy as np
 
 from rewardrisk import envs
+from rewardrisk.evaluation.exact import stochastic_evaluation
 from rewardrisk.evaluation.optimum import exact_optimum
 from rewardrisk.io import atomic_write_text
 from rewardrisk.rl.algorithms import get_algorithm
@@ -31,10 +33,13 @@ ALGOS = ["rmad-ppo", "rmad-trpo", "rcvar-ppo", "rcvar-trpo", "trvo"]
 
 
 def mean_actions(result):
+    """The policies' mean actions [levels, seeds], as the env clips them, and their stds."""
     trainer = Trainer(result.config)
     obs = trainer.env.observe(trainer.env.reset(jax.random.PRNGKey(0))[1])
-    means = jax.vmap(lambda p: trainer.policy.mode(trainer.policy.distribution(p, obs))[0])(result.state.policy_params)
-    return np.abs(np.clip(np.asarray(means), -1, 1)).reshape(len(result.levels), len(result.seeds))
+    mean, log_std = jax.vmap(lambda p: trainer.policy.distribution(p, obs))(result.state.policy_params)
+    shape = (len(result.levels), len(result.seeds))
+    raw = np.asarray(mean[:, 0], np.float64).reshape(shape)
+    return np.abs(np.clip(raw, -1, 1)), raw, np.exp(np.asarray(log_std[:, 0], np.float64)).reshape(shape)
 
 
 def main():
@@ -43,7 +48,7 @@ def main():
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--algos", nargs="*", default=ALGOS)
     parser.add_argument("--out", default="results/acceptance-bandit")
-    parser.add_argument("--line-search", default="bound", choices=["bound", "first-order"])
+    parser.add_argument("--line-search", default="first-order", choices=["first-order", "bound"])
     args = parser.parse_args()
     rows, timings = [], {}
     start = time.perf_counter()
@@ -54,11 +59,14 @@ def main():
         config = paper_config("bandit", name, total_steps=args.steps, rmad_line_search=args.line_search)
         result = train(config, levels, range(args.seeds), progress=True)
         timings[name] = time.perf_counter() - t0
-        actions = mean_actions(result)
+        actions, raw, stds = mean_actions(result)
         accepted = (np.asarray(result.metrics["kl"]) > 0).mean(axis=-1).reshape(len(levels), -1)  # TRPO: steps taken
         for i, level in enumerate(levels):
             exact = exact_optimum("bandit", name, level)
-            values = envs.make("bandit").closed_form(actions[i], algo.make_objective(level))
+            env, objective = envs.make("bandit"), algo.make_objective(level)
+            values = env.closed_form(actions[i], objective)
+            # the training policy against mu*, the optimum of its own fixed noise (docs/math.md §6)
+            stochastic = [stochastic_evaluation(env, m, s, objective) for m, s in zip(raw[i], stds[i])]
             rows.append(
                 {
                     "algo": name,
@@ -71,18 +79,21 @@ def main():
                     "mean_action": float(actions[i].mean()),
                     "action_error": abs(float(actions[i].mean()) - exact["exact_action"]),
                     "accepted": float(accepted[i].mean()),
+                    "mu_star": stochastic[0]["stochastic_optimal_action"],
+                    "stochastic_gap": float(np.mean([s["stochastic_gap"] for s in stochastic])),
                 }
             )
         print(f"{name}: {timings[name]:.1f} s (compile included)", flush=True)
     total = time.perf_counter() - start
     print(
         f"\n{'algo':11s} {'level':>7s} {'optimum':>8s} {'trained':>8s} {'gap':>7s} {'a*':>6s} {'a':>6s} {'|da|':>6s} "
-        f"{'steps':>6s}"
+        f"{'steps':>6s} {'mu*':>6s} {'gap mu*':>8s}"
     )
     for r in rows:
         print(
             f"{r['algo']:11s} {r['level']:7g} {r['optimum']:8.4f} {r['trained_mean']:8.4f} {r['gap']:7.4f} "
-            f"{r['optimal_action']:6.3f} {r['mean_action']:6.3f} {r['action_error']:6.3f} {r['accepted']:6.2f}"
+            f"{r['optimal_action']:6.3f} {r['mean_action']:6.3f} {r['action_error']:6.3f} {r['accepted']:6.2f} "
+            f"{r['mu_star']:6.3f} {r['stochastic_gap']:8.4f}"
         )
     print(f"\nwhole sweep ({len(args.algos)} algorithms x 25 runs x {args.steps} steps): {total:.1f} s")
     out = Path(args.out)

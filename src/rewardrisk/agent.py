@@ -282,7 +282,7 @@ class Agent:
             validation day once).
           deterministic: evaluate the mean action instead of the stochastic policy.
           seed: the episodes' seed.
-          alphas: the RCVaR levels to report (default: docs/math.md §2's grid).
+          alphas: the RCVaR levels to report (default: `risk.summary.DEFAULT_ALPHAS`).
 
         Returns:
           A dict: the measures with bootstrap intervals, the agent's own objective (`objective`),

@@ -31,8 +31,9 @@ Then advantages and returns are SB3's. `learn`, callbacks,
 `save`/`load`, VecEnvs and `predict` are SB3's too.
 
 The logger records, per rollout, `risk/J`, `risk/rmad`, `risk/rcvar` (at the
-objective's alpha, else `metric_alpha`) and `risk/objective`, each of the
-rewards the algorithm sees (after a VecNormalize, of the normalised ones).
+objective's alpha, else `metric_alpha`), `risk/objective` (at the curriculum's
+alpha, where one runs) and `risk/target_objective` (at the objective's own), each
+of the rewards the algorithm sees (after a VecNormalize, of the normalised ones).
 
 `save` stores the objective with the rest of the model, in SB3's format, which
 unpickles on `load`: load only files you trust, as SB3 says of its own.
@@ -231,7 +232,11 @@ class _RiskAlgorithm:
         self.logger.record("risk/rmad", float(m.rmad(r, w)))
         self.logger.record("risk/rcvar", float(m.rcvar(r, w, alpha)))
         self.logger.record("risk/alpha", float(alpha))
-        self.logger.record("risk/objective", float(objective.value(r, w)))
+        value = float(objective.value(r, w))
+        self.logger.record("risk/objective", value)  # at the curriculum's alpha, as this rollout's R~
+        self.logger.record(
+            "risk/target_objective", value if objective is self.objective else float(self.objective.value(r, w))
+        )
 
 
 def _clock_of(env) -> StepClock | None:

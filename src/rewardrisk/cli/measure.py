@@ -36,7 +36,7 @@ from rewardrisk.errors import RewardRiskError
     "--absorbing-reward",
     type=float,
     default=None,
-    help="Reward paid after termination until the horizon (docs/math.md §1 absorbing tail).",
+    help="Reward paid after termination until the horizon (docs/math.md §1.2, the absorbing tail).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
 def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_reward, as_json):

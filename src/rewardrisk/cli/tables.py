@@ -15,7 +15,7 @@ def print_summary(index, title: str) -> None:
     from rich.table import Table
 
     from rewardrisk.evaluation.columns import known
-    from rewardrisk.experiments.store import summary
+    from rewardrisk.experiments.store import TOLERANCE, summary
 
     table = Table(title=title, title_justify="left")
     frame = summary(index)
@@ -25,6 +25,7 @@ def print_summary(index, title: str) -> None:
         label for label, _ in extra
     ):
         table.add_column(column, justify="left" if column in ("algo", "param") else "right")
+    table.add_column(f"within {TOLERANCE:g}", justify="left")
     for _, row in frame.iterrows():
         table.add_row(
             row.algo,
@@ -36,8 +37,15 @@ def print_summary(index, title: str) -> None:
             number(row.optimum),
             number(row.gap),
             *(number(row[column]) for _, column in extra),
+            row.reaches or "-",
         )
     terminal().print(table)
+    if frame.reaches.notna().any():
+        terminal().print(
+            f"within {TOLERANCE:g}: yes, the trained deterministic policy's gap to the optimum is at most "
+            f"{TOLERANCE:g}; yes (mu*), the training policy's gap to mu*'s objective is (mu*: the best mean "
+            "action of a policy with its fixed noise, the optimum it trains for; docs/acceptance.md)"
+        )
 
 
 def terminal():
@@ -49,16 +57,19 @@ def terminal():
 
 def number(v) -> str:
     """4 decimals, or 3 significant digits for values too small for them (prices' differences)."""
+    if isinstance(v, str):
+        return v
     if v is None or v != v:
         return "-"
     return f"{v:.4f}" if v == 0 or abs(v) >= 0.01 else f"{v:.3g}"
 
 
-def print_rows(rows: list[dict], risk_param, title: str) -> None:
+def print_rows(rows: list[dict], risk_param, title: str, hidden=()) -> None:
+    """One row per dict, one column per number or string (`hidden`: columns left to the files)."""
     from rich.table import Table
 
     table = Table(title=title, title_justify="left")
-    columns = [k for k in rows[0] if not isinstance(rows[0][k], (dict, list))]
+    columns = [k for k in rows[0] if not isinstance(rows[0][k], (dict, list)) and k not in hidden]
     for c in columns:
         table.add_column(risk_param if c == "level" and risk_param else c, justify="right")
     for row in rows:

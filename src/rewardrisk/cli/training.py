@@ -130,7 +130,9 @@ def train(
     if as_json:
         click.echo(json.dumps(rows, indent=2))
     else:
-        print_rows(rows, algo.risk_param, f"{algo.name} on {env_name}: deterministic policies ({out_dir})")
+        # mu*'s objective and the training policy's exact one are in evaluation.json; mu* and the gap show
+        hidden = ("stochastic_optimum", "stochastic_exact_objective")
+        print_rows(rows, algo.risk_param, f"{algo.name} on {env_name}: deterministic policies ({out_dir})", hidden)
 
 
 @cli.command()

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.envs.bandit_stochastic import stochastic_objective, stochastic_optimum
 from rewardrisk.envs.base import Box, FunctionalEnv, PolicyFamily
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.risk import objectives as o
@@ -52,7 +53,13 @@ class Bandit(FunctionalEnv):
     def _observe(self, inner, params):
         return jnp.ones(1)
 
-    evaluation_columns = ("mean_action", "optimal_action")
+    evaluation_columns = (
+        "mean_action",
+        "optimal_action",
+        "stochastic_optimal_action",
+        "stochastic_optimum",
+        "stochastic_gap",
+    )
     has_closed_form = True
 
     def policy_family(self):
@@ -63,6 +70,12 @@ class Bandit(FunctionalEnv):
 
     def closed_form_measures(self, action) -> dict:
         return closed_form_measures(action, self.default_params.noise_floor)
+
+    def stochastic_closed_form(self, mean_action, std, objective) -> np.ndarray:
+        return stochastic_objective(mean_action, std, objective, self.default_params.noise_floor)
+
+    def stochastic_optimum(self, std, objective) -> tuple[float, float]:
+        return stochastic_optimum(std, objective, self.default_params.noise_floor)
 
 
 def fixed_action(a):

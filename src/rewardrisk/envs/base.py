@@ -18,7 +18,9 @@ Capabilities (each None / False / empty unless an env has it):
   - `policy_family()`: a one-parameter family of fixed policies, brute-forced for the optimum;
   - `tabular_model()`: an exact model (P, R, start, named fixed policies), evaluated by DP;
   - `closed_form(action, objective)`: the exact objective of a fixed action, and
-    `closed_form_measures(action)` its exact J, RMAD and volatility;
+    `closed_form_measures(action)` its exact J, RMAD and volatility; with them,
+    `stochastic_closed_form(mean, std, objective)`, the exact objective of the Gaussian policy
+    Normal(mean, std^2), and `stochastic_optimum(std, objective)`, its best mean and value;
   - `evaluation_columns`: what its evaluations add to a sweep's index (a robot's
     `termination_rate`, `episode_length` and the mean of each of its `step_metrics`,
     per-step quantities of `step_info` such as the forward velocity);
@@ -154,6 +156,12 @@ class FunctionalEnv:
 
     def closed_form_measures(self, action) -> dict:
         raise NotImplementedError(f"{self.name} has no closed-form measures")
+
+    def stochastic_closed_form(self, mean_action, std, objective) -> np.ndarray:
+        raise NotImplementedError(f"{self.name} has no closed-form objective of a stochastic policy")
+
+    def stochastic_optimum(self, std, objective) -> tuple[float, float]:
+        raise NotImplementedError(f"{self.name} has no closed-form objective of a stochastic policy")
 
     @property
     def evaluation_params(self):

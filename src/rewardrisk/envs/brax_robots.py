@@ -10,8 +10,10 @@ robots, and mirror the host wrappers of `envs.wrappers`:
   - `noisy_action`: the env receives a + Normal(0, a^6) per component, clipped to [-1, 1];
   - `reward_noise`: +x or -x with probability 1/2, x = min(cap, cap mean(a^6)), a the
     agent's action (before the action noise);
-  - `hopper_reward`: Hopper's reward re-weighted from Brax's own components, clipped
-    below at 0.5 (§5 maps them to PyBullet's);
+  - `pybullet_costs`: PyBullet's electricity, stall-torque and joints-at-limit terms, computed
+    from Brax's state as PyBullet's walkers compute them from theirs;
+  - `hopper_reward`, `walker_reward`: Brax's alive and progress with those costs, at the paper's
+    re-weighting and floor 0.5 for the Hopper and at PyBullet's own weights for Walker2d (§5);
   - a fall (Brax's unhealthy termination) is absorbing with reward 0 until the horizon
     (§1.2), horizon 500, gamma 0.999, the time remaining in the observation.
 
@@ -28,6 +30,7 @@ import warnings
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from rewardrisk.envs.base import Box, EnvState, FunctionalEnv
 from rewardrisk.errors import RewardRiskError, missing_extra
@@ -37,6 +40,8 @@ HORIZON = 500
 GAMMA = 0.999
 REWARD_NOISE_CAP = 0.5
 HOPPER_FLOOR = 0.5
+JOINT_SPEED_SCALE = 0.1  # PyBullet's walkers see a joint's speed as 0.1 times its angular velocity
+AT_LIMIT = 0.99  # ... and a joint at its limit beyond 0.99 of its range scaled to [-1, 1]
 
 
 # --- the paper's modifications (docs/math.md §5), shared by both robots ----------------------
@@ -54,10 +59,29 @@ def reward_noise(key, action, cap=REWARD_NOISE_CAP):
     return jnp.where(jax.random.bernoulli(key), x, -x)
 
 
-def hopper_reward(healthy, forward, ctrl, floor=HOPPER_FLOOR):
-    """max(floor, 2 healthy + 1.5 forward + 0.5 ctrl) from Brax's reward components (ctrl <= 0 is
-    its control cost): PyBullet's re-weighting of alive, progress and the stall-torque cost (§5)."""
-    return jnp.maximum(floor, 2.0 * healthy + 1.5 * forward + 0.5 * ctrl)
+def pybullet_costs(action, joint_position, joint_velocity, low, high):
+    """PyBullet's walker cost terms of one step (docs/math.md §5), per actuated joint j:
+    work = mean_j |a_j v_j| with v = 0.1 x angular velocity (its electricity cost is -2 work),
+    stall = mean_j a_j^2 (its stall-torque cost -0.1 stall), and at_limit, the number of joints
+    whose position scaled to [-1, 1] over [low, high] exceeds 0.99 in size (its cost -0.1 each).
+    `action`: what the robot received; positions and velocities: after the step."""
+    action = jnp.asarray(action, jnp.float32)
+    speed = JOINT_SPEED_SCALE * joint_velocity
+    scaled = 2.0 * (joint_position - low) / (high - low) - 1.0
+    at_limit = jnp.sum(jnp.abs(scaled) > AT_LIMIT).astype(jnp.float32)
+    return jnp.mean(jnp.abs(action * speed)), jnp.mean(action**2), at_limit
+
+
+def hopper_reward(healthy, forward, work, stall, at_limit, floor=HOPPER_FLOOR):
+    """max(floor, 2 healthy + 1.5 forward - 1.5 work - 0.05 stall - 0.1 at_limit): the paper's
+    re-weighting of PyBullet's Hopper (alive x 2, progress x 1.5, electricity -1.5 and stall torque
+    -0.05 where PyBullet has -2 and -0.1), floored so that a fall's 0 is the lowest reward (§5)."""
+    return jnp.maximum(floor, 2.0 * healthy + 1.5 * forward - 1.5 * work - 0.05 * stall - 0.1 * at_limit)
+
+
+def walker_reward(healthy, forward, work, stall, at_limit):
+    """healthy + forward - 2 work - 0.1 stall - 0.1 at_limit: PyBullet's Walker2d weights (§5)."""
+    return healthy + forward - 2.0 * work - 0.1 * stall - 0.1 * at_limit
 
 
 # --- the envs ---------------------------------------------------------------------------------
@@ -94,12 +118,21 @@ def _observation_size(brax_name: str, backend: str) -> int:
     return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
 
+@functools.cache
+def _actuated_joints(brax_name: str, backend: str):
+    """(position addresses, velocity addresses, lower limits, upper limits) of the joints the
+    actuators drive, in the actuators' order (PyBullet's `ordered_joints`), from Brax's model."""
+    system = _brax_env(brax_name, backend).sys
+    joint = np.asarray(system.actuator_trnid)[:, 0]
+    low, high = np.asarray(system.jnt_range, np.float32)[joint].T
+    return np.asarray(system.jnt_qposadr)[joint], np.asarray(system.jnt_dofadr)[joint], low, high
+
+
 class BraxRobot(FunctionalEnv):
     """A Brax robot with the paper's noise (see the module docstring). The inner state is Brax's
     own `State` (physics, observation, reward components); `forward_velocity` is reported per step."""
 
     brax_name: str
-    reweight: bool  # Hopper's non-negative reward (docs/math.md §5)
     horizon = HORIZON
     gamma = GAMMA
     absorbing_reward = 0.0  # a fall
@@ -118,6 +151,7 @@ class BraxRobot(FunctionalEnv):
         self.observation_size = n_obs + 1
         inf = float("inf")
         self.observation_bounds = ((-inf,) * n_obs + (0.0,), (inf,) * n_obs + (1.0,))
+        self.joints = _actuated_joints(self.brax_name, backend)
 
     def _reset(self, key, params):
         return self.brax.reset(key)
@@ -127,16 +161,19 @@ class BraxRobot(FunctionalEnv):
         a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
         received = noisy_action(k_action, a) if self.noise else a
         nxt = self.brax.step(inner, received)
-        reward = self._reward(nxt)
+        reward = self._reward(nxt, received)
         if self.noise:
             reward = reward + reward_noise(k_reward, a, self.reward_noise_cap)
         return nxt, reward, nxt.done > 0.5
 
-    def _reward(self, state):
-        if not self.reweight:
-            return state.reward
-        metrics = state.metrics
-        return hopper_reward(metrics["reward_healthy"], metrics["reward_forward"], metrics["reward_ctrl"])
+    def costs(self, state, received):
+        """`pybullet_costs` of Brax's `state` after a step in which the robot received `received`."""
+        q_address, qd_address, low, high = self.joints
+        physics = state.pipeline_state
+        return pybullet_costs(received, physics.q[q_address], physics.qd[qd_address], low, high)
+
+    def _reward(self, state, received):
+        raise NotImplementedError
 
     def _observe(self, inner, params):
         return inner.obs
@@ -148,10 +185,16 @@ class BraxRobot(FunctionalEnv):
 class HopperBrax(BraxRobot):
     name = "hopper-brax"
     brax_name = "hopper"
-    reweight = True
+
+    def _reward(self, state, received):
+        metrics = state.metrics
+        return hopper_reward(metrics["reward_healthy"], metrics["reward_forward"], *self.costs(state, received))
 
 
 class WalkerBrax(BraxRobot):
     name = "walker-brax"
     brax_name = "walker2d"
-    reweight = False
+
+    def _reward(self, state, received):
+        metrics = state.metrics
+        return walker_reward(metrics["reward_healthy"], metrics["reward_forward"], *self.costs(state, received))

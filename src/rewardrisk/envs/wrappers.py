@@ -13,8 +13,6 @@ paper's noisy robots (§5).
   1/2, x = min(0.5, 0.5 mean(a^6)), a the agent's action.
 - `HopperReward`, `MujocoHopperReward`: Hopper's reward re-weighted from the env's own
   reward components, clipped below at 0.5 (so with the reward noise every reward is >= 0).
-- `OccupancySampler`: restarts with probability 1 - gamma after every step, so the
-  visited steps are distributed as the occupancy measure (§5, reward histograms).
 """
 
 from __future__ import annotations
@@ -159,21 +157,3 @@ class MujocoHopperReward(gymnasium.Wrapper):
         obs, _, terminated, truncated, info = self.env.step(action)
         reward = 2.0 * info["reward_survive"] + 1.5 * info["reward_forward"] + 0.5 * info["reward_ctrl"]
         return obs, max(self.floor, float(reward)), terminated, truncated, info
-
-
-class OccupancySampler(_Seeded):
-    """After every step, ends the episode (as a truncation, `info["occupancy_restart"]`)
-    with probability 1 - gamma, so the visited steps' time index is distributed as
-    gamma^k, k < T (docs/math.md §5)."""
-
-    def __init__(self, env, gamma: float):
-        super().__init__(env, stream=3)
-        if not 0.0 < gamma < 1.0:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
-        self.gamma = float(gamma)
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        if not (terminated or truncated) and self._rng.random() >= self.gamma:
-            truncated, info = True, {**info, "occupancy_restart": True}
-        return obs, reward, terminated, truncated, info

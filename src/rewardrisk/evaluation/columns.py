@@ -27,8 +27,13 @@ class Column:
 COLUMNS = {
     c.name: c
     for c in (
-        Column("mean_action", "mean", runs=True),  # the bandit's action, a Point Reacher's speed
-        Column("optimal_action", "first"),  # the best fixed action, speed or policy
+        Column("mean_action", "mean", label="action", runs=True),  # the bandit's action, a Point Reacher's speed
+        Column("optimal_action", "first", label="optimal"),  # the best fixed action, speed or policy
+        # a fixed-noise Gaussian policy's own optimum (the bandit's closed form): its best mean action mu*,
+        # the objective there, and the trained policy's gap to it
+        Column("stochastic_optimal_action", "first", label="mu*"),
+        Column("stochastic_optimum", "first", label="at mu*"),
+        Column("stochastic_gap", "mean", label="gap mu*", runs=True),
         Column("flat_share", "mean", label="flat"),  # trading: the share of flat decisions
         Column("long_share", None, report=False),
         Column("short_share", None, report=False),

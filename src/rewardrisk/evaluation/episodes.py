@@ -1,5 +1,5 @@
 """Evaluating a policy (docs/math.md §6): every measure on validation episodes, with
-bootstrap confidence intervals, and the occupancy sampler of docs/math.md §5.
+bootstrap confidence intervals, and their occupancy-distributed rewards (docs/math.md §5).
 
 A policy here is any function `act(key, obs) -> action` for one observation;
 `policy_actor(policy, params, deterministic)` makes one from a trained policy
@@ -19,7 +19,7 @@ import numpy as np
 from rewardrisk.envs.base import FunctionalEnv
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.measured import EpisodeBatch, measure_runs
-from rewardrisk.risk.occupancy import episode_sample
+from rewardrisk.risk.occupancy import episode_sample, resample
 from rewardrisk.risk.summary import DEFAULT_ALPHAS, checked_episodes
 from rewardrisk.rl.rollout import EnvCarry, reset_envs, step_envs
 from rewardrisk.training import programs
@@ -146,44 +146,16 @@ def evaluate_episodes(
     return out
 
 
-def occupancy_samples(
-    env, act: Actor, key, n_samples: int, gamma: float, n_envs: int = 256, env_params=None, as_numpy: bool = True
-):
-    """Rewards of steps distributed as the discounted occupancy measure (docs/math.md §5).
+def occupancy_samples(env, episodes: Episodes, gamma, n_samples: int, seed) -> np.ndarray:
+    """Rewards distributed as the discounted occupancy measure of `episodes` (docs/math.md §5).
 
-    Each env restarts from the initial distribution with probability 1 - gamma
-    after every step (and at the horizon), so a visited step's in-episode time
-    is k with probability proportional to gamma^k, k < T. An absorbing termination
-    at step k is followed by its tail: up to T - k - 1 steps paying the tail reward,
-    each followed by a restart with probability 1 - gamma, while the env's next
-    episode waits. The first T steps of each env are a burn-in and are not returned.
+    The episodes' weighted sample (`episodes_sample`, the one every measure is taken on, its
+    absorbing tails included) resampled with its exact weights: n_samples independent draws,
+    exact at any horizon and gamma (no chain to mix), from `np.random.default_rng(seed)`.
+    Numpy; `episodes` are one run's.
     """
-    n_steps = -(-n_samples // n_envs) + env.horizon
-    k_reset, k_run = jax.random.split(key)
-    carry = reset_envs(env, k_reset, n_envs, env_params)
-    absorbing = env.absorbing_termination
-    where = lambda c, a, b: jnp.where(c.reshape(c.shape + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
-
-    def one_step(state, key):
-        carry, tail_left, tail_reward = state
-        k_act, k_env, k_restart, k_fresh = jax.random.split(key, 4)
-        action = jax.vmap(act)(jax.random.split(k_act, n_envs), carry.obs)
-        stepped, reward, terminated, _, time, _, tail, _ = step_envs(env, k_env, carry, action, 1.0, env_params)
-        in_tail = tail_left > 0
-        reward = jnp.where(in_tail, tail_reward, reward)
-        carry = jax.tree.map(lambda old, new: where(in_tail, old, new), carry, stepped)  # the next episode waits
-        starts_tail = ~in_tail & terminated & absorbing
-        tail_left = jnp.where(in_tail, tail_left - 1, jnp.where(starts_tail, env.horizon - time - 1, 0))
-        tail_reward = jnp.where(starts_tail, tail, tail_reward)
-        restart = jax.random.bernoulli(k_restart, 1.0 - gamma, (n_envs,))
-        fresh = reset_envs(env, k_fresh, n_envs, env_params)
-        carry = jax.tree.map(lambda a, b: where(restart, a, b), fresh, carry)
-        return (carry, jnp.where(restart, 0, tail_left), tail_reward), reward
-
-    init = (carry, jnp.zeros(n_envs, jnp.int32), jnp.zeros(n_envs, jnp.float32))
-    _, rewards = jax.lax.scan(one_step, init, jax.random.split(k_run, n_steps))
-    out = rewards[env.horizon :].reshape(-1)[:n_samples]
-    return np.asarray(out) if as_numpy else out
+    r, w = episodes_sample(env, episodes, gamma)
+    return resample(r, w, n_samples, seed)
 
 
 # --- one entry for both rollout paths (the host envs' implementations: `evaluation.host`) ------
@@ -204,19 +176,18 @@ def _(env: FunctionalEnv, policy, params, n_episodes: int, seed: int, *, determi
 
 
 @functools.singledispatch
-def run_evaluations(env, policy, policy_params, obs_norms, n_episodes: int, n_samples: int, gamma: float, seed: int):
-    """Every run's deterministic and stochastic episodes and occupancy-sampled rewards of the
-    deterministic policy (leaves of `policy_params`, and of `obs_norms` where given, stacked
-    [n_runs, ...]) -> (episodes, episodes, samples [n_runs, n_samples]), each stacked [n_runs, ...]."""
+def run_evaluations(env, policy, policy_params, obs_norms, n_episodes: int, seed: int):
+    """Every run's deterministic and stochastic episodes (leaves of `policy_params`, and of
+    `obs_norms` where given, stacked [n_runs, ...]) -> (episodes, episodes), each stacked [n_runs, ...]."""
     raise RewardRiskError(f"{type(env).__name__} is not an env rewardrisk can evaluate (a FunctionalEnv or HostEnv)")
 
 
 @run_evaluations.register
-def _(env: FunctionalEnv, policy, policy_params, obs_norms, n_episodes: int, n_samples: int, gamma: float, seed: int):
+def _(env: FunctionalEnv, policy, policy_params, obs_norms, n_episodes: int, seed: int):
     """The runs at once, in one vmapped program, cut into one block per device as training is."""
     n_runs = jax.tree.leaves(policy_params)[0].shape[0]
     keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
-    program = _evaluation_program(env, policy, n_episodes, n_samples, float(gamma))
+    program = _evaluation_program(env, policy, n_episodes)
     placed = training_devices(n_runs)
     blocks = split_runs((policy_params, np.asarray(keys)), len(placed))
     outputs = [program(*jax.device_put(block, device)) for block, device in zip(blocks, placed)]
@@ -224,16 +195,14 @@ def _(env: FunctionalEnv, policy, policy_params, obs_norms, n_episodes: int, n_s
 
 
 @functools.lru_cache(maxsize=16)
-def _evaluation_program(env, policy, n_episodes: int, n_samples: int, gamma: float):
-    """(params, keys) [n_runs, ...] -> the deterministic policy's episodes, the stochastic one's, and
-    the deterministic one's occupancy samples, compiled once per env, policy and sizes."""
+def _evaluation_program(env, policy, n_episodes: int):
+    """(params, keys) [n_runs, ...] -> the deterministic policy's episodes and the stochastic one's,
+    compiled once per env, policy and number of episodes."""
 
     def one_run(params, key):
         det = evaluation_rollout(env, policy_actor(policy, params, True), key, n_episodes)
         sto = evaluation_rollout(env, policy_actor(policy, params, False), key, n_episodes)
-        act = policy_actor(policy, params, True)
-        samples = occupancy_samples(env, act, key, n_samples, gamma, env_params=env.evaluation_params, as_numpy=False)
-        return det, sto, samples
+        return det, sto
 
-    key = programs.key_of(env, policy, n_episodes, n_samples, gamma)
+    key = programs.key_of(env, policy, n_episodes)
     return programs.CachedProgram(jax.vmap(one_run), key, "evaluation")

@@ -13,10 +13,14 @@ Other envs return nothing here; their runs are scored on validation episodes.
 
 from __future__ import annotations
 
+import functools
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk.evaluation import tabular
+from rewardrisk.risk.objectives import OBJECTIVES
 from rewardrisk.training import programs
 
 
@@ -26,21 +30,45 @@ def exact_evaluations(env, policy, policy_params, objectives) -> list[dict]:
     rows: list[dict] = [{} for _ in range(n_runs)]
     if env.has_closed_form:
 
-        def mode_actions(stacked_params):  # at the one observation the env ever shows, in one compiled call
+        def mean_and_std(stacked_params):  # at the one observation the env ever shows, in one compiled call
             obs = env.observe(env.reset(jax.random.PRNGKey(0))[1])
-            return jax.vmap(lambda p: policy.mode(policy.distribution(p, obs))[0])(stacked_params)
+            dist = jax.vmap(lambda p: policy.distribution(p, obs))(stacked_params)
+            return dist[0][:, 0], jnp.exp(dist[1][:, 0])  # a Gaussian policy's (mean, log_std)
 
-        program = programs.CachedProgram(mode_actions, programs.key_of(env, policy), "closed-form-actions")
-        actions = np.asarray(program(policy_params))
-        for row, action, objective in zip(rows, actions, objectives):
-            action = float(np.clip(action, env.action_space.low, env.action_space.high))
+        program = programs.CachedProgram(mean_and_std, programs.key_of(env, policy), "closed-form-actions")
+        means, stds = (np.asarray(x, np.float64) for x in program(policy_params))
+        for row, mean, std, objective in zip(rows, means, stds, objectives):
+            action = float(np.clip(mean, env.action_space.low, env.action_space.high))
             row["exact_objective"] = float(env.closed_form(action, objective))
             row.update({f"exact_{k}": float(v) for k, v in env.closed_form_measures(action).items()})
+            row.update(stochastic_evaluation(env, float(mean), float(std), objective))
     model = env.tabular_model()
     if model is not None:
         for i, (row, objective) in enumerate(zip(rows, objectives)):
             row.update(tabular_evaluation(env, model, policy, jax.tree.map(lambda x: x[i], policy_params), objective))
     return rows
+
+
+@functools.lru_cache(maxsize=256)
+def _stochastic_optimum(env, std: float, objective_name: str, params: tuple) -> tuple[float, float]:
+    objective = OBJECTIVES[objective_name](**dict(params))
+    return env.stochastic_optimum(std, objective)
+
+
+def stochastic_evaluation(env, mean: float, std: float, objective) -> dict:
+    """What the training policy, Normal(mean, std^2), is against the best of its kind: mu*, the
+    mean action that maximises the objective at the same std (the optimum the run optimises when its
+    std is fixed), the objective there, and the stochastic gap of the trained mean to it, exact
+    (docs/math.md §6). mu* is computed once per std and level."""
+    params = tuple(sorted((k, float(v)) for k, v in objective.params.items()))
+    optimal_mean, optimum = _stochastic_optimum(env, std, objective.name, params)
+    trained = float(env.stochastic_closed_form(abs(mean), std, objective))
+    return {
+        "stochastic_optimal_action": optimal_mean,
+        "stochastic_optimum": optimum,
+        "stochastic_exact_objective": trained,
+        "stochastic_gap": optimum - trained,
+    }
 
 
 def tabular_evaluation(env, model, policy, params, objective) -> dict:

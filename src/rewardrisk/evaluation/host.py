@@ -1,5 +1,5 @@
-"""Evaluation on host (gymnasium) envs: complete episodes and occupancy samples, as
-`evaluation.episodes` gives them for the JAX envs.
+"""Evaluation on host (gymnasium) envs: complete episodes, as `evaluation.episodes` gives
+them for the JAX envs.
 
 An actor here acts on a batch: `act(key, obs [E, obs]) -> actions [E, ...]`;
 `batch_actor(policy, params, deterministic, obs_norm)` makes one from a trained
@@ -8,13 +8,10 @@ policy, normalising observations with the statistics it was trained with.
 
 from __future__ import annotations
 
-import gymnasium
 import jax
 import numpy as np
 
 from rewardrisk.envs.host import HostEnv
-from rewardrisk.envs.vector import GuardedVectorEnv
-from rewardrisk.envs.wrappers import OccupancySampler
 from rewardrisk.evaluation.episodes import Episodes, policy_episodes, run_evaluations
 from rewardrisk.rl.host_rollout import env_action, normalise_obs
 
@@ -62,61 +59,20 @@ def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Epis
     return Episodes(rewards, lengths, terminated_out, tail)  # type: ignore[arg-type]  # numpy here, as documented
 
 
-def host_occupancy_samples(env, act, n_samples: int, gamma: float, seed: int, n_envs: int = 8) -> np.ndarray:
-    """Rewards of steps distributed as the discounted occupancy measure (docs/math.md §5),
-    through the `OccupancySampler` wrapper; an absorbing termination's tail is drawn
-    too (its steps pay the absorbing reward, each followed by a restart with
-    probability 1 - gamma). The first T steps of each env are a burn-in."""
-    n_envs = 1 if env.single_instance else n_envs
-    vec = GuardedVectorEnv(
-        gymnasium.vector.SyncVectorEnv(
-            [lambda: OccupancySampler(env.make_env(), gamma)] * n_envs,
-            autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP,
-        ),
-        env.name,
-    )
-    rng = np.random.default_rng([seed, 7])
-    T = env.horizon
-    out: list = []
-    time = np.zeros(n_envs, np.int64)
-    key = jax.random.PRNGKey(seed)
-    burn_in = T * n_envs
-    try:
-        obs, _ = vec.reset(seed=int(seed))
-        steps = 0
-        while len(out) < n_samples:
-            key, k_act = jax.random.split(key)
-            obs, reward, terminated, truncated, _ = vec.step(env_action(env.action_space, act(k_act, obs)))
-            steps += n_envs
-            keep = steps > burn_in
-            for e in range(n_envs):
-                if keep:
-                    out.append(float(reward[e]))
-                if terminated[e] and env.absorbing_termination and keep:
-                    remaining = T - time[e] - 1
-                    n_tail = min(remaining, int(rng.geometric(1.0 - gamma)) - 1)  # continued tail steps
-                    out.extend([env.absorbing_reward] * n_tail)
-            time = np.where(terminated | truncated, 0, time + 1)
-    finally:
-        vec.close()
-    return np.asarray(out[:n_samples])
-
-
 @policy_episodes.register
 def _(env: HostEnv, policy, params, n_episodes: int, seed: int, *, deterministic=True, obs_norm=None):
     return host_episodes(env, batch_actor(policy, params, deterministic, obs_norm), n_episodes, seed)
 
 
 @run_evaluations.register
-def _(env: HostEnv, policy, policy_params, obs_norms, n_episodes: int, n_samples: int, gamma: float, seed: int):
+def _(env: HostEnv, policy, policy_params, obs_norms, n_episodes: int, seed: int):
     """Run by run on the host, each with its observation statistics; stacked like the JAX path's."""
     n_runs = jax.tree.leaves(policy_params)[0].shape[0]
-    det, sto, samples = [], [], []
+    det, sto = [], []
     for i in range(n_runs):
         params = jax.tree.map(lambda x: x[i], policy_params)
         norm = None if obs_norms is None else jax.tree.map(lambda x: np.asarray(x[i], np.float64), obs_norms)
         det.append(host_episodes(env, batch_actor(policy, params, True, norm), n_episodes, seed + i))
         sto.append(host_episodes(env, batch_actor(policy, params, False, norm), n_episodes, seed + n_runs + i))
-        samples.append(host_occupancy_samples(env, batch_actor(policy, params, True, norm), n_samples, gamma, seed + i))
     stack = lambda eps: jax.tree.map(lambda *xs: np.stack(xs), *eps)  # noqa: E731
-    return stack(det), stack(sto), np.stack(samples)
+    return stack(det), stack(sto)

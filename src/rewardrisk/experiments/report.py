@@ -56,7 +56,7 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
     meta = store.config()
     index = store.index()
     figures = [p for p in plot("all", store.root) if p.suffix == ".png"]
-    table = summary(index)
+    table = summary(index, tolerance)
     parts = [
         f"<h1>rewardrisk sweep: {html.escape(meta['name'])}</h1>",
         f"<p class=meta>environment <b>{html.escape(meta['config']['env'])}</b>, "
@@ -66,8 +66,8 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
         f"config {html.escape(meta['source'])}</p>",
     ]
     if len(table):
-        classes = ["" if math.isnan(g) else "good" if g <= tolerance else "miss" for g in table["gap"]]
-        columns = ["algo", "risk_param", "level", "seeds", "trained", "trained_std", "optimum", "gap"]
+        classes = ["" if r is None else "good" if r.startswith("yes") else "miss" for r in table["reaches"]]
+        columns = ["algo", "risk_param", "level", "seeds", "trained", "trained_std", "optimum", "gap", "reaches"]
         columns += [  # the env's own, as evaluation.columns shows them
             c.summarised_as
             for c in known(index.columns)
@@ -76,7 +76,9 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
         parts += [
             "<h2>Trained objective next to the optimum</h2>",
             f"<p>trained: the deterministic policy's objective (exact where the environment has a closed "
-            f"form), mean over seeds; gap = optimum &minus; trained; green: gap &le; {tolerance:g}.</p>",
+            f"form), mean over seeds; gap = optimum &minus; trained; reaches, and green: gap &le; {tolerance:g} "
+            f"(yes), or the training policy's gap to the optimum of its own fixed noise, mu*'s, &le; "
+            f"{tolerance:g} (yes (mu*)).</p>",
             _table(table, columns, classes),
         ]
     for path in figures:

@@ -22,6 +22,7 @@ import pandas as pd
 from rewardrisk import interrupts
 from rewardrisk.errors import EnvError, RewardRiskError, quiet_coherence
 from rewardrisk.evaluation import run_evaluations
+from rewardrisk.evaluation.episodes import occupancy_samples
 from rewardrisk.evaluation.measured import EpisodeBatch, at_alphas, measure_runs
 from rewardrisk.evaluation.records import Context, Evaluation, env_extras
 from rewardrisk.io import (
@@ -71,7 +72,8 @@ def evaluate_runs(
 
     The deterministic policy (mean / most likely action) gets every measure of
     docs/math.md §2 with bootstrap intervals, RCVaR on `alphas`, and a histogram of
-    occupancy-sampled rewards (§5); the stochastic one its objective; and the env's
+    `histogram_samples` rewards drawn from its episodes' occupancy measure, the sample those
+    measures are taken on (`evaluation.episodes.occupancy_samples`, §5); the stochastic one its objective; and the env's
     capabilities add their own entries (`evaluation.records`: an exact score, positions, ...). Host (gymnasium) envs are
     evaluated run by run on the host (`evaluation.run_evaluations`), with each run's
     observation statistics `obs_norms` (stacked like the parameters) if it has them.
@@ -79,9 +81,7 @@ def evaluate_runs(
     trainer = Trainer(config, env=env)
     env, algo, policy = trainer.env, trainer.algo, trainer.policy
     try:
-        det, sto, samples = run_evaluations(
-            env, policy, policy_params, obs_norms, episodes, histogram_samples, trainer.gamma, seed
-        )
+        det, sto = run_evaluations(env, policy, policy_params, obs_norms, episodes, seed)
     except EnvError as err:  # a user's env that fails on its validation episodes
         raise EnvError(f"{err}, evaluating {algo.name}'s trained policies (training finished and kept)") from None
     objectives = [algo.make_objective(float(level)) for level in run_levels]
@@ -100,7 +100,8 @@ def evaluate_runs(
     out = []
     for i, (ev, alpha) in enumerate(zip(measured, run_alphas)):
         ev = at_alphas(ev, sorted({float(a) for a in alphas} | {alpha}))  # the run's own grid
-        density, edges = np.histogram(np.asarray(samples[i]), bins=HISTOGRAM_BINS, density=True)
+        samples = occupancy_samples(env, jax.tree.map(lambda x: x[i], det), trainer.gamma, histogram_samples, [seed, i])
+        density, edges = np.histogram(samples, bins=HISTOGRAM_BINS, density=True)
         out.append(
             Evaluation(
                 level=float(run_levels[i]) if algo.risk_param else None,

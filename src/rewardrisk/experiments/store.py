@@ -20,6 +20,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -308,8 +309,25 @@ def optimum_by_level(stored: dict | None) -> dict:
     return out
 
 
-def summary(frame: pd.DataFrame) -> pd.DataFrame:
-    """Per algorithm and risk level: trained objective (mean, std over seeds), optimum, gap."""
+TOLERANCE = 0.02  # a gap that counts as reaching an optimum (docs/acceptance.md)
+
+
+def reaches(gap, stochastic_gap, tolerance: float = TOLERANCE) -> str | None:
+    """ "yes": the trained deterministic policy is within `tolerance` of the optimum; "yes (mu*)": it
+    is not, but the training policy is within `tolerance` of the optimum of its own kind (a fixed-noise
+    policy's mu*, where the env computes it); "no" otherwise; None without an optimum."""
+    if gap is None or not np.isfinite(gap):
+        return None
+    if gap <= tolerance:
+        return "yes"
+    if stochastic_gap is not None and np.isfinite(stochastic_gap) and stochastic_gap <= tolerance:
+        return "yes (mu*)"
+    return "no"
+
+
+def summary(frame: pd.DataFrame, tolerance: float = TOLERANCE) -> pd.DataFrame:
+    """Per algorithm and risk level: trained objective (mean, std over seeds), optimum, gap, and
+    whether the level reaches its optimum within `tolerance` (`reaches`)."""
     done = frame[frame.status == "done"].copy()
     done["level"] = done["level"].fillna(0.0)
     grouped = done.groupby(["algo", "level"], sort=False)
@@ -324,6 +342,8 @@ def summary(frame: pd.DataFrame) -> pd.DataFrame:
         **extra,
     ).reset_index()
     out["gap"] = out["optimum"] - out["trained"]
+    stochastic = out["stochastic_gap"] if "stochastic_gap" in out else [None] * len(out)
+    out["reaches"] = [reaches(g, s, tolerance) for g, s in zip(out["gap"], stochastic)]
     for c in env_columns:  # what the seeds learned, e.g. a grid's "short-bridge x3, stall x2"
         if c.summary == "counts" and done[c.name].notna().any():
             counts = grouped[c.name].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items()))

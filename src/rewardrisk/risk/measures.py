@@ -12,7 +12,7 @@ is kept as `measure.raw`: its gradient with respect to w is the transformed
 per-step reward of docs/math.md §3 (see `rewardrisk.risk.objectives`).
 
 Return-based measures take episode returns G [..., N] with uniform weight over
-episodes (population moments, not ddof=1: the docs/math.md §2 inequalities are exact
+episodes (population moments, not ddof=1: the docs/math.md §2.1 inequalities are exact
 for those).
 """
 

@@ -156,7 +156,7 @@ class MeanRMAD(Objective):
 
     lam: Any
     two_channels: bool = _static(False)
-    line_search: str = _static("bound")  # two channels: "bound" (the paper's) or "first-order" (§4.1)
+    line_search: str = _static("first-order")  # two channels: "first-order" (Mean-RMAD's) or "bound" (§4.1)
     name: ClassVar[str] = "mean_rmad"
     risk_param: ClassVar[str] = "lam"
 

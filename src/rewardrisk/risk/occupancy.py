@@ -7,12 +7,13 @@ simulated: each terminated episode adds one pseudo-sample (r_abs, weight
 sum_{j=k_e+1}^{T-1} gamma^j) before normalisation.
 
 Everything here is fixed-shape (padding carries zero weight), so it jit-compiles
-and vmaps.
+and vmaps, except `resample` (numpy), which draws from a weighted sample.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from rewardrisk.errors import check_gamma
 
@@ -104,6 +105,17 @@ def episode_sample(rewards, gamma, *, lengths=None, horizon=None, absorbing_rewa
     )
 
 
+def resample(r, w, n: int, seed) -> np.ndarray:
+    """n independent draws from the weighted sample (r, w) [m], each r_i with probability
+    w_i / sum(w), from `np.random.default_rng(seed)`: the inverse of w's cumulative sum at uniform
+    points. An entry of weight 0 (padding, the tail of an episode that did not terminate) is never
+    drawn. Numpy, float64."""
+    cumulative = np.cumsum(np.asarray(w, np.float64))
+    draws = np.random.default_rng(seed).random(n) * cumulative[-1]
+    index = np.searchsorted(cumulative, draws, side="right")  # the first i with cumulative[i] > draw
+    return np.asarray(r, np.float64)[np.minimum(index, cumulative.size - 1)]
+
+
 def long_format_sample(episode, step, reward, gamma, *, horizon=None, absorbing_reward=None):
     """(r, w) from long-format columns (episode, step, reward), any row order.
 
@@ -119,8 +131,6 @@ def pad_episodes(episode, step, reward, *, fill=0.0):
     `step` must run 0..L-1 within each episode (any row order). Returns
     (rewards [N, T_max], lengths [N], episode ids [N]) as numpy arrays.
     """
-    import numpy as np
-
     episode = np.asarray(episode)
     step = np.asarray(step, dtype=np.int64)
     reward = np.asarray(reward, dtype=float)

@@ -1,4 +1,4 @@
-"""Generalised advantage estimation per channel, with docs/math.md §1's bootstraps.
+"""Generalised advantage estimation per channel, with docs/math.md §1.2's bootstraps.
 
 At each step t the value bootstrapped after the step is
   - the exact tail value V_tail (of the transformed reward) if the episode

@@ -45,7 +45,7 @@ class Algorithm:
         return getattr(self.objective, "name", "custom")
 
     def make_objective(
-        self, level=None, *, iteration=0, curriculum_tau=None, offset: bool = True, line_search: str = "bound"
+        self, level=None, *, iteration=0, curriculum_tau=None, offset: bool = True, line_search: str = "first-order"
     ) -> o.Objective:
         """The objective at risk level `level` (traced or not) in iteration `iteration`.
 

@@ -44,7 +44,7 @@ class TRPOConfig:
     vf_iters: int = 10
     vf_lr: float = 1e-3
     minibatch_size: int = 64
-    fvp_subsample: int = 1  # Fisher-vector products on every k-th sample (the line search's KL: all)
+    fvp_subsample: int = 1  # Fisher-vector products on a random 1/k of the states (the line search's KL: all)
 
 
 def conjugate_gradient(matvec: Callable, b, iters: int):

@@ -46,7 +46,7 @@ class TrainConfig:
     curriculum_scale: float | None = None  # ... or tau = scale (1 - alpha) per target alpha (the paper's)
     metric_alpha: float = 0.1  # RCVaR reported in the metrics of non-RCVaR algorithms
     surrogate_weights: str = "uniform"  # "occupancy": the surrogates weight step k by gamma^k (docs/math.md §4.0)
-    rmad_line_search: str = "bound"  # RMAD-TRPO's line search: the paper's bound, or "first-order" (§4.1)
+    rmad_line_search: str = "first-order"  # RMAD-TRPO's line search: Mean-RMAD to first order, or "bound" (§4.1)
     env_kwargs: dict = dataclasses.field(default_factory=dict)  # keyword arguments of envs.make
     normalize_obs: bool = False  # host envs: running mean/std observation normalisation
     vectorization: str = "sync"  # host envs: "sync" (this process) or "async" (one subprocess per env)

@@ -141,8 +141,8 @@ def paper_config(env: str, algo: str, **overrides) -> TrainConfig:
     env = envs.canonical(env)
     p = dict(PAPER.get("trading-spy" if env.startswith("trading:") else env, {}))  # a user's prices: minute data
     ppo = PPOConfig(ent_coef=p.pop("ppo_ent", 0.0))
-    # Fisher-vector products on every 5th sample, as the TRPO of OpenAI baselines and Stable Baselines
-    # does: the gaps to the optimum stay those of all samples, at about half the cost (docs/math.md §4)
+    # Fisher-vector products on a random fifth of the states, as often as the TRPO of OpenAI baselines and
+    # Stable Baselines (every 5th): the gaps to the optimum stay those of all states (docs/math.md §4)
     trpo = TRPOConfig(
         max_kl=p.pop("max_kl", 0.01),
         ent_coef=p.pop("trpo_ent", 0.0),

@@ -144,6 +144,10 @@ class Trainer:
             line_search=self.config.rmad_line_search,
         )
 
+    def target_objective(self, level):
+        """The objective at the run's target level: `objective` without RCVaR's curriculum."""
+        return self.algo.make_objective(level, offset=self.config.offset, line_search=self.config.rmad_line_search)
+
     def weighted_sample(self, trans):
         """The batch's rewards and occupancy weights, absorbing tails included (docs/math.md §1.2).
 
@@ -222,7 +226,7 @@ class Trainer:
             faults, (state.policy_params, state.critic_params, state.opt_state), (pi, vf, opt_state)
         )
         new_state = RunnerState(pi, vf, opt_state, state.env, state.key, state.iteration + 1)
-        return new_state, self.metrics(state, objective, trans, r, w, info) | faults
+        return new_state, self.metrics(state, level, objective, trans, r, w, info) | faults
 
     def surrogate_weights(self, w):
         """The surrogates' per-step weights: None (a plain batch mean), or with "occupancy" each
@@ -232,9 +236,13 @@ class Trainer:
         steps = w[: self.batch_size]  # the steps' weights (any tail pseudo-samples follow them)
         return steps / jnp.mean(steps)
 
-    def metrics(self, state, objective, trans, r, w, info):
+    def metrics(self, state, level, objective, trans, r, w, info):
+        """The batch's measures; "objective" (and "rcvar", "alpha") at this iteration's level, which a
+        curriculum moves, and "target_objective" at the run's target level (docs/math.md §3.3)."""
         alpha = getattr(objective, "alpha", self.config.metric_alpha)
         n_done = jnp.sum(trans.terminated | trans.truncated)
+        value = objective.value(r, w)
+        target = value if self.curriculum_tau(level) is None else self.target_objective(level).value(r, w)
         return {
             "env_steps": (state.iteration + 1) * self.batch_size,
             "J": m.expected_reward(r, w),
@@ -242,7 +250,8 @@ class Trainer:
             "volatility": m.volatility(r, w),
             "rcvar": m.rcvar(r, w, alpha),
             "alpha": jnp.asarray(alpha, jnp.float32),
-            "objective": objective.value(r, w),
+            "objective": value,
+            "target_objective": target,
             "episode_return": jnp.where(n_done > 0, jnp.sum(trans.episode_return) / jnp.maximum(n_done, 1), jnp.nan),
             "kl": info["kl"],
             "policy_loss": info["policy_loss"],

@@ -81,7 +81,8 @@ FIGURES = {
             "learning-curves",
             "objective vs env steps, per algorithm and level",
             "The training objective of each algorithm and risk level against env steps (mean and std over "
-            "seeds); dashed, where the env has one: the optimum over fixed policies at that level.",
+            "seeds), at the run's target level; dashed, where the env has one: the optimum over fixed policies "
+            "at that level; dotted, under RCVaR's curriculum: the objective at the iteration's alpha_k.",
             "training:learning_curves",
         ),
         FigureSpec(

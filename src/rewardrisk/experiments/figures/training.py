@@ -23,24 +23,32 @@ from rewardrisk.experiments.store import ResultsStore, optimum_by_level
 from rewardrisk.rl import get_algorithm
 
 
-def learning_curves_data(store: ResultsStore, metric: str = "objective") -> dict:
+def learning_curves_data(store: ResultsStore, metric: str = "target_objective") -> dict:
     """Per algorithm and risk level: the metric's mean and std over seeds against env steps, and the
-    optimum over fixed policies at that level where the env has one."""
+    optimum over fixed policies at that level where the env has one. The objective is drawn at the
+    run's target level, the level its optimum belongs to; under RCVaR's curriculum, whose alpha_k
+    moves towards the target, the objective at alpha_k is kept as "curriculum" (None without one)."""
     panels = []
     for algo, runs in by_algo(finished(store)).items():
         best = optimum_by_level(store.optimum(algo))
         curves = []
         for level in levels_of(runs):
             opt = best.get(0.0 if level is None else level)
-            curve = mean_std_curve(store, [r for r in runs if r.level == level], metric)
+            chosen = [r for r in runs if r.level == level]
+            curve = mean_std_curve(store, chosen, metric)
             optimum = None if opt is None else opt["value"]
-            curves.append({"label": level_label(runs[0], level), **curve, "optimum": optimum})
+            curriculum = None
+            if metric == "target_objective":
+                at_alpha_k = mean_std_curve(store, chosen, "objective")
+                curriculum = None if at_alpha_k["mean"] == curve["mean"] else at_alpha_k["mean"]
+            curves.append({"label": level_label(runs[0], level), **curve, "optimum": optimum, "curriculum": curriculum})
         panels.append({"algo": algo, "curves": curves})
     return {"metric": metric, "sweep": store.root.name, "panels": panels}
 
 
 def learning_curves(data: dict):
     fig, axes = panel_grid(len(data["panels"]))
+    any_curriculum = False
     for ax, panel in zip(axes, data["panels"]):
         curves = panel["curves"]
         for color, curve in zip(colormaps["viridis"](np.linspace(0, 0.9, len(curves))), curves):
@@ -48,9 +56,17 @@ def learning_curves(data: dict):
             ax.fill_between(curve["steps"], curve["low"], curve["high"], color=color, alpha=0.2, lw=0)
             if curve["optimum"] is not None:
                 ax.axhline(curve["optimum"], color=color, ls="--", lw=0.8)
-        style_axes(ax, panel["algo"], "env steps", f"{data['metric']} (training batch)")
+            if curve.get("curriculum") is not None:
+                any_curriculum = True
+                ax.plot(curve["steps"], curve["curriculum"], color=color, lw=0.8, ls=":")
+        ylabel = "objective at the target level" if data["metric"] == "target_objective" else data["metric"]
+        style_axes(ax, panel["algo"], "env steps", f"{ylabel} (training batch)")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-    fig.suptitle(f"learning curves: mean and std over seeds; dashed: optimum ({data['sweep']})", fontsize=10)
+    note = "; dotted: at the curriculum's alpha_k" if any_curriculum else ""
+    fig.suptitle(
+        f"learning curves: mean and std over seeds; dashed: optimum at the target level{note} ({data['sweep']})",
+        fontsize=10,
+    )
     return fig
 
 
