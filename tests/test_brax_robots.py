@@ -41,11 +41,22 @@ def random_episodes(hopper):
 
 def test_action_noise_by_hand_at_a_fixed_key():
     key = jax.random.PRNGKey(3)
-    a = jnp.array([0.9, -0.5, 0.0, 1.0, -0.2])
-    z = np.asarray(jax.random.normal(key, (5,)), np.float64)
+    a = jnp.array([0.9, -0.5, 0.0, 1.0, -0.2, -1.0, -1.0, -1.0, -1.0])
+    z = np.asarray(jax.random.normal(key, (9,)), np.float64)
     expected = np.clip(np.asarray(a, np.float64) + np.abs(np.asarray(a, np.float64)) ** 3 * z, -1.0, 1.0)
     np.testing.assert_allclose(np.asarray(br.noisy_action(key, a)), expected, rtol=1e-6, atol=1e-7)
     assert float(br.noisy_action(key, a)[2]) == 0.0  # no action, no noise
+    assert np.any(z[5:] < 0) and np.any(z[3:] > 0)  # both bounds clip here: -1 - |z| and 1 + |z|
+
+
+def test_the_robots_terms_keep_float32_under_x64(x64):
+    """Brax's state is float32 and a rollout's scan carries the reward: under x64 the noisy action and
+    the costs stay float32 whatever the inputs' precision."""
+    a = jnp.array([0.5, -0.9, 0.2], jnp.float32)
+    assert br.noisy_action(jax.random.PRNGKey(0), a).dtype == jnp.float32
+    position, velocity = np.zeros(3, np.float32), np.ones(3, np.float32)
+    costs = br.pybullet_costs(np.asarray(a, np.float64), position, velocity, -np.ones(3, np.float32), np.ones(3))
+    assert [c.dtype for c in costs] == [jnp.float32] * 3
 
 
 def test_action_noise_has_variance_a_to_the_sixth():
@@ -73,6 +84,7 @@ def test_hoppers_reweighted_reward_and_its_floor():
     assert float(br.hopper_reward(1.0, -2.0, 0.1, 0.3, 0.0)) == 0.5  # 2 - 3 - 0.15 - 0.015 < 0.5: the floor
     assert float(br.hopper_reward(1.0, -0.6, 0.0, 0.0, 2.0)) == pytest.approx(0.9)
     assert float(br.hopper_reward(1.0, -0.6, 0.0, 0.0, 0.0, floor=-9.0)) == pytest.approx(1.1)
+    assert float(br.hopper_reward(0.5, 0.0, 0.0, 0.0, 0.0, floor=-9.0)) == pytest.approx(1.0)  # 2 x healthy
     # PyBullet's own weights on Walker2d, no floor: 1 + 0.3 - 2 (0.4) - 0.1 (0.6) - 0.1 (3)
     assert float(br.walker_reward(1.0, 0.3, 0.4, 0.6, 3.0)) == pytest.approx(1.3 - 0.8 - 0.06 - 0.3)
 
@@ -91,6 +103,8 @@ def test_pybullet_costs_by_hand():
     assert float(at_limit) == 1.0
     _, _, both = br.pybullet_costs(a, np.array([-0.0065, -2.612, 0.0], np.float32), velocity, low, high)
     assert float(both) == 2.0  # the leg's -2.612 is at its lower limit too (scaled -0.995)
+    _, _, none = br.pybullet_costs(a, (low + high) / 2, velocity, low, high)
+    assert float(none) == 0.0  # every joint at the middle of its range
 
 
 # --- the env -------------------------------------------------------------------------------------

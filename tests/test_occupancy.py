@@ -161,8 +161,10 @@ def test_resample_draws_each_value_with_its_weight_and_never_a_zero_weight():
     assert np.mean(draws == 1.0) == pytest.approx(0.25, abs=0.004)
     np.testing.assert_array_equal(draws, resample(r, w, 200_000, seed=3))  # seeded
     assert not np.array_equal(draws, resample(r, w, 200_000, seed=4))
-    # unnormalised weights as given; a lone value is always drawn
+    # unnormalised weights as given; a lone value is always drawn; the last entry too; float32 values
     assert resample(np.array([5.0]), np.array([2.0]), 3, seed=0).tolist() == [5.0, 5.0, 5.0]
+    last = resample(np.array([1.0, 2.0], np.float32), np.array([1.0, 1.0]), 1000, seed=0)
+    assert set(np.unique(last)) == {1.0, 2.0} and last.dtype == np.float64
     # the draw's inverse cumulative sum by hand at the generator's own uniforms
     u = np.random.default_rng(3).random(5) * 4.0
     np.testing.assert_array_equal(resample(r, w, 5, seed=3), np.where(u < 1.0, 1.0, 2.0))

@@ -10,8 +10,10 @@ import pandas as pd
 import pytest
 
 from rewardrisk.envs.bandit import closed_form_objective
-from rewardrisk.envs.bandit_stochastic import stochastic_objective, stochastic_optimum
+from rewardrisk.envs.bandit_stochastic import stochastic_measures, stochastic_objective, stochastic_optimum
+from rewardrisk.errors import RewardRiskError
 from rewardrisk.experiments.store import reaches, summary
+from rewardrisk.risk.objectives import Custom, RCVaR
 from rewardrisk.rl import get_algorithm
 
 pytestmark = pytest.mark.filterwarnings("ignore::rewardrisk.errors.CoherenceWarning")  # lam > 1/2 on purpose
@@ -30,16 +32,29 @@ def draws(mu, seed=0):
 
 
 def by_hand(r, algo, level):
-    """The measure of equally weighted draws: Mean-RMAD, RCVaR (the mean of the lowest alpha N) and
-    Mean-Volatility."""
+    """The measure of equally weighted draws: Mean-RMAD, RCVaR (the mean of the lowest alpha of them),
+    Mean-Volatility, Mean-sqrt-volatility and Mean-sqrt-semi-volatility ((r - J)_- squared)."""
     if algo == "rmad-ppo":
         return r.mean() - level * np.abs(r - r.mean()).mean()
     if algo == "rcvar-ppo":
-        return np.sort(r)[: int(level * N)].mean()
+        return np.sort(r)[: int(level * len(r))].mean()
+    if algo == "mean-sqrt-volatility-ppo":
+        return r.mean() - level * r.std()
+    if algo == "mean-sqrt-semi-volatility-ppo":
+        return r.mean() - level * np.sqrt(np.mean(np.minimum(r - r.mean(), 0.0) ** 2))
     return r.mean() - level * r.var()
 
 
-@pytest.mark.parametrize("algo, level", [("rmad-ppo", 0.73), ("rcvar-ppo", 0.44), ("trvo", 2.0)])
+@pytest.mark.parametrize(
+    "algo, level",
+    [
+        ("rmad-ppo", 0.73),
+        ("rcvar-ppo", 0.44),
+        ("trvo", 2.0),
+        ("mean-sqrt-volatility-ppo", 0.8),
+        ("mean-sqrt-semi-volatility-ppo", 0.8),
+    ],
+)
 @pytest.mark.parametrize("mu", [0.3, 0.95])
 def test_the_stochastic_objective_is_the_monte_carlo_one(algo, level, mu):
     r = draws(mu)
@@ -49,6 +64,19 @@ def test_the_stochastic_objective_is_the_monte_carlo_one(algo, level, mu):
     errors = [by_hand(draws(mu, seed)[: N // 20], algo, level) for seed in range(1, 21)]
     tolerance = 4 * np.std(errors) / np.sqrt(20)
     assert float(stochastic_objective(mu, STD, objective)) == pytest.approx(expected, abs=tolerance)
+
+
+def test_rcvar_at_alpha_one_is_j_and_other_objectives_are_refused():
+    m = stochastic_measures(np.array([0.2, 0.7]), STD, alpha=1.0)
+    np.testing.assert_array_equal(m["rcvar"], m["J"])  # RCVaR_1 is the mean, exactly
+    assert "rcvar" not in stochastic_measures(0.2, STD)
+    assert float(stochastic_objective(0.2, STD, RCVaR(alpha=1.0))) == float(stochastic_measures(0.2, STD)["J"])
+    # the default noise floor is the bandit's 1e-5: RMAD -> sigma sqrt(2 / pi) as std -> 0
+    sigma = np.sqrt(2.0) * (0.8**2 + 1e-5)
+    assert float(stochastic_measures(0.2, 1e-7)["rmad"]) == pytest.approx(sigma * np.sqrt(2 / np.pi), abs=1e-6)
+    custom = Custom(measure_fn=lambda r, w: (r * w).sum())
+    with pytest.raises(RewardRiskError, match="^the bandit has no closed form for the objective 'custom'$"):
+        stochastic_objective(0.2, STD, custom)
 
 
 def test_the_stochastic_objective_tends_to_the_closed_form_as_the_noise_vanishes():
@@ -82,6 +110,17 @@ def test_mu_star_on_a_plateau_is_its_least_mean_action():
     best, value = stochastic_optimum(STD, objective)
     assert 1.0 + 5 * STD < best < 1.0 + 7 * STD
     assert value == pytest.approx(-10 * np.sqrt(2) * 1e-5 * np.sqrt(2 / np.pi), rel=1e-3)
+    # the least mean within 1e-9 of the best, 1.7694 (the coarse grid's least was 1.78; the fine grid
+    # reaches up to 1.80, every point of it from 1.7694 on within 1e-9)
+    assert best == pytest.approx(1.7694, abs=1e-4)
+
+
+def test_mu_star_at_the_kink_is_non_negative():
+    """RCVaR at alpha 0.75: the best mean is just right of the kink of |a| at 0 (mu* = 0.0002); the
+    objective is even in mu, so -0.0002 is as good, and the search keeps mu >= 0."""
+    best, value = stochastic_optimum(STD, RCVaR(alpha=0.75))
+    assert best == pytest.approx(0.0002, abs=1e-9)
+    assert value > float(stochastic_objective(0.0, STD, RCVaR(alpha=0.75)))
 
 
 def test_reaches_marks_the_optimum_the_run_trains_for():
@@ -105,3 +144,26 @@ def test_reaches_marks_the_optimum_the_run_trains_for():
         }
     )
     assert summary(frame).reaches.tolist() == ["yes (mu*)", "no"]
+
+
+def test_the_noise_floor_reaches_every_measure_and_mu_star():
+    """With the reward's floor sigma = sqrt(2)(x^2 + 0.5), every action's reward spreads: RMAD at the
+    std -> 0 limit is the closed form's, and mu* moves (Mean-RMAD at lam 1.2: from 0.581 to 0.629)."""
+    objective = get_algorithm("rmad-ppo").make_objective(1.2)
+    for a in (0.2, 0.7):
+        exact = float(closed_form_objective(a, objective, noise_floor=0.5))
+        assert float(stochastic_objective(a, 1e-6, objective, noise_floor=0.5)) == pytest.approx(exact, abs=1e-5)
+    default, _ = stochastic_optimum(STD, objective)
+    floored, value = stochastic_optimum(STD, objective, noise_floor=0.5)
+    assert (default, floored) == (pytest.approx(0.581, abs=0.001), pytest.approx(0.629, abs=0.001))
+    assert value == pytest.approx(float(stochastic_objective(floored, STD, objective, noise_floor=0.5)), abs=1e-12)
+
+
+def test_mu_star_beyond_the_clip_at_a_small_std():
+    """At std 0.001 and lam 30 the deterministic optimum is a = 0.985, but the policy's own noise there
+    costs more than it earns: its mu* is past the clip, 1.0052, where the plateau starts (about 1 + 5
+    std); the search reaches it because its grid runs to 1 + 8 std."""
+    objective = get_algorithm("rmad-ppo").make_objective(30.0)
+    best, value = stochastic_optimum(1e-3, objective)
+    assert best == pytest.approx(1.0052, abs=2e-4)
+    assert value > float(stochastic_objective(0.985, 1e-3, objective))

@@ -92,11 +92,10 @@ def stochastic_measures(mean_action, std, noise_floor: float = 1e-5, alpha=None)
 def stochastic_objective(mean_action, std, objective: o.Objective, noise_floor: float = 1e-5) -> np.ndarray:
     """The objective of the stochastic policy Normal(mean_action, std^2), exact up to the quadrature;
     `closed_form_objective` is its std -> 0 limit. Risk levels must be concrete numbers."""
+    if not isinstance(objective, CLOSED_FORMS):
+        raise RewardRiskError(f"the bandit has no closed form for the objective {objective.name!r}")
     level = {k: float(v) for k, v in objective.params.items()}
-    alpha = level.get("alpha") if isinstance(objective, o.RCVaR) else None
-    m = stochastic_measures(mean_action, std, noise_floor, alpha)
-    if isinstance(objective, o.Neutral):
-        return m["J"]
+    m = stochastic_measures(mean_action, std, noise_floor, level.get("alpha"))
     if isinstance(objective, o.MeanRMAD):
         return m["J"] - level["lam"] * m["rmad"]
     if isinstance(objective, o.RCVaR):
@@ -107,7 +106,10 @@ def stochastic_objective(mean_action, std, objective: o.Objective, noise_floor: 
         return m["J"] - level["beta"] * np.sqrt(m["volatility"])
     if isinstance(objective, o.MeanSqrtSemiVolatility):
         return m["J"] - level["beta"] * np.sqrt(m["semi_volatility"])
-    raise RewardRiskError(f"the bandit has no closed form for the objective {objective.name!r}")
+    return m["J"]  # risk-neutral
+
+
+CLOSED_FORMS = (o.Neutral, o.MeanRMAD, o.RCVaR, o.MeanVolatility, o.MeanSqrtVolatility, o.MeanSqrtSemiVolatility)
 
 
 PLATEAU = 1e-9  # values this close to the best count as the best: the least such mu is mu*

@@ -111,9 +111,9 @@ def resample(r, w, n: int, seed) -> np.ndarray:
     points. An entry of weight 0 (padding, the tail of an episode that did not terminate) is never
     drawn. Numpy, float64."""
     cumulative = np.cumsum(np.asarray(w, np.float64))
+    # u < 1 makes u C < C in floating point too, so the first i with cumulative[i] > u C exists
     draws = np.random.default_rng(seed).random(n) * cumulative[-1]
-    index = np.searchsorted(cumulative, draws, side="right")  # the first i with cumulative[i] > draw
-    return np.asarray(r, np.float64)[np.minimum(index, cumulative.size - 1)]
+    return np.asarray(r, np.float64)[np.searchsorted(cumulative, draws, side="right")]
 
 
 def long_format_sample(episode, step, reward, gamma, *, horizon=None, absorbing_reward=None):

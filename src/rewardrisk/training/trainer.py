@@ -145,8 +145,9 @@ class Trainer:
         )
 
     def target_objective(self, level):
-        """The objective at the run's target level: `objective` without RCVaR's curriculum."""
-        return self.algo.make_objective(level, offset=self.config.offset, line_search=self.config.rmad_line_search)
+        """The objective at the run's target level, RCVaR's curriculum aside; for its value, which
+        neither RCVaR's offset nor RMAD-TRPO's line search changes."""
+        return self.algo.make_objective(level)
 
     def weighted_sample(self, trans):
         """The batch's rewards and occupancy weights, absorbing tails included (docs/math.md §1.2).
