@@ -89,6 +89,9 @@ def stochastic_measures(mean_action, std, noise_floor: float = 1e-5, alpha=None)
     return out
 
 
+CLOSED_FORMS = (o.Neutral, o.MeanRMAD, o.RCVaR, o.MeanVolatility, o.MeanSqrtVolatility, o.MeanSqrtSemiVolatility)
+
+
 def stochastic_objective(mean_action, std, objective: o.Objective, noise_floor: float = 1e-5) -> np.ndarray:
     """The objective of the stochastic policy Normal(mean_action, std^2), exact up to the quadrature;
     `closed_form_objective` is its std -> 0 limit. Risk levels must be concrete numbers."""
@@ -107,9 +110,6 @@ def stochastic_objective(mean_action, std, objective: o.Objective, noise_floor: 
     if isinstance(objective, o.MeanSqrtSemiVolatility):
         return m["J"] - level["beta"] * np.sqrt(m["semi_volatility"])
     return m["J"]  # risk-neutral
-
-
-CLOSED_FORMS = (o.Neutral, o.MeanRMAD, o.RCVaR, o.MeanVolatility, o.MeanSqrtVolatility, o.MeanSqrtSemiVolatility)
 
 
 PLATEAU = 1e-9  # values this close to the best count as the best: the least such mu is mu*

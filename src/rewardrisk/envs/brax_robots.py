@@ -27,6 +27,7 @@ import contextlib
 import functools
 import io
 import warnings
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -97,6 +98,7 @@ class BraxRobot(FunctionalEnv):
     own `State` (physics, observation, reward components); `forward_velocity` is reported per step."""
 
     brax_name: str
+    reward_terms: Callable  # (healthy, forward, work, stall, at_limit) -> reward: `hopper_reward`, `walker_reward`
     horizon = HORIZON
     gamma = GAMMA
     absorbing_reward = 0.0  # a fall
@@ -137,7 +139,9 @@ class BraxRobot(FunctionalEnv):
         return pybullet_costs(received, physics.q[q_address], physics.qd[qd_address], low, high)
 
     def _reward(self, state, received):
-        raise NotImplementedError
+        """The robot's `reward_terms` of Brax's alive and progress and PyBullet's costs (docs/math.md §5)."""
+        metrics = state.metrics
+        return self.reward_terms(metrics["reward_healthy"], metrics["reward_forward"], *self.costs(state, received))
 
     def _observe(self, inner, params):
         return inner.obs
@@ -149,16 +153,10 @@ class BraxRobot(FunctionalEnv):
 class HopperBrax(BraxRobot):
     name = "hopper-brax"
     brax_name = "hopper"
-
-    def _reward(self, state, received):
-        metrics = state.metrics
-        return hopper_reward(metrics["reward_healthy"], metrics["reward_forward"], *self.costs(state, received))
+    reward_terms = staticmethod(hopper_reward)
 
 
 class WalkerBrax(BraxRobot):
     name = "walker-brax"
     brax_name = "walker2d"
-
-    def _reward(self, state, received):
-        metrics = state.metrics
-        return walker_reward(metrics["reward_healthy"], metrics["reward_forward"], *self.costs(state, received))
+    reward_terms = staticmethod(walker_reward)
