@@ -40,6 +40,8 @@ nav:
       - Environments: api/envs.md
       - Agent: api/agent.md
       - Training: api/training.md
+      - Evaluation: api/evaluation.md
+      - Compute: api/compute.md
       - rewardrisk.sb3: api/sb3.md
       - Command line: api/cli.md
   - The mathematics: math.md

@@ -32,7 +32,7 @@ from common import fmt_rate, machine, prepare, side_by_side, table  # noqa: E402
 
 from rewardrisk import envs  # noqa: E402
 from rewardrisk.rl.rollout import reset_envs, step_envs  # noqa: E402
-from rewardrisk.training import paper_config, train_runs  # noqa: E402
+from rewardrisk.training import paper_config, train  # noqa: E402
 
 BATCH, N_ENVS, SWEEP_RUNS = 8000, 16, 25
 
@@ -77,7 +77,7 @@ def host_rate(iterations: tuple[int, int]) -> dict:
     for n in iterations:
         config = paper_config("hopper", "rmad-ppo", total_steps=n * BATCH, batch_size=BATCH, n_envs=N_ENVS)
         t0 = time.perf_counter()
-        train_runs(config, [0.5], [0], progress=False)
+        train(config, [0.5], [0], progress=False)
         seconds.append(time.perf_counter() - t0)
     steps = (iterations[1] - iterations[0]) * BATCH
     return {"rate": steps / (seconds[1] - seconds[0]), "seconds": seconds, "iterations": list(iterations)}

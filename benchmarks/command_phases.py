@@ -18,7 +18,8 @@ import rewardrisk.cli as cli  # noqa: E402
 
 imported = time.perf_counter() - started
 
-from rewardrisk.experiments import report, runs, sweep, units  # noqa: E402
+from rewardrisk.evaluation import policies  # noqa: E402
+from rewardrisk.experiments import report, runs, sweep  # noqa: E402
 
 seconds: collections.Counter = collections.Counter()
 calls: collections.Counter = collections.Counter()
@@ -39,14 +40,12 @@ def timed(module, name: str, label: str) -> None:
     setattr(module, name, wrapper)
 
 
-timed(runs, "train", "training (train)")
-timed(units, "train_runs", "training (sweep)")
+timed(runs, "train", "training")
 timed(runs, "evaluate_runs", "evaluation")
-timed(units, "evaluate_runs", "evaluation")
-timed(runs, "run_evaluations", "  its episodes")
-timed(runs, "occupancy_samples", "  its occupancy samples")
-timed(runs, "measure_runs", "  its measures and intervals")
-timed(runs, "env_extras", "  the env's extras")
+timed(policies, "run_evaluations", "  its episodes")
+timed(policies, "occupancy_samples", "  its occupancy samples")
+timed(policies, "measure_runs", "  its measures and intervals")
+timed(policies, "env_extras", "  the env's extras")
 timed(sweep, "write_optimum", "optimum")
 timed(sweep, "write_family", "fixed-policy family")
 timed(report, "write_report", "figures and report")

@@ -46,15 +46,15 @@ def pin_to_one_core() -> int:
 
 
 def prepare(env: str, algo: str, n_runs: int, iterations: int, devices: int = 1, single=None, **overrides):
-    """Our program of `n_runs` runs x `iterations` iterations, compiled and run once, as train_runs
+    """Our program of `n_runs` runs x `iterations` iterations, compiled and run once, as `training.train`
     runs it (a single run's Adam flat, and the run trained unvmapped unless `single=False`; the runs
     cut into one block per device).
     Returns (run: a call that runs it once and waits, env steps it makes, compile seconds)."""
-    from rewardrisk.training.devices import split_runs
+    from rewardrisk.compute.devices import split_runs
     from rewardrisk.training.engines import chunk_function
 
     config = paper_config(env, algo, total_steps=10**9, **overrides)
-    trainer = Trainer(config, flat_optimizer=n_runs == 1)
+    trainer = Trainer(config, one_run=n_runs == 1)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(n_runs))
     levels = jnp.asarray(levels_for(env, algo, n_runs), jnp.float32)
     state = jax.jit(jax.vmap(trainer.init))(keys)
@@ -154,7 +154,7 @@ def sb3_kwargs(algo: str, env: str) -> dict:
             max_grad_norm=0.5,
             policy_kwargs=net,
         )
-    max_kl = paper_config(env, "trpo").optimiser.max_kl
+    max_kl = paper_config(env, "trpo").update.max_kl
     return dict(
         n_steps=batch,
         batch_size=64,

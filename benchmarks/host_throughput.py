@@ -9,7 +9,7 @@ For 1, 2 and 8 envs (sync; 8 also async, one subprocess per env):
   ours     rmad-ppo (lam 0.5) steps/s in steady state (after the first, compiling,
            iteration), rollout and update included; overhead = 1 - ours / raw;
            raw and ours are medians of 5 turns taken in one process (`steady_rates`);
-  e2e      wall seconds of `train_runs` for --steps steps, compilation included;
+  e2e      wall seconds of `train` for --steps steps, compilation included;
   sb3      SB3 PPO's wall seconds for the same steps on the same wrapped envs
            (DummyVecEnv, or SubprocVecEnv where ours is async), same settings:
            n_steps = batch / envs, minibatch 64, 10 epochs, Adam 3e-4, clip 0.2,
@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk import envs
-from rewardrisk.training import Trainer, paper_config, train_runs
+from rewardrisk.training import Trainer, paper_config, train
 
 SETTINGS = [(1, "sync"), (2, "sync"), (8, "sync"), (8, "async")]
 
@@ -84,7 +84,7 @@ def steady_rates(name, n_envs, mode, repeats=5, normalize_obs=False):
 
 def ours_e2e(name, n_envs, mode, steps):
     start = time.perf_counter()
-    train_runs(config_for(name, n_envs, mode, steps), [0.5], [0], progress=False)
+    train(config_for(name, n_envs, mode, steps), [0.5], [0], progress=False)
     return time.perf_counter() - start
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rewardrisk.training import paper_config, train_runs
+from rewardrisk.training import paper_config, train
 
 CHUNKS = 100
 
@@ -40,7 +40,7 @@ def measure(name, config, levels, seeds):
 
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as checkpoints:
-        result = train_runs(
+        result = train(
             config, levels, seeds, progress=True, chunks=CHUNKS, checkpoint_dir=checkpoints, on_chunk=on_chunk
         )
     wall = time.perf_counter() - start

@@ -24,7 +24,7 @@ from rewardrisk.training.engines import chunk_function
 
 def ms_per_iteration(runs: int, iterations: int, **ppo) -> float:
     config = paper_config("bandit", "rmad-ppo", total_steps=10**9)
-    config = config.replace(optimiser=dataclasses.replace(config.optimiser, **ppo))
+    config = config.replace(update=dataclasses.replace(config.update, **ppo))
     trainer = Trainer(config)
     state = jax.jit(jax.vmap(trainer.init))(jax.vmap(jax.random.PRNGKey)(jnp.arange(runs)))
     levels = jnp.full((runs,), 0.58, jnp.float32)

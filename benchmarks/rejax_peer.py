@@ -9,7 +9,7 @@ the paper presets keep 64), Adam 3e-4, clip 0.2, GAE 0.95, grad-norm 0.5, no
 entropy bonus, 2x64 tanh. rejax learns its log-std (ours is fixed at -2 for the
 bandit, as docs/math.md §6 says): one parameter more, the same networks. Both timed
 after compiling, in turns, median of 3: one run, and 25 seeds vmapped; ours on
-one device, and with 25 runs also on every core (`training.devices`).
+one device, and with 25 runs also on every core (`compute.devices`).
 
     ../.venv/bin/python rejax_peer.py --one-core [--steps 100000]
 

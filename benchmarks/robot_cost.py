@@ -1,6 +1,6 @@
 """Cost of a million training steps on the noisy robots at the paper's settings, on this machine.
 
-Each robot is trained through the real pipeline (`training.train_runs`: host rollouts and the
+Each robot is trained through the real pipeline (`training.train`: host rollouts and the
 jitted update, one run in one process, as one unit of a sweep) for two budgets; the
 difference of their wall times over the difference of their steps is the steady-state cost,
 free of start-up and compilation. docs/cluster.md plans the paper's full budgets from it.
@@ -15,7 +15,7 @@ import json
 import time
 from pathlib import Path
 
-from rewardrisk.training import paper_config, train_runs
+from rewardrisk.training import paper_config, train
 
 # the paper's batch and envs (docs/math.md §6): whole episodes of 500 steps per env
 ROBOTS = {"hopper": dict(batch_size=8000, n_envs=16), "walker": dict(batch_size=4000, n_envs=8)}
@@ -24,7 +24,7 @@ ROBOTS = {"hopper": dict(batch_size=8000, n_envs=16), "walker": dict(batch_size=
 def seconds(env: str, steps: int, **settings) -> float:
     config = paper_config(env, "rmad-ppo", total_steps=steps, **settings)
     start = time.perf_counter()
-    train_runs(config, [0.5], [0], progress=False)
+    train(config, [0.5], [0], progress=False)
     return time.perf_counter() - start
 
 

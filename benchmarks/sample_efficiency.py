@@ -33,14 +33,14 @@ def curve(algo: str, steps: int, every: int, seeds: int, devices: int = 1) -> di
     import jax.numpy as jnp
     import numpy as np
 
+    from rewardrisk.compute.devices import join_runs, split_runs
     from rewardrisk.errors import quiet_coherence
     from rewardrisk.evaluation.optimum import exact_optimum
     from rewardrisk.training import PAPER_LEVELS, Trainer, paper_config
-    from rewardrisk.training.devices import join_runs, split_runs
 
     t0 = time.perf_counter()
     trainer = Trainer(paper_config("bandit", algo, total_steps=steps))
-    levels = PAPER_LEVELS["bandit"][trainer.algo.risk_param]
+    levels = PAPER_LEVELS["bandit"][trainer.algorithm.risk_param]
     run_levels = jnp.asarray(np.repeat(levels, seeds), jnp.float32)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(np.tile(np.arange(seeds), len(levels))))
     per_chunk = max(every // trainer.batch_size, 1)
@@ -50,9 +50,9 @@ def curve(algo: str, steps: int, every: int, seeds: int, devices: int = 1) -> di
     mean_action = jax.jit(jax.vmap(lambda p: trainer.policy.mode(trainer.policy.distribution(p, obs))[0]))
     with quiet_coherence():
         optimum = [exact_optimum("bandit", algo, lv)["exact_value"] for lv in levels]
-        objectives = [trainer.algo.make_objective(lv) for lv in levels]
+        objectives = [trainer.algorithm.make_objective(lv) for lv in levels]
     n_runs = len(levels) * seeds
-    placed = jax.local_devices()[:devices]  # one block of runs per device, as train_runs does
+    placed = jax.local_devices()[:devices]  # one block of runs per device, as training.train does
     blocks = [jax.device_put(b, d) for b, d in zip(split_runs((state, run_levels), len(placed)), placed)]
     done, history = 0, []
     while done < trainer.n_iterations:

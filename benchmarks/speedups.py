@@ -16,7 +16,7 @@
    with the cache (`--force` retrains), and finished (read back).
 5. One compile for every device: a first two-device `rewardrisk train` (4 runs,
    8,000 steps, empty compile caches) with each program's second device copy
-   loaded from the first one's compile (`training.devices.share_cpu_executables`,
+   loaded from the first one's compile (`compute.devices.share_cpu_executables`,
    as the CLI runs) against each device compiling its own copy (the same command
    with that function turned into a no-op). `--only make-run`: the same for `make
    run`'s `rewardrisk reproduce bandit --quick`.
@@ -47,7 +47,7 @@ def trpo_cost(repeats: int) -> tuple[list, dict]:
     for n_runs, iterations in ((1, 100), (25, 20)):
         programs = {algo: prepare("bandit", algo, n_runs, iterations) for algo in PPO_FAMILY + TRPO_FAMILY}
         for algo in TRPO_FAMILY:
-            every_sample = dataclasses.replace(paper_config("bandit", algo).optimiser, fvp_subsample=1)
+            every_sample = dataclasses.replace(paper_config("bandit", algo).update, fvp_subsample=1)
             programs[f"{algo}, all samples"] = prepare("bandit", algo, n_runs, iterations, trpo=every_sample)
         timed = side_by_side(programs, repeats)
         results[n_runs] = timed
@@ -97,8 +97,9 @@ def evaluation_devices(cores: int, repeats: int) -> tuple[list, dict]:
     import numpy as np
 
     from rewardrisk.errors import quiet_coherence
+    from rewardrisk.evaluation import evaluate as evaluate_policies
     from rewardrisk.experiments.config import load_config
-    from rewardrisk.experiments.runs import evaluate_runs
+    from rewardrisk.rl.trained import TrainedPolicy
     from rewardrisk.training import Trainer
 
     config = load_config("bandit", "quick")
@@ -114,17 +115,9 @@ def evaluation_devices(cores: int, repeats: int) -> tuple[list, dict]:
         os.environ["REWARDRISK_DEVICES"] = str(devices)
         t0 = time.perf_counter()
         with quiet_coherence():
-            evaluate_runs(
-                group.config,
-                params,
-                levels,
-                seeds,
-                episodes=ev.episodes,
-                alphas=ev.alphas,
-                histogram_samples=ev.histogram_samples,
-                n_bootstrap=ev.bootstrap,
-                env=trainer.env,
-            )
+            objectives = [trainer.algorithm.make_objective(float(level)) for level in levels]
+            policies = TrainedPolicy.of(trainer.env, trainer.policy, jax.tree.map(np.asarray, params))
+            evaluate_policies(policies, trainer.env, objectives, trainer.gamma, levels=levels, seeds=seeds, settings=ev)
         return time.perf_counter() - t0
 
     for devices in walls:  # warm-up: each block shape compiles once
@@ -161,7 +154,7 @@ def second_train(repeats: int) -> tuple[list, dict]:
 
 
 CLI = "import sys; from rewardrisk.cli import run; sys.argv[0] = 'rewardrisk'; run()"  # the script's entry point
-APART = "import rewardrisk.training.devices as d; d.share_cpu_executables = lambda: False; " + CLI
+APART = "import rewardrisk.compute.devices as d; d.share_cpu_executables = lambda: False; " + CLI
 
 
 FIRST_TRAIN = ["train", "--env", "bandit", "--algo", "rmad-ppo", "--lam", "0.58", "--seeds", "4", "--steps", "8000"]

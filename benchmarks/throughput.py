@@ -6,7 +6,7 @@ Tables (markdown, also written to OUT/throughput-ENV.md and .json):
   1. env steps/s including updates: our ppo, rmad-ppo, rcvar-ppo, trpo, rmad-trpo,
      trvo (1 run, and 25 vmapped runs) against SB3 PPO and sb3-contrib TRPO (1 run;
      25 SB3 runs extrapolated linearly: 25 sequential runs take 25x as long);
-  2. risk overhead: each risk-averse algorithm's rate over its optimiser's (1 and 25 runs);
+  2. risk overhead: each risk-averse algorithm's rate over its policy update's (1 and 25 runs);
   3. scaling: our rate as vmapped runs grow (1, 5, 25, 125) and as parallel envs grow.
 Each figure is the median of 3 timed repeats (min-max in brackets).
 """
@@ -97,7 +97,7 @@ def report(res) -> str:
             [algo, base]
             + [f"{res['ours'][f'{algo}/{n}']['rate'] / res['ours'][f'{base}/{n}']['rate']:.3f}" for n in (1, 25)]
         )
-    t2 = table(["algorithm", "optimiser", "rate ratio, 1 run", "rate ratio, 25 runs"], over)
+    t2 = table(["algorithm", "update", "rate ratio, 1 run", "rate ratio, 25 runs"], over)
     t3 = table(
         ["vmapped runs", "steps/s (all runs)", "per run"],
         [[n, fmt_rate(r), f"{r['rate'] / int(n):,.0f}"] for n, r in res["scaling_runs"].items()],

@@ -9,7 +9,7 @@ figures can be reproduced: other layouts of PPO's update, side by side with ours
   both (a timing probe: its Adam state restarts every update, the work per step is the same);
 - `block-diagonal`: one matmul per layer for both networks, the hidden weights placed in
   one block-diagonal matrix;
-- `vmapped`: a single run vmapped over a leading axis of one, as train_runs ran it before it
+- `vmapped`: a single run vmapped over a leading axis of one, as `training.train` ran it before it
   trained a lone run unvmapped (`training.engines.chunk_function`);
 - `bias-reduces`: a single run's update traced with its bias gradients as reduces over the
   minibatch, as before it took `rl.networks.bias_gradients_as_products`;

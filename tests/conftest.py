@@ -44,7 +44,7 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 # one is used unless a test asks for more (the second device's copy of a program loaded from the
 # cache the first one's compile filled, as the CLI's are: `share_cpu_executables`).
 jax.config.update("jax_num_cpu_devices", 2)
-from rewardrisk.training.devices import share_cpu_executables  # noqa: E402  (after the cache's settings)
+from rewardrisk.compute.devices import share_cpu_executables  # noqa: E402  (after the cache's settings)
 
 share_cpu_executables()
 os.environ["REWARDRISK_DEVICES"] = "1"
@@ -84,7 +84,7 @@ def pytest_sessionfinish(session, exitstatus):
         import shutil
 
         shutil.rmtree(_CACHE, ignore_errors=True)
-        shutil.rmtree(_CACHE + "-programs", ignore_errors=True)  # rewardrisk.training.programs' lowered programs
+        shutil.rmtree(_CACHE + "-programs", ignore_errors=True)  # rewardrisk.compute.programs' lowered programs
         shutil.rmtree(_CACHE + "-tiny", ignore_errors=True)
 
 

@@ -154,7 +154,7 @@ def test_line_search_rejects_when_nothing_improves():
 
 def test_rmad_trpo_channels_direction_and_line_search_by_hand():
     algo = get_algorithm("rmad-trpo")
-    assert algo.n_channels == 2 and algo.optimiser == "trpo"
+    assert algo.n_channels == 2 and algo.update == "trpo"
     obj = algo.make_objective(0.5)
     assert obj.two_channels and obj.n_channels == 2
     r = jnp.array([1.0, 4.0])
@@ -250,9 +250,9 @@ def test_single_channel_algorithms_use_the_transformed_reward():
 
 def test_the_algorithm_table_is_every_objective_times_every_optimiser():
     from rewardrisk.risk.objectives import OBJECTIVES
-    from rewardrisk.rl import OPTIMISERS
+    from rewardrisk.rl import UPDATES
 
-    assert len(ALGORITHMS) == len(OBJECTIVES) * len(OPTIMISERS)
+    assert len(ALGORITHMS) == len(OBJECTIVES) * len(UPDATES)
     assert list(ALGORITHMS)[:8] == [
         "ppo",
         "trpo",
@@ -264,7 +264,7 @@ def test_the_algorithm_table_is_every_objective_times_every_optimiser():
         "mvpi-ppo",
     ]
     semi = ALGORITHMS["mean-sqrt-semi-volatility-trpo"]
-    assert (semi.optimiser, semi.risk_param, type(semi.make_objective(0.3)).__name__) == (
+    assert (semi.update, semi.risk_param, type(semi.make_objective(0.3)).__name__) == (
         "trpo",
         "beta",
         "MeanSqrtSemiVolatility",
@@ -280,8 +280,8 @@ def test_custom_algorithm_takes_any_level_and_objective():
     np.testing.assert_allclose(algo.check_levels([-3.0, 7.0]), [-3.0, 7.0])
     obj = algo.make_objective(2.0)
     np.testing.assert_allclose(obj.value(jnp.array([1.0, 3.0]), jnp.ones(2)), 0.0)
-    assert algo.optimiser == "ppo" and custom_algorithm("trpo", lambda level: o.Neutral()).optimiser == "trpo"
-    with pytest.raises(RewardRiskError, match="^unknown optimiser 'sgd'; valid: ppo, trpo$"):
+    assert algo.update == "ppo" and custom_algorithm("trpo", lambda level: o.Neutral()).update == "trpo"
+    with pytest.raises(RewardRiskError, match="^unknown policy update 'sgd'; valid: ppo, trpo$"):
         custom_algorithm("sgd", lambda level: o.Neutral())
 
 

@@ -2,7 +2,8 @@
 
 Layers, bottom to top (a module may import its own layer and the ones below):
 
-    errors, io, interrupts  <  risk  <  envs  <  rl  <  training  <  evaluation  <  experiments, agent, sb3  <  cli
+    errors, io, interrupts  <  compute  <  risk  <  envs  <  rl  <  evaluation  <  training
+        <  experiments, agent, sb3  <  cli
 
 Imports of rewardrisk modules sit at the top of a module; only the `cli` package imports a
 command's layer inside the command, so that `rewardrisk --help` and `measure`
@@ -24,17 +25,18 @@ LAYERS = {
     "errors": 0,
     "io": 0,
     "interrupts": 0,
-    "risk": 1,
-    "envs": 2,
-    "rl": 3,
-    "training": 4,
+    "compute": 1,
+    "risk": 2,
+    "envs": 3,
+    "rl": 4,
     "evaluation": 5,
-    "experiments": 6,
-    "agent": 6,
-    "sb3": 6,
-    "cli": 7,
-    "__main__": 8,
-    "__init__": 8,
+    "training": 6,
+    "experiments": 7,
+    "agent": 7,
+    "sb3": 7,
+    "cli": 8,
+    "__main__": 9,
+    "__init__": 9,
 }
 
 
@@ -90,7 +92,7 @@ def graph():
 def test_every_module_belongs_to_a_layer():
     unplaced = [m for m in graph() if (m.split(".")[1] if "." in m else "__init__") not in LAYERS]
     assert not unplaced, unplaced
-    assert len([m for m in graph() if m.count(".") == 1]) <= 13, "the top level shows the layers, not modules"
+    assert len([m for m in graph() if m.count(".") == 1]) <= 14, "the top level shows the layers, not modules"
 
 
 def test_imports_never_run_up_the_layers():

@@ -225,12 +225,13 @@ def test_a_vmapped_sweep_of_two_levels_and_two_seeds_trains_end_to_end():
     result = train(
         paper_config("hopper-brax", "rmad-ppo", **SWEEP_CONFIG), [0.0, 0.5], [0, 1], progress=False, chunks=1
     )
-    assert result.metrics["J"].shape == (2, 2, 2) and np.isfinite(result.metrics["objective"]).all()
-    assert np.all(result.metrics["env_steps"][..., -1] == 2000)
-    assert not np.allclose(result.metrics["J"][:, 0], result.metrics["J"][:, 1])  # the seeds differ
-    lam0, lam5 = result.metrics["objective"][0], result.metrics["objective"][1]
-    np.testing.assert_allclose(lam0, result.metrics["J"][0], rtol=1e-6)  # lam 0: the objective is J
-    np.testing.assert_allclose(lam5, result.metrics["J"][1] - 0.5 * result.metrics["rmad"][1], rtol=1e-5)
+    grid = result.grid_metrics()
+    assert grid["J"].shape == (2, 2, 2) and np.isfinite(grid["objective"]).all()
+    assert np.all(grid["env_steps"][..., -1] == 2000)
+    assert not np.allclose(grid["J"][:, 0], grid["J"][:, 1])  # the seeds differ
+    lam0, lam5 = grid["objective"][0], grid["objective"][1]
+    np.testing.assert_allclose(lam0, grid["J"][0], rtol=1e-6)  # lam 0: the objective is J
+    np.testing.assert_allclose(lam5, grid["J"][1] - 0.5 * grid["rmad"][1], rtol=1e-5)
 
 
 @pytest.mark.slow
@@ -279,8 +280,8 @@ def test_bundled_brax_configs_carry_the_papers_settings():
         True,
     )  # variance 1, trainable
     assert (
-        h.config.optimiser.max_kl == 0.005
-        and h.config.optimiser.vf_iters == 10
+        h.config.update.max_kl == 0.005
+        and h.config.update.vf_iters == 10
         and h.config.env_kwargs == {"backend": "positional"}
     )
     trainer = Trainer(h.config)
@@ -293,9 +294,7 @@ def test_bundled_brax_configs_carry_the_papers_settings():
         -1.0,
         False,
     )  # fixed std, variance e^-2
-    assert (
-        w.config.optimiser.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
-    )
+    assert w.config.update.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
     quick = load_config("hopper-brax", "quick")
     assert quick.seeds == (0, 1) and {g.algo: g.levels for g in quick.algorithms} == {
         g.algo: g.levels for g in hopper.values()

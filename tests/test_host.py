@@ -29,7 +29,7 @@ from rewardrisk.evaluation.episodes import occupancy_samples
 from rewardrisk.evaluation.host import host_episodes
 from rewardrisk.rl.host_rollout import HostRollout, init_obs_norm, normalise_obs, update_obs_norm
 from rewardrisk.rl.rollout import Segment, rollout
-from rewardrisk.training import TrainConfig, Trainer, train_runs
+from rewardrisk.training import TrainConfig, Trainer, train
 
 
 class Recorder(gymnasium.Env):
@@ -384,7 +384,8 @@ def test_cli_trains_gymnasium_ids_end_to_end(capsys, tmp_path, env_id, algo, lev
     assert {p.name for p in (tmp_path / "policies").iterdir()} == {f"{algo}_level{float(level):g}_seed0.npz"}
     from rewardrisk.training import checkpoint
 
-    *_, norm = checkpoint.load_policy_and_norm(next((tmp_path / "policies").iterdir()))
+    *_, trained = checkpoint.load_policy(next((tmp_path / "policies").iterdir()))
+    norm = trained.obs_norm
     assert norm is not None and norm.n_seen > 2000  # the statistics saw every observation
 
 
@@ -443,20 +444,21 @@ def test_agent_learns_saves_and_loads_with_identical_actions(tmp_path):
     agent = rewardrisk.Agent(
         "rmad-ppo", "gym:Pendulum-v1", lam=0.5, seed=0, batch_size=400, n_envs=2, normalize_obs=True, learning_rate=1e-3
     )
-    assert agent.config.optimiser.learning_rate == 1e-3 and agent.config.normalize_obs
+    assert agent.config.update.learning_rate == 1e-3 and agent.config.normalize_obs
     agent.learn(800, progress=False)
     assert agent.num_timesteps == 800 and agent.obs_norm.n_seen > 800
     obs = np.random.default_rng(0).normal(size=(16, agent.env.observation_size))
     path = agent.save(tmp_path / "agent.npz")
     loaded = rewardrisk.Agent.load(path)
-    assert loaded.config == agent.config  # the optimiser's settings too
+    assert loaded.config == agent.config  # the policy update's settings too
     assert np.array_equal(agent.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     assert np.array_equal(agent.predict(obs[0], deterministic=True)[0], loaded.predict(obs[0], deterministic=True)[0])
     assert np.all(np.abs(agent.predict(obs)[0]) <= 2.0)  # samples too, clipped to Pendulum's bounds
     evaluation = loaded.evaluate(episodes=3)
-    assert {"expected_reward", "rmad", "rcvar", "objective", "return_mean", "ci"} <= set(evaluation)
+    assert {"J", "rmad", "rcvar", "objective", "objective_ci", "return_mean", "measures"} <= set(evaluation)
+    assert evaluation["episodes"] == 3 and evaluation["termination_rate"] == 0.0  # Pendulum runs to its limit
     lam = 0.5
-    assert evaluation["objective"] == pytest.approx(evaluation["expected_reward"] - lam * evaluation["rmad"], rel=1e-5)
+    assert evaluation["objective"] == pytest.approx(evaluation["J"] - lam * evaluation["rmad"], rel=1e-5)
     loaded.learn(400, progress=False)  # continues
     assert loaded.num_timesteps == 1200 and len(loaded.metrics["J"]) == 1
 
@@ -470,8 +472,14 @@ def test_agent_on_a_bundled_env_uses_the_compiled_path_and_a_users_env_needs_pas
     user = rewardrisk.Agent("ppo", BanditTwin, horizon=1, batch_size=32, n_envs=4)
     user.learn(64, progress=False)
     user.save(tmp_path / "user.npz")
-    with pytest.raises(RewardRiskError, match="pass it"):
-        rewardrisk.Agent.load(tmp_path / "user.npz")
+    alone = rewardrisk.Agent.load(tmp_path / "user.npz")  # a constructor has no spec: it predicts without it
+    for obs in (np.zeros(1), np.zeros(2), np.zeros((3, 1))):  # the env's own, the policy's, a batch
+        expected = user.predict(obs, deterministic=True)[0]
+        np.testing.assert_array_equal(alone.predict(obs, deterministic=True)[0], expected)
+    assert alone.env is None and alone.predict(np.zeros(1))[1] == 1  # the step count, as with its env
+    for needs_env in (lambda: alone.learn(64, progress=False), lambda: alone.evaluate(episodes=2)):
+        with pytest.raises(RewardRiskError, match=r"pass it to learn or evaluate: Agent.load\(path, env=...\)"):
+            needs_env()
     back = rewardrisk.Agent.load(tmp_path / "user.npz", env=BanditTwin)
     assert np.array_equal(
         back.predict(np.zeros(2), deterministic=True)[0], user.predict(np.zeros(2), deterministic=True)[0]
@@ -704,13 +712,13 @@ def test_env_kwargs_reach_the_env():
 
 def test_host_training_resumes_from_its_checkpoint(tmp_path):
     config = TrainConfig(env="gym:CartPole-v1", algo="ppo", total_steps=1200, batch_size=200, n_envs=2)
-    full = train_runs(config, [], [0], progress=False, chunks=3)
-    first = train_runs(config.replace(total_steps=400), [], [0], progress=False, chunks=1, checkpoint_dir=tmp_path)
+    full = train(config, None, [0], progress=False, chunks=3)
+    first = train(config.replace(total_steps=400), None, [0], progress=False, chunks=1, checkpoint_dir=tmp_path)
     assert first.metrics["J"].shape == (1, 2)
     # a checkpoint of another training is refused; the same one resumes and keeps its history
     with pytest.raises(RewardRiskError, match="another training"):
-        train_runs(config, [], [0], progress=False, chunks=3, checkpoint_dir=tmp_path)
-    again = train_runs(config.replace(total_steps=400), [], [0], progress=False, chunks=1, checkpoint_dir=tmp_path)
+        train(config, None, [0], progress=False, chunks=3, checkpoint_dir=tmp_path)
+    again = train(config.replace(total_steps=400), None, [0], progress=False, chunks=1, checkpoint_dir=tmp_path)
     assert np.array_equal(again.metrics["J"], first.metrics["J"])  # read back, not retrained
     assert full.metrics["J"].shape == (1, 6)
 
@@ -767,9 +775,7 @@ def test_bundled_robot_configs_carry_the_papers_settings():
         0.0,
         True,
     )
-    assert (
-        h.config.optimiser.max_kl == 0.005 and h.config.optimiser.vf_iters == 10 and h.config.curriculum_scale == 200.0
-    )
+    assert h.config.update.max_kl == 0.005 and h.config.update.vf_iters == 10 and h.config.curriculum_scale == 200.0
     walker = {g.algo: g for g in load_config("walker").algorithms}
     w = walker["rmad-trpo"]
     assert (w.config.total_steps, w.config.batch_size, w.config.log_std_init, w.config.trainable_std) == (
@@ -778,9 +784,7 @@ def test_bundled_robot_configs_carry_the_papers_settings():
         -1.0,
         False,
     )  # fixed std, variance e^-2
-    assert (
-        w.config.optimiser.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
-    )
+    assert w.config.update.max_kl == 0.01 and walker["rcvar-ppo"].levels == (0.6,) and walker["trvo"].levels == (0.5,)
     quick = {g.algo: g for g in load_config("hopper", "quick").algorithms}
     assert quick["rcvar-ppo"].levels == (0.2,) and quick["rmad-ppo"].levels == (0.5,)
     assert quick["ppo"].config.total_steps == 200_000

@@ -1,4 +1,4 @@
-"""Lowered programs kept on disk (`rewardrisk.training.programs`): a program is traced once per key and
+"""Lowered programs kept on disk (`rewardrisk.compute.programs`): a program is traced once per key and
 argument signature, read back bit for bit the same, and never kept for what is not plain data."""
 
 import dataclasses
@@ -10,7 +10,9 @@ import pytest
 from test_trading import minute_csv
 
 from rewardrisk import envs
-from rewardrisk.training import Trainer, paper_config, programs
+from rewardrisk.compute import programs
+from rewardrisk.training import Trainer, paper_config
+from rewardrisk.training.engines import program_key
 
 
 @pytest.fixture
@@ -108,10 +110,10 @@ def test_a_trainer_is_keyed_by_its_data_and_a_given_algorithm_is_not_kept(kept):
     from rewardrisk.training.engines import CompiledRuns
 
     config = paper_config("bandit", "rmad-ppo", total_steps=800, batch_size=400)
-    assert Trainer(config).program_key == Trainer(config).program_key
-    assert Trainer(config).program_key != Trainer(config.with_overrides({"ppo": {"learning_rate": 1e-4}})).program_key
-    assert Trainer(config).program_key != Trainer(config, flat_optimizer=True).program_key
-    assert Trainer(config, algorithm=get_algorithm("rmad-ppo")).program_key is None
+    assert program_key(Trainer(config)) == program_key(Trainer(config))
+    assert program_key(Trainer(config)) != program_key(Trainer(config.with_overrides({"ppo": {"learning_rate": 1e-4}})))
+    assert program_key(Trainer(config)) != program_key(Trainer(config, one_run=True))
+    assert program_key(Trainer(config, algorithm=get_algorithm("rmad-ppo"))) is None
     engine = CompiledRuns(Trainer(config), 1)
     state = engine.init(np.arange(2))
     levels = jnp.asarray([0.1, 0.4], jnp.float32)

@@ -5,7 +5,7 @@ of numpy), never by the code under test.
 
 The policies below are one-parameter (or one-table) doubles whose log-probabilities,
 entropies and KLs have closed forms, so each number can be checked on paper; the
-optimisers under test are the library's own.
+policy updates under test are the library's own.
 """
 
 import dataclasses
@@ -27,6 +27,7 @@ from rewardrisk.rl.ppo import Batch, PPOConfig, make_optimizer, ppo_loss, ppo_up
 from rewardrisk.rl.rollout import reset_envs, rollout
 from rewardrisk.rl.trpo import TRPOConfig, fisher_indices, fit_critic, make_critic_optimizer, trpo_policy_step
 from rewardrisk.training import Trainer, paper_config
+from rewardrisk.training.engines import program_key
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -788,9 +789,11 @@ def test_the_policy_follows_the_action_space_and_the_configs_gaussian_settings()
     from rewardrisk.training.trainer import make_policy
 
     config = TrainConfig(env="bandit", algo="ppo", log_std_init=-0.5, trainable_std=False, mean_bias=0.25)
-    assert make_policy(envs.make("bandit"), config) == GaussianPolicy(1, -0.5, False, 0.25)
-    assert make_policy(envs.make("point-reacher"), TrainConfig(env="point-reacher", algo="ppo")) == GaussianPolicy(1)
-    assert make_policy(envs.make("bridge"), TrainConfig(env="bridge", algo="ppo")) == CategoricalPolicy(4)
+    assert make_policy(envs.make("bandit").action_space, config) == GaussianPolicy(1, -0.5, False, 0.25)
+    assert make_policy(
+        envs.make("point-reacher").action_space, TrainConfig(env="point-reacher", algo="ppo")
+    ) == GaussianPolicy(1)
+    assert make_policy(envs.make("bridge").action_space, TrainConfig(env="bridge", algo="ppo")) == CategoricalPolicy(4)
 
 
 def test_trainer_sizes_its_batch_gamma_and_iterations_from_the_config():
@@ -804,13 +807,13 @@ def test_trainer_sizes_its_batch_gamma_and_iterations_from_the_config():
     reacher = Trainer(TrainConfig(env="point-reacher", algo="trpo", batch_size=1000, total_steps=5000))
     horizon = reacher.env.horizon
     assert reacher.n_envs == (1000 // horizon if 1000 % horizon == 0 else 8) and reacher.n_iterations == 5
-    assert isinstance(reacher.optimiser.config, TRPOConfig) and isinstance(bandit.optimiser.config, PPOConfig)
+    assert isinstance(reacher.policy_update.config, TRPOConfig) and isinstance(bandit.policy_update.config, PPOConfig)
     # PPO's learning rate reaches 0 after exactly n_iterations updates of its minibatches (one here)
-    assert bandit.optimiser.n_updates == 10 and bandit.optimiser.batch_size == 9
+    assert bandit.policy_update.n_updates == 10 and bandit.policy_update.batch_size == 9
     from rewardrisk.rl import get_algorithm
 
-    given = TrainConfig(env="bandit", algo="trpo", optimiser=TRPOConfig())  # valid for its own algo
-    with pytest.raises(RewardRiskError, match="optimiser: ppo takes PPOConfig settings, got TRPOConfig"):
+    given = TrainConfig(env="bandit", algo="trpo", update=TRPOConfig())  # valid for its own algo
+    with pytest.raises(RewardRiskError, match="^update: ppo takes PPOConfig settings, got TRPOConfig"):
         Trainer(given, algorithm=get_algorithm("ppo"))
 
 
@@ -825,9 +828,11 @@ def test_a_single_runs_ppo_update_sums_its_bias_gradients_as_products():
     ones_products = re.compile(r"dot_general[^\n]*tensor<64x1xf32>\) -> tensor<64x1xf32>")
     found = {}
     for flat in (False, True):
-        trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), flat_optimizer=flat)
+        trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), one_run=flat)
         state = trainer.init(jax.random.PRNGKey(0))
-        update = functools.partial(trainer.optimiser.update, state.opt_state, state.policy_params, state.critic_params)
+        update = functools.partial(
+            trainer.policy_update.update, state.opt_state, state.policy_params, state.critic_params
+        )
         text = jax.jit(update).lower(batch, jax.random.PRNGKey(1)).as_text()
         found[flat] = len(bias_sums.findall(text)), len(ones_products.findall(text))
     # two hidden layers in each network; both heads' weight gradients are [64, 1] products in either
@@ -840,9 +845,9 @@ def test_trainer_keeps_its_programs_on_disk_and_its_adam_per_array_unless_told()
 
     config = TrainConfig(env="bandit", algo="ppo", batch_size=8, total_steps=8)
     trainer = Trainer(config)
-    assert trainer.optimiser.flat is False and trainer.program_key is not None
-    assert Trainer(config, flat_optimizer=True).optimiser.flat is True
-    assert Trainer(config, algorithm=get_algorithm("ppo")).program_key is None  # code given as an object
+    assert trainer.policy_update.one_run is False and program_key(trainer) is not None
+    assert Trainer(config, one_run=True).policy_update.one_run is True
+    assert program_key(Trainer(config, algorithm=get_algorithm("ppo"))) is None  # code given as an object
 
 
 def test_trainer_init_draws_each_network_from_its_own_key():
@@ -854,16 +859,16 @@ def test_trainer_init_draws_each_network_from_its_own_key():
     state = trainer.init(key)
     k_pi, k_v, _, k_next = jax.random.split(key, 4)
     expected_pi = trainer.policy.init(k_pi, trainer.env.observation_size)
-    expected_vf = init_critic(k_v, trainer.env.observation_size, trainer.algo.n_channels)
+    expected_vf = init_critic(k_v, trainer.env.observation_size, trainer.algorithm.n_channels)
     jax.tree.map(np.testing.assert_array_equal, state.policy_params, expected_pi)
     jax.tree.map(np.testing.assert_array_equal, state.critic_params, expected_vf)
-    assert state.critic_params[-1]["w"].shape[-1] == trainer.algo.n_channels
+    assert state.critic_params[-1]["w"].shape[-1] == trainer.algorithm.n_channels
     np.testing.assert_array_equal(np.asarray(state.key), np.asarray(k_next))
     assert int(state.iteration) == 0 and state.iteration.dtype == jnp.int32 and state.iteration.shape == ()
     jax.tree.map(
         np.testing.assert_array_equal,
         jax.tree.leaves(state.opt_state),
-        jax.tree.leaves(trainer.optimiser.init(expected_pi, expected_vf)),
+        jax.tree.leaves(trainer.policy_update.init(expected_pi, expected_vf)),
     )
 
 
@@ -898,7 +903,7 @@ def test_clipped_adam_is_optaxs_clip_then_adam_with_its_state():
     float32 updates under x64, whatever the rate's type."""
     import optax
 
-    from rewardrisk.rl.optimisers import clipped_adam
+    from rewardrisk.rl.updates import clipped_adam
 
     params = {"w": jnp.zeros((3, 2), jnp.float32), "b": [jnp.zeros(4, jnp.float32), jnp.zeros(1, jnp.float32)]}
     schedule = optax.linear_schedule(0.1, 0.0, 10)
@@ -936,12 +941,12 @@ def _tiny_trainer(algo, **extra):
         if "ppo" in algo
         else TRPOConfig(vf_iters=1, minibatch_size=8, fvp_subsample=2)  # the Fisher products on 4 drawn states
     )
-    return Trainer(TrainConfig(env="bandit", algo=algo, batch_size=8, total_steps=16, optimiser=settings, **extra))
+    return Trainer(TrainConfig(env="bandit", algo=algo, batch_size=8, total_steps=16, update=settings, **extra))
 
 
 @pytest.mark.parametrize("algo, level", [("rmad-ppo", 0.3), ("rcvar-trpo", 0.4)])
-def test_trainer_update_steps_the_optimiser_on_the_batch_its_statistics_make(x32, algo, level):
-    """update = occupancy weights -> the objective's statistics -> GAE -> the optimiser's step on the
+def test_trainer_update_steps_the_policy_update_on_the_batch_its_statistics_make(x32, algo, level):
+    """update = occupancy weights -> the objective's statistics -> GAE -> the policy update's step on the
     flattened batch, with the iteration's metrics the measures of that weighted sample."""
     from rewardrisk.risk import measures as m
     from rewardrisk.rl.ppo import ppo_update as ppo_step
@@ -967,11 +972,11 @@ def test_trainer_update_steps_the_optimiser_on_the_batch_its_statistics_make(x32
         advantages=adv.reshape(8, -1),
         targets=targets.reshape(8, -1),
     )
-    cfg = trainer.optimiser.config
+    cfg = trainer.policy_update.config
     if algo == "rmad-ppo":
         params = {"policy": state.policy_params, "critic": state.critic_params}
         params, opt_state, info = ppo_step(
-            params, state.opt_state, trainer.optimiser._adam(), trainer.policy, batch, key, cfg
+            params, state.opt_state, trainer.policy_update._adam(), trainer.policy, batch, key, cfg
         )
         pi, vf = params["policy"], params["critic"]
     else:
@@ -979,7 +984,7 @@ def test_trainer_update_steps_the_optimiser_on_the_batch_its_statistics_make(x32
         line_search = lambda ratio, advantages: objective.surrogate(ratio, advantages, stats)  # noqa: E731
         pi, info = trpo_policy_step(trainer.policy, state.policy_params, batch, cfg, line_search, k_fisher)
         vf, opt_state, info["value_loss"] = fit_critic(
-            state.critic_params, state.opt_state, trainer.optimiser._adam(), batch.obs, batch.targets, k_critic, cfg
+            state.critic_params, state.opt_state, trainer.policy_update._adam(), batch.obs, batch.targets, k_critic, cfg
         )
     close = lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)  # noqa: E731
     jax.tree.map(close, (new.policy_params, new.critic_params, new.opt_state), (pi, vf, opt_state))
@@ -1021,7 +1026,7 @@ def _segment_with_a_fall_a_cut_and_the_horizon(trainer, seed=0):
     from rewardrisk.rl.rollout import Segment, Transition
 
     rng = np.random.default_rng(seed)
-    n_steps, n_envs, n_channels = 7, 2, trainer.algo.n_channels
+    n_steps, n_envs, n_channels = 7, 2, trainer.algorithm.n_channels
     reward = np.array([[-1.0, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, -1.0]])
     time = np.array([[0, 4], [0, 5], [1, 6], [2, 0], [3, 1], [0, 2], [1, 3]], np.int32)
     terminated = np.zeros((n_steps, n_envs), bool)
@@ -1054,7 +1059,7 @@ def _segment_with_a_fall_a_cut_and_the_horizon(trainer, seed=0):
 
 
 @pytest.mark.parametrize("algo, level", [("rmad-trpo", 0.3), ("rcvar-ppo", 0.4)])
-def test_trainer_update_weights_tails_cuts_and_occupancy_into_the_optimisers_step(x32, algo, level):
+def test_trainer_update_weights_tails_cuts_and_occupancy_into_the_policy_updates_step(x32, algo, level):
     """The update on a host-like segment, each part composed by hand: the tail lengths T - k - 1 of
     the falls, the occupancy weights with their tail pseudo-samples, the channel rewards and tail
     values at the batch's statistics, GAE cut where the env cut itself, the gamma^k surrogate weights
@@ -1076,7 +1081,7 @@ def test_trainer_update_weights_tails_cuts_and_occupancy_into_the_optimisers_ste
         env_kwargs={"absorbing_termination": True},
         surrogate_weights="occupancy",
         rmad_line_search="first-order",
-        optimiser=settings,
+        update=settings,
     )
     trainer = Trainer(config)
     state = trainer.init(jax.random.PRNGKey(0))
@@ -1116,7 +1121,7 @@ def test_trainer_update_weights_tails_cuts_and_occupancy_into_the_optimisers_ste
         targets=targets.reshape(14, -1),
         weight=jnp.asarray(steps / steps.mean(), jnp.float32),
     )
-    pi, vf, opt_state, info = trainer.optimiser.update(
+    pi, vf, opt_state, info = trainer.policy_update.update(
         state.opt_state,
         state.policy_params,
         state.critic_params,
@@ -1154,11 +1159,11 @@ def test_trpo_update_draws_its_fisher_states_and_critic_minibatches_from_split_k
     """TRPO.update = trpo_policy_step on the second half of split(key) (its Fisher states) and
     fit_critic on the first; on distinct observations the drawn states change the step."""
     from rewardrisk.rl.networks import CategoricalPolicy, init_critic
-    from rewardrisk.rl.optimisers import make_optimiser
+    from rewardrisk.rl.updates import make_policy_update
 
     rng = np.random.default_rng(4)
     policy, cfg = CategoricalPolicy(3), TRPOConfig(vf_iters=1, minibatch_size=4, fvp_subsample=2)
-    trpo = make_optimiser(cfg, policy, n_updates=1, batch_size=8)
+    trpo = make_policy_update(cfg, policy, n_updates=1, batch_size=8)
     pi, vf = policy.init(jax.random.PRNGKey(0), 5), init_critic(jax.random.PRNGKey(1), 5, 1)
     adv = jnp.asarray(rng.normal(size=(8, 1)), jnp.float32)
     batch = Batch(
@@ -1325,7 +1330,7 @@ def test_the_update_follows_the_curriculum_at_the_states_iteration_and_trpo_need
     assert int(metrics["env_steps"]) == 4 * 8
     trpo = _tiny_trainer("rcvar-trpo")
     with pytest.raises(TypeError, match="^TRPO.update needs the batch's line-search objective$"):
-        trpo.optimiser.update(None, None, None, None, None)
+        trpo.policy_update.update(None, None, None, None, None)
 
 
 def _rcvar_of_equal_weights(r, alpha):
@@ -1359,7 +1364,7 @@ def test_a_curriculum_logs_the_objective_at_alpha_k_and_at_the_target_level(x32)
 def test_an_update_that_makes_non_finite_parameters_is_not_taken_and_says_so(x32):
     """A NaN in the policy's parameters makes the policy loss and the new parameters non-finite:
     the fault code has both bits (loss and parameters, no reward or observation), no step is
-    named, and the update keeps the state's networks and optimiser state."""
+    named, and the update keeps the state's networks and policy update state."""
     from rewardrisk.training.faults import FAULT_CODE, FAULT_ENV, FAULT_STEP, KINDS
 
     trainer = _tiny_trainer("rmad-ppo")
@@ -1380,13 +1385,13 @@ def test_an_update_that_makes_non_finite_parameters_is_not_taken_and_says_so(x32
 def test_ppo_steps_adam_over_one_flat_vector_when_asked():
     """`flat`: optax.flatten's Adam, one moment vector for all parameters, not one per array."""
     from rewardrisk.rl.networks import CategoricalPolicy, init_critic
-    from rewardrisk.rl.optimisers import make_optimiser
+    from rewardrisk.rl.updates import make_policy_update
 
     policy = CategoricalPolicy(3)
     pi, vf = policy.init(jax.random.PRNGKey(0), 4), init_critic(jax.random.PRNGKey(1), 4, 1)
     n_params = sum(x.size for x in jax.tree.leaves((pi, vf)))
     for flat, sizes in ((True, [n_params]), (False, sorted(x.size for x in jax.tree.leaves((pi, vf))))):
-        ppo = make_optimiser(PPOConfig(), policy, n_updates=2, batch_size=8, flat=flat)
+        ppo = make_policy_update(PPOConfig(), policy, n_updates=2, batch_size=8, one_run=flat)
         moments = [s for s in jax.tree.leaves(ppo.init(pi, vf), is_leaf=lambda x: hasattr(x, "mu")) if hasattr(s, "mu")]
         assert len(moments) == 1
         assert sorted(x.size for x in jax.tree.leaves(moments[0].mu)) == sizes

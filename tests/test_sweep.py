@@ -62,24 +62,24 @@ def test_bundled_configs_load_with_the_papers_levels():
     assert by_algo["rcvar-trpo"].levels == (0.9999, 0.75, 0.62, 0.44, 0.1)
     assert by_algo["trvo"].levels == (0.0, 0.25, 0.6, 2.0, 10.0)
     assert all(g.config.total_steps == 500_000 and g.config.batch_size == 400 for g in bandit.algorithms)
-    assert by_algo["rmad-trpo"].config.optimiser.max_kl == 0.01 and by_algo["rmad-ppo"].config.mean_bias == 0.8
+    assert by_algo["rmad-trpo"].config.update.max_kl == 0.01 and by_algo["rmad-ppo"].config.mean_bias == 0.8
     quick = load_config("bandit", "quick")
     assert quick.seeds == (0, 1) and quick.algorithms[0].config.total_steps == 100_000
     assert quick.fingerprint() != bandit.fingerprint()
     npr = load_config("noisy-point-reacher")
     npr_trpo = next(g.config for g in npr.algorithms if g.algo.endswith("trpo"))
-    assert npr_trpo.gamma == 0.9 and npr_trpo.optimiser.max_kl == 0.005
+    assert npr_trpo.gamma == 0.9 and npr_trpo.update.max_kl == 0.005
     for name in bundled_names():
         load_config(name, "quick")
 
 
 def test_sweep_set_reaches_every_algorithm_that_takes_it(tmp_path, capsys):
-    """--set on a sweep: a TrainConfig field for every algorithm, an optimiser's field for the algorithms
-    of that optimiser; a name none takes, or a bad value, is one line before any work (exit 2)."""
+    """--set on a sweep: a TrainConfig field for every algorithm, a policy update's field for the algorithms
+    of that policy update; a name none takes, or a bad value, is one line before any work (exit 2)."""
     mixed = TINY.replace("[algorithms.rcvar-ppo]", "[algorithms.rcvar-trpo]")
     config = load_config(write_config(tmp_path, mixed)).with_settings({"clip": 0.1, "max_kl": 0.02, "gamma": 0.9})
     by_algo = {g.algo: g.config for g in config.algorithms}
-    assert by_algo["rmad-ppo"].optimiser.clip == 0.1 and by_algo["rcvar-trpo"].optimiser.max_kl == 0.02
+    assert by_algo["rmad-ppo"].update.clip == 0.1 and by_algo["rcvar-trpo"].update.max_kl == 0.02
     assert by_algo["rmad-ppo"].gamma == by_algo["rcvar-trpo"].gamma == 0.9
     assert config.fingerprint() != load_config(write_config(tmp_path, mixed)).fingerprint()  # another sweep
     path, out = write_config(tmp_path), tmp_path / "out"
@@ -106,8 +106,8 @@ def test_overrides_merge_per_algorithm_and_profile():
     base = parse_config(raw)
     rc = base.algorithms[0]
     assert base.seeds == (3, 7) and rc.levels == (0.5,) and rc.config.curriculum_tau == 5.0
-    assert rc.config.optimiser.n_epochs == 3 and rc.config.optimiser.clip == 0.1 and rc.config.total_steps == 800
-    assert base.algorithms[1].levels == () and base.algorithms[1].config.optimiser.clip == 0.2
+    assert rc.config.update.n_epochs == 3 and rc.config.update.clip == 0.1 and rc.config.total_steps == 800
+    assert base.algorithms[1].levels == () and base.algorithms[1].config.update.clip == 0.2
     short = parse_config(raw, "short")
     assert short.algorithms[0].levels == (0.25, 0.5) and short.algorithms[0].config.total_steps == 400
     assert short.algorithms[0].config.curriculum_tau == 5.0
@@ -202,7 +202,7 @@ def test_sweep_writes_every_run_and_an_index(tiny_sweep):
             "evaluation.json",
         }
         assert len(store.metrics(run)) == 10  # 4000 steps / batch 400
-        _, level, seed, _, _ = checkpoint.load_policy(folder / "policy.npz")
+        _, level, seed, _ = checkpoint.load_policy(folder / "policy.npz")
         assert (level, seed) == ((run.level, run.seed))
     # the bandit is scored exactly: each run's objective is the closed form at its trained mean
     # action, the optimum the best fixed action's (both recomputed here from the reward law)
@@ -237,27 +237,6 @@ def test_finished_sweep_started_again_redoes_nothing(tiny_sweep):
     assert lines == [f"resuming {out}: 6 of 6 runs finished and kept"]
     assert before == {r.id: (store.run_dir(r) / "evaluation.json").stat().st_mtime_ns for r in store.runs()}
     pd.testing.assert_frame_equal(again, index)
-
-
-def test_a_sweep_an_earlier_version_wrote_is_the_same_sweep_and_keeps_its_runs(tiny_sweep, tmp_path):
-    """sweep.json written when each config held both optimisers' tables (another fingerprint)."""
-    from test_training import legacy_layout
-
-    out, index = tiny_sweep
-    old = tmp_path / "old"
-    shutil.copytree(out, old)
-    meta = json.loads((old / "sweep.json").read_text())
-    for a in meta["config"]["algorithms"]:
-        a["config"] = legacy_layout(a["config"])
-    meta["fingerprint"] = "0123456789abcdef"  # what the old layout hashed to: not today's
-    (old / "sweep.json").write_text(json.dumps(meta))
-    lines = []
-    again = sweep(load_config(out.parent / "tiny.toml"), old, progress=False, echo=lines.append)
-    assert lines == [f"resuming {old}: 6 of 6 runs finished and kept"]
-    pd.testing.assert_frame_equal(again, index)
-    rewritten = json.loads((old / "sweep.json").read_text())
-    assert rewritten["fingerprint"] == json.loads((out / "sweep.json").read_text())["fingerprint"]
-    assert all("ppo" not in a["config"] for a in rewritten["config"]["algorithms"])
 
 
 def _start(config, out):
@@ -835,7 +814,8 @@ def test_a_point_reacher_sweep_draws_its_speed_and_monte_carlo_figures(tmp_path)
     env = envs.make("noisy-point-reacher")
     obs, _ = env.evaluation_starts(jax.random.PRNGKey(12345), 256)
     for run, speed in zip(store.runs(), index.mean_action):  # the deterministic policy's mean |action| at the start
-        *_, policy, params = checkpoint.load_policy(store.run_dir(run) / "policy.npz")
+        *_, trained = checkpoint.load_policy(store.run_dir(run) / "policy.npz")
+        policy, params = trained.network, trained.params
         actions = np.array([np.asarray(policy.mode(policy.distribution(params, x)))[0] for x in np.asarray(obs)])
         assert speed == pytest.approx(np.abs(np.clip(actions, -2, 2)).mean(), rel=1e-5)
     fig = render.figure("frontier", store)[1]

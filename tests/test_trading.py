@@ -470,10 +470,10 @@ def test_bundled_trading_configs_carry_the_papers_settings():
     trpo = by_algo["rmad-trpo"].config
     assert trpo.total_steps == 6_000_000 and trpo.batch_size == 9352 and trpo.gamma == 0.999
     assert (
-        trpo.optimiser.max_kl,
-        trpo.optimiser.ent_coef,
-        trpo.optimiser.vf_iters,
-        by_algo["ppo"].config.optimiser.ent_coef,
+        trpo.update.max_kl,
+        trpo.update.ent_coef,
+        trpo.update.vf_iters,
+        by_algo["ppo"].config.update.ent_coef,
     ) == (
         0.005,
         0.01,

@@ -16,13 +16,13 @@ import pytest
 from rewardrisk import envs
 from rewardrisk.cli import main
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.evaluation.episodes import evaluate_episodes, policy_actor, rollout_episodes
+from rewardrisk.evaluation.episodes import evaluate_episodes, rollout_episodes
 from rewardrisk.evaluation.optimum import optimum
-from rewardrisk.rl import SETTINGS
 from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.rollout import Segment, rollout
+from rewardrisk.rl.trained import actor
 from rewardrisk.rl.trpo import TRPOConfig
-from rewardrisk.training import TrainConfig, Trainer, checkpoint, paper_config, train
+from rewardrisk.training import TrainConfig, Trainer, checkpoint, paper_config, train, validate_config
 from rewardrisk.training.config import same_config
 
 
@@ -42,7 +42,7 @@ def test_metrics_are_consistent():
         seeds=[0],
         progress=False,
     )
-    mt = {k: v[0, 0] for k, v in result.metrics.items()}
+    mt = {k: v[0] for k, v in result.metrics.items()}  # the one run
     np.testing.assert_array_equal(mt["env_steps"], [2000, 4000, 6000])
     np.testing.assert_allclose(mt["objective"], mt["J"] - 0.3 * mt["rmad"], rtol=1e-5, atol=1e-6)
     assert np.all(mt["rcvar"] <= mt["J"] + 1e-6) and np.all(mt["rmad"] >= 0)
@@ -59,7 +59,7 @@ def test_bandit_metrics_by_hand():
     learns the reward's mean, so after the first iteration its loss is the reward's variance
     (the volatility, as every weight is equal) plus a small error."""
     result = train(paper_config("bandit", "ppo", total_steps=8000), None, seeds=[0], progress=False)
-    mt = {k: v[0, 0] for k, v in result.metrics.items()}
+    mt = {k: v[0] for k, v in result.metrics.items()}  # the one run
     np.testing.assert_allclose(mt["episode_return"], mt["J"], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(mt["entropy"], -2.0 + 0.5 * np.log(2 * np.pi * np.e), rtol=1e-6)
     np.testing.assert_allclose(mt["value_loss"][1:], mt["volatility"][1:], rtol=0.1)
@@ -135,7 +135,7 @@ def test_runs_on_two_devices_are_bitwise_those_on_one_as_users_compile(tmp_path,
 
 
 def runs_alone_in_a_grid_in_chunks_and_on_two_devices(tmp_path, monkeypatch, exact: bool):
-    from rewardrisk.training.devices import training_devices
+    from rewardrisk.compute.devices import training_devices
 
     assert jax.local_device_count() == 2  # tests/conftest.py splits the CPU in two
     assert len(training_devices(3, None)) == 1  # REWARDRISK_DEVICES=1 in the tests: one unless asked
@@ -144,12 +144,16 @@ def runs_alone_in_a_grid_in_chunks_and_on_two_devices(tmp_path, monkeypatch, exa
     config = paper_config("bandit", "rmad-ppo", total_steps=4000)
     levels = [0.58, 1.2, 10.0]
     one = train(config, levels, seeds=[0], progress=False, chunks=2, devices=1)
-    assert one.metrics["J"].shape == (3, 1, 10) and one.state.iteration.shape == (3,)
+    assert (
+        one.metrics["J"].shape == (3, 10)
+        and one.grid_metrics()["J"].shape == (3, 1, 10)
+        and one.state.iteration.shape == (3,)
+    )
     fives = train(config, levels, seeds=[0], progress=False, chunks=5, devices=1)
     for k in one.metrics:
         np.testing.assert_array_equal(one.metrics[k], fives.metrics[k])
     alone = train(config, [1.2], seeds=[0], progress=False)
-    np.testing.assert_allclose(alone.metrics["objective"][0, 0], one.metrics["objective"][1, 0], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(alone.metrics["objective"][0], one.metrics["objective"][1], rtol=1e-5, atol=1e-6)
     other_seed = train(config, [1.2], seeds=[1], progress=False)  # the same program
     assert not np.array_equal(alone.metrics["J"], other_seed.metrics["J"])  # seeds differ
 
@@ -189,7 +193,7 @@ SHARED_COMPILE = """
 import sys
 from pathlib import Path
 import jax, jax.numpy as jnp, numpy as np
-from rewardrisk.training.devices import share_cpu_executables
+from rewardrisk.compute.devices import share_cpu_executables
 jax.config.update("jax_num_cpu_devices", 2)
 if sys.argv[2] == "shared":
     assert share_cpu_executables() and share_cpu_executables()  # once, however often asked
@@ -244,7 +248,7 @@ def test_a_training_of_one_run_trains_it_unvmapped_and_a_block_of_one_stays_vmap
     its numbers are the one-device program's."""
     from rewardrisk.training.engines import CompiledRuns, chunk_function
 
-    trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), flat_optimizer=True)
+    trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), one_run=True)
     engine = CompiledRuns(trainer, 2)
     state, levels = engine.init(np.arange(1)), jnp.asarray([0.58], jnp.float32)
     single, vmapped = (jax.jit(chunk_function(trainer, 2, single=s)) for s in (True, False))
@@ -267,8 +271,8 @@ def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
     """One run's Adam over a single raveled vector (train_runs' choice for a program of one run):
     the same parameters after 10 epochs, but for the order in which the gradient norm is summed."""
     trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000))
-    flat = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), flat_optimizer=True)
-    assert flat.optimiser.flat and not trainer.optimiser.flat
+    flat = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), one_run=True)
+    assert flat.policy_update.one_run and not trainer.policy_update.one_run
     state = trainer.init(jax.random.PRNGKey(0))
     trans, _, last_value = rollout(
         trainer.env,
@@ -292,40 +296,44 @@ def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
     )
 
 
-def legacy_layout(config_dict: dict) -> dict:
-    """A config's JSON as earlier versions wrote it: both optimisers' tables, the other one at its defaults."""
-    data = dict(config_dict)
-    table = dict(data.pop("optimiser"))
-    kind = table.pop("type")
-    other = next(name for name in SETTINGS if name != kind)
-    return {**data, kind: table, other: dataclasses.asdict(SETTINGS[other]())}
-
-
-def test_a_config_holds_its_algorithms_optimiser_alone_and_reads_the_layout_with_both():
+def test_a_config_holds_its_algorithms_optimiser_alone():
     ppo = paper_config("bandit", "rmad-ppo", ppo={"clip": 0.1})
     trpo = paper_config("bandit", "rmad-trpo")
-    assert ppo.optimiser == PPOConfig(clip=0.1) and trpo.optimiser == TRPOConfig(vf_iters=10, fvp_subsample=5)
+    assert ppo.update == PPOConfig(clip=0.1) and trpo.update == TRPOConfig(vf_iters=10, fvp_subsample=5)
     stored = json.loads(json.dumps(ppo.to_dict()))
-    assert stored["optimiser"] == {"type": "ppo", **dataclasses.asdict(PPOConfig(clip=0.1))}
+    assert stored["update"] == {"type": "ppo", **dataclasses.asdict(PPOConfig(clip=0.1))}
     assert "ppo" not in stored and "trpo" not in stored
     assert TrainConfig.from_dict(stored) == ppo and TrainConfig.from_dict(trpo.to_dict()) == trpo
-    assert TrainConfig.from_dict(legacy_layout(stored)) == ppo  # the algorithm's own table, the other dropped
-    assert same_config(legacy_layout(stored), ppo) and not same_config(legacy_layout(stored), trpo)
-    assert not same_config({**stored, "optimiser": {**stored["optimiser"], "clip": 0.3}}, ppo)
+    assert same_config(stored, ppo) and not same_config(trpo.to_dict(), ppo)
+    assert not same_config({**stored, "update": {**stored["update"], "clip": 0.3}}, ppo)
     assert not same_config({"algo": "rmad-ppo"}, ppo)  # a damaged one: not this config
-    assert TrainConfig(env="bandit", algo="trvo").optimiser == TRPOConfig()  # the algorithm's defaults
+    assert TrainConfig(env="bandit", algo="trvo").update == TRPOConfig()  # the algorithm's defaults
+
+
+def test_optimiser_configs_check_their_own_ranges_in_order():
+    """PPOConfig / TRPOConfig.validate, which validate_config calls: the first bad field, named as its table."""
+    PPOConfig().validate()
+    TRPOConfig().validate()
+    with pytest.raises(RewardRiskError, match=r"^ppo.n_epochs must be a whole number >= 1, got 0$"):
+        PPOConfig(n_epochs=0, clip=-1.0).validate()
+    with pytest.raises(RewardRiskError, match=r"^ppo.clip must be > 0, got nan$"):
+        PPOConfig(clip=float("nan"), ent_coef=-1.0).validate()
+    with pytest.raises(RewardRiskError, match=r"^train.trpo.cg_damping must be >= 0, got -0.1$"):
+        TRPOConfig(cg_damping=-0.1, line_search_shrink=1.0).validate("train.trpo")
+    with pytest.raises(RewardRiskError, match=r"^trpo.line_search_shrink must lie in \(0, 1\), got 1.0$"):
+        validate_config(paper_config("bandit", "rcvar-trpo", trpo={"line_search_shrink": 1.0}))
 
 
 def test_settings_of_the_other_optimiser_are_refused_or_left_to_the_algorithms_they_are_for():
     ppo = paper_config("bandit", "rcvar-ppo")
     with pytest.raises(RewardRiskError, match="rcvar-trpo is a TRPO algorithm and takes TRPOConfig settings"):
-        TrainConfig(env="bandit", algo="rcvar-trpo", optimiser=PPOConfig())
+        TrainConfig(env="bandit", algo="rcvar-trpo", update=PPOConfig())
     with pytest.raises(RewardRiskError, match="rcvar-ppo is a PPO algorithm; TRPO settings do not apply"):
         ppo.with_overrides({"trpo": {"max_kl": 0.02}})
     with pytest.raises(RewardRiskError, match="takes PPOConfig settings, got TRPOConfig"):
-        ppo.with_overrides({"optimiser": TRPOConfig()})
+        ppo.with_overrides({"update": TRPOConfig()})
     assert ppo.with_overrides({"trpo": {"max_kl": 0.02}, "ppo": {"n_epochs": 3}}, shared=True) == ppo.replace(
-        optimiser=PPOConfig(n_epochs=3)
+        update=PPOConfig(n_epochs=3)
     )
     with pytest.raises(RewardRiskError, match="unknown key in trpo 'max_k'"):  # left to others, checked still
         ppo.with_overrides({"trpo": {"max_k": 0.02}}, shared=True)
@@ -338,9 +346,9 @@ def test_policy_checkpoint_roundtrip(tmp_path):
     result = train(config, [0.2], seeds=[3], progress=False)
     path = tmp_path / "p.npz"
     checkpoint.save_policy(path, config, 0.2, 3, result.policy_params(0, 0))
-    cfg2, level, seed, policy, params = checkpoint.load_policy(path)
-    assert cfg2 == config and level == pytest.approx(0.2) and seed == 3
-    jax.tree.map(np.testing.assert_array_equal, params, result.policy_params(0, 0))
+    cfg2, level, seed, trained = checkpoint.load_policy(path)
+    assert cfg2 == config and level == pytest.approx(0.2) and seed == 3 and trained.obs_norm is None
+    jax.tree.map(np.testing.assert_array_equal, trained.params, result.policy_params(0, 0))
     (tmp_path / "bad.npz").write_bytes(b"not a checkpoint")
     with pytest.raises(RewardRiskError, match="not a rewardrisk checkpoint"):
         checkpoint.load_policy(tmp_path / "bad.npz")
@@ -360,7 +368,7 @@ def test_deterministic_actor_uses_the_mean():
     config = paper_config("bandit", "ppo")
     trainer = Trainer(config)
     params = trainer.policy.init(jax.random.PRNGKey(0), 2)
-    act = policy_actor(trainer.policy, params, deterministic=True)
+    act = actor(trainer.policy, params, deterministic=True)
     obs = jnp.array([1.0, 1.0])
     np.testing.assert_allclose(act(jax.random.PRNGKey(1), obs), act(jax.random.PRNGKey(2), obs))
     np.testing.assert_allclose(act(jax.random.PRNGKey(1), obs), [0.8], atol=0.05)  # docs/math.md §6 mean bias
@@ -487,7 +495,7 @@ def test_cli_bad_input(capsys, tmp_path, monkeypatch, args, message):
 def test_cli_train_curriculum_no_offset_and_n_envs_reach_training(capsys, tmp_path):
     """alpha_k = 0.5^(k / tau) (1 - alpha) + alpha with tau 2 and alpha 0.2, by hand; the batch of
     400 runs on 4 envs of 100 steps; the transformed reward has no rho offset; --gamma and --set
-    (a TrainConfig field, an optimiser's) reach the config."""
+    (a TrainConfig field, a policy update's) reach the config."""
     code, out, err = run(
         capsys,
         "train",
@@ -523,7 +531,7 @@ def test_cli_train_curriculum_no_offset_and_n_envs_reach_training(capsys, tmp_pa
     np.testing.assert_allclose(frame.alpha.to_numpy(), by_hand, rtol=1e-6)
     config = json.loads((tmp_path / "evaluation.json").read_text())["config"]
     assert (config["offset"], config["n_envs"], config["curriculum_tau"]) == (False, 4, 2.0)
-    assert (config["gamma"], config["gae_lambda"], config["optimiser"]["vf_iters"]) == (0.9, 0.9, 5)
+    assert (config["gamma"], config["gae_lambda"], config["update"]["vf_iters"]) == (0.9, 0.9, 5)
     leaves, meta = checkpoint.load_arrays(tmp_path / "training.npz")
     trainer = Trainer(checkpoint_config(meta))
     assert trainer.n_envs == 4 and trainer.n_steps == 100

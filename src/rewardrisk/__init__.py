@@ -1,9 +1,10 @@
 """rewardrisk: risk-averse reinforcement learning with reward-based coherent risk measures.
 
 Layers, bottom to top (each imports only the ones below; README "Layout"):
-`errors`, `io`, `interrupts` < `risk` (occupancy, measures, objectives) < `envs` < `rl`
-(networks, rollouts, advantages, PPO, TRPO, algorithms) < `training` <
-`evaluation` < `experiments` < `cli`. The mathematics is in docs/math.md.
+`errors`, `io`, `interrupts` < `compute` (devices, programs kept on disk) < `risk`
+(occupancy, measures, objectives) < `envs` < `rl` (networks, rollouts, advantages, PPO,
+TRPO, algorithms, the trained policy) < `evaluation` < `training` < `experiments`,
+`agent`, `sb3` < `cli`. The mathematics is in docs/math.md.
 """
 
 from rewardrisk.errors import CoherenceWarning, RewardRiskError

@@ -4,7 +4,7 @@
     agent.learn(100_000, callback=None, progress=True)     # callback(metrics) each iteration
     action, state = agent.predict(obs, state, episode_start, deterministic=True)
     agent.save("pendulum.npz");  agent = rewardrisk.Agent.load("pendulum.npz")
-    agent.evaluate(episodes=20)        # every measure of docs/math.md §2
+    agent.evaluate()                   # every measure of docs/math.md §2, as `rewardrisk train` reports them
 
 `env` is a bundled env's name (the JAX envs train through the compiled path),
 `gym:ID`, a robot (`hopper`, ...), a `gymnasium.Env` (one that `gymnasium.make`
@@ -13,15 +13,18 @@ or a constructor returning one. `predict` takes the env's own observation, as
 SB3's does; where the policy sees the time remaining, `state` carries each env's
 step count. Keyword hyper-parameters are `TrainConfig` fields (`batch_size`, `n_envs`,
 `gamma`, `log_std_init`, `normalize_obs`, ...) or fields of the algorithm's
-optimiser (`learning_rate`, `n_epochs`, `max_kl`, ...); the defaults are the
+policy update (`learning_rate`, `n_epochs`, `max_kl`, ...); the defaults are the
 paper's for a bundled env (docs/math.md §6). Calling `learn` again continues
 from the trained parameters with a fresh learning-rate schedule over the new
-steps. A checkpoint is data (arrays and JSON); an agent of a user's own env is
-loaded with `Agent.load(path, env=...)`.
+steps. A checkpoint is data (arrays and JSON): `Agent.load(path)` predicts without
+its env, and rebuilds the env to learn or evaluate on where it has a name or a
+gymnasium spec; only a user's env without one is passed back, `Agent.load(path, env=...)`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -31,17 +34,19 @@ import jax
 import numpy as np
 
 from rewardrisk import envs
-from rewardrisk.envs.base import Box
 from rewardrisk.envs.host import USER_PREFIX
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.evaluation import policy_episodes
-from rewardrisk.evaluation.episodes import evaluate_episodes
+from rewardrisk.evaluation import EvaluationSettings, evaluate
 from rewardrisk.io import load_arrays, restore_tree, save_arrays
 from rewardrisk.rl import get_algorithm
-from rewardrisk.rl.host_rollout import ObsNorm, normalise_obs
-from rewardrisk.training import TrainConfig, Trainer, paper_config, train_runs
+from rewardrisk.rl.host_rollout import ObsNorm, init_obs_norm
+from rewardrisk.rl.networks import init_critic
+from rewardrisk.rl.trained import TrainedPolicy
+from rewardrisk.training import TrainConfig, Trainer, paper_config, train
 from rewardrisk.training.config import TRAIN_FIELDS
+from rewardrisk.training.runner import make_trainer
 from rewardrisk.training.tensorboard import EventLog, next_run_directory
+from rewardrisk.training.trainer import make_policy
 
 AGENT_FORMAT = 1
 
@@ -58,7 +63,7 @@ class Agent:
         the env is an infinite-horizon task (no time feature; docs/math.md §5.1).
       tensorboard_log: a directory for TensorBoard: each iteration's metrics, as SB3 writes them
         (`<dir>/<algo>_<n>`, one per agent; needs tensorboardX: `pip install 'rewardrisk[tensorboard]'`).
-      **hyperparameters: `TrainConfig` fields and the algorithm's optimiser fields by name,
+      **hyperparameters: `TrainConfig` fields and the algorithm's policy update fields by name,
         each checked (`TrainConfig.with_overrides`).
     """
 
@@ -86,21 +91,33 @@ class Agent:
             name = self._env.name
             base = TrainConfig(env=name, algo=self.algorithm.name)
         self.config = self._configure(base, hyperparameters)
-        self.trainer = Trainer(self.config, env=self._env)  # validates everything before any training
+        # the agent's one Trainer, which validates everything before any training
+        self.trainer: Trainer | None
+        self.trainer, _ = make_trainer(
+            self.config, None if self.level is None else [self.level], [self.seed], env=self._env
+        )
         self.env = self.trainer.env
-        self.policy = self.trainer.policy
+        self.policy = self.trainer.policy  # the policy network
         state = self.trainer.init(jax.random.PRNGKey(self.seed))  # what learn() starts from
         self.policy_params, self.critic_params = state.policy_params, state.critic_params
         # with normalisation (gymnasium envs), the rollout's state is the observation statistics
         self.obs_norm: ObsNorm | None = state.env if self.config.normalize_obs else None
+        self._interface = TrainedPolicy.of(self.env, self.policy, None)  # what the policy sees of the env
+        self._start()
+        self.tensorboard_log: Path | None = None if tensorboard_log is None else Path(tensorboard_log)
+
+    def _start(self) -> None:
         self.num_timesteps = 0
         self.metrics: dict[str, np.ndarray] | None = None
         self._trained = False
         self._rng = np.random.default_rng([self.seed, 11])
-        self._act = jax.jit(self._act_fn, static_argnums=3)
-        self.tensorboard_log = None if tensorboard_log is None else Path(tensorboard_log)
         self._tensorboard_run: Path | None = None  # this agent's own directory under it, made on first learn
         self._iterations = 0
+
+    @property
+    def trained_policy(self) -> TrainedPolicy:
+        """The policy with its current parameters and observation statistics (`rl.trained`)."""
+        return dataclasses.replace(self._interface, params=self.policy_params, obs_norm=self.obs_norm)
 
     def _level(self, lam, alpha, beta) -> float | None:
         levels = self.algorithm.levels(lam, alpha, beta, spelling="{}=")
@@ -111,8 +128,8 @@ class Agent:
         return levels[0]
 
     def _configure(self, base: TrainConfig, hyperparameters: dict) -> TrainConfig:
-        """TrainConfig fields and this algorithm's optimiser fields, by name (`clip=0.1`)."""
-        return base.with_overrides(hyperparameters, flat=True, unknown="hyper-parameter", exclude=("total_steps",))
+        """TrainConfig fields and this algorithm's policy update fields, by name (`clip=0.1`)."""
+        return base.with_overrides(hyperparameters, by_name=True, unknown="hyper-parameter", exclude=("total_steps",))
 
     # --- training -------------------------------------------------------------------------
     def learn(
@@ -145,19 +162,23 @@ class Agent:
             raise RewardRiskError(f"total_steps must be >= 1, got {total_steps}")
         if callback is not None and not callable(callback):
             raise RewardRiskError(f"callback must be callable, got {type(callback).__name__}")
-        config = self.config.replace(total_steps=int(total_steps))
+        if self.trainer is None:
+            raise RewardRiskError(self._needs_env)
+        trainer, _ = make_trainer(
+            self.config.replace(total_steps=int(total_steps)), self._levels, [self.seed], env=self.env
+        )
         init = (self.policy_params, self.critic_params, self.obs_norm) if self._trained else None
         log = self._tensorboard_log()
         try:
-            result = train_runs(
-                config,
-                [self.level] if self.level is not None else [],
+            result = train(
+                trainer.config,
+                self._levels,
                 [self.seed],
                 progress=progress,
-                chunks=config.total_steps if callback is not None else 20,  # a callback sees every iteration
-                env=self._env,
+                chunks=trainer.config.total_steps if callback is not None else 20,  # a callback sees every iteration
+                trainer=trainer,
                 init_params=init,
-                on_chunk=self._iteration_hook(callback, log) if callback or log else None,
+                on_chunk=self._iteration_hook(callback, log, trainer.batch_size) if callback or log else None,
             )
         finally:
             if log is not None:
@@ -175,16 +196,16 @@ class Agent:
         self._trained = True
         return self
 
-    def _iteration_hook(self, callback, log: EventLog | None):
-        """`train_runs`' on_chunk: each iteration of the chunk to TensorBoard and the callback."""
+    def _iteration_hook(self, callback, log: EventLog | None, batch: int):
+        """`train`'s on_chunk: each iteration of the chunk to TensorBoard and the callback."""
         start_steps, start_iterations = self.num_timesteps, self._iterations
         clock = [time.perf_counter()]
 
         def on_chunk(done, total, chunk_metrics) -> bool:
-            n_done = done // self.trainer.batch_size
+            n_done = done // batch
             n = next(iter(chunk_metrics.values())).shape[1]
             now = time.perf_counter()
-            rate = n * self.trainer.batch_size / max(now - clock[0], 1e-9)
+            rate = n * batch / max(now - clock[0], 1e-9)
             clock[0] = now
             for i in range(n):
                 numbers = {k: float(np.asarray(v[0, i]).mean()) for k, v in chunk_metrics.items()}
@@ -207,9 +228,13 @@ class Agent:
             self._tensorboard_run = next_run_directory(self.tensorboard_log, self.algorithm.name)
         return EventLog(self._tensorboard_run)
 
+    @property
+    def _levels(self) -> list[float] | None:
+        return None if self.level is None else [self.level]
+
     # --- acting ---------------------------------------------------------------------------
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = False):
-        """The policy's action(s), with Stable-Baselines3's signature.
+        """The policy's action(s), with Stable-Baselines3's signature (`rl.trained.TrainedPolicy.act`).
 
         Args:
           observation: one observation or a batch [N, ...], as the env returns it (a gymnasium
@@ -221,106 +246,68 @@ class Agent:
           deterministic: the mean (or most likely) action instead of a sample.
 
         Returns:
-          (action, state): the action(s), clipped to a Box's bounds, and the step counts to pass back
-          with the next observation (None where the policy needed none; as given, if any).
+          (action, state): the action(s) as the env takes them (clipped to a Box's bounds), and the
+          step counts to pass back with the next observation (None where the policy needed none).
         """
-        obs, single = self._flat_observation(observation)
-        obs, state = self._with_time_remaining(obs, state, episode_start)
-        obs = normalise_obs(self.obs_norm, obs)
         key = jax.random.PRNGKey(int(self._rng.integers(2**31 - 1)))
-        action = np.asarray(self._act(self.policy_params, obs, key, deterministic))
-        if isinstance(self.env.action_space, Box):
-            action = np.clip(action, np.asarray(self.env.action_space.low), np.asarray(self.env.action_space.high))
-        if single:
-            return action[0], None if state is None else state[0]
-        return action, state
-
-    def _flat_observation(self, observation) -> tuple[np.ndarray, bool]:
-        """-> (observations [N, size], whether one was given)."""
-        space: gymnasium.spaces.Space | None = getattr(self.env, "raw_observation_space", None)  # a gymnasium env's own
-        if space is not None and not (isinstance(space, gymnasium.spaces.Box) and len(space.shape) == 1):
-            if isinstance(observation, dict) or space.contains(observation):
-                return np.asarray(gymnasium.spaces.flatten(space, observation), np.float32)[None], True
-            flat_sizes = (gymnasium.spaces.flatdim(space), self.env.observation_size)
-            if isinstance(observation, (list, tuple)) or np.shape(observation)[-1:] not in [(n,) for n in flat_sizes]:
-                flat = [np.asarray(gymnasium.spaces.flatten(space, o), np.float32) for o in observation]  # a batch
-                return np.stack(flat), False
-        obs = np.asarray(observation, np.float32)
-        if obs.ndim not in (1, 2):
-            raise RewardRiskError(f"observation must be one observation or a batch [N, obs], got shape {obs.shape}")
-        return np.atleast_2d(obs), obs.ndim == 1
-
-    def _with_time_remaining(self, obs: np.ndarray, state, episode_start):
-        """The policy's observations: a gymnasium env's own ones get (T - k) / T appended, k each
-        env's step count (`state`), as the `TimeRemaining` wrapper does -> (observations, next state)."""
-        size, n = self.env.observation_size, obs.shape[0]
-        if obs.shape[-1] == size:
-            return obs, state
-        appends = self.env.appends_time_remaining
-        if obs.shape[-1] != size - 1 or not appends:
-            sizes = f"{size - 1} (the env's own) or {size} (with the time remaining)" if appends else size
-            raise RewardRiskError(f"observation has size {obs.shape[-1]}; this env's has size {sizes}")
-        steps = np.zeros(n, np.int64) if state is None else np.broadcast_to(np.asarray(state, np.int64), (n,)).copy()
-        if episode_start is not None:
-            steps[np.broadcast_to(np.asarray(episode_start, bool), (n,))] = 0
-        if np.any(steps < 0):
-            raise RewardRiskError(f"state must hold step counts >= 0, got {state}")
-        horizon = self.env.horizon
-        remaining = np.array([(horizon - k) / horizon for k in steps], np.float32)
-        return np.concatenate([obs, remaining[:, None]], axis=1), steps + 1
-
-    def _act_fn(self, params, obs, key, deterministic):
-        dist = self.policy.distribution(params, obs)
-        return self.policy.mode(dist) if deterministic else self.policy.sample(key, dist)
+        return self.trained_policy.act(observation, state, episode_start, key=key, deterministic=deterministic)
 
     # --- evaluation -----------------------------------------------------------------------
-    def evaluate(self, episodes: int = 100, deterministic: bool = True, seed: int = 12345, alphas=None) -> dict:
-        """Every reward- and return-based measure (docs/math.md §2) of the trained policy.
+    def evaluate(self, episodes: int | None = None, deterministic: bool = True, seed: int = 12345, alphas=None) -> dict:
+        """Every reward- and return-based measure (docs/math.md §2) of the trained policy: the one
+        evaluation of `rewardrisk train` and sweeps (`evaluation.evaluate`), at its defaults
+        (`evaluation.EvaluationSettings`) unless told otherwise.
 
         Args:
-          episodes: how many complete episodes (an env may fix them: the trading task plays each
-            validation day once).
+          episodes: how many complete episodes (default: the env's, as `rewardrisk train`'s; an env
+            may fix them: the trading task plays each validation day once).
           deterministic: evaluate the mean action instead of the stochastic policy.
           seed: the episodes' seed.
-          alphas: the RCVaR levels to report (default: `risk.summary.DEFAULT_ALPHAS`).
+          alphas: the RCVaR levels to report (default: `evaluation.EVALUATION_ALPHAS`; the
+            objective's own alpha is added).
 
         Returns:
-          A dict: the measures with bootstrap intervals, the agent's own objective (`objective`),
-          `termination_rate`, `episode_length`, any step metrics, and `episodes`.
+          The run's evaluation as `rewardrisk train` writes it (`evaluation.records.Evaluation`):
+          `objective` and its interval `objective_ci`, `J`, `rmad`, `volatility`, `rcvar` (at
+          `rcvar_alpha`), `rcvar_curve`, `return_mean`, `stochastic_objective`, every measure with
+          its interval under `measures`, the env's own entries (falls, exact scores, ...), and `episodes`.
         """
-        if episodes < 1:
+        if self.trainer is None:
+            raise RewardRiskError(self._needs_env)
+        if episodes is not None and episodes < 1:
             raise RewardRiskError(f"episodes must be >= 1, got {episodes}")
-        objective = self.algorithm.make_objective(self.level)
-        eps = policy_episodes(
-            self.env,
-            self.policy,
-            self.policy_params,
-            episodes,
-            seed,
+        defaults = EvaluationSettings()
+        settings = dataclasses.replace(
+            defaults,
+            episodes=episodes,
             deterministic=deterministic,
-            obs_norm=self.obs_norm,
+            seed=int(seed),
+            alphas=defaults.alphas if alphas is None else tuple(alphas),
         )
-        tail = np.asarray(eps.tail_reward) if self.env.absorbing_termination else None
-        kwargs = {"alphas": alphas} if alphas is not None else {}
-        out = evaluate_episodes(
-            np.asarray(eps.rewards),
-            np.asarray(eps.lengths),
+        stack = lambda tree: None if tree is None else jax.tree.map(lambda x: np.asarray(x)[None], tree)  # noqa: E731
+        norm = stack(self.obs_norm)
+        policies = dataclasses.replace(
+            self.trained_policy, params=stack(self.policy_params), obs_norm=None if norm is None else ObsNorm(*norm)
+        )
+        (record,) = evaluate(
+            policies,
+            self.env,
+            [self.algorithm.make_objective(self.level)],
             self.trainer.gamma,
-            horizon=self.env.horizon,
-            absorbing_reward=tail,
-            objective=objective,
-            **kwargs,
+            levels=[self.level],
+            seeds=[self.seed],
+            settings=settings,
+            metric_alpha=self.config.metric_alpha,
         )
-        out["termination_rate"] = float(np.mean(np.asarray(eps.terminated)))
-        out["episode_length"] = float(np.mean(np.asarray(eps.lengths)))
-        out.update(eps.step_means())  # a robot's mean forward velocity
-        out["episodes"] = int(np.asarray(eps.lengths).shape[0])
-        return out
+        requested = settings.episodes_for(self.env)
+        played = getattr(self.env, "evaluation_episode_count", lambda n: n)(requested)  # trading: its days
+        return record.to_dict() | {"episodes": int(played)}
 
     # --- files ----------------------------------------------------------------------------
     def save(self, path) -> Path:
-        """Write parameters, critic and observation statistics (arrays) with the config (JSON),
-        atomically, to `path`; returns the path. `Agent.load` reads it back."""
+        """Write parameters, critic and observation statistics (arrays) with the config, what the
+        policy sees of its env and how to rebuild the env (JSON), atomically, to `path`; returns the
+        path. `Agent.load` reads it back."""
         path = Path(path)
         meta = {
             "format": AGENT_FORMAT,
@@ -331,7 +318,8 @@ class Agent:
             "num_timesteps": self.num_timesteps,
             "obs_norm": self.obs_norm is not None,
             "trained": self._trained,
-            "env_spec": getattr(self.env, "spec", None),  # a gymnasium env's, to rebuild it
+            "policy": self._interface.describe(),  # to predict without the env
+            "gym_spec": _spec_json(self.env),  # a gymnasium env's EnvSpec, to rebuild it
             "horizon": None if self.env.infinite_horizon else self.env.horizon,  # None: no time limit
         }
         save_arrays(path, (self.policy_params, self.critic_params, self.obs_norm), meta)
@@ -343,10 +331,11 @@ class Agent:
 
         Args:
           path: the checkpoint (data only: arrays and JSON, nothing unpickled).
-          env: the env of an agent trained on a user's env (a bundled env is rebuilt by name).
+          env: the env of an agent trained on a user's env without a gymnasium spec, to learn or
+            evaluate on (a bundled env, a `gym:ID` and an env with a spec are rebuilt).
 
         Returns:
-          The agent, ready to `predict`, `evaluate` or `learn` on.
+          The agent, ready to `predict` (and, with its env, to `evaluate` and `learn`).
         """
         leaves, meta = load_arrays(path)
         if meta.get("format") != AGENT_FORMAT:
@@ -354,25 +343,70 @@ class Agent:
                 f"{path}: not a rewardrisk Agent checkpoint (use checkpoint.load_policy for a policy file)"
             )
         config = TrainConfig.from_dict(meta["config"])
-        named = not config.env.startswith(USER_PREFIX)
-        if env is None and not named:
-            raise RewardRiskError(
-                f"{path}: the agent was trained on a user's env ({config.env}); pass it: Agent.load(path, env=...)"
+        if env is None and not config.env.startswith(USER_PREFIX):
+            env = config.env  # a bundled env or gym:ID, rebuilt by name
+        elif env is None and meta.get("gym_spec") is not None:
+            env = gymnasium.make(gymnasium.envs.registration.EnvSpec.from_json(meta["gym_spec"]))
+        if env is None:
+            agent = cls._without_env(meta, config, str(path))
+        else:
+            hyper = {k: getattr(config, k) for k in TRAIN_FIELDS if k != "total_steps"}  # the stored config, whole
+            hyper["update"] = config.update
+            risk_param = get_algorithm(meta["algo"]).risk_param
+            level_kw = {risk_param: meta["level"]} if risk_param and meta["level"] is not None else {}
+            agent = cls(
+                meta["algo"],
+                env,
+                seed=meta["seed"],
+                horizon=meta["horizon"] if not isinstance(env, str) else None,
+                **level_kw,
+                **hyper,
             )
-        hyper = {k: getattr(config, k) for k in TRAIN_FIELDS if k != "total_steps"}  # the stored config, whole
-        hyper["optimiser"] = config.optimiser
-        risk_param = get_algorithm(meta["algo"]).risk_param
-        level_kw = {risk_param: meta["level"]} if risk_param and meta["level"] is not None else {}
-        agent = cls(
-            meta["algo"],
-            env if env is not None else config.env,
-            seed=meta["seed"],
-            horizon=meta["horizon"] if env is not None and not isinstance(env, str) else None,
-            **level_kw,
-            **hyper,
-        )
         template = (agent.policy_params, agent.critic_params, agent.obs_norm)
         agent.policy_params, agent.critic_params, norm = restore_tree(template, leaves, str(path))
         agent.obs_norm = None if norm is None else ObsNorm(*(np.asarray(x, np.float64) for x in norm))
         agent.num_timesteps, agent._trained = int(meta["num_timesteps"]), bool(meta["trained"])
         return agent
+
+    @classmethod
+    def _without_env(cls, meta: dict, config: TrainConfig, path: str) -> Agent:
+        """An agent of a user's env that cannot be rebuilt: it predicts; learning needs the env."""
+        try:
+            interface = TrainedPolicy.interface(meta["policy"])
+        except (KeyError, RewardRiskError) as err:
+            raise RewardRiskError(
+                f"{path}: the agent was trained on a user's env ({config.env}) and cannot predict without it "
+                f"({err}); pass it: Agent.load(path, env=...)"
+            ) from None
+        agent = cls.__new__(cls)
+        agent.algorithm, agent.level, agent.seed = get_algorithm(meta["algo"]), meta["level"], int(meta["seed"])
+        agent.config, agent.trainer, agent.env, agent._env = config, None, None, None
+        agent.policy = make_policy(interface["action_space"], config)
+        agent._interface = TrainedPolicy(agent.policy, None, **interface)
+        k_pi, k_v = jax.random.split(jax.random.PRNGKey(0))
+        size = interface["observation_size"]
+        agent.policy_params = agent.policy.init(k_pi, size)
+        agent.critic_params = init_critic(k_v, size, agent.algorithm.n_channels)
+        agent.obs_norm = init_obs_norm(size) if meta["obs_norm"] else None
+        agent._needs_env = (
+            f"the agent was trained on a user's env ({config.env}), which it cannot rebuild: "
+            "pass it to learn or evaluate: Agent.load(path, env=...)"
+        )
+        agent._start()
+        agent.tensorboard_log = None
+        return agent
+
+    _needs_env = ""  # why an agent loaded without its env can only predict
+
+
+def _spec_json(env) -> str | None:
+    """A gymnasium env's EnvSpec as JSON, where it has one that JSON holds (None otherwise)."""
+    spec = getattr(env, "gym_spec", None)
+    if spec is None:
+        return None
+    try:
+        text = spec.to_json()
+        json.loads(text)
+        return text
+    except (ValueError, TypeError, AttributeError, gymnasium.error.Error):
+        return None

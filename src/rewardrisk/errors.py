@@ -81,28 +81,22 @@ def check_gamma(gamma, name: str = "gamma"):
 
 def check_lam(lam, name: str = "lam"):
     """lam >= 0; warns above 1/2, where Mean-RMAD stops being coherent (docs/math.md §2)."""
-    check_nonnegative(lam, name)
-    v = _concrete(lam)
-    if v is not None and np.any(v > 0.5):
-        warnings.warn(
-            f"{name}={_show(v[v > 0.5])} > 1/2: Mean-RMAD is no longer coherent (not monotone)",
-            CoherenceWarning,
-            stacklevel=3,
-        )
-    return lam
+    return _check_coherent_up_to(lam, name, 0.5, "1/2", "Mean-RMAD is no longer coherent (not monotone)")
 
 
 def check_semi_beta(beta, name: str = "beta"):
     """beta >= 0; warns above 1, where Mean-sqrt-Semi-Volatility stops being coherent."""
-    check_nonnegative(beta, name)
-    v = _concrete(beta)
-    if v is not None and np.any(v > 1):
-        warnings.warn(
-            f"{name}={_show(v[v > 1])} > 1: Mean-sqrt-Semi-Volatility is no longer coherent",
-            CoherenceWarning,
-            stacklevel=3,
-        )
-    return beta
+    return _check_coherent_up_to(beta, name, 1, "1", "Mean-sqrt-Semi-Volatility is no longer coherent")
+
+
+def _check_coherent_up_to(value, name: str, bound, shown_bound: str, consequence: str):
+    """value >= 0; a CoherenceWarning (`consequence`) where it exceeds `bound`, written `shown_bound`."""
+    check_nonnegative(value, name)
+    v = _concrete(value)
+    if v is not None and np.any(v > bound):
+        # stacklevel: past this helper and the public check, to whoever passed the parameter
+        warnings.warn(f"{name}={_show(v[v > bound])} > {shown_bound}: {consequence}", CoherenceWarning, stacklevel=4)
+    return value
 
 
 def check_finite(values, name: str):

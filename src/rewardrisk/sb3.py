@@ -59,9 +59,8 @@ except ImportError as err:  # SB3 is an extra
 
 from rewardrisk import envs as _envs  # noqa: F401  (registers the rewardrisk/... gymnasium ids, for gym.make)
 from rewardrisk.errors import RewardRiskError, check_alpha
-from rewardrisk.risk import measures as m
 from rewardrisk.risk import objectives as o
-from rewardrisk.risk.occupancy import occupancy_weights
+from rewardrisk.risk.occupancy import batch_sample
 from rewardrisk.rl.advantages import tail_value
 
 __all__ = ["RiskPPO", "RiskTRPO", "StepClock", "RiskRolloutBuffer"]
@@ -212,31 +211,26 @@ class _RiskAlgorithm:
                 "or give horizon='infinite'"
             )
         terminated = buffer.terminated
-        tail_length = np.where(terminated, T - k - 1.0, 0.0)
         r_abs = np.broadcast_to(self.absorbing_rewards(), k.shape)
         tail_reward = np.where(terminated, r_abs, 0.0)
-        r = jnp.asarray(np.concatenate([buffer.raw_rewards.reshape(-1), tail_reward.reshape(-1)]), jnp.float32)
-        w = occupancy_weights(jnp.asarray(k.reshape(-1)), gamma, absorbing_tail=jnp.asarray(tail_length.reshape(-1)))
+        as32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        r, w, tail_length = batch_sample(
+            as32(buffer.raw_rewards), jnp.asarray(k), terminated, as32(tail_reward), T, gamma
+        )
         stats = objective.stats(r, w)
 
         def transformed(x):
             return np.asarray(objective.channel_rewards(jnp.asarray(x, jnp.float32), stats)[..., 0], np.float64)
 
+        tail_length = np.asarray(tail_length, np.float64)
         tail = np.where(terminated, np.asarray(tail_value(transformed(r_abs), gamma, tail_length), np.float64), 0.0)
         sb3_bootstrap = np.where(buffer.truncated & (k + 1 < T), buffer.rewards - buffer.raw_rewards, 0.0)
         new = transformed(buffer.raw_rewards) + gamma * tail + sb3_bootstrap
         buffer.rewards = new.astype(buffer.rewards.dtype)
         self.rollouts_done += 1
-        alpha = getattr(objective, "alpha", self.metric_alpha)
-        self.logger.record("risk/J", float(m.expected_reward(r, w)))
-        self.logger.record("risk/rmad", float(m.rmad(r, w)))
-        self.logger.record("risk/rcvar", float(m.rcvar(r, w, alpha)))
-        self.logger.record("risk/alpha", float(alpha))
-        value = float(objective.value(r, w))
-        self.logger.record("risk/objective", value)  # at the curriculum's alpha, as this rollout's R~
-        self.logger.record(
-            "risk/target_objective", value if objective is self.objective else float(self.objective.value(r, w))
-        )
+        target = None if objective is self.objective else self.objective  # "objective": the curriculum's alpha
+        for name, value in o.batch_measures(objective, r, w, target=target, metric_alpha=self.metric_alpha).items():
+            self.logger.record(f"risk/{name}", float(value))
 
 
 def _clock_of(env) -> StepClock | None:

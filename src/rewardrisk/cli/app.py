@@ -40,7 +40,7 @@ def cli(ctx, no_cache, devices):
     if not no_cache:
         _enable_compile_cache()
     if ctx.invoked_subcommand in TRAINING_COMMANDS:  # the others never load the training stack
-        from rewardrisk.training.devices import use_cpu_devices
+        from rewardrisk.compute.devices import use_cpu_devices
 
         use_cpu_devices(devices)
 
@@ -80,7 +80,7 @@ def _enable_compile_cache() -> None:
 
 
 SET_HELP = (
-    "A hyper-parameter KEY=VALUE (repeatable): a TrainConfig field or a field of the algorithm's optimiser, "
+    "A hyper-parameter KEY=VALUE (repeatable): a TrainConfig field or a field of the algorithm's policy update, "
     "e.g. --set learning_rate=1e-4 --set n_epochs=5; `rewardrisk hyperparams` lists them."
 )
 
@@ -112,24 +112,14 @@ def _not_a_number(text: str):
 
 
 def routed_settings(algo_name: str, given: dict, options: dict) -> dict:
-    """`settings` as overrides of `algo_name`'s config: TrainConfig fields by name, the optimiser's
-    fields in its table; `options` are what other flags already set (each name once)."""
-    from rewardrisk.training.config import OPTIMISER_FIELDS, TRAIN_FIELDS, optimiser_of
+    """`settings` as overrides of `algo_name`'s config (`settings_overrides`); `options` are what other
+    flags already set (each name once; total_steps is --steps')."""
+    from rewardrisk.training.config import settings_overrides
 
-    optimiser = optimiser_of(algo_name)
-    own = OPTIMISER_FIELDS.get(optimiser or "", ())
-    out = dict(options)
-    for key, value in given.items():
+    for key in given:
         if key in options:
             raise RewardRiskError(f"--set {key}: already given by its own option")
-        if key in TRAIN_FIELDS and key != "total_steps":
-            out[key] = value
-        elif key in own:
-            out.setdefault(optimiser, {})[key] = value
-        else:
-            valid = ", ".join(sorted({*TRAIN_FIELDS, *own} - {"total_steps"}))
-            raise RewardRiskError(f"--set {key}: not a hyper-parameter of {algo_name}; valid: {valid}")
-    return out
+    return {**options, **settings_overrides(algo_name, given, "--set", exclude=("total_steps",))}
 
 
 def json_object(text: str, option: str) -> dict:
@@ -161,5 +151,5 @@ ENV_HELP = (
 )
 ALGO_HELP = (
     "Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "
-    "objective x optimiser, e.g. mean-sqrt-semi-volatility-ppo."
+    "objective x policy update, e.g. mean-sqrt-semi-volatility-ppo."
 )

@@ -60,29 +60,24 @@ def measure(file, example, gamma, alphas, lam, beta, theta, horizon, absorbing_r
         batch = read_reward_file(path, horizon=horizon)  # a missing file is reported before a missing --gamma
     if gamma is None:
         raise RewardRiskError("missing option --gamma: the discount, in (0, 1)")
-    alphas = alphas or DEFAULT_ALPHAS
-    out = measure_episodes(
-        batch.rewards,
-        gamma,
-        lengths=batch.lengths,
-        horizon=horizon,
-        absorbing_reward=absorbing_reward,
-        alphas=alphas,
+    # measure_episodes' options, and (as given, but for the resolved horizon) the parameters reported
+    options = dict(
         lam=lam,
         beta=beta,
         theta=theta,
+        alphas=alphas or DEFAULT_ALPHAS,
+        horizon=horizon,
+        absorbing_reward=absorbing_reward,
     )
+    out = measure_episodes(batch.rewards, gamma, lengths=batch.lengths, **options)
     info = {
         "file": str(path),
         "episodes": batch.n_episodes,
         "steps": batch.n_steps,
         "gamma": gamma,
-        "lam": lam,
-        "beta": beta,
-        "theta": theta,
-        "alphas": list(alphas),
+        **options,
+        "alphas": list(options["alphas"]),
         "horizon": horizon if horizon is not None else int(batch.rewards.shape[1]),
-        "absorbing_reward": absorbing_reward,
     }
     if as_json:
         click.echo(json.dumps({**out, "parameters": info}, indent=2))

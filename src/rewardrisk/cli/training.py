@@ -1,4 +1,4 @@
-"""The commands that train, evaluate and draw: train, optimum, sweep, plot, report, reproduce."""
+"""The commands that train, evaluate and draw: train, hyperparams, optimum, sweep, plot, report, reproduce."""
 
 from __future__ import annotations
 
@@ -96,9 +96,7 @@ def train(
     algo, levels = risk_levels(algo_name, lam, alpha, beta)
     if seeds < 1:
         raise RewardRiskError(f"--seeds must be >= 1, got {seeds}")
-    default_episodes = envs.env_type(env_name).validation_episodes
-    eval_episodes = eval_episodes if eval_episodes is not None else default_episodes
-    if eval_episodes < 1:
+    if eval_episodes is not None and eval_episodes < 1:  # None: the env's (`evaluation.EvaluationSettings`)
         raise RewardRiskError(f"--eval-episodes must be >= 1, got {eval_episodes}")
     overrides = {
         k: v
@@ -163,7 +161,7 @@ def optimum(env_name, algo_name, lam, alpha, beta, episodes, as_json):
 
 
 @cli.command()
-@click.option("--algo", "algo_name", default=None, help=ALGO_HELP + " [default: every optimiser's fields]")
+@click.option("--algo", "algo_name", default=None, help=ALGO_HELP + " [default: every policy update's fields]")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON: {name: {type, default, applies_to}}.")
 def hyperparams(algo_name, as_json):
     """The names --set, Agent(...) and a config's [train] table take, with their types and defaults
@@ -172,26 +170,26 @@ def hyperparams(algo_name, as_json):
 
     from rewardrisk.rl import SETTINGS
     from rewardrisk.training import TrainConfig
-    from rewardrisk.training.config import TRAIN_FIELDS, TRAIN_HINTS, optimiser_of
+    from rewardrisk.training.config import TRAIN_FIELDS, TRAIN_HINTS, update_of
 
     if algo_name is not None:
         from rewardrisk.rl import get_algorithm
 
         get_algorithm(algo_name)  # an unknown name lists the algorithms
-    wanted = [optimiser_of(algo_name)] if algo_name else list(SETTINGS)
+    wanted = [update_of(algo_name)] if algo_name else list(SETTINGS)
     defaults = TrainConfig(env="bandit", algo="ppo")
     rows = {
         name: {"type": _type_name(TRAIN_HINTS[name]), "default": getattr(defaults, name), "applies_to": "all"}
         for name in TRAIN_FIELDS
         if name != "total_steps"
     }
-    for optimiser in wanted:
-        if optimiser is None:
+    for update in wanted:
+        if update is None:
             continue
-        for field in dataclasses.fields(SETTINGS[optimiser]):
-            row = {"type": _type_name(field.type), "default": field.default, "applies_to": optimiser}
-            if field.name in rows:  # both optimisers have it (the same default)
-                rows[field.name]["applies_to"] += f", {optimiser}"
+        for field in dataclasses.fields(SETTINGS[update]):
+            row = {"type": _type_name(field.type), "default": field.default, "applies_to": update}
+            if field.name in rows:  # both policy updates have it (the same default)
+                rows[field.name]["applies_to"] += f", {update}"
             else:
                 rows[field.name] = row
     if as_json:
@@ -224,17 +222,20 @@ def _default_out(config) -> str:
 def _run_sweep(
     config_name,
     profile,
+    *,
     out_dir,
     jobs,
     force,
     no_progress,
+    fail_fast,
+    gamma,
+    set_pairs,
+    tensorboard,
     backend="local",
     address=None,
     max_parallel=None,
-    set_pairs=(),
-    gamma=None,
-    fail_fast=False,
 ):
+    """What `sweep` and `reproduce` run: the keywords are `_SWEEP_OPTIONS`' values (and sweep's --backend ones)."""
     from rewardrisk.experiments.config import load_config
     from rewardrisk.experiments.sweep import sweep as run_sweep
 
@@ -263,6 +264,7 @@ def _run_sweep(
         max_parallel=max_parallel,
         fail_fast=fail_fast,
     )
+    _write_tensorboard(out_dir, tensorboard)
     return out_dir, index
 
 
@@ -330,41 +332,15 @@ def _sweep_options(f):
 @click.option(
     "--max-parallel", type=int, default=None, help="--backend ray: tasks running at once. [default: the cluster's CPUs]"
 )
-def sweep(
-    config_name,
-    profile,
-    out_dir,
-    jobs,
-    force,
-    no_progress,
-    fail_fast,
-    gamma,
-    set_pairs,
-    tensorboard,
-    backend,
-    address,
-    max_parallel,
-):
+def sweep(config_name, profile, backend, address, max_parallel, **sweep_options):
     """Run every (algorithm, risk level, seed) of CONFIG (a .toml file or a bundled name).
 
     Resumes an interrupted sweep in the same --out: finished runs are kept, an
     unfinished group restarts from its last checkpoint.
     """
     out_dir, index = _run_sweep(
-        config_name,
-        profile,
-        out_dir,
-        jobs,
-        force,
-        no_progress,
-        backend,
-        address,
-        max_parallel,
-        set_pairs,
-        gamma,
-        fail_fast,
+        config_name, profile, backend=backend, address=address, max_parallel=max_parallel, **sweep_options
     )
-    _write_tensorboard(out_dir, tensorboard)
     print_summary(index, f"sweep results ({out_dir}/index.csv)")
 
 
@@ -400,7 +376,7 @@ def report(results_dir, tolerance):
 @click.option("--quick", is_flag=True, help="The config's quick profile: a reduced budget.")
 @click.option("--profile", default=None, help="Another profile of the config (--quick is --profile quick).")
 @_sweep_options
-def reproduce(name, quick, profile, out_dir, jobs, force, no_progress, fail_fast, gamma, set_pairs, tensorboard):
+def reproduce(name, quick, profile, **sweep_options):
     """Sweep + evaluation + optimum + figures + report for NAME: a bundled experiment
     (bandit, noisy-point-reacher, bridge, ...) or the path to your own .toml config."""
     from rewardrisk.experiments.config import resolve
@@ -410,10 +386,7 @@ def reproduce(name, quick, profile, out_dir, jobs, force, no_progress, fail_fast
         raise RewardRiskError(f"--quick is --profile quick; it cannot be combined with --profile {profile}")
     profile = "quick" if quick else profile
     resolve(name)  # an unknown name lists the bundled experiments
-    out_dir, index = _run_sweep(
-        name, profile, out_dir, jobs, force, no_progress, set_pairs=set_pairs, gamma=gamma, fail_fast=fail_fast
-    )
-    _write_tensorboard(out_dir, tensorboard)
+    out_dir, index = _run_sweep(name, profile, **sweep_options)
     path = write_report(out_dir)
     suffix = f" ({profile})" if profile else ""
     print_summary(index, f"{experiment_title(name)}{suffix}: trained deterministic policies vs the optimum")

@@ -53,6 +53,7 @@ class Bandit(FunctionalEnv):
     def _observe(self, inner, params):
         return jnp.ones(1)
 
+    reports_start_action = True
     evaluation_columns = (
         "mean_action",
         "optimal_action",

@@ -21,6 +21,8 @@ Capabilities (each None / False / empty unless an env has it):
     `closed_form_measures(action)` its exact J, RMAD and volatility; with them,
     `stochastic_closed_form(mean, std, objective)`, the exact objective of the Gaussian policy
     Normal(mean, std^2), and `stochastic_optimum(std, objective)`, its best mean and value;
+  - `holds_positions`, `reports_start_action`, `ends_early`: what its evaluation adds (the
+    trading task's positions, the action at the start, the falls and episode lengths);
   - `evaluation_columns`: what its evaluations add to a sweep's index (a robot's
     `termination_rate`, `episode_length` and the mean of each of its `step_metrics`,
     per-step quantities of `step_info` such as the forward velocity);
@@ -45,6 +47,12 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+
+def time_remaining(time, horizon):
+    """The time feature (T - k) / T of step k of an episode with horizon T (docs/math.md §1.2, §5.1): in
+    the JAX envs' observations, the `TimeRemaining` wrapper's and a trained policy's."""
+    return (horizon - time) / horizon
 
 
 class EnvState(NamedTuple):
@@ -106,6 +114,9 @@ class Env(Protocol):
     absorbing_reward: float  # paid a step after a termination, until the horizon (docs/math.md §1.2)
     absorbing_termination: bool  # False: episodes end only at the horizon (no tails to count)
     evaluation_columns: tuple[str, ...]  # what its evaluations report beyond the measures
+    holds_positions: bool  # the trading task: the positions held on the validation days
+    reports_start_action: bool  # the mean |action| at the start (the bandit, a Point Reacher's speed)
+    ends_early: bool  # episodes can end before the horizon: falls, lengths, step metrics
     has_closed_form: bool  # `closed_form(action, objective)` and `closed_form_measures(action)`
     normalizable_observations: bool  # unbounded observations a run may normalise (`normalize_obs`)
     validation_episodes: int  # `rewardrisk train`'s default number of evaluation episodes
@@ -138,6 +149,9 @@ class FunctionalEnv:
 
     # Capabilities (see the module docstring) ---------------------------------------------
     evaluation_columns: tuple[str, ...] = ()
+    holds_positions: bool = False
+    reports_start_action: bool = False
+    ends_early: bool = False
     has_closed_form: bool = False
     normalizable_observations: bool = False  # bounded observations, scaled by the env itself
     validation_episodes: int = 2000  # `rewardrisk train`'s default number of evaluation episodes
@@ -201,7 +215,7 @@ class FunctionalEnv:
 
     def observe(self, state: EnvState, params=None):
         params = self.default_params if params is None else params
-        remaining = (self.horizon - state.time).astype(jnp.float32) / self.horizon
+        remaining = time_remaining(state.time, self.horizon).astype(jnp.float32)
         return jnp.concatenate(
             [jnp.atleast_1d(self._observe(state.inner, params)).astype(jnp.float32), remaining[None]]
         )

@@ -102,6 +102,7 @@ class BraxRobot(FunctionalEnv):
     horizon = HORIZON
     gamma = GAMMA
     absorbing_reward = 0.0  # a fall
+    ends_early = True
     evaluation_columns = ("termination_rate", "episode_length", "forward_velocity")
     step_metrics = ("forward_velocity",)  # averaged over the evaluation episodes' steps
     validation_episodes = 50  # the paper's; `rewardrisk train`'s default for the robots

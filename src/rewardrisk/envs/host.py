@@ -86,6 +86,18 @@ def _flat_observations(env, name):
     return gymnasium.wrappers.FlattenObservation(env)
 
 
+def flat_observations(space, observation, flat_size: int):
+    """An env's own observation(s) of a gymnasium `space` that is not a flat Box, flattened (a
+    Discrete one one-hot) -> (observations [N, flatdim], whether one was given); None where
+    `observation` is flat already (of size flatdim or `flat_size`, the policy's)."""
+    if isinstance(observation, dict) or space.contains(observation):
+        return np.asarray(spaces.flatten(space, observation), np.float32)[None], True
+    sizes = [(spaces.flatdim(space),), (flat_size,)]
+    if isinstance(observation, (list, tuple)) or np.shape(observation)[-1:] not in sizes:  # a batch
+        return np.stack([np.asarray(spaces.flatten(space, o), np.float32) for o in observation]), False
+    return None
+
+
 def _time_limit(env) -> int | None:
     spec = getattr(env, "spec", None)
     return None if spec is None or spec.max_episode_steps is None else int(spec.max_episode_steps)
@@ -105,9 +117,12 @@ class HostEnv:
     horizon: int = None  # type: ignore[assignment]  # None: the env's own time limit (resolved at once)
     single_instance: bool = False  # an instance was given: one env per run
     spec: dict | None = None  # how to rebuild it (None for a user's constructor or instance)
+    gym_spec: gymnasium.envs.registration.EnvSpec | None = None  # an instance's, which `gymnasium.make` rebuilds
 
     # capabilities (`envs.base.Env`): none exact; evaluations report how often episodes terminate
     # (a robot's falls) and how long they last; unbounded observations may be normalised
+    ends_early = True
+    holds_positions = reports_start_action = False
     evaluation_columns = ("termination_rate", "episode_length")
     has_closed_form = False
     normalizable_observations = True
@@ -181,7 +196,7 @@ class HostEnv:
         spec = _copyable_spec(env)
         if spec is not None:
             make_copy = functools.partial(_make_from_spec, spec)
-            return cls(make_copy, name=name, gamma=gamma, horizon=horizon)  # type: ignore[arg-type]
+            return cls(make_copy, name=name, gamma=gamma, horizon=horizon, gym_spec=spec)  # type: ignore[arg-type]
         return cls(lambda: env, name=name, gamma=gamma, horizon=horizon, single_instance=True)  # type: ignore[arg-type]
 
     # --- what the trainer sees ---------------------------------------------------------

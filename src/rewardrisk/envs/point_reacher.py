@@ -60,6 +60,7 @@ class PointReacher(FunctionalEnv):
     def _observe(self, s, params):
         return s[None]
 
+    reports_start_action = True
     evaluation_columns = ("mean_action", "optimal_action")  # the trained speed at the start, the best fixed speed
 
     def policy_family(self):

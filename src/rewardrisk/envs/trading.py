@@ -66,6 +66,7 @@ class TradingEnv(FunctionalEnv):
 
     action_space = Discrete(3)
     gamma = 0.999
+    holds_positions = True
     evaluation_columns = ("flat_share", "long_share", "short_share", "trades_per_day")
 
     def __init__(

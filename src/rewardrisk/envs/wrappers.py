@@ -21,6 +21,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from rewardrisk.envs.base import time_remaining
+
 
 def _agent_action(env, action) -> np.ndarray:
     """The action as the env's bounds allow it (what the noise scales are computed from)."""
@@ -48,7 +50,7 @@ class TimeRemaining(gymnasium.Wrapper):
         self._time = 0
 
     def _observe(self, obs):
-        return np.append(np.asarray(obs, np.float32), np.float32((self.horizon - self._time) / self.horizon))
+        return np.append(np.asarray(obs, np.float32), np.float32(time_remaining(self._time, self.horizon)))
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)

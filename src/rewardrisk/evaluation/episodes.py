@@ -1,9 +1,8 @@
 """Evaluating a policy (docs/math.md §6): every measure on validation episodes, with
 bootstrap confidence intervals, and their occupancy-distributed rewards (docs/math.md §5).
 
-A policy here is any function `act(key, obs) -> action` for one observation;
-`policy_actor(policy, params, deterministic)` makes one from a trained policy
-(deterministic = its mean action / most likely action).
+A policy here is any function `act(key, obs) -> action` for one observation
+(`rl.trained.TrainedPolicy.actor` makes one from a trained policy).
 """
 
 from __future__ import annotations
@@ -16,24 +15,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.compute import programs
+from rewardrisk.compute.devices import join_runs, split_runs, training_devices
 from rewardrisk.envs.base import FunctionalEnv
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.measured import EpisodeBatch, measure_runs
 from rewardrisk.risk.occupancy import episode_sample, resample
 from rewardrisk.risk.summary import DEFAULT_ALPHAS, checked_episodes
 from rewardrisk.rl.rollout import EnvCarry, reset_envs, step_envs
-from rewardrisk.training import programs
-from rewardrisk.training.devices import join_runs, split_runs, training_devices
+from rewardrisk.rl.trained import actor
 
 Actor = Callable[[jax.Array, jax.Array], jax.Array]
-
-
-def policy_actor(policy, params, deterministic: bool = True) -> Actor:
-    def act(key, obs):
-        dist = policy.distribution(params, obs)
-        return policy.mode(dist) if deterministic else policy.sample(key, dist)
-
-    return act
 
 
 class Episodes(NamedTuple):
@@ -162,47 +154,33 @@ def occupancy_samples(env, episodes: Episodes, gamma, n_samples: int, seed) -> n
 
 
 @functools.singledispatch
-def policy_episodes(env, policy, params, n_episodes: int, seed: int, *, deterministic=True, obs_norm=None):
-    """n_episodes complete episodes of a trained policy on `env` (an env may fix their number:
-    the trading task plays each validation day once); arrays are numpy. `obs_norm`: the
-    observation statistics it was trained with (host envs)."""
-    raise RewardRiskError(f"{type(env).__name__} is not an env rewardrisk can evaluate (a FunctionalEnv or HostEnv)")
-
-
-@policy_episodes.register
-def _(env: FunctionalEnv, policy, params, n_episodes: int, seed: int, *, deterministic=True, obs_norm=None):
-    act = policy_actor(policy, params, deterministic)
-    return jax.device_get(evaluation_rollout(env, act, jax.random.PRNGKey(seed), n_episodes))
-
-
-@functools.singledispatch
-def run_evaluations(env, policy, policy_params, obs_norms, n_episodes: int, seed: int):
-    """Every run's deterministic and stochastic episodes (leaves of `policy_params`, and of
-    `obs_norms` where given, stacked [n_runs, ...]) -> (episodes, episodes), each stacked [n_runs, ...]."""
+def run_evaluations(env, policies, n_episodes: int, seed: int):
+    """Every run's deterministic and stochastic episodes (`policies` a `TrainedPolicy` of runs stacked
+    [n_runs, ...]) -> (episodes, episodes), each stacked [n_runs, ...]; numpy arrays."""
     raise RewardRiskError(f"{type(env).__name__} is not an env rewardrisk can evaluate (a FunctionalEnv or HostEnv)")
 
 
 @run_evaluations.register
-def _(env: FunctionalEnv, policy, policy_params, obs_norms, n_episodes: int, seed: int):
+def _(env: FunctionalEnv, policies, n_episodes: int, seed: int):
     """The runs at once, in one vmapped program, cut into one block per device as training is."""
-    n_runs = jax.tree.leaves(policy_params)[0].shape[0]
+    n_runs = policies.n_runs
     keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
-    program = _evaluation_program(env, policy, n_episodes)
+    program = _evaluation_program(env, policies.network, n_episodes)
     placed = training_devices(n_runs)
-    blocks = split_runs((policy_params, np.asarray(keys)), len(placed))
+    blocks = split_runs((policies.params, np.asarray(keys)), len(placed))
     outputs = [program(*jax.device_put(block, device)) for block, device in zip(blocks, placed)]
     return join_runs(outputs, n_runs)
 
 
 @functools.lru_cache(maxsize=16)
-def _evaluation_program(env, policy, n_episodes: int):
+def _evaluation_program(env, network, n_episodes: int):
     """(params, keys) [n_runs, ...] -> the deterministic policy's episodes and the stochastic one's,
     compiled once per env, policy and number of episodes."""
 
     def one_run(params, key):
-        det = evaluation_rollout(env, policy_actor(policy, params, True), key, n_episodes)
-        sto = evaluation_rollout(env, policy_actor(policy, params, False), key, n_episodes)
+        det = evaluation_rollout(env, actor(network, params, True), key, n_episodes)
+        sto = evaluation_rollout(env, actor(network, params, False), key, n_episodes)
         return det, sto
 
-    key = programs.key_of(env, policy, n_episodes)
+    key = programs.key_of(env, network, n_episodes)
     return programs.CachedProgram(jax.vmap(one_run), key, "evaluation")

@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.compute import programs
 from rewardrisk.evaluation import tabular
 from rewardrisk.risk.objectives import OBJECTIVES
-from rewardrisk.training import programs
 
 
 def exact_evaluations(env, policy, policy_params, objectives) -> list[dict]:

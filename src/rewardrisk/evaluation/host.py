@@ -2,8 +2,8 @@
 them for the JAX envs.
 
 An actor here acts on a batch: `act(key, obs [E, obs]) -> actions [E, ...]`;
-`batch_actor(policy, params, deterministic, obs_norm)` makes one from a trained
-policy, normalising observations with the statistics it was trained with.
+`TrainedPolicy.batch_actor(deterministic)` makes one from a trained policy,
+normalising observations with the statistics it was trained with.
 """
 
 from __future__ import annotations
@@ -12,17 +12,8 @@ import jax
 import numpy as np
 
 from rewardrisk.envs.host import HostEnv
-from rewardrisk.evaluation.episodes import Episodes, policy_episodes, run_evaluations
-from rewardrisk.rl.host_rollout import env_action, normalise_obs
-
-
-def batch_actor(policy, params, deterministic: bool = True, obs_norm=None):
-    @jax.jit
-    def act_normalised(key, obs):
-        dist = policy.distribution(params, obs)
-        return policy.mode(dist) if deterministic else policy.sample(key, dist)
-
-    return lambda key, obs: np.asarray(act_normalised(key, normalise_obs(obs_norm, obs)))
+from rewardrisk.evaluation.episodes import Episodes, run_evaluations
+from rewardrisk.rl.host_rollout import env_action
 
 
 def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Episodes:
@@ -59,20 +50,14 @@ def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Epis
     return Episodes(rewards, lengths, terminated_out, tail)  # type: ignore[arg-type]  # numpy here, as documented
 
 
-@policy_episodes.register
-def _(env: HostEnv, policy, params, n_episodes: int, seed: int, *, deterministic=True, obs_norm=None):
-    return host_episodes(env, batch_actor(policy, params, deterministic, obs_norm), n_episodes, seed)
-
-
 @run_evaluations.register
-def _(env: HostEnv, policy, policy_params, obs_norms, n_episodes: int, seed: int):
+def _(env: HostEnv, policies, n_episodes: int, seed: int):
     """Run by run on the host, each with its observation statistics; stacked like the JAX path's."""
-    n_runs = jax.tree.leaves(policy_params)[0].shape[0]
+    n_runs = policies.n_runs
     det, sto = [], []
     for i in range(n_runs):
-        params = jax.tree.map(lambda x: x[i], policy_params)
-        norm = None if obs_norms is None else jax.tree.map(lambda x: np.asarray(x[i], np.float64), obs_norms)
-        det.append(host_episodes(env, batch_actor(policy, params, True, norm), n_episodes, seed + i))
-        sto.append(host_episodes(env, batch_actor(policy, params, False, norm), n_episodes, seed + n_runs + i))
+        run = policies.run(i)
+        det.append(host_episodes(env, run.batch_actor(True), n_episodes, seed + i))
+        sto.append(host_episodes(env, run.batch_actor(False), n_episodes, seed + n_runs + i))
     stack = lambda eps: jax.tree.map(lambda *xs: np.stack(xs), *eps)  # noqa: E731
     return stack(det), stack(sto)

@@ -17,11 +17,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.compute import programs
+from rewardrisk.compute.devices import join_runs, split_runs, training_devices
 from rewardrisk.risk import measures as m
 from rewardrisk.risk.occupancy import episode_sample
 from rewardrisk.risk.summary import PER_ALPHA, episode_measures, episode_returns, format_alpha, measures_dict
-from rewardrisk.training import programs
-from rewardrisk.training.devices import join_runs, split_runs, training_devices
 
 BOOTSTRAPPED = ("expected_reward", "rmad", "volatility", "return_mean")  # and RCVaR at each alpha, the objective
 

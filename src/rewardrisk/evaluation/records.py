@@ -22,10 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.compute import programs
 from rewardrisk.evaluation.episodes import Episodes
 from rewardrisk.evaluation.exact import exact_evaluations
 from rewardrisk.evaluation.trading import position_evaluations
-from rewardrisk.training import programs
 
 
 @dataclasses.dataclass
@@ -113,9 +113,9 @@ def _exact_capable(env) -> bool:
 # (applies to env, evaluator), in the order their entries appear in an evaluation
 EVALUATORS: tuple[tuple[Callable[[Any], bool], Callable[[Context], list[dict]]], ...] = (
     (_exact_capable, exact),
-    (lambda env: "flat_share" in env.evaluation_columns, positions),
-    (lambda env: "mean_action" in env.evaluation_columns, start_action),
-    (lambda env: "termination_rate" in env.evaluation_columns, episode_ends),
+    (lambda env: env.holds_positions, positions),
+    (lambda env: env.reports_start_action, start_action),
+    (lambda env: env.ends_early, episode_ends),
 )
 
 

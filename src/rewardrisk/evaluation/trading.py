@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk.envs.trading import TradingEnv
-from rewardrisk.evaluation.episodes import policy_actor
+from rewardrisk.rl.trained import actor
 
 PAST_END = -2  # marks decisions after a day's last one
 
@@ -55,7 +55,7 @@ def position_evaluations(env, policy, policy_params, seed: int = 0) -> list[dict
     if not isinstance(env, TradingEnv):
         return [{} for _ in range(n_runs)]
     key = jax.random.PRNGKey(seed)
-    table = jax.jit(jax.vmap(lambda p: day_positions(env, policy_actor(policy, p, True), key)))(policy_params)
+    table = jax.jit(jax.vmap(lambda p: day_positions(env, actor(policy, p, True), key)))(policy_params)
     table = np.asarray(table)
     days = env.day_table()
     rows = []

@@ -41,9 +41,10 @@ from typing import Any
 
 from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
+from rewardrisk.evaluation import EvaluationSettings
 from rewardrisk.rl import ALGORITHMS, get_algorithm
 from rewardrisk.training import TrainConfig, paper_config, validate_config
-from rewardrisk.training.config import OPTIMISER_FIELDS, OVERRIDE_KEYS, TRAIN_FIELDS
+from rewardrisk.training.config import OVERRIDE_KEYS, route_settings
 
 TOP_KEYS = (
     "name",
@@ -57,18 +58,9 @@ TOP_KEYS = (
     "comparison",
     "profiles",
 )
-EVALUATION_KEYS = ("episodes", "alphas", "histogram_samples", "optimum_episodes", "bootstrap")
+EVALUATION_KEYS = tuple(f.name for f in dataclasses.fields(EvaluationSettings))
 ALGO_KEYS = ("lam", "alpha", "beta", "train")
 TRAIN_KEYS = tuple(k for k in OVERRIDE_KEYS if k != "total_steps")
-
-
-@dataclasses.dataclass(frozen=True)
-class Evaluation:
-    episodes: int = 2000
-    alphas: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
-    histogram_samples: int = 20_000
-    optimum_episodes: int = 20_000
-    bootstrap: int = 200
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +80,7 @@ class ExperimentConfig:
     env: str
     seeds: tuple[int, ...]
     algorithms: tuple[AlgorithmRuns, ...]
-    evaluation: Evaluation
+    evaluation: EvaluationSettings
     description: str = ""
     profile: str | None = None
     source: str = ""
@@ -113,37 +105,18 @@ class ExperimentConfig:
         return fingerprint_of(self.to_dict())
 
     def with_settings(self, settings: dict[str, Any], where: str = "--set") -> ExperimentConfig:
-        """Every algorithm's config with `settings` (TrainConfig fields for all, an optimiser's fields
-        by their own names for the algorithms of that optimiser), each checked; a name that no
-        algorithm of the sweep takes is refused."""
-        taken: set[str] = set()
-        groups = []
-        for group in self.algorithms:
-            own = OPTIMISER_FIELDS.get(group.config.optimiser_name or "", ())
-            mine = {k: v for k, v in settings.items() if k in TRAIN_FIELDS or k in own}
-            taken |= set(mine)
-            config = group.config.with_overrides(mine, flat=True, unknown=f"{where} name", exclude=("env_kwargs",))
-            validate_config(config)
-            groups.append(dataclasses.replace(group, config=config))
-        for name in settings:
-            if name not in taken:
-                valid = sorted(
-                    {
-                        *TRAIN_FIELDS,
-                        *(f for g in self.algorithms for f in OPTIMISER_FIELDS.get(g.config.optimiser_name or "", ())),
-                    }
-                )
-                raise RewardRiskError(f"{where} {name}: no algorithm of this sweep takes it; valid: {', '.join(valid)}")
+        """Every algorithm's config with `settings` (TrainConfig fields for all, a policy update's fields
+        by their own names for the algorithms of that policy update), each checked; a name that no
+        algorithm of the sweep takes is refused (`route_settings`)."""
+        # env_kwargs: the sweep's env is its file's, arguments included
+        configs = route_settings([g.config for g in self.algorithms], settings, where, exclude=("env_kwargs",))
+        groups = (dataclasses.replace(g, config=c) for g, c in zip(self.algorithms, configs, strict=True))
         return dataclasses.replace(self, algorithms=tuple(groups))
 
 
 def fingerprint_of(data: dict) -> str:
-    """The fingerprint of a sweep's config as `ExperimentConfig.to_dict` wrote it, today or in an
-    earlier version: each algorithm's config is read (`TrainConfig.from_dict`) and written again."""
+    """The fingerprint of a sweep's config as `ExperimentConfig.to_dict` wrote it."""
     data = {k: v for k, v in data.items() if k not in ("description", "profile", "name", "comparison")}
-    data["algorithms"] = [
-        {**a, "config": TrainConfig.from_dict(a["config"]).to_dict()} for a in data.get("algorithms", [])
-    ]
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -238,21 +211,14 @@ def parse_config(
     evaluation = raw.get("evaluation", {})
     _table(evaluation, "evaluation")
     _known(evaluation, EVALUATION_KEYS, "key in [evaluation]")
-    alphas = evaluation.get("alphas", Evaluation.alphas)
+    alphas = evaluation.get("alphas", EvaluationSettings.alphas)
     alphas = [alphas] if isinstance(alphas, (int, float)) and not isinstance(alphas, bool) else alphas
     if not isinstance(alphas, (list, tuple)) or not all(
         isinstance(a, (int, float)) and not isinstance(a, bool) for a in alphas
     ):
         raise RewardRiskError(f"evaluation.alphas must be a list of numbers in (0, 1], got {alphas!r}")
     fields: dict[str, Any] = {k: tuple(float(a) for a in alphas) if k == "alphas" else v for k, v in evaluation.items()}
-    ev = Evaluation(**fields)
-    for key in ("episodes", "histogram_samples", "optimum_episodes"):
-        if not isinstance(getattr(ev, key), int) or getattr(ev, key) < 1:
-            raise RewardRiskError(f"evaluation.{key} must be an integer >= 1, got {getattr(ev, key)!r}")
-    if not isinstance(ev.bootstrap, int) or ev.bootstrap < 0:
-        raise RewardRiskError(f"evaluation.bootstrap must be an integer >= 0, got {ev.bootstrap!r}")
-    if not ev.alphas or any(not 0 < a <= 1 for a in ev.alphas):
-        raise RewardRiskError(f"evaluation.alphas must be values in (0, 1], got {list(ev.alphas)}")
+    ev = EvaluationSettings(**fields).validate()
     return ExperimentConfig(
         name=_string(raw.get("name", Path(source).stem or env), "name"),
         env=env,

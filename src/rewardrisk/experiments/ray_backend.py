@@ -26,6 +26,7 @@ import warnings
 from pathlib import Path
 
 from rewardrisk import interrupts
+from rewardrisk.compute.devices import DEVICES_VARIABLE, available_cores, device_count, use_cpu_devices
 from rewardrisk.errors import RewardRiskError, missing_extra
 from rewardrisk.experiments.store import ResultsStore
 from rewardrisk.experiments.units import (
@@ -36,7 +37,6 @@ from rewardrisk.experiments.units import (
     train_unit,
     write_optimum,
 )
-from rewardrisk.training.devices import DEVICES_VARIABLE, available_cores, device_count, use_cpu_devices
 
 MAX_RETRIES = 3  # a task whose worker dies is run again up to this many times
 
@@ -94,11 +94,11 @@ def _reachable(address: str, timeout: float = 3.0) -> None:
         raise RewardRiskError(f"cannot connect to the Ray cluster at {address!r}: {err.strerror or err}") from None
 
 
-def _task(config, algo, only, pending, queue, cache_dir=None, devices=1):
+def _task(config, algo, run_index, pending, queue, cache_dir=None, devices=1):
     """One unit on a Ray worker: train and evaluate, report progress, return the runs. With the
     driver's compile cache directory, the worker caches there too (where it can write it). The runs
     are cut into the driver's `devices` blocks, so that they compute what the local backend's do,
-    bit for bit (`training.devices.training_devices`), on however many devices the worker has."""
+    bit for bit (`compute.devices.training_devices`), on however many devices the worker has."""
     os.environ[DEVICES_VARIABLE] = str(devices)
     with warnings.catch_warnings():  # a reused worker keeps the devices it started with
         warnings.simplefilter("ignore")
@@ -118,15 +118,15 @@ def _task(config, algo, only, pending, queue, cache_dir=None, devices=1):
         queue.put_nowait((algo, done, total, n_runs, phase, os.getpid()))
 
     try:
-        return train_unit(config, algo, only, pending, report=report, echo=lambda line: None)
+        return train_unit(config, algo, run_index, pending, report=report, echo=lambda line: None)
     except RUN_FAILURES as err:  # the run's env failed: the driver marks it, the sweep goes on
-        return UnitFailure(algo, only, pending, str(err))
+        return UnitFailure(algo, run_index, pending, str(err))
 
 
 @dataclasses.dataclass
 class UnitFailure:
     algo: str
-    only: int | None
+    run_index: int | None
     pending: list[int]
     error: str
 
@@ -148,7 +148,7 @@ def run_on_ray(
     env failed: marked failed, or with `fail_fast` raised).
     Returns throughput figures: units, env steps, wall seconds."""
     ray = import_ray()
-    work = [(algo, only, pending_runs(store, config, algo, only)) for algo, only in units]
+    work = [(algo, run_index, pending_runs(store, config, algo, run_index)) for algo, run_index in units]
     work = [w for w in work if w[2]]
     started_here = connect(ray, address)  # within `session` already connected: nothing to do
     t0 = time.perf_counter()
@@ -164,10 +164,10 @@ def run_on_ray(
         in_flight: dict = {}
         while work or in_flight:
             while work and len(in_flight) < limit:
-                algo, only, pending = work.pop(0)
-                in_flight[remote.remote(config, algo, only, pending, queue, cache_dir, blocks)] = (
+                algo, run_index, pending = work.pop(0)
+                in_flight[remote.remote(config, algo, run_index, pending, queue, cache_dir, blocks)] = (
                     algo,
-                    only,
+                    run_index,
                     time.perf_counter(),
                 )
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.2)
@@ -176,12 +176,12 @@ def run_on_ray(
                 if bar is not None:
                     bar.update(*message[:5])
             for ref in ready:
-                algo, only, started = in_flight.pop(ref)
+                algo, run_index, started = in_flight.pop(ref)
                 result = ray.get(ref)
                 if isinstance(result, UnitFailure):
                     if fail_fast:
                         raise RewardRiskError(result.error)
-                    mark_unit_failed(store, config, algo, only, result.pending, result.error)
+                    mark_unit_failed(store, config, algo, run_index, result.pending, result.error)
                     store.write_index()
                     echo(f"failed: {result.error}")
                     continue
@@ -193,7 +193,7 @@ def run_on_ray(
                 if bar is not None:
                     bar.update(algo, 1, 1, result.n_runs, phase="done")
                 echo(
-                    f"ray: {algo}{'' if only is None else f' run {only}'} done, {len(result.runs)} runs in "
+                    f"ray: {algo}{'' if run_index is None else f' run {run_index}'} done, {len(result.runs)} runs in "
                     f"{seconds:.1f} s ({result.env_steps / max(seconds, 1e-9):,.0f} env-steps/s)"
                 )
             if interrupts.requested():

@@ -29,7 +29,7 @@ from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.columns import known
 from rewardrisk.evaluation.optimum import exact_curves
-from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig, fingerprint_of
+from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
 from rewardrisk.io import DamagedFile, DirectoryLock, atomic_write_text, load_arrays, read_json, write_parquet
 from rewardrisk.rl import get_algorithm
 from rewardrisk.training.tensorboard import write_curve
@@ -127,7 +127,7 @@ class ResultsStore:
         recorded = None if meta is None else meta.get("fingerprint")
         if force:
             self.clear()
-        elif meta is not None and recorded != fingerprint and not _migrated(meta, fingerprint):
+        elif meta is not None and recorded != fingerprint:
             profile = f", profile {meta['profile']!r}" if meta.get("profile") else ""
             raise RewardRiskError(
                 f"{self.root} holds another sweep ({meta.get('name')!r}{profile}); use another --out, "
@@ -138,8 +138,8 @@ class ResultsStore:
                 f"{self.root} is not empty and holds no sweep; use another --out, or --force to use it anyway"
             )
         stale_figures = meta is not None and meta["config"].get("comparison") != dict(config.comparison)
-        # the same sweep may name other comparison levels, or be an earlier version's (another fingerprint)
-        if meta is None or force or stale_figures or recorded != fingerprint:
+        # the same sweep may name other comparison levels (not in the fingerprint)
+        if meta is None or force or stale_figures:
             self.write_json(
                 SWEEP_FILE,
                 {
@@ -349,12 +349,3 @@ def summary(frame: pd.DataFrame, tolerance: float = TOLERANCE) -> pd.DataFrame:
             counts = grouped[c.name].agg(lambda b: ", ".join(f"{k} x{v}" for k, v in b.value_counts().items()))
             out[c.summarised_as] = counts.values
     return out
-
-
-def _migrated(meta: dict, fingerprint: str) -> bool:
-    """Whether `meta` is this sweep as an earlier version wrote it (its configs held both optimisers'
-    tables): the same sweep once read again, so its finished runs stand."""
-    try:
-        return fingerprint_of(meta["config"]) == fingerprint
-    except (RewardRiskError, TypeError, KeyError, AttributeError):
-        return False

@@ -2,7 +2,7 @@
 results store (`experiments.store`) that loses nothing.
 
 Each algorithm's runs (its levels x seeds) are one *group*, trained as one
-vmapped program (`training.train_runs`); groups can run in parallel processes
+vmapped program (`training.train`, through `experiments.runs.train_group`); groups can run in parallel processes
 (`jobs`). On a host (gymnasium) env each run is its own unit of work instead,
 and `jobs` processes train that many runs at once, each on its own envs.
 Started again, a sweep keeps finished runs, resumes an unfinished
@@ -26,6 +26,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from rewardrisk import envs, interrupts
+from rewardrisk.compute.devices import available_cores, use_cpu_devices
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.optimum import family_measures, has_optimum
 from rewardrisk.experiments.config import ExperimentConfig
@@ -42,7 +43,7 @@ from rewardrisk.experiments.units import (
 )
 from rewardrisk.io import DirectoryLock, ensure_writable, remove_stale_temporaries
 from rewardrisk.rl import rollout_type
-from rewardrisk.training.devices import available_cores, use_cpu_devices
+from rewardrisk.training.engines import run_groups
 
 
 def write_family(store: ResultsStore, config: ExperimentConfig) -> None:
@@ -60,24 +61,24 @@ def run_group(
     algo: str,
     report=None,
     progress: bool = False,
-    only: int | None = None,
+    run_index: int | None = None,
     echo=print,
     fail_fast: bool = False,
 ) -> dict:
     """Train, evaluate and store every unfinished run of one algorithm (resuming its checkpoint;
     a damaged checkpoint is set aside and the group trained afresh), or only its run number
-    `only` (a host env's unit of work). Runs whose env fails (or meets a non-finite number) are
+    `run_index` (a host env's unit of work). Runs whose env fails (or meets a non-finite number) are
     marked failed with the message, unless `fail_fast`, which raises it."""
     store = ResultsStore(root)
-    group, runs = unit_runs(config, algo, only)
-    pending = pending_runs(store, config, algo, only)
+    group, runs = unit_runs(config, algo, run_index)
+    pending = pending_runs(store, config, algo, run_index)
     started = time.perf_counter()
     if pending:
         try:
             result = train_unit(
                 config,
                 algo,
-                only,
+                run_index,
                 pending,
                 checkpoint_dir=store.group_dir(algo),
                 report=report,
@@ -87,7 +88,7 @@ def run_group(
         except RUN_FAILURES as err:
             if fail_fast:
                 raise
-            mark_unit_failed(store, config, algo, only, pending, str(err))
+            mark_unit_failed(store, config, algo, run_index, pending, str(err))
             echo(f"failed: {err}")
             return {"algo": algo, "trained": 0, "failed": len(pending), "kept": len(runs) - len(pending)}
         store_unit(store, config, result)
@@ -176,8 +177,10 @@ def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_p
                 for group in config.algorithms:  # units with nothing left to train still get their optimum
                     write_optimum(store, config, group)
             elif jobs == 1 or len(units) <= 1:
-                for algo, only in units:
-                    run_group(store.root, config, algo, report=bar.update, only=only, echo=echo, fail_fast=fail_fast)
+                for algo, run_index in units:
+                    run_group(
+                        store.root, config, algo, report=bar.update, run_index=run_index, echo=echo, fail_fast=fail_fast
+                    )
                     store.write_index()
                     interrupts.check()
             else:
@@ -196,14 +199,16 @@ def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_p
 def work_units(config: ExperimentConfig, store: ResultsStore) -> list[tuple[str, int | None]]:
     """What one process trains at a time: a JAX env's group (one vmapped program), or one
     unfinished run of a host env (its own vector of envs)."""
-    if rollout_type(envs.env_type(config.env)).compiled:
-        return [(g.algo, None) for g in config.algorithms]
-    return [
-        (g.algo, i)
-        for g in config.algorithms
-        for i, run in enumerate(group_runs(g, config.seeds))
-        if not store.is_done(run)
-    ]
+    compiled = rollout_type(envs.env_type(config.env)).compiled
+    units: list[tuple[str, int | None]] = []
+    for group in config.algorithms:
+        runs = group_runs(group, config.seeds)
+        for members in run_groups(compiled, len(runs)):
+            if compiled:
+                units.append((group.algo, None))
+            elif not store.is_done(runs[members[0]]):
+                units.append((group.algo, int(members[0])))
+    return units
 
 
 def _run_parallel(store, config, units, jobs, bar, echo, fail_fast) -> None:
@@ -218,7 +223,8 @@ def _run_parallel(store, config, units, jobs, bar, echo, fail_fast) -> None:
             max_workers=jobs, mp_context=ctx, initializer=_start_worker, initargs=(per_worker,)
         ) as pool:
             pending = {
-                pool.submit(_worker, str(store.root), config, algo, only, messages, fail_fast) for algo, only in units
+                pool.submit(_worker, str(store.root), config, algo, run_index, messages, fail_fast)
+                for algo, run_index in units
             }
             manager_pid = manager._process.pid  # type: ignore[attr-defined]  # killed with the workers at a second ^C
             interrupts.kill_at_once([*getattr(pool, "_processes", {}), manager_pid])
@@ -256,12 +262,12 @@ def _start_worker(devices: int) -> None:
     use_cpu_devices(devices)
 
 
-def _worker(root, config, algo, only, messages, fail_fast):
+def _worker(root, config, algo, run_index, messages, fail_fast):
     def report(algo, done, total, n_runs, phase="training"):
         messages.put((algo, done, total, n_runs, phase))
 
     echo = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-    return run_group(root, config, algo, report=report, only=only, echo=echo, fail_fast=fail_fast)
+    return run_group(root, config, algo, report=report, run_index=run_index, echo=echo, fail_fast=fail_fast)
 
 
 class _GroupProgress:

@@ -7,18 +7,18 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import jax
 import numpy as np
 
-from rewardrisk import envs, interrupts
+from rewardrisk import envs
 from rewardrisk.errors import EnvError, quiet_coherence
 from rewardrisk.evaluation.optimum import has_optimum, optimum
 from rewardrisk.experiments.config import AlgorithmRuns, ExperimentConfig
-from rewardrisk.experiments.runs import evaluate_runs, runs_frame
+from rewardrisk.experiments.runs import runs_frame, train_group
 from rewardrisk.experiments.store import FAILED, ResultsStore, group_runs
-from rewardrisk.io import DamagedFile, write_metrics
-from rewardrisk.training import checkpoint, train_runs
+from rewardrisk.io import write_metrics
+from rewardrisk.training import checkpoint
 from rewardrisk.training.faults import NonFiniteError
+from rewardrisk.training.runner import make_trainer
 
 
 def write_optimum(store: ResultsStore, config: ExperimentConfig, group: AlgorithmRuns) -> None:
@@ -44,16 +44,18 @@ class UnitResult:
     env_steps: int
 
 
-def unit_runs(config: ExperimentConfig, algo: str, only: int | None = None):
+def unit_runs(config: ExperimentConfig, algo: str, run_index: int | None = None):
+    """An algorithm's group and the runs of one unit: all of them, or run `run_index` of the group
+    alone (a host env's run, trained in its own process)."""
     group = next(g for g in config.algorithms if g.algo == algo)
     runs = group_runs(group, config.seeds)
-    return group, (runs if only is None else runs[only : only + 1])
+    return group, (runs if run_index is None else runs[run_index : run_index + 1])
 
 
 def train_unit(
     config: ExperimentConfig,
     algo: str,
-    only: int | None,
+    run_index: int | None,
     pending: list[int],
     *,
     checkpoint_dir=None,
@@ -61,53 +63,37 @@ def train_unit(
     progress: bool = False,
     echo=print,
 ) -> UnitResult:
-    """Train and evaluate one unit (resuming `checkpoint_dir`'s checkpoint if given; a damaged one
-    is set aside and the unit trained afresh); touches no other file."""
-    group, runs = unit_runs(config, algo, only)
-    levels = np.array([r.level if r.level is not None else 0.0 for r in runs])
-    seeds = np.array([r.seed for r in runs])
+    """Train and evaluate one unit (`runs.train_group`, resuming `checkpoint_dir`'s checkpoint if given;
+    a damaged one is set aside and the unit trained afresh); touches no other file."""
+    group, runs = unit_runs(config, algo, run_index)
+    if run_index is None:  # the group's grid
+        levels, seeds = list(group.levels) or None, list(config.seeds)
+    else:
+        levels, seeds = None if runs[0].level is None else [runs[0].level], [runs[0].seed]
     on_chunk = (lambda done, total, _: report(algo, done, total, len(runs))) if report else None
-    train = lambda: train_runs(  # noqa: E731
-        group.config,
-        levels if group.levels else [],
-        seeds,
-        progress=progress,  # noqa: E731
-        checkpoint_dir=checkpoint_dir,
-        on_chunk=on_chunk,
-    )
     with quiet_coherence():  # the config's levels were checked (and warned about) on loading
-        try:
-            result = train()
-        except DamagedFile as err:
-            echo(f"training {algo} afresh: {err}")
-            for path in Path(checkpoint_dir).glob("training*.npz"):
-                path.unlink()
-            result = train()
-    interrupts.check()
+        trainer, level_grid = make_trainer(group.config, levels, seeds)
+        result, evaluations = train_group(
+            trainer,
+            level_grid,
+            seeds,
+            config.evaluation,
+            checkpoint_dir=checkpoint_dir,
+            progress=progress,
+            on_chunk=on_chunk,
+            echo=echo,
+        )
     if report:
         report(algo, 1, 1, len(runs), phase="evaluating")
-    ev = config.evaluation
-    params = jax.tree.map(np.asarray, result.state.policy_params)
-    norms = result.obs_norms()
-    with quiet_coherence():
-        rows = evaluate_runs(
-            group.config,
-            params,
-            levels,
-            seeds,
-            episodes=ev.episodes,
-            alphas=ev.alphas,
-            histogram_samples=ev.histogram_samples,
-            n_bootstrap=ev.bootstrap,
-            obs_norms=norms,
-        )
+    policies = result.policies(trainer)
     out = []
     for i in pending:
-        run = runs[i]
+        run, trained = runs[i], policies.run(i)
+        level = result.run_levels[i]
         out.append(
             {
                 "run": run,
-                "level": float(levels[i]),
+                "level": float(level),
                 "record": {
                     "run": run.id,
                     "algo": run.algo,
@@ -119,11 +105,11 @@ def train_unit(
                     "group_runs": len(runs),
                 },
                 "metrics": runs_frame(
-                    {k: v[i : i + 1] for k, v in result.metrics.items()}, levels[i : i + 1], seeds[i : i + 1]
+                    {k: v[i : i + 1] for k, v in result.metrics.items()}, [level], result.run_seeds[i : i + 1]
                 ),
-                "policy": jax.tree.map(lambda x: np.asarray(x[i]), params),
-                "obs_norm": None if norms is None else jax.tree.map(lambda x: np.asarray(x[i]), norms),
-                "evaluation": rows[i].to_dict(),
+                "policy": trained.params,
+                "obs_norm": trained.obs_norm,
+                "evaluation": evaluations[i].to_dict(),
             }
         )
     steps = int(np.asarray(result.metrics["env_steps"])[:, -1].sum())  # every run's last iteration
@@ -145,15 +131,15 @@ def store_unit(store: ResultsStore, config: ExperimentConfig, result: UnitResult
         (folder / FAILED).unlink(missing_ok=True)
 
 
-def pending_runs(store: ResultsStore, config: ExperimentConfig, algo: str, only: int | None = None) -> list[int]:
-    _, runs = unit_runs(config, algo, only)
+def pending_runs(store: ResultsStore, config: ExperimentConfig, algo: str, run_index: int | None = None) -> list[int]:
+    _, runs = unit_runs(config, algo, run_index)
     return [i for i, r in enumerate(runs) if not store.is_done(r)]
 
 
 RUN_FAILURES = (EnvError, NonFiniteError)  # what stops a unit from outside the library: its env, its numbers
 
 
-def mark_unit_failed(store: ResultsStore, config: ExperimentConfig, algo: str, only, pending, error: str) -> None:
-    _, runs = unit_runs(config, algo, only)
+def mark_unit_failed(store: ResultsStore, config: ExperimentConfig, algo: str, run_index, pending, error: str) -> None:
+    _, runs = unit_runs(config, algo, run_index)
     for i in pending:
         store.mark_failed(runs[i], error)

@@ -13,7 +13,9 @@ per-step reward of docs/math.md §3 (see `rewardrisk.risk.objectives`).
 
 Return-based measures take episode returns G [..., N] with uniform weight over
 episodes (population moments, not ddof=1: the docs/math.md §2.1 inequalities are exact
-for those).
+for those). Each `return_*` function is a reward-based measure of the sample (G, 1):
+`returns` are the returns G [..., N], one per episode on the last axis; the value is the
+measure over the episodes, [...]; a risk parameter broadcasts against the leading dimensions.
 """
 
 from __future__ import annotations
@@ -228,18 +230,12 @@ def _entropic(r, w, theta):
 
 # --- public reward-based measures (docs/math.md §2 table) ---------------------------------------
 
-expected_reward = weighted_measure(_expected_reward)
-_doc(expected_reward, "Normalised expected reward J = sum w r.")
-rmad = weighted_measure(_rmad)
-_doc(rmad, "Reward mean absolute deviation omega = sum w |r - J|.")
-mean_sign_deviation = weighted_measure(_mean_sign_deviation)
-_doc(mean_sign_deviation, "Mean sign deviation psi = sum w sign(r - J).")
-volatility = weighted_measure(_volatility)
-_doc(volatility, "Reward volatility nu^2 = sum w (r - J)^2.")
-semi_rmad = weighted_measure(_semi_rmad)
-_doc(semi_rmad, "Semi-RMAD omega_- = sum w (r - J)_- (identically omega / 2).")
-semi_volatility = weighted_measure(_semi_volatility)
-_doc(semi_volatility, "Semi-volatility nu_-^2 = sum w ((r - J)_-)^2.")
+expected_reward = _doc(weighted_measure(_expected_reward), "Normalised expected reward J = sum w r.")
+rmad = _doc(weighted_measure(_rmad), "Reward mean absolute deviation omega = sum w |r - J|.")
+mean_sign_deviation = _doc(weighted_measure(_mean_sign_deviation), "Mean sign deviation psi = sum w sign(r - J).")
+volatility = _doc(weighted_measure(_volatility), "Reward volatility nu^2 = sum w (r - J)^2.")
+semi_rmad = _doc(weighted_measure(_semi_rmad), "Semi-RMAD omega_- = sum w (r - J)_- (identically omega / 2).")
+semi_volatility = _doc(weighted_measure(_semi_volatility), "Semi-volatility nu_-^2 = sum w ((r - J)_-)^2.")
 
 
 def _checked(public, check):
@@ -287,112 +283,45 @@ def _uniform(returns):
 
 
 def return_mean(returns):
-    """Expected return J_G over episodes [..., N].
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Expected return J_G = mean G: returns G [..., N] -> [...]."""
     return expected_reward(*_uniform(returns))
 
 
 def return_mad(returns):
-    """Mean absolute deviation of returns, mean |G - J_G|.
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Mean absolute deviation of returns, MAD(G) = mean |G - J_G|: [..., N] -> [...]."""
     return rmad(*_uniform(returns))
 
 
 def return_mean_mad(returns, lam):
-    """Mean-MAD of returns, J_G - lam MAD(G).
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-      lam: the MAD weight, >= 0.
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Mean-MAD of returns, J_G - lam MAD(G), with lam >= 0 the MAD weight: [..., N] -> [...]."""
     return mean_rmad(*_uniform(returns), lam)
 
 
 def return_variance(returns):
-    """Population variance of returns, Var(G).
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Population variance of returns, Var(G) = mean (G - J_G)^2: [..., N] -> [...]."""
     return volatility(*_uniform(returns))
 
 
 def return_mean_variance(returns, beta):
-    """Mean-variance of returns, J_G - beta Var(G).
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-      beta: the variance weight, >= 0.
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Mean-variance of returns, J_G - beta Var(G), with beta >= 0 the variance weight: [..., N] -> [...]."""
     return mean_volatility(*_uniform(returns), beta)
 
 
 def return_var(returns, alpha):
-    """Value at risk of returns: lower alpha-quantile of G.
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-      alpha: the level in (0, 1].
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Value at risk of returns, the lower alpha-quantile of G, alpha in (0, 1]: [..., N] -> [...]."""
     return rvar(*_uniform(returns), alpha)
 
 
 def return_cvar(returns, alpha):
-    """Conditional value at risk of returns, CVaR_alpha(G).
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-      alpha: the level in (0, 1].
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Conditional value at risk of returns, CVaR_alpha(G), alpha in (0, 1]: [..., N] -> [...]."""
     return rcvar(*_uniform(returns), alpha)
 
 
 def return_semi_variance(returns):
-    """Semi-variance of returns, mean ((G - J_G)_-)^2.
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Semi-variance of returns, mean ((G - J_G)_-)^2: [..., N] -> [...]."""
     return semi_volatility(*_uniform(returns))
 
 
 def return_std(returns):
-    """Standard deviation of returns (population).
-
-    Args:
-      returns: episode returns G [..., N], one per episode (uniform weight).
-
-    Returns:
-      The measure over the episodes, [...].
-    """
+    """Standard deviation of returns (population), sqrt Var(G): [..., N] -> [...]."""
     return jnp.sqrt(return_variance(returns))

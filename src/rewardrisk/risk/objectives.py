@@ -14,7 +14,7 @@ Each objective gives
   - `transform_autodiff(r, w, at=None)`: R~ as d eta / d w_i at sum w = 1 of
     the measure's raw sum form (`measures.X.raw`), by autodiff. `at` evaluates
     R~ at other reward values, as the derivative along a zero-weight atom;
-  - what an optimiser needs, as advantage channels: `n_channels`,
+  - what a policy update needs, as advantage channels: `n_channels`,
     `channel_rewards(r, stats)` (one per channel), `direction_advantage`
     (the advantage whose surrogate gradient is the search direction) and
     `surrogate(ratio, advantages, stats)` (TRPO's line-search objective). One channel,
@@ -367,3 +367,21 @@ def alpha_curriculum(iteration, alpha_bar, tau):
     tau = jnp.asarray(tau, iteration.dtype)
     decay = jnp.where(tau > 0, 0.5 ** (iteration / jnp.where(tau > 0, tau, 1.0)), 0.0)
     return decay * (1.0 - alpha_bar) + alpha_bar
+
+
+def batch_measures(objective: Objective, r, w, *, target: Objective | None = None, metric_alpha=0.1) -> dict:
+    """What a training batch reports of its weighted sample (r, w): J, RMAD, volatility, RCVaR at
+    the objective's alpha (else `metric_alpha`) and that alpha, the objective, and the objective at
+    the run's target level, `target` where a curriculum moves the level (docs/math.md §3.3; else
+    the objective itself). The trainer's metrics and the SB3 adapter's log."""
+    alpha = getattr(objective, "alpha", metric_alpha)
+    value = objective.value(r, w)
+    return {
+        "J": m.expected_reward(r, w),
+        "rmad": m.rmad(r, w),
+        "volatility": m.volatility(r, w),
+        "rcvar": m.rcvar(r, w, alpha),
+        "alpha": jnp.asarray(alpha, jnp.float32),
+        "objective": value,
+        "target_objective": value if target is None else target.value(r, w),
+    }

@@ -63,6 +63,18 @@ def occupancy_weights(time_index, gamma, absorbing_tail=None, valid=None):
     return normalise(w)
 
 
+def batch_sample(rewards, time_index, terminated, tail_reward, horizon, gamma):
+    """A training batch's weighted sample, each termination followed by its absorbing tail
+    (docs/math.md §1.2): a step that terminated its episode at time k is followed by
+    L = T - k - 1 unsimulated steps paying its `tail_reward`, one pseudo-sample (weight 0
+    unless it terminated) after the steps -> (r, w, L), r and w flat, L shaped as the batch.
+    The trainer's and the SB3 adapter's."""
+    tail_length = jnp.where(terminated, horizon - time_index - 1, 0)
+    w = occupancy_weights(jnp.reshape(time_index, -1), gamma, absorbing_tail=jnp.reshape(tail_length, -1))
+    r = jnp.concatenate([jnp.reshape(rewards, -1), jnp.reshape(tail_reward, -1)])
+    return r, w, tail_length
+
+
 def episode_sample(rewards, gamma, *, lengths=None, horizon=None, absorbing_reward=None):
     """The weighted reward sample (r, w) of a batch of episodes (docs/math.md §1).
 

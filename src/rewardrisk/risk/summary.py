@@ -36,32 +36,9 @@ from rewardrisk.risk.occupancy import discount_sum, episode_sample
 
 DEFAULT_ALPHAS = (0.05, 0.1, 0.25, 0.5, 1.0)
 
-REWARD_MEASURES = (
-    "expected_reward",
-    "rmad",
-    "mean_rmad",
-    "mean_sign_deviation",
-    "volatility",
-    "mean_volatility",
-    "rvar",
-    "rcvar",
-    "semi_rmad",
-    "semi_volatility",
-    "mean_sqrt_volatility",
-    "mean_sqrt_semi_volatility",
-    "entropic",
-)
-RETURN_MEASURES = (
-    "return_mean",
-    "return_mad",
-    "return_mean_mad",
-    "return_variance",
-    "return_mean_variance",
-    "return_var",
-    "return_cvar",
-    "return_semi_variance",
-    "return_std",
-)
+# the public measures of `measures`, in its order: of a weighted sample (each has a raw sum form), of returns
+REWARD_MEASURES = tuple(name for name in m.__all__ if hasattr(getattr(m, name), "raw"))
+RETURN_MEASURES = tuple(name for name in m.__all__ if name.startswith("return_"))
 PER_ALPHA = ("rvar", "rcvar", "return_var", "return_cvar")
 # the order of `measure_episodes`' entries: these, then PER_ALPHA's
 SCALAR_MEASURES = tuple(m for m in REWARD_MEASURES + RETURN_MEASURES if m not in PER_ALPHA)

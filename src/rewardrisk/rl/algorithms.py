@@ -1,12 +1,12 @@
-"""Algorithms as objective x optimiser (docs/math.md §4).
+"""Algorithms as objective x policy update (docs/math.md §4).
 
 An `Algorithm` names an objective (built at each risk level, which may be a
-traced array) and an optimiser. The optimiser sees only the objective's
+traced array) and a policy update. The policy update sees only the objective's
 advantage channels, direction and surrogate (`risk.objectives.Objective`), so
-every objective trains with either optimiser:
+every objective trains with either policy update:
 
     ALGORITHMS["rmad-trpo"]                      # the paper's names ...
-    ALGORITHMS["mean-sqrt-semi-volatility-ppo"]  # ... and every other objective x optimiser
+    ALGORITHMS["mean-sqrt-semi-volatility-ppo"]  # ... and every other objective x policy update
     custom_algorithm("ppo", lambda level: Custom(my_measure, (level,)))   # a user's own
 """
 
@@ -23,22 +23,22 @@ from rewardrisk.risk import objectives as o
 from rewardrisk.rl.ppo import PPO, PPOConfig
 from rewardrisk.rl.trpo import TRPO, TRPOConfig
 
-OPTIMISERS = {"ppo": PPO, "trpo": TRPO}
-SETTINGS = {"ppo": PPOConfig, "trpo": TRPOConfig}  # each optimiser's settings type
+UPDATES = {"ppo": PPO, "trpo": TRPO}
+SETTINGS = {"ppo": PPOConfig, "trpo": TRPOConfig}  # each policy update's settings type
 
 
 @dataclasses.dataclass(frozen=True)
 class Algorithm:
     name: str
-    optimiser: str  # key of OPTIMISERS
+    update: str  # key of UPDATES
     objective: Callable[..., o.Objective]  # an Objective class, or level -> Objective
     risk_param: str | None  # the objective's field that takes the risk level (None: risk-neutral)
     options: tuple[tuple[str, Any], ...] = ()  # static objective fields, e.g. two channels
 
     @property
     def settings_type(self) -> type[PPOConfig] | type[TRPOConfig]:
-        """The dataclass of this algorithm's optimiser settings (`PPOConfig` or `TRPOConfig`)."""
-        return SETTINGS[self.optimiser]
+        """The dataclass of this algorithm's policy update settings (`PPOConfig` or `TRPOConfig`)."""
+        return SETTINGS[self.update]
 
     @property
     def objective_name(self) -> str:
@@ -120,7 +120,7 @@ class Algorithm:
 
 TEMPLATE_LEVEL = {"lam": 0.5, "alpha": 0.5, "beta": 0.5}
 
-# The paper's names for objective x optimiser; every other pair is named "<objective>-<optimiser>".
+# The paper's names for objective x policy update; every other pair is named "<objective>-<policy update>".
 PAPER_NAMES = {
     ("neutral", "ppo"): "ppo",
     ("neutral", "trpo"): "trpo",
@@ -137,10 +137,10 @@ TWO_CHANNELS = {"rmad-trpo"}  # docs/math.md §4.1
 def _table() -> dict[str, Algorithm]:
     table = {}
     for objective_name, cls in o.OBJECTIVES.items():
-        for optimiser in OPTIMISERS:
-            name = PAPER_NAMES.get((objective_name, optimiser), f"{objective_name.replace('_', '-')}-{optimiser}")
+        for update in UPDATES:
+            name = PAPER_NAMES.get((objective_name, update), f"{objective_name.replace('_', '-')}-{update}")
             options = (("two_channels", True),) if name in TWO_CHANNELS else ()
-            table[name] = Algorithm(name, optimiser, cls, cls.risk_param, options)
+            table[name] = Algorithm(name, update, cls, cls.risk_param, options)
     paper_first = [n for n in PAPER_NAMES.values()] + [n for n in table if n not in PAPER_NAMES.values()]
     return {n: table[n] for n in paper_first}
 
@@ -154,9 +154,9 @@ def get_algorithm(name: str) -> Algorithm:
     return ALGORITHMS[name]
 
 
-def custom_algorithm(optimiser: str, objective: Callable[[Any], o.Objective], name: str = "custom") -> Algorithm:
+def custom_algorithm(update: str, objective: Callable[[Any], o.Objective], name: str = "custom") -> Algorithm:
     """An algorithm for a user's objective: `objective(level)` builds it at each risk level
     (levels are then any numbers; the objective checks its own)."""
-    if optimiser not in OPTIMISERS:
-        raise RewardRiskError(f"unknown optimiser {optimiser!r}; valid: {', '.join(OPTIMISERS)}")
-    return Algorithm(f"{name}-{optimiser}", optimiser, objective, "level")
+    if update not in UPDATES:
+        raise RewardRiskError(f"unknown policy update {update!r}; valid: {', '.join(UPDATES)}")
+    return Algorithm(f"{name}-{update}", update, objective, "level")

@@ -4,7 +4,7 @@ Defaults: clip 0.2, value coefficient 0.5, Adam 3e-4 decaying linearly to 0,
 10 epochs, minibatch 64, per-minibatch advantage normalisation, global
 gradient-norm clip 0.5. Minibatches are fixed-size (see `minibatches`).
 
-`PPO` is the optimiser (`rl.optimisers`' interface, which TRPO shares).
+`PPO` is the policy update (`rl.updates`' interface, which TRPO shares).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import optax
 
 from rewardrisk.rl.minibatches import Batch, minibatch_epochs
 from rewardrisk.rl.networks import bias_gradients_as_products, critic
-from rewardrisk.rl.optimisers import clipped_adam, flat_adam, make_optimiser
+from rewardrisk.rl.updates import check_ranges, clipped_adam, flat_adam, make_policy_update
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +30,16 @@ class PPOConfig:
     vf_coef: float = 0.5
     ent_coef: float = 0.0
     max_grad_norm: float = 0.5
+
+    def validate(self, where: str = "ppo") -> None:
+        """Raises RewardRiskError naming the first field out of its range, as `where`.field."""
+        check_ranges(
+            self,
+            where,
+            whole=("n_epochs", "minibatch_size"),
+            positive=("learning_rate", "clip", "max_grad_norm"),
+            non_negative=("vf_coef", "ent_coef"),
+        )
 
 
 def make_optimizer(cfg: PPOConfig, n_updates: int, batch_size: int):
@@ -73,16 +83,16 @@ def ppo_update(params, opt_state, optimizer, policy, batch: Batch, key, cfg: PPO
 
 @dataclasses.dataclass(frozen=True)
 class PPO:
-    """PPO as an optimiser: one Adam over the policy and the critic."""
+    """PPO as a policy update: one Adam over the policy and the critic."""
 
     config: PPOConfig
     policy: Any
     n_updates: int
     batch_size: int
-    flat: bool = False  # a single run's layout: Adam over one flat vector (`flat_adam`), bias products
+    one_run: bool = False  # a single run's layout: Adam over one flat vector (`flat_adam`), bias products
 
     def _adam(self):
-        return flat_adam(make_optimizer(self.config, self.n_updates, self.batch_size), self.flat)
+        return flat_adam(make_optimizer(self.config, self.n_updates, self.batch_size), self.one_run)
 
     def init(self, policy_params, critic_params):
         return self._adam().init({"policy": policy_params, "critic": critic_params})
@@ -90,11 +100,11 @@ class PPO:
     def update(self, state, policy_params, critic_params, batch: Batch, key, line_search=None):
         """Epochs of clipped steps on the batch's direction advantage (no line search)."""
         params = {"policy": policy_params, "critic": critic_params}
-        with bias_gradients_as_products(self.flat):  # faster for one run, slower vmapped
+        with bias_gradients_as_products(self.one_run):  # faster for one run, slower vmapped
             params, state, info = ppo_update(params, state, self._adam(), self.policy, batch, key, self.config)
         return params["policy"], params["critic"], state, info
 
 
-@make_optimiser.register
-def _(settings: PPOConfig, policy, *, n_updates: int, batch_size: int, flat: bool = False) -> PPO:
-    return PPO(settings, policy, n_updates, batch_size, flat)
+@make_policy_update.register
+def _(settings: PPOConfig, policy, *, n_updates: int, batch_size: int, one_run: bool = False) -> PPO:
+    return PPO(settings, policy, n_updates, batch_size, one_run)

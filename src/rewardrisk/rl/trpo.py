@@ -14,7 +14,7 @@
    mean KL <= max_kl, else keep theta_old;
 5. the critic by Adam (1e-3), vf_iters epochs of minibatches of 64.
 The direction's advantage and L come from the objective (RMAD-TRPO has its own).
-`TRPO` wraps the steps in the optimiser interface that PPO shares.
+`TRPO` wraps the steps in the policy update interface that PPO shares.
 """
 
 from __future__ import annotations
@@ -28,9 +28,10 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
+from rewardrisk.errors import RewardRiskError
 from rewardrisk.rl.minibatches import Batch, minibatch_epochs, shuffled_indices
 from rewardrisk.rl.networks import critic
-from rewardrisk.rl.optimisers import flat_adam, make_optimiser
+from rewardrisk.rl.updates import check_ranges, flat_adam, make_policy_update
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +46,18 @@ class TRPOConfig:
     vf_lr: float = 1e-3
     minibatch_size: int = 64
     fvp_subsample: int = 1  # Fisher-vector products on a random 1/k of the states (the line search's KL: all)
+
+    def validate(self, where: str = "trpo") -> None:
+        """Raises RewardRiskError naming the first field out of its range, as `where`.field."""
+        check_ranges(
+            self,
+            where,
+            whole=("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample"),
+            positive=("max_kl", "vf_lr"),
+            non_negative=("cg_damping", "ent_coef"),
+        )
+        if not 0 < self.line_search_shrink < 1:
+            raise RewardRiskError(f"{where}.line_search_shrink must lie in (0, 1), got {self.line_search_shrink!r}")
 
 
 def conjugate_gradient(matvec: Callable, b, iters: int):
@@ -167,14 +180,14 @@ def fit_critic(critic_params, opt_state, optimizer, obs, targets, key, cfg: TRPO
 
 @dataclasses.dataclass(frozen=True)
 class TRPO:
-    """TRPO as an optimiser: a natural-gradient policy step, then Adam on the critic."""
+    """TRPO as a policy update: a natural-gradient policy step, then Adam on the critic."""
 
     config: TRPOConfig
     policy: Any
-    flat: bool = False  # the critic's Adam over one flat vector (`optimisers.flat_adam`)
+    one_run: bool = False  # a single run's layout: the critic's Adam over one flat vector (`updates.flat_adam`)
 
     def _adam(self):
-        return flat_adam(make_critic_optimizer(self.config), self.flat)
+        return flat_adam(make_critic_optimizer(self.config), self.one_run)
 
     def init(self, policy_params, critic_params):
         return self._adam().init(critic_params)
@@ -191,6 +204,6 @@ class TRPO:
         return policy_params, critic_params, state, {**info, "value_loss": value_loss}
 
 
-@make_optimiser.register
-def _(settings: TRPOConfig, policy, *, n_updates: int, batch_size: int, flat: bool = False) -> TRPO:
-    return TRPO(settings, policy, flat)  # the step size comes from max_kl, not a schedule
+@make_policy_update.register
+def _(settings: TRPOConfig, policy, *, n_updates: int, batch_size: int, one_run: bool = False) -> TRPO:
+    return TRPO(settings, policy, one_run)  # the step size comes from max_kl, not a schedule

@@ -14,6 +14,7 @@ from rewardrisk import envs
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.io import load_arrays, restore_tree, save_arrays
 from rewardrisk.rl.host_rollout import ObsNorm, init_obs_norm
+from rewardrisk.rl.trained import TrainedPolicy
 from rewardrisk.training.config import TrainConfig, same_config
 from rewardrisk.training.trainer import make_policy
 
@@ -82,23 +83,16 @@ def save_policy(path, config, level: float, seed: int, policy_params, obs_norm=N
 
 
 def load_policy(path, env=None):
-    """-> (config, level, seed, policy, params); `env` stands in for a user's env that has no name.
-    A policy trained with observation normalisation: `load_policy_and_norm`."""
-    config, level, seed, policy, params, _ = load_policy_and_norm(path, env)
-    return config, level, seed, policy, params
-
-
-def load_policy_and_norm(path, env=None):
-    """-> (config, level, seed, policy, params, obs_norm or None)."""
+    """-> (config, level, seed, `TrainedPolicy`); `env` stands in for a user's env that has no name."""
     leaves, meta = load_arrays(path)
     config = TrainConfig.from_dict(meta["config"])
     env = env if env is not None else envs.make(config.env, **config.env_kwargs)
-    policy = make_policy(env, config)
-    template = policy.init(jax.random.PRNGKey(0), env.observation_size)
+    network = make_policy(env.action_space, config)
+    template = network.init(jax.random.PRNGKey(0), env.observation_size)
     if meta.get("obs_norm"):
         template = (template, init_obs_norm(env.observation_size))
     tree = restore_tree(template, leaves, str(path))
     params, obs_norm = tree if meta.get("obs_norm") else (tree, None)
     if obs_norm is not None:
         obs_norm = ObsNorm(*(np.asarray(x, np.float64) for x in obs_norm))
-    return config, meta["level"], meta["seed"], policy, params, obs_norm
+    return config, meta["level"], meta["seed"], TrainedPolicy.of(env, network, params, obs_norm)

@@ -1,10 +1,12 @@
 """`TrainConfig`: everything one training run needs, as plain data (JSON in checkpoints).
 
-Its `optimiser` holds the settings of the algorithm's own optimiser only: a `PPOConfig` for a
+Its `update` holds the settings of the algorithm's own policy update only: a `PPOConfig` for a
 PPO algorithm, a `TRPOConfig` for a TRPO one (the algorithm's defaults when not given). In
-JSON it is one table with its type, `"optimiser": {"type": "ppo", "clip": 0.2, ...}`; configs
-written before held both tables (`"ppo": {...}, "trpo": {...}`) and load with the one their
-algorithm uses (`TrainConfig.from_dict`).
+JSON it is one table with its type, `"update": {"type": "ppo", "clip": 0.2, ...}`.
+
+Hyper-parameters reach a config one way, `TrainConfig.with_overrides`. Names given by their own
+(`--set clip=0.1`) go where `setting_names` says: `route_settings` applies them to a sweep's configs
+through it, `settings_overrides` spells them as the tables it reads (`train --set`, then `paper_config`).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import dataclasses
 import json
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,7 +27,7 @@ from rewardrisk.rl import SETTINGS, get_algorithm
 from rewardrisk.rl.ppo import PPOConfig
 from rewardrisk.rl.trpo import TRPOConfig
 
-OptimiserSettings = PPOConfig | TRPOConfig
+UpdateSettings = PPOConfig | TRPOConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,7 +42,7 @@ class TrainConfig:
     log_std_init: float = 0.0
     trainable_std: bool = True
     mean_bias: float = 0.0
-    optimiser: OptimiserSettings | None = None  # the algorithm's optimiser's settings; None: its defaults
+    update: UpdateSettings | None = None  # the algorithm's policy update's settings; None: its defaults
     offset: bool = True  # RCVaR: R~ = rho - (r - rho)_- / alpha (False: without rho)
     curriculum_tau: float | None = None  # RCVaR alpha curriculum half-life, fixed (docs/math.md §3.3)
     curriculum_scale: float | None = None  # ... or tau = scale (1 - alpha) per target alpha (the paper's)
@@ -52,22 +54,22 @@ class TrainConfig:
     vectorization: str = "sync"  # host envs: "sync" (this process) or "async" (one subprocess per env)
 
     def __post_init__(self):
-        name = optimiser_of(self.algo)
+        name = update_of(self.algo)
         if name is None:  # a user's algorithm outside the table: the Trainer fills in its defaults
             return
         kind = SETTINGS[name]
-        if self.optimiser is None:
-            object.__setattr__(self, "optimiser", kind())  # frozen: set once, here
-        elif not isinstance(self.optimiser, kind):
+        if self.update is None:
+            object.__setattr__(self, "update", kind())  # frozen: set once, here
+        elif not isinstance(self.update, kind):
             raise RewardRiskError(
-                f"optimiser: {self.algo} is a {name.upper()} algorithm and takes {kind.__name__} settings, "
-                f"got {type(self.optimiser).__name__}"
+                f"update: {self.algo} is a {name.upper()} algorithm and takes {kind.__name__} settings, "
+                f"got {type(self.update).__name__}"
             )
 
     @property
-    def optimiser_name(self) -> str | None:
-        """ "ppo" or "trpo": the optimiser `optimiser` configures (None while it is unknown)."""
-        return optimiser_of(self.algo) or next((n for n, k in SETTINGS.items() if isinstance(self.optimiser, k)), None)
+    def update_name(self) -> str | None:
+        """ "ppo" or "trpo": the policy update `update` configures (None while it is unknown)."""
+        return update_of(self.algo) or next((n for n, k in SETTINGS.items() if isinstance(self.update, k)), None)
 
     def replace(self, **changes) -> TrainConfig:
         return dataclasses.replace(self, **changes)
@@ -77,60 +79,60 @@ class TrainConfig:
         overrides: Mapping[str, Any],
         *,
         where: str = "",
-        flat: bool = False,
+        by_name: bool = False,
         unknown: str = "key",
         exclude: tuple[str, ...] = (),
         shared: bool = False,
     ) -> TrainConfig:
         """This config with `overrides` applied, each name and value checked first.
 
-        The one router of hyper-parameters, for the TOML loader, the CLI and `Agent`.
+        The one router of hyper-parameters, for the TOML loader, the presets, the CLI and `Agent`.
 
         Args:
-          overrides: TrainConfig fields (env and algo excepted), the optimiser's settings as a
-            table by the optimiser's name (`ppo = {...}`, `trpo = {...}`) or whole (`optimiser=
-            PPOConfig(...)`), and with `flat` its fields by their own names (`clip=0.1` for a PPO
+          overrides: TrainConfig fields (env and algo excepted), the policy update's settings as a
+            table by the policy update's name (`ppo = {...}`, `trpo = {...}`) or whole (`update=
+            PPOConfig(...)`), and with `by_name` its fields by their own names (`clip=0.1` for a PPO
             algorithm, `max_kl=0.02` for a TRPO one).
             `env_kwargs` adds to the config's own (a preset's backend stays unless overridden).
           where: how the caller's user names the table, for the errors ("train", "algorithms.x.train").
-          flat: accept the optimiser's fields by their own names.
+          by_name: accept the policy update's fields by their own names.
           unknown: what an unknown name is called in its error ("key", "hyper-parameter").
           exclude: fields the caller sets another way (a TOML file's top-level total_steps).
-          shared: the overrides are shared by algorithms of both optimisers (a sweep's [train]):
-            the other optimiser's table is checked, then left to them, instead of refused.
+          shared: the overrides are shared by algorithms of both policy updates (a sweep's [train]):
+            the other policy update's table is checked, then left to them, instead of refused.
 
         Returns:
           The new config; `validate_config` checks the ranges.
         """
-        optimiser = self.optimiser_name
+        update = self.update_name
         prefix = f"{where}." if where else ""
         fields = [f for f in TRAIN_FIELDS if f not in exclude]
-        valid = fields + list(OPTIMISER_FIELDS) + (list(OPTIMISER_FIELDS[optimiser]) if flat and optimiser else [])
+        valid = fields + list(UPDATE_FIELDS) + (list(UPDATE_FIELDS[update]) if by_name and update else [])
         changes: dict[str, Any] = {}
-        nested: dict[str, Any] = {}  # this optimiser's fields
+        nested: dict[str, Any] = {}  # this policy update's fields
         checks: list[tuple[str, Any, Any]] = []  # (the user's name for it, value, annotated type)
         for name, value in overrides.items():
-            if flat and optimiser and name in OPTIMISER_FIELDS[optimiser] and name not in fields:
+            if by_name and update and name in UPDATE_FIELDS[update] and name not in fields:
                 nested[name] = value
-                checks.append((name, value, OPTIMISER_HINTS[optimiser][name]))
-            elif name == "optimiser" or (name in OPTIMISER_FIELDS and isinstance(value, OptimiserSettings)):
-                if not isinstance(value, OptimiserSettings):
-                    raise RewardRiskError(f"{prefix}optimiser must be a PPOConfig or TRPOConfig, got {value!r}")
-                if SETTINGS.get(optimiser or "") is type(value) or not shared:
-                    changes["optimiser"] = value  # a whole PPOConfig / TRPOConfig (__post_init__ checks its type)
-            elif name in OPTIMISER_FIELDS:
+                checks.append((name, value, UPDATE_HINTS[update][name]))
+            elif name == "update" or (name in UPDATE_FIELDS and isinstance(value, UpdateSettings)):
+                if not isinstance(value, UpdateSettings):
+                    raise RewardRiskError(f"{prefix}update must be a PPOConfig or TRPOConfig, got {value!r}")
+                if SETTINGS.get(update or "") is type(value) or not shared:
+                    changes["update"] = value  # a whole PPOConfig / TRPOConfig (__post_init__ checks its type)
+            elif name in UPDATE_FIELDS:
                 if not isinstance(value, Mapping):
                     raise RewardRiskError(f"{prefix}{name} must be a table, got {value!r}")
                 for sub, v in value.items():
-                    if sub not in OPTIMISER_FIELDS[name]:
-                        valid_sub = ", ".join(OPTIMISER_FIELDS[name])
+                    if sub not in UPDATE_FIELDS[name]:
+                        valid_sub = ", ".join(UPDATE_FIELDS[name])
                         raise RewardRiskError(f"unknown key in {prefix}{name} {sub!r}; valid: {valid_sub}")
-                    checks.append((f"{prefix}{name}.{sub}", v, OPTIMISER_HINTS[name][sub]))
-                if name == optimiser:
+                    checks.append((f"{prefix}{name}.{sub}", v, UPDATE_HINTS[name][sub]))
+                if name == update:
                     nested.update(value)
                 elif not shared:  # a table only another algorithm of the sweep would read is fine
                     raise RewardRiskError(
-                        f"{prefix}{name}: {self.algo} is a {str(optimiser).upper()} algorithm; "
+                        f"{prefix}{name}: {self.algo} is a {str(update).upper()} algorithm; "
                         f"{name.upper()} settings do not apply to it"
                     )
             elif name in fields:
@@ -143,37 +145,33 @@ class TrainConfig:
             check_value(label, value, hint)
         if "env_kwargs" in changes:
             changes["env_kwargs"] = {**self.env_kwargs, **changes["env_kwargs"]}
-        if nested and optimiser:
-            base = changes.get("optimiser", self.optimiser)
-            changes["optimiser"] = dataclasses.replace(base if base is not None else SETTINGS[optimiser](), **nested)
+        if nested and update:
+            base = changes.get("update", self.update)
+            changes["update"] = dataclasses.replace(base if base is not None else SETTINGS[update](), **nested)
         return self.replace(**changes)
 
     def to_dict(self) -> dict:
         data = dataclasses.asdict(self)
-        if self.optimiser is not None:
-            data["optimiser"] = {"type": self.optimiser_name, **data["optimiser"]}
+        if self.update is not None:
+            data["update"] = {"type": self.update_name, **data["update"]}
         return data
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
-        """The config `to_dict` wrote, or one written when configs held both optimisers' tables."""
+        """The config `to_dict` wrote."""
         data = dict(data)
-        legacy = {name: data.pop(name) for name in SETTINGS if name in data}
-        table = data.get("optimiser")
+        table = data.get("update")
         if isinstance(table, Mapping):
             table = dict(table)
             kind = table.pop("type", None)
             if kind not in SETTINGS:
-                raise RewardRiskError(f"optimiser.type must be one of {', '.join(SETTINGS)}, got {kind!r}")
-            data["optimiser"] = SETTINGS[kind](**table)
-        elif legacy:
-            name = optimiser_of(data.get("algo", ""))
-            data["optimiser"] = SETTINGS[name](**legacy.get(name, {})) if name else None
+                raise RewardRiskError(f"update.type must be one of {', '.join(SETTINGS)}, got {kind!r}")
+            data["update"] = SETTINGS[kind](**table)
         return cls(**data)
 
 
 def same_config(stored: Mapping[str, Any], config: TrainConfig) -> bool:
-    """Whether `stored` (a config's JSON, of any version) describes `config`."""
+    """Whether `stored` (a config's JSON) describes `config`."""
     try:
         loaded = TrainConfig.from_dict(stored)
     except (RewardRiskError, TypeError, KeyError, AttributeError):
@@ -181,21 +179,71 @@ def same_config(stored: Mapping[str, Any], config: TrainConfig) -> bool:
     return json.loads(json.dumps(loaded.to_dict())) == json.loads(json.dumps(config.to_dict()))
 
 
-TRAIN_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "optimiser"))
-OPTIMISER_FIELDS = {name: tuple(f.name for f in dataclasses.fields(kind)) for name, kind in SETTINGS.items()}
+TRAIN_FIELDS = tuple(f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "algo", "update"))
+UPDATE_FIELDS = {name: tuple(f.name for f in dataclasses.fields(kind)) for name, kind in SETTINGS.items()}
 OVERRIDE_KEYS = TRAIN_FIELDS + tuple(SETTINGS)  # what a [train] table may hold
 
 
-def optimiser_of(algo: str) -> str | None:
-    """The optimiser ("ppo" or "trpo") of algorithm `algo`, None for a name outside the table."""
+def update_of(algo: str) -> str | None:
+    """The policy update ("ppo" or "trpo") of algorithm `algo`, None for a name outside the table."""
     try:
-        return get_algorithm(algo).optimiser
+        return get_algorithm(algo).update
     except RewardRiskError:
         return None
 
 
+def setting_names(update: str | None, exclude: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """The names an algorithm of `update` takes by their own (`with_overrides`' by_name): TrainConfig
+    fields, then its policy update's fields."""
+    return tuple(f for f in TRAIN_FIELDS if f not in exclude) + UPDATE_FIELDS.get(update or "", ())
+
+
+def settings_overrides(algo: str, settings: Mapping[str, Any], where: str, exclude: tuple[str, ...] = ()) -> dict:
+    """`settings` by their own names as overrides of `algo`'s config, spelled as a [train] table spells
+    them: TrainConfig fields by name, the policy update's in its table (`clip=0.1` -> `ppo={"clip": 0.1}`).
+
+    A name `algo` does not take (or one of `exclude`) is refused, listing the valid ones; the values
+    are checked where the overrides are applied (`with_overrides`)."""
+    update = update_of(algo)
+    names = setting_names(update, exclude)
+    out: dict[str, Any] = {}
+    for name, value in settings.items():
+        if name not in names:
+            raise RewardRiskError(f"{where} {name}: not a hyper-parameter of {algo}; valid: {', '.join(sorted(names))}")
+        if name in TRAIN_FIELDS:
+            out[name] = value
+        else:  # a field of its policy update, which is known then
+            out.setdefault(str(update), {})[name] = value
+    return out
+
+
+def route_settings(
+    configs: Sequence[TrainConfig], settings: Mapping[str, Any], where: str, exclude: tuple[str, ...] = ()
+) -> list[TrainConfig]:
+    """Each of a sweep's configs with those of `settings` (by their own names) it takes: TrainConfig
+    fields for all, a policy update's fields for the configs of that policy update.
+
+    Each config is checked (`with_overrides`, then `validate_config`) before a name that no config
+    takes is refused, listing the names some config takes; `exclude`: fields the sweep sets another way.
+    """
+    taken: set[str] = set()
+    out = []
+    for config in configs:
+        names = setting_names(config.update_name)
+        mine = {k: v for k, v in settings.items() if k in names}
+        taken |= set(mine)
+        config = config.with_overrides(mine, by_name=True, unknown=f"{where} name", exclude=exclude)
+        validate_config(config)
+        out.append(config)
+    for name in settings:
+        if name not in taken:
+            valid = sorted({n for c in configs for n in setting_names(c.update_name)})
+            raise RewardRiskError(f"{where} {name}: no algorithm of this sweep takes it; valid: {', '.join(valid)}")
+    return out
+
+
 TRAIN_HINTS = typing.get_type_hints(TrainConfig)
-OPTIMISER_HINTS = {name: typing.get_type_hints(kind) for name, kind in SETTINGS.items()}
+UPDATE_HINTS = {name: typing.get_type_hints(kind) for name, kind in SETTINGS.items()}
 
 
 def check_value(where: str, value, hint) -> None:
@@ -222,15 +270,6 @@ def check_value(where: str, value, hint) -> None:
 
 
 VECTORIZATIONS = ("sync", "async")
-WHOLE_NUMBER_FIELDS = {  # optimiser fields that count something: whole numbers >= 1
-    "ppo": ("n_epochs", "minibatch_size"),
-    "trpo": ("cg_iters", "line_search_steps", "vf_iters", "minibatch_size", "fvp_subsample"),
-}
-POSITIVE_FIELDS = {  # optimiser fields that must be > 0 (step sizes, radii, bounds)
-    "ppo": ("learning_rate", "clip", "max_grad_norm"),
-    "trpo": ("max_kl", "vf_lr"),
-}
-NON_NEGATIVE_FIELDS = {"ppo": ("vf_coef", "ent_coef"), "trpo": ("cg_damping", "ent_coef")}
 SURROGATE_WEIGHTS = ("uniform", "occupancy")
 
 
@@ -263,17 +302,5 @@ def validate_config(config: TrainConfig, env=None) -> None:
         if getattr(config, name) is not None and getattr(config, name) <= 0:
             raise RewardRiskError(f"{name} must be > 0, got {getattr(config, name)}")
     check_alpha(config.metric_alpha, "metric_alpha")
-    kind = config.optimiser_name
-    for field in WHOLE_NUMBER_FIELDS.get(kind or "", ()):
-        value = getattr(config.optimiser, field)
-        if not isinstance(value, int) or value < 1:
-            raise RewardRiskError(f"{kind}.{field} must be a whole number >= 1, got {value!r}")
-    for field in POSITIVE_FIELDS.get(kind or "", ()):
-        if not getattr(config.optimiser, field) > 0:  # NaN too
-            raise RewardRiskError(f"{kind}.{field} must be > 0, got {getattr(config.optimiser, field)!r}")
-    for field in NON_NEGATIVE_FIELDS.get(kind or "", ()):
-        if not getattr(config.optimiser, field) >= 0:
-            raise RewardRiskError(f"{kind}.{field} must be >= 0, got {getattr(config.optimiser, field)!r}")
-    shrink = getattr(config.optimiser, "line_search_shrink", 0.5)  # TRPO's
-    if not 0 < shrink < 1:
-        raise RewardRiskError(f"trpo.line_search_shrink must lie in (0, 1), got {shrink!r}")
+    if config.update is not None:
+        config.update.validate()  # its errors name it as its table does: ppo.clip, trpo.max_kl

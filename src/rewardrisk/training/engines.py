@@ -1,6 +1,6 @@
 """How a group of runs trains for a chunk of iterations, on each rollout path.
 
-The driver loop (`runner.train_runs`) is the same for both: it cuts the runs into
+The driver loop (`runner.train`) is the same for both: it cuts the runs into
 groups, initialises or resumes each group, and between chunks checkpoints, reports
 progress and stops at an interrupt. An engine supplies what differs:
 
@@ -23,11 +23,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rewardrisk.compute import programs
+from rewardrisk.compute.devices import join_runs, split_runs, training_devices
+from rewardrisk.compute.programs import CachedProgram
 from rewardrisk.errors import EnvError
 from rewardrisk.training import checkpoint
-from rewardrisk.training.devices import join_runs, split_runs, training_devices
 from rewardrisk.training.faults import FAULT_CODE
-from rewardrisk.training.programs import CachedProgram
 from rewardrisk.training.trainer import RunnerState, Trainer, warm_start
 
 Metrics = dict[str, np.ndarray]  # each [runs of the group, iterations]
@@ -59,6 +60,21 @@ class Engine(Protocol):
     def combine(self, states: list[RunnerState]) -> RunnerState: ...
 
 
+def program_key(trainer: Trainer) -> str | None:
+    """What a trainer's programs are a function of, as plain data (`compute.programs.describe`): its
+    config, its layout and its env object; None where it runs code given as an object (an
+    algorithm, or an env of a user's class), whose programs are then never kept on disk."""
+    if trainer.algorithm_given:
+        return None
+    return programs.key_of(trainer.config, trainer.one_run, trainer.env)
+
+
+def run_groups(compiled: bool, n_runs: int) -> list[np.ndarray]:
+    """Which of `n_runs` runs train together: on a compiled rollout all of them (one vmapped
+    program), on a host rollout each alone (its own vector of envs). Sweeps cut their work so."""
+    return [np.arange(n_runs)] if compiled else [np.array([i]) for i in range(n_runs)]
+
+
 def make_engine(trainer: Trainer, devices: int | None = None) -> Engine:
     return CompiledRuns(trainer, devices) if trainer.rollout.compiled else HostRuns(trainer)
 
@@ -70,10 +86,11 @@ class CompiledRuns:
     def __init__(self, trainer: Trainer, devices: int | None):
         self.trainer, self.devices = trainer, devices
         self._chunks: dict[tuple[int, bool], Callable] = {}
-        self._init = CachedProgram(jax.vmap(trainer.init), trainer.program_key, "init")  # one per engine
+        self.program_key = program_key(trainer)
+        self._init = CachedProgram(jax.vmap(trainer.init), self.program_key, "init")  # one per engine
 
     def groups(self, n_runs: int) -> list[np.ndarray]:
-        return [np.arange(n_runs)]
+        return run_groups(True, n_runs)
 
     def checkpoint_file(self, levels, seeds) -> str:
         return checkpoint.TRAINING_FILE
@@ -97,7 +114,7 @@ class CompiledRuns:
         """The program of `n_iterations` of a block of runs (`chunk_function`)."""
         if (n_iterations, single) not in self._chunks:
             trainer = self.trainer
-            key = None if trainer.program_key is None else f"{trainer.program_key}|iterations={n_iterations}"
+            key = None if self.program_key is None else f"{self.program_key}|iterations={n_iterations}"
             name = "chunk-single" if single else "chunk"
             self._chunks[n_iterations, single] = CachedProgram(chunk_function(trainer, n_iterations, single), key, name)
         return self._chunks[n_iterations, single]
@@ -161,7 +178,7 @@ class HostRuns:
         self.update = jax.jit(trainer.update)
 
     def groups(self, n_runs: int) -> list[np.ndarray]:
-        return [np.array([i]) for i in range(n_runs)]
+        return run_groups(False, n_runs)
 
     def checkpoint_file(self, levels, seeds) -> str:
         return run_checkpoint_file(levels[0], seeds[0])

@@ -4,14 +4,13 @@
     state = trainer.init(key)
     state, metrics = trainer.iteration(state, level)
         rollout -> occupancy weights -> objective statistics -> channel rewards
-        -> GAE (absorbing tail, horizon) -> optimiser update
+        -> GAE (absorbing tail, horizon) -> policy update
 
 Everything jit-compiles and vmaps over keys and risk levels (`training.runner`).
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any, NamedTuple
 
@@ -21,14 +20,13 @@ import jax.numpy as jnp
 from rewardrisk import envs
 from rewardrisk.envs import Box
 from rewardrisk.errors import RewardRiskError
-from rewardrisk.risk import measures as m
-from rewardrisk.risk.occupancy import occupancy_weights
+from rewardrisk.risk.objectives import batch_measures
+from rewardrisk.risk.occupancy import batch_sample, occupancy_weights
 from rewardrisk.rl import Algorithm, Rollout, Segment, get_algorithm, make_rollout
 from rewardrisk.rl.advantages import gae, tail_value
 from rewardrisk.rl.minibatches import Batch
 from rewardrisk.rl.networks import CategoricalPolicy, GaussianPolicy, init_critic
-from rewardrisk.rl.optimisers import Optimiser, make_optimiser
-from rewardrisk.training import programs
+from rewardrisk.rl.updates import PolicyUpdate, make_policy_update
 from rewardrisk.training.config import TrainConfig, validate_config
 from rewardrisk.training.faults import fault_metrics, keep_if_faulty
 
@@ -36,16 +34,17 @@ from rewardrisk.training.faults import fault_metrics, keep_if_faulty
 class RunnerState(NamedTuple):
     policy_params: Any
     critic_params: Any
-    opt_state: Any  # the optimiser's (PPO: Adam over policy and critic; TRPO: the critic's Adam)
+    opt_state: Any  # the policy update's (PPO: Adam over policy and critic; TRPO: the critic's Adam)
     env: Any  # the rollout's state: JAX envs' EnvCarry; host envs' observation statistics (ObsNorm) or None
     key: jax.Array
     iteration: jax.Array
 
 
-def make_policy(env, config: TrainConfig):
-    if isinstance(env.action_space, Box):
-        return GaussianPolicy(env.action_space.shape[0], config.log_std_init, config.trainable_std, config.mean_bias)
-    return CategoricalPolicy(env.action_space.n)
+def make_policy(action_space, config: TrainConfig):
+    """The policy network of a config for an env's actions: Gaussian for a Box, categorical otherwise."""
+    if isinstance(action_space, Box):
+        return GaussianPolicy(action_space.shape[0], config.log_std_init, config.trainable_std, config.mean_bias)
+    return CategoricalPolicy(action_space.n)
 
 
 def default_n_envs(batch_size: int, horizon: int) -> int:
@@ -61,27 +60,23 @@ class Trainer:
       config: the run's settings.
       algorithm: another algorithm than `config.algo` (e.g. `rl.custom_algorithm`).
       env: an env object (or a gymnasium env) instead of `config.env`'s.
-      flat_optimizer: the optimiser's layout for programs that train a single run: Adam over
-        one flat vector (`rl.optimisers.flat_adam`) and PPO's bias gradients as products
-        (`rl.networks.bias_gradients_as_products`); `train_runs` decides.
+      one_run: the layout of programs that train a single run: Adam over one flat vector
+        (`rl.updates.flat_adam`) and PPO's bias gradients as products
+        (`rl.networks.bias_gradients_as_products`); `training.runner.make_trainer` decides.
 
     `init(key)` gives a `RunnerState`; `iteration(state, level)` one rollout and update,
     returning the new state and the iteration's metrics; `run(state, level, n)` n of them
     in one `lax.scan` (a compiled rollout only).
     """
 
-    def __init__(
-        self, config: TrainConfig, algorithm: Algorithm | None = None, env=None, *, flat_optimizer: bool = False
-    ):
-        """`flat_optimizer`: Adam over one flat vector, for programs that train a single run
-        (`rl.optimisers.flat_adam`; `train_runs` decides)."""
-        self._flat_optimizer, self._algorithm_given = flat_optimizer, algorithm is not None
+    def __init__(self, config: TrainConfig, algorithm: Algorithm | None = None, env=None, *, one_run: bool = False):
+        self.one_run, self.algorithm_given = one_run, algorithm is not None
         env = envs.as_env(env) if env is not None else None  # a user's gymnasium env or constructor
         self.env = env if env is not None else envs.make(config.env, **config.env_kwargs)  # built once
         validate_config(config, self.env)
         self.config = config
-        self.algo: Algorithm = algorithm or get_algorithm(config.algo)
-        self.policy = make_policy(self.env, config)
+        self.algorithm: Algorithm = algorithm or get_algorithm(config.algo)
+        self.policy = make_policy(self.env.action_space, config)
         self.gamma = self.env.gamma if config.gamma is None else config.gamma
         if self.env.infinite_horizon and self.gamma != self.env.gamma:
             raise RewardRiskError(  # its episodes are cut where the env's gamma^k vanishes
@@ -101,31 +96,22 @@ class Trainer:
             asynchronous=config.vectorization == "async",
             normalize_obs=config.normalize_obs,
         )
-        settings = config.optimiser if config.optimiser is not None else self.algo.settings_type()
-        if not isinstance(settings, self.algo.settings_type):
+        settings = config.update if config.update is not None else self.algorithm.settings_type()
+        if not isinstance(settings, self.algorithm.settings_type):
             raise RewardRiskError(
-                f"optimiser: {self.algo.name} takes {self.algo.settings_type.__name__} settings, "
+                f"update: {self.algorithm.name} takes {self.algorithm.settings_type.__name__} settings, "
                 f"got {type(settings).__name__}"
             )
-        self.optimiser: Optimiser = make_optimiser(
-            settings, self.policy, n_updates=self.n_iterations, batch_size=self.batch_size, flat=flat_optimizer
+        self.policy_update: PolicyUpdate = make_policy_update(
+            settings, self.policy, n_updates=self.n_iterations, batch_size=self.batch_size, one_run=one_run
         )
-
-    @functools.cached_property
-    def program_key(self) -> str | None:
-        """What this trainer's programs are a function of, as plain data (`programs.describe`): its
-        config, optimiser layout and env object; None where it runs code given as an object (an
-        algorithm, or an env of a user's class), whose programs are then never kept on disk."""
-        if self._algorithm_given:
-            return None
-        return programs.key_of(self.config, self._flat_optimizer, self.env)
 
     def init(self, key) -> RunnerState:
         k_pi, k_v, k_env, key = jax.random.split(key, 4)
         pi = self.policy.init(k_pi, self.env.observation_size)
-        vf = init_critic(k_v, self.env.observation_size, self.algo.n_channels)
+        vf = init_critic(k_v, self.env.observation_size, self.algorithm.n_channels)
         carry = self.rollout.init_state(k_env)
-        return RunnerState(pi, vf, self.optimiser.init(pi, vf), carry, key, jnp.zeros((), jnp.int32))
+        return RunnerState(pi, vf, self.policy_update.init(pi, vf), carry, key, jnp.zeros((), jnp.int32))
 
     def curriculum_tau(self, level):
         """RCVaR's curriculum half-life at target alpha `level`: fixed, or scale (1 - alpha) (§3.3)."""
@@ -136,7 +122,7 @@ class Trainer:
         return None
 
     def objective(self, level, iteration):
-        return self.algo.make_objective(
+        return self.algorithm.make_objective(
             level,
             iteration=iteration,
             curriculum_tau=self.curriculum_tau(level),
@@ -147,7 +133,7 @@ class Trainer:
     def target_objective(self, level):
         """The objective at the run's target level, RCVaR's curriculum aside; for its value, which
         neither RCVaR's offset nor RMAD-TRPO's line search changes."""
-        return self.algo.make_objective(level)
+        return self.algorithm.make_objective(level)
 
     def weighted_sample(self, trans):
         """The batch's rewards and occupancy weights, absorbing tails included (docs/math.md §1.2).
@@ -156,12 +142,9 @@ class Trainer:
         is followed by T - k - 1 unsimulated tail steps paying `trans.tail_reward`:
         one pseudo-sample per step (weight 0 unless it terminated) after the steps.
         """
-        r, k = trans.reward.reshape(-1), trans.time.reshape(-1)
         if not self.env.absorbing_termination:
-            return r, occupancy_weights(k, self.gamma), None
-        tail_length = jnp.where(trans.terminated, self.env.horizon - trans.time - 1, 0)
-        w = occupancy_weights(k, self.gamma, absorbing_tail=tail_length.reshape(-1))
-        return jnp.concatenate([r, trans.tail_reward.reshape(-1)]), w, tail_length
+            return trans.reward.reshape(-1), occupancy_weights(trans.time.reshape(-1), self.gamma), None
+        return batch_sample(trans.reward, trans.time, trans.terminated, trans.tail_reward, self.env.horizon, self.gamma)
 
     def advantages(self, objective, trans, last_value, r, w, tail_length, cut=None, cut_value=None):
         stats = objective.stats(r, w)
@@ -196,7 +179,7 @@ class Trainer:
 
     def update(self, state: RunnerState, segment: Segment, level, key):
         """Everything after the rollout, shared by both rollout paths: occupancy weights,
-        objective statistics, channel rewards, GAE, the optimiser's update.
+        objective statistics, channel rewards, GAE, the policy update's update.
         `state.key` is already the next iteration's; `key` drives this update."""
         trans = segment.transitions
         objective = self.objective(level, state.iteration)
@@ -204,17 +187,17 @@ class Trainer:
         adv, targets, stats = self.advantages(
             objective, trans, segment.last_value, r, w, tail_length, segment.cut, segment.cut_value
         )
-        flat = lambda x: x.reshape((self.batch_size,) + x.shape[2:])  # noqa: E731
+        as_batch = lambda x: x.reshape((self.batch_size,) + x.shape[2:])  # noqa: E731
         batch = Batch(
-            obs=flat(trans.obs),
-            action=flat(trans.action),
-            log_prob=flat(trans.log_prob),
-            advantage=flat(objective.direction_advantage(adv, stats)),
-            advantages=flat(adv),
-            targets=flat(targets),
+            obs=as_batch(trans.obs),
+            action=as_batch(trans.action),
+            log_prob=as_batch(trans.log_prob),
+            advantage=as_batch(objective.direction_advantage(adv, stats)),
+            advantages=as_batch(adv),
+            targets=as_batch(targets),
             weight=self.surrogate_weights(w),
         )
-        pi, vf, opt_state, info = self.optimiser.update(
+        pi, vf, opt_state, info = self.policy_update.update(
             state.opt_state,
             state.policy_params,
             state.critic_params,
@@ -240,19 +223,11 @@ class Trainer:
     def metrics(self, state, level, objective, trans, r, w, info):
         """The batch's measures; "objective" (and "rcvar", "alpha") at this iteration's level, which a
         curriculum moves, and "target_objective" at the run's target level (docs/math.md §3.3)."""
-        alpha = getattr(objective, "alpha", self.config.metric_alpha)
         n_done = jnp.sum(trans.terminated | trans.truncated)
-        value = objective.value(r, w)
-        target = value if self.curriculum_tau(level) is None else self.target_objective(level).value(r, w)
+        target = None if self.curriculum_tau(level) is None else self.target_objective(level)
         return {
             "env_steps": (state.iteration + 1) * self.batch_size,
-            "J": m.expected_reward(r, w),
-            "rmad": m.rmad(r, w),
-            "volatility": m.volatility(r, w),
-            "rcvar": m.rcvar(r, w, alpha),
-            "alpha": jnp.asarray(alpha, jnp.float32),
-            "objective": value,
-            "target_objective": target,
+            **batch_measures(objective, r, w, target=target, metric_alpha=self.config.metric_alpha),
             "episode_return": jnp.where(n_done > 0, jnp.sum(trans.episode_return) / jnp.maximum(n_done, 1), jnp.nan),
             "kl": info["kl"],
             "policy_loss": info["policy_loss"],

@@ -43,11 +43,11 @@ def _is_tabular(env: Env) -> bool:
 
 
 def _trades(env: Env) -> bool:
-    return "flat_share" in env.evaluation_columns
+    return env.holds_positions
 
 
 def _ends_early(env: Env) -> bool:
-    return "termination_rate" in env.evaluation_columns
+    return env.ends_early
 
 
 @dataclasses.dataclass(frozen=True)

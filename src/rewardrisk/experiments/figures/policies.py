@@ -24,12 +24,10 @@ from rewardrisk.experiments.store import ResultsStore
 HISTOGRAM_ALPHAS = (0.1, 0.5)  # the two RCVaR levels marked on every histogram
 
 
-def exact_point(env, ev) -> dict | None:
+def exact_point(ev) -> dict | None:
     """A trained policy's exact J, RMAD and volatility, where the env gives them."""
     if "exact_J" in ev:
         return {k: ev[f"exact_{k}"] for k in ("J", "rmad", "volatility")}
-    if env.has_closed_form and ev.get("mean_action") is not None:  # a store written before exact_J was kept
-        return {k: float(v) for k, v in env.closed_form_measures(ev["mean_action"]).items()}
     return None
 
 
@@ -41,7 +39,7 @@ def frontier_data(store: ResultsStore) -> dict:
     fam = store.family()
     env = store.env
     evaluations = {algo: [store.result(r) for r in group] for algo, group in by_algo(runs).items()}
-    exact = {algo: [exact_point(env, e) for e in evs] for algo, evs in evaluations.items()}
+    exact = {algo: [exact_point(e) for e in evs] for algo, evs in evaluations.items()}
     exact_points = all(p is not None for points in exact.values() for p in points)
     if env.has_closed_form:
         curve = store.exact_curves()["family"]

@@ -115,7 +115,7 @@ def comparison_data(store: ResultsStore) -> dict:
         if not chosen:
             continue
         best = _optimal_policy_measures(store, env, algo, chosen[0].level)
-        final = [exact_point(env, ev) or ev for ev in (store.result(r) for r in chosen)]
+        final = [exact_point(ev) or ev for ev in (store.result(r) for r in chosen)]
         algos.append(
             {
                 "label": f"{algo} ({level_label(chosen[0], chosen[0].level)})",

@@ -2,7 +2,7 @@
 
 XLA:CPU runs one program on one core. Split into several CPU devices (one per
 core, `use_cpu_devices`), a process runs one program per device at once:
-`train_runs` cuts its vmapped runs into one equal block per device and
+`training.train` cuts its vmapped runs into one equal block per device and
 dispatches the same compiled program on each. A run computes exactly what it
 computes in the one-device program, since every run of a vmapped program is
 independent and the per-device program is that program at a smaller batch.
@@ -25,7 +25,7 @@ import numpy as np
 
 from rewardrisk.errors import RewardRiskError
 
-DEVICES_VARIABLE = "REWARDRISK_DEVICES"  # how many devices train_runs uses by default (else all)
+DEVICES_VARIABLE = "REWARDRISK_DEVICES"  # how many devices training.train uses by default (else all)
 
 
 def available_cores() -> int:

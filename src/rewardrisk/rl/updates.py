@@ -1,10 +1,10 @@
-"""The optimiser interface PPO and TRPO share (optax's `GradientTransformation` is the model:
+"""The policy update interface PPO and TRPO share (optax's `GradientTransformation` is the model:
 an `init` and an `update`, nothing about risk), and the flat-vector Adam both may use.
 
-    opt = make_optimiser(PPOConfig(), policy, n_updates=100, batch_size=1000)   # or TRPOConfig()
-    state = opt.init(policy_params, critic_params)
-    policy_params, critic_params, state, info = opt.update(state, policy_params, critic_params, batch, key,
-                                                           line_search=L)
+    step = make_policy_update(PPOConfig(), policy, n_updates=100, batch_size=1000)   # or TRPOConfig()
+    state = step.init(policy_params, critic_params)
+    policy_params, critic_params, state, info = step.update(state, policy_params, critic_params, batch, key,
+                                                            line_search=L)
 
 `line_search(ratio, advantages) -> L` is the batch's line-search objective (the risk objective's
 surrogate, docs/math.md §4): TRPO accepts a step by it; PPO's clipped step needs none and ignores it,
@@ -26,7 +26,7 @@ from rewardrisk.errors import RewardRiskError
 from rewardrisk.rl.minibatches import Batch
 
 
-class Optimiser(Protocol):
+class PolicyUpdate(Protocol):
     def init(self, policy_params, critic_params) -> Any: ...
 
     def update(
@@ -35,10 +35,10 @@ class Optimiser(Protocol):
 
 
 @functools.singledispatch
-def make_optimiser(settings, policy, *, n_updates: int, batch_size: int, flat: bool = False) -> Optimiser:
-    """The optimiser its settings' type names (`PPOConfig` -> `PPO`, `TRPOConfig` -> `TRPO`);
+def make_policy_update(settings, policy, *, n_updates: int, batch_size: int, one_run: bool = False) -> PolicyUpdate:
+    """The policy update its settings' type names (`PPOConfig` -> `PPO`, `TRPOConfig` -> `TRPO`);
     `n_updates` and `batch_size` size schedules that need them (PPO's decaying learning rate)."""
-    raise RewardRiskError(f"no optimiser for settings of type {type(settings).__name__}")
+    raise RewardRiskError(f"no policy update for settings of type {type(settings).__name__}")
 
 
 def flat_adam(optimizer, flat: bool):
@@ -82,3 +82,18 @@ def clipped_adam(learning_rate, max_norm: float, eps: float, b1: float = 0.9, b2
         return updates, (clip_state, (adam, rate_state))
 
     return optax.GradientTransformation(reference.init, update)
+
+
+def check_ranges(settings, where: str, *, whole=(), positive=(), non_negative=()) -> None:
+    """A policy update's settings (PPO's, TRPO's) in range, in this order: `whole` count something (whole
+    numbers >= 1), `positive` are step sizes, radii and bounds (> 0), `non_negative` are weights (>= 0)."""
+    for field in whole:
+        value = getattr(settings, field)
+        if not isinstance(value, int) or value < 1:
+            raise RewardRiskError(f"{where}.{field} must be a whole number >= 1, got {value!r}")
+    for field in positive:
+        if not getattr(settings, field) > 0:  # NaN too
+            raise RewardRiskError(f"{where}.{field} must be > 0, got {getattr(settings, field)!r}")
+    for field in non_negative:
+        if not getattr(settings, field) >= 0:
+            raise RewardRiskError(f"{where}.{field} must be >= 0, got {getattr(settings, field)!r}")
