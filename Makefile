@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run lint test test-slow docs mutate mutate-continue bench clean
+.PHONY: run lint gl test test-slow docs mutate mutate-continue bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,7 +21,11 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check --quiet .
 	$(VENV)/bin/mypy
 
-test: lint
+# The robots' pictures render offscreen through EGL (MuJoCo; PyBullet needs none): Debian's mesa, installed if missing.
+gl: $(STAMP)
+	ldconfig -p | grep -q 'libEGL.so.1' || (apt-get update -qq && apt-get install -y -qq libegl1 libgl1-mesa-dri >/dev/null)
+
+test: lint gl
 	$(PY) -m pytest -n 2 -q
 
 # The slow checks; the report's browser test needs Chromium (Debian's package), installed here if missing.

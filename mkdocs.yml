@@ -42,6 +42,7 @@ nav:
       - Training: api/training.md
       - Evaluation: api/evaluation.md
       - Compute: api/compute.md
+      - Pictures: api/pictures.md
       - rewardrisk.sb3: api/sb3.md
       - Command line: api/cli.md
   - The mathematics: math.md

@@ -30,7 +30,7 @@ def machine() -> str:
 
 
 def levels_for(env: str, algo: str, n_levels: int) -> list[float]:
-    trainer_algo = Trainer(paper_config(env, algo, total_steps=1)).algo
+    trainer_algo = Trainer(paper_config(env, algo, total_steps=1)).algorithm
     if trainer_algo.risk_param is None:
         return [0.0] * n_levels
     table = PAPER_LEVELS.get(env, PAPER_LEVELS["bandit"])[trainer_algo.risk_param]

@@ -248,7 +248,7 @@ def test_single_channel_algorithms_use_the_transformed_reward():
     assert float(ALGORITHMS["rcvar-ppo"].make_objective(0.2, iteration=8).alpha) == 0.2  # no curriculum
 
 
-def test_the_algorithm_table_is_every_objective_times_every_optimiser():
+def test_the_algorithm_table_is_every_objective_times_every_policy_update():
     from rewardrisk.risk.objectives import OBJECTIVES
     from rewardrisk.rl import UPDATES
 

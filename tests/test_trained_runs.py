@@ -2,6 +2,7 @@
 with one set of defaults (`evaluation.evaluate`), one `Trainer` per group, and `Agent.load`
 without its env."""
 
+import dataclasses
 import json
 
 import gymnasium
@@ -202,3 +203,48 @@ def test_an_agent_of_a_gymnasium_instance_rebuilds_it_from_its_spec(tmp_path):
     np.testing.assert_array_equal(back.predict(obs, deterministic=True)[0], agent.predict(obs, deterministic=True)[0])
     back.learn(64, progress=False)
     assert back.num_timesteps == 128
+
+
+def test_the_trained_policy_s_edges_by_hand():
+    """Defaults, dtypes and messages that the acting path keeps (the mutation selection's checks)."""
+    network = GaussianPolicy(1, 0.0, False, 0.0)
+    params = network.init(jax.random.PRNGKey(2), 3)
+    obs = np.ones((2, 3), np.float32)
+    mode = np.asarray(actor(network, params, True)(None, obs))
+    np.testing.assert_array_equal(np.asarray(actor(network, params)(jax.random.PRNGKey(0), obs)), mode)  # the mean
+    trained = TrainedPolicy(network, params, Box(-5.0, 5.0, (1,)), 3, 4)
+    np.testing.assert_array_equal(trained.batch_actor()(jax.random.PRNGKey(0), obs), mode)
+    sampled = trained.batch_actor(False)
+    one, two = sampled(jax.random.PRNGKey(0), obs), sampled(jax.random.PRNGKey(1), obs)
+    assert not np.array_equal(one, two) and not np.array_equal(one, mode)  # samples, by the key given
+    flat, single = trained.flattened(np.zeros(3))
+    assert flat.dtype == np.float32 and flat.shape == (1, 3) and single
+    _, counts = trained.act(np.zeros((2, 2)), key=jax.random.PRNGKey(0))
+    assert counts.dtype == np.int64 and counts.tolist() == [1, 1]
+    no_clock = TrainedPolicy(network, params, Box(-5.0, 5.0, (1,)), 3)
+    with pytest.raises(RewardRiskError, match=r"^observation has size 2; this env's has size 3$"):
+        no_clock.act(np.zeros(2), key=jax.random.PRNGKey(0))
+    boxed = TrainedPolicy(CategoricalPolicy(2), None, Discrete(2), 5, None, None, spaces.Box(0, 1, (2, 2)))
+    with pytest.raises(
+        RewardRiskError, match=r"^its observations are a gymnasium space that only its env can flatten$"
+    ):
+        TrainedPolicy.interface(boxed.describe())
+    discrete = TrainedPolicy(CategoricalPolicy(3), CategoricalPolicy(3).init(jax.random.PRNGKey(0), 5), Discrete(3), 5)
+    discrete = dataclasses.replace(discrete, horizon=10, raw_space=spaces.Discrete(4))
+    as_seen, single = discrete.flattened(np.zeros(5, np.float32))  # the policy's own observation, time included
+    assert as_seen.shape == (1, 5) and single
+
+
+def test_a_trained_policy_of_a_duck_typed_env_without_the_clock_attribute():
+    class Minimal:  # an env that declares nothing of the time feature: its observations are the policy's
+        action_space = Box(-1.0, 1.0, (1,))
+        observation_size = 2
+        horizon = 9
+        infinite_horizon = False
+
+    network = GaussianPolicy(1)
+    params = network.init(jax.random.PRNGKey(0), 2)
+    norm = ObsNorm(np.zeros(2), np.ones(2), np.asarray(1.0))
+    trained = TrainedPolicy.of(Minimal(), network, params, norm)
+    assert trained.horizon is None and trained.network is network and trained.params is params
+    assert trained.obs_norm is norm and trained.observation_size == 2

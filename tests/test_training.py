@@ -268,7 +268,7 @@ def test_a_training_of_one_run_trains_it_unvmapped_and_a_block_of_one_stays_vmap
 
 
 def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
-    """One run's Adam over a single raveled vector (train_runs' choice for a program of one run):
+    """One run's Adam over a single raveled vector (`training.train`'s choice for a program of one run):
     the same parameters after 10 epochs, but for the order in which the gradient norm is summed."""
     trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000))
     flat = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), one_run=True)
@@ -296,7 +296,7 @@ def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():
     )
 
 
-def test_a_config_holds_its_algorithms_optimiser_alone():
+def test_a_config_holds_its_algorithms_policy_update_alone():
     ppo = paper_config("bandit", "rmad-ppo", ppo={"clip": 0.1})
     trpo = paper_config("bandit", "rmad-trpo")
     assert ppo.update == PPOConfig(clip=0.1) and trpo.update == TRPOConfig(vf_iters=10, fvp_subsample=5)
@@ -310,7 +310,7 @@ def test_a_config_holds_its_algorithms_optimiser_alone():
     assert TrainConfig(env="bandit", algo="trvo").update == TRPOConfig()  # the algorithm's defaults
 
 
-def test_optimiser_configs_check_their_own_ranges_in_order():
+def test_policy_update_settings_check_their_own_ranges_in_order():
     """PPOConfig / TRPOConfig.validate, which validate_config calls: the first bad field, named as its table."""
     PPOConfig().validate()
     TRPOConfig().validate()
@@ -324,7 +324,7 @@ def test_optimiser_configs_check_their_own_ranges_in_order():
         validate_config(paper_config("bandit", "rcvar-trpo", trpo={"line_search_shrink": 1.0}))
 
 
-def test_settings_of_the_other_optimiser_are_refused_or_left_to_the_algorithms_they_are_for():
+def test_settings_of_the_other_policy_update_are_refused_or_left_to_the_algorithms_they_are_for():
     ppo = paper_config("bandit", "rcvar-ppo")
     with pytest.raises(RewardRiskError, match="rcvar-trpo is a TRPO algorithm and takes TRPOConfig settings"):
         TrainConfig(env="bandit", algo="rcvar-trpo", update=PPOConfig())

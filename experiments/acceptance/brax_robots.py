@@ -4,6 +4,7 @@ checked: for lam <= 1/2 and every alpha, does any coherent run learn to fall?
 
     .venv/bin/python experiments/acceptance/brax_robots.py [--robot hopper-brax] [--out results/hopper-brax-quick]
     .venv/bin/python experiments/acceptance/brax_robots.py --config experiments/acceptance/walker-brax-reduced.toml
+    .venv/bin/python experiments/acceptance/brax_robots.py --config hopper-brax-gait --per-seed   # Figures 9-10's pair
 
 Resumable (a rerun keeps finished runs and redraws the figures). Per algorithm and level, mean over
 seeds: the last 10 training iterations' J and RMAD, and the deterministic policy's validation J,
@@ -49,6 +50,7 @@ def summarise(out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
             {
                 "algo": parts[0],
                 "level": parts[1] if len(parts) == 3 else "-",
+                "seed": int(parts[-1].partition("=")[2]),
                 "train J": last.J.mean(),
                 "train RMAD": last.rmad.mean(),
                 "J": ev["J"],
@@ -62,7 +64,7 @@ def summarise(out: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
             }
         )
     runs = pd.DataFrame(rows)
-    table = runs.drop(columns="fell").groupby(["algo", "level"], sort=False).mean(numeric_only=True)
+    table = runs.drop(columns=["fell", "seed"]).groupby(["algo", "level"], sort=False).mean(numeric_only=True)
     table["seeds that fell"] = runs.groupby(["algo", "level"], sort=False).fell.sum().astype(int)
     return runs, table.reset_index()
 
@@ -72,6 +74,7 @@ def main():
     parser.add_argument("--robot", default="hopper-brax", choices=["hopper-brax", "walker-brax"])
     parser.add_argument("--config", default=None, help="a config of its own instead (hopper-brax-volatility.toml, ...)")
     parser.add_argument("--out", default=None)
+    parser.add_argument("--per-seed", action="store_true", help="every run's row, not the mean over seeds")
     args = parser.parse_args()
     if args.config:
         out = Path(args.out or f"results/{Path(args.config).stem}")
@@ -82,7 +85,8 @@ def main():
     if cli(command) != 0:
         raise SystemExit(2)
     runs, table = summarise(out)
-    print(table.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
+    shown = runs.drop(columns="fell") if args.per_seed else table
+    print(shown.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
     coherent = runs[runs.apply(is_coherent, axis=1)]
     fell = coherent[coherent.fell]
     print(f"\ncoherent runs (lam <= 1/2, every alpha): {len(coherent)}, of which learned to fall: {len(fell)}")

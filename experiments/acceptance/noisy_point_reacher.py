@@ -18,11 +18,12 @@ import jax
 import numpy as np
 
 from rewardrisk import envs
-from rewardrisk.evaluation.episodes import policy_actor, rollout_episodes
+from rewardrisk.evaluation.episodes import rollout_episodes
 from rewardrisk.evaluation.optimum import family, fixed_policy_values
 from rewardrisk.io import atomic_write_text
 from rewardrisk.risk.occupancy import episode_sample
 from rewardrisk.rl.algorithms import get_algorithm
+from rewardrisk.rl.trained import actor
 from rewardrisk.training import PAPER_LEVELS, Trainer, paper_config, train
 
 ENV = "noisy-point-reacher"
@@ -36,10 +37,10 @@ def trained_values(result, episodes):
     levels = result.levels.repeat(len(result.seeds))
 
     def value(params, level):
-        act = policy_actor(trainer.policy, params, deterministic=True)
+        act = actor(trainer.policy, params, deterministic=True)
         rewards, lengths, *_ = rollout_episodes(trainer.env, act, key, episodes)
         r, w = episode_sample(rewards, trainer.gamma, lengths=lengths)
-        return trainer.algo.make_objective(level).value(r, w)
+        return trainer.algorithm.make_objective(level).value(r, w)
 
     out = jax.lax.map(lambda x: value(*x), (result.state.policy_params, jax.numpy.asarray(levels, "float32")))
     return np.asarray(out).reshape(len(result.levels), len(result.seeds))

@@ -37,6 +37,7 @@ from rewardrisk import envs
 from rewardrisk.envs.host import USER_PREFIX
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation import EvaluationSettings, evaluate
+from rewardrisk.experiments import gait
 from rewardrisk.io import load_arrays, restore_tree, save_arrays
 from rewardrisk.rl import get_algorithm
 from rewardrisk.rl.host_rollout import ObsNorm, init_obs_norm
@@ -103,6 +104,8 @@ class Agent:
         # with normalisation (gymnasium envs), the rollout's state is the observation statistics
         self.obs_norm: ObsNorm | None = state.env if self.config.normalize_obs else None
         self._interface = TrainedPolicy.of(self.env, self.policy, None)  # what the policy sees of the env
+        self._horizon = None if self.env.infinite_horizon else self.env.horizon  # None: no time limit
+        self._gym_spec: str | None = None
         self._start()
         self.tensorboard_log: Path | None = None if tensorboard_log is None else Path(tensorboard_log)
 
@@ -282,8 +285,9 @@ class Agent:
             episodes=episodes,
             deterministic=deterministic,
             seed=int(seed),
-            alphas=defaults.alphas if alphas is None else tuple(alphas),
+            alphas=defaults.alphas if alphas is None else tuple(np.atleast_1d(np.asarray(alphas, float)).tolist()),
         )
+        settings.validate("")
         stack = lambda tree: None if tree is None else jax.tree.map(lambda x: np.asarray(x)[None], tree)  # noqa: E731
         norm = stack(self.obs_norm)
         policies = dataclasses.replace(
@@ -303,6 +307,43 @@ class Agent:
         played = getattr(self.env, "evaluation_episode_count", lambda n: n)(requested)  # trading: its days
         return record.to_dict() | {"episodes": int(played)}
 
+    # --- pictures -------------------------------------------------------------------------
+    def record(
+        self,
+        path,
+        episodes: int = 1,
+        deterministic: bool = True,
+        *,
+        seed: int = gait.EPISODE_SEED,
+        width: int = 320,
+        height: int = 240,
+    ) -> Path:
+        """An animation of the policy on its env (`experiments.gait`): `episodes` seeded episodes one
+        after another, in real time, rendered offscreen; GIF, or MP4 where the path ends in .mp4 (the
+        `render` extra). Written atomically; returns the path.
+
+        Args:
+          path: the file (.gif or .mp4).
+          episodes: how many episodes (0, 1, ... of `seed`).
+          deterministic: the mean action instead of a sample.
+          seed, width, height: the episodes' seed and the frames' size (where the env lets it be chosen).
+        """
+        if self.trainer is None:
+            raise RewardRiskError(self._needs_env)
+        if episodes < 1:
+            raise RewardRiskError(f"episodes must be >= 1, got {episodes}")
+        gait.check_renders(self.env)
+        path = Path(path)
+        fmt = path.suffix.lstrip(".").lower()
+        if fmt not in gait.FORMATS:
+            raise RewardRiskError(f"path must end in {' or '.join('.' + f for f in gait.FORMATS)}, got {path.name!r}")
+        trained, size = self.trained_policy, {"width": width, "height": height}
+        films = [
+            gait.record(self.env, trained, episode=i, seed=seed, deterministic=deterministic, **size)
+            for i in range(episodes)
+        ]
+        return gait.write_animation(gait.join(films), path, fmt)
+
     # --- files ----------------------------------------------------------------------------
     def save(self, path) -> Path:
         """Write parameters, critic and observation statistics (arrays) with the config, what the
@@ -319,8 +360,8 @@ class Agent:
             "obs_norm": self.obs_norm is not None,
             "trained": self._trained,
             "policy": self._interface.describe(),  # to predict without the env
-            "gym_spec": _spec_json(self.env),  # a gymnasium env's EnvSpec, to rebuild it
-            "horizon": None if self.env.infinite_horizon else self.env.horizon,  # None: no time limit
+            "gym_spec": _spec_json(self.env) if self.env is not None else self._gym_spec,  # to rebuild it
+            "horizon": self._horizon,  # None: no time limit
         }
         save_arrays(path, (self.policy_params, self.critic_params, self.obs_norm), meta)
         return path
@@ -388,6 +429,7 @@ class Agent:
         agent.policy_params = agent.policy.init(k_pi, size)
         agent.critic_params = init_critic(k_v, size, agent.algorithm.n_channels)
         agent.obs_norm = init_obs_norm(size) if meta["obs_norm"] else None
+        agent._horizon, agent._gym_spec = meta["horizon"], meta.get("gym_spec")  # kept for its next save
         agent._needs_env = (
             f"the agent was trained on a user's env ({config.env}), which it cannot rebuild: "
             "pass it to learn or evaluate: Agent.load(path, env=...)"

@@ -1,4 +1,5 @@
-"""The commands that train, evaluate and draw: train, hyperparams, optimum, sweep, plot, report, reproduce."""
+"""The commands that train, evaluate and draw: train, hyperparams, optimum, sweep, plot, render, report,
+reproduce."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from rewardrisk.cli.tables import experiment_title, print_rows, print_summary
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.experiments import figures  # the registry alone: no matplotlib
 
+FORMAT_HELP = "The animation: gif, or mp4 (the render extra's bundled ffmpeg).  [default: gif]"
 TB_HELP = (
     "Also write every run's learning curve into DIR as TensorBoard event files (J, RMAD, RCVaR, the "
     "objective, the level, losses, KL, steps/s per iteration; the tensorboard extra)."
@@ -358,6 +360,26 @@ def plot(kind, results_dir):
     from rewardrisk.experiments.figures.render import plot as draw
 
     for path in draw(kind, results_dir):
+        click.echo(str(path))
+
+
+@cli.command()
+@click.argument("results_dir", type=click.Path(file_okay=False))
+@click.option("--level", type=float, default=None, help="Only the runs at this risk level. [default: every run]")
+@click.option("--seed", type=int, default=None, help="Only the runs of this seed. [default: every run]")
+@click.option("--episode", type=int, default=0, show_default=True, help="Which seeded evaluation episode to film.")
+@click.option("--frames", "n_frames", type=int, default=8, show_default=True, help="Frames in the filmstrip.")
+@click.option("--format", "fmt", type=click.Choice(["gif", "mp4"]), default="gif", help=FORMAT_HELP)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Output directory. [default: DIR/render]")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def render(results_dir, no_progress, **options):
+    """Film trained robots: for each run of RESULTS_DIR (a train --out or sweep directory), one
+    seeded episode of its deterministic policy as a filmstrip (PNG) and an animation in real time
+    (GIF, or MP4), rendered offscreen (the paper's Figures 9-10)."""
+    from rewardrisk.experiments.gait import render_runs
+
+    written = render_runs(results_dir, progress=not no_progress, **options)
+    for path in written:
         click.echo(str(path))
 
 

@@ -7,7 +7,7 @@ dispatches the same compiled program on each. A run computes exactly what it
 computes in the one-device program, since every run of a vmapped program is
 independent and the per-device program is that program at a smaller batch.
 
-    from rewardrisk.training import use_cpu_devices
+    from rewardrisk.compute import use_cpu_devices
     use_cpu_devices()          # before JAX computes anything: one device per available core
 
 Each device's copy of a program is compiled once: `share_cpu_executables`.

@@ -22,7 +22,9 @@ from rewardrisk.envs.grid import Bridge, Garden, GridWorld
 from rewardrisk.envs.host import ROBOTS, HostEnv
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
 from rewardrisk.envs.registry import ALIASES, ENVS, as_env, canonical, env_type, make
+from rewardrisk.envs.rendering import headless_gl
 
+headless_gl()  # MuJoCo's offscreen backend, chosen before MuJoCo is first imported (`envs.rendering`)
 gym_adapter.register()
 
 __all__ = [

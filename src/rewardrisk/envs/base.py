@@ -21,6 +21,8 @@ Capabilities (each None / False / empty unless an env has it):
     `closed_form_measures(action)` its exact J, RMAD and volatility; with them,
     `stochastic_closed_form(mean, std, objective)`, the exact objective of the Gaussian policy
     Normal(mean, std^2), and `stochastic_optimum(std, objective)`, its best mean and value;
+  - `renders`: it has pictures, `render_frames(pictured, width, height)` of what `picture(state)`
+    keeps of each step's state (the Brax robots, by MuJoCo; a host env that renders `rgb_array`);
   - `holds_positions`, `reports_start_action`, `ends_early`: what its evaluation adds (the
     trading task's positions, the action at the start, the falls and episode lengths);
   - `evaluation_columns`: what its evaluations add to a sweep's index (a robot's
@@ -114,6 +116,7 @@ class Env(Protocol):
     absorbing_reward: float  # paid a step after a termination, until the horizon (docs/math.md §1.2)
     absorbing_termination: bool  # False: episodes end only at the horizon (no tails to count)
     evaluation_columns: tuple[str, ...]  # what its evaluations report beyond the measures
+    renders: bool  # it has pictures of its episodes (`experiments.gait`)
     holds_positions: bool  # the trading task: the positions held on the validation days
     reports_start_action: bool  # the mean |action| at the start (the bandit, a Point Reacher's speed)
     ends_early: bool  # episodes can end before the horizon: falls, lengths, step metrics
@@ -149,6 +152,7 @@ class FunctionalEnv:
 
     # Capabilities (see the module docstring) ---------------------------------------------
     evaluation_columns: tuple[str, ...] = ()
+    renders: bool = False
     holds_positions: bool = False
     reports_start_action: bool = False
     ends_early: bool = False
@@ -163,6 +167,18 @@ class FunctionalEnv:
         return None
 
     def tabular_model(self) -> TabularModel | None:
+        return None
+
+    # pictures (`renders`): what a frame keeps of a state, and the frames of those kept ------------
+    frame_rate: float = 30.0  # steps a second of simulated time
+
+    def picture(self, state: EnvState):
+        raise NotImplementedError(f"{self.name} has no pictures")
+
+    def render_frames(self, pictured, width: int = 320, height: int = 240) -> list[np.ndarray]:
+        raise NotImplementedError(f"{self.name} has no pictures")
+
+    def torso_x(self, pictured) -> float | None:
         return None
 
     def closed_form(self, action, objective) -> np.ndarray:

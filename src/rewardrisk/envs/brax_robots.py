@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk.envs.base import Box, EnvState, FunctionalEnv
+from rewardrisk.envs.rendering import headless_gl, renderer_error
 from rewardrisk.envs.robot_rewards import (
     REWARD_NOISE_CAP,
     hopper_reward,
@@ -119,6 +120,7 @@ class BraxRobot(FunctionalEnv):
         inf = float("inf")
         self.observation_bounds = ((-inf,) * n_obs + (0.0,), (inf,) * n_obs + (1.0,))
         self.joints = _actuated_joints(self.brax_name, backend)
+        self.frame_rate = 1.0 / float(self.brax.dt)  # steps a second: Brax's control step is 8 ms on both robots
 
     def _reset(self, key, params):
         return self.brax.reset(key)
@@ -149,6 +151,44 @@ class BraxRobot(FunctionalEnv):
 
     def step_info(self, state: EnvState, params=None) -> dict:
         return {"forward_velocity": state.inner.metrics["x_velocity"]}
+
+    # --- pictures -------------------------------------------------------------------------------
+    renders = True
+
+    def picture(self, state: EnvState):
+        """What a frame shows of `state`: the joint positions q (the torso's x first)."""
+        return state.inner.pipeline_state.q
+
+    def torso_x(self, pictured) -> float:
+        return float(pictured[0])
+
+    def render_frames(self, pictured, width: int = 320, height: int = 240) -> list[np.ndarray]:
+        """Frames [height, width, 3] (uint8) of the robot at each joint position of `pictured` [n, nq],
+        by MuJoCo's own renderer on the model Brax loaded: a camera that follows the torso from the
+        side, 3.5 m away and slightly above, with the floor in view."""
+        headless_gl()
+        import mujoco
+
+        model = self.brax.sys.mj_model
+        data = mujoco.MjData(model)
+        try:
+            renderer = mujoco.Renderer(model, height, width)
+        except Exception as err:  # no offscreen OpenGL context: say how to get one
+            raise renderer_error(self.name, err) from None
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        camera.trackbodyid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "torso")
+        camera.distance, camera.elevation, camera.azimuth = 3.5, -10.0, 90.0
+        frames = []
+        try:
+            for q in np.asarray(pictured, np.float64):
+                data.qpos[:] = q
+                mujoco.mj_forward(model, data)
+                renderer.update_scene(data, camera)
+                frames.append(renderer.render().copy())
+        finally:
+            renderer.close()
+        return frames
 
 
 class HopperBrax(BraxRobot):

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rewardrisk.envs.base import Discrete, FunctionalEnv, TabularModel
+from rewardrisk.envs.base import Discrete, FunctionalEnv, TabularModel, time_remaining
 
 DIRECTIONS = {"up": (-1, 0), "right": (0, 1), "down": (1, 0), "left": (0, -1)}
 ABSORBING = {"G": 2.5, "#": -1.0, "~": -1.0}
@@ -245,7 +245,7 @@ class GridWorld(FunctionalEnv):
         if getattr(self, "_model", None) is None:
             T, S = self.horizon, self.n_states
             cells = np.eye(S, dtype=np.float32)
-            remaining = ((T - np.arange(T)) / T).astype(np.float32)
+            remaining = time_remaining(np.arange(T), T).astype(np.float32)  # as each step observes it
             observations = np.concatenate(
                 [np.repeat(cells[None], T, 0), np.broadcast_to(remaining[:, None, None], (T, S, 1))], -1
             )

@@ -118,6 +118,7 @@ class HostEnv:
     single_instance: bool = False  # an instance was given: one env per run
     spec: dict | None = None  # how to rebuild it (None for a user's constructor or instance)
     gym_spec: gymnasium.envs.registration.EnvSpec | None = None  # an instance's, which `gymnasium.make` rebuilds
+    render_mode_option: bool = False  # `make_raw(render_mode="rgb_array")` builds one that draws its frames
 
     # capabilities (`envs.base.Env`): none exact; evaluations report how often episodes terminate
     # (a robot's falls) and how long they last; unbounded observations may be normalised
@@ -158,6 +159,8 @@ class HostEnv:
         self.appends_time_remaining = not self.infinite_horizon  # the policy sees T - k only where T is the task's
         self.action_space = _action_space(probe.action_space, self.name)
         self.raw_observation_space = probe.observation_space  # what the env returns, before flattening
+        self._render_modes = tuple(getattr(probe, "metadata", {}).get("render_modes", ()))
+        self._draws_itself = getattr(probe, "render_mode", None) == "rgb_array"
         wrapped = self._wrap(probe)
         self.observation_size = int(wrapped.observation_space.shape[0])
         try:  # declared by `AbsorbingTermination`; otherwise a termination is absorbing with reward 0 (§1.2)
@@ -177,13 +180,14 @@ class HostEnv:
         except gymnasium.error.Error as err:
             raise RewardRiskError(f"unknown gymnasium id {env_id!r}: {err}") from None
 
-        def make_raw():  # also in a subprocess of AsyncVectorEnv, where nothing is registered yet
+        def make_raw(**options):  # also in a subprocess of AsyncVectorEnv, where nothing is registered yet
             _import_env_packages(env_id)
             with quiet_stdout():
-                return gymnasium.make(env_id, **kwargs)
+                return gymnasium.make(env_id, **kwargs, **options)
 
         spec = {"id": env_id, "kwargs": kwargs}
-        return cls(make_raw, name=GYM_PREFIX + env_id, gamma=gamma, horizon=horizon, spec=spec)  # type: ignore[arg-type]
+        name = GYM_PREFIX + env_id
+        return cls(make_raw, name=name, gamma=gamma, horizon=horizon, spec=spec, render_mode_option=True)  # type: ignore[arg-type]
 
     @classmethod
     def from_instance(
@@ -196,7 +200,7 @@ class HostEnv:
         spec = _copyable_spec(env)
         if spec is not None:
             make_copy = functools.partial(_make_from_spec, spec)
-            return cls(make_copy, name=name, gamma=gamma, horizon=horizon, gym_spec=spec)  # type: ignore[arg-type]
+            return cls(make_copy, name=name, gamma=gamma, horizon=horizon, gym_spec=spec, render_mode_option=True)  # type: ignore[arg-type]
         return cls(lambda: env, name=name, gamma=gamma, horizon=horizon, single_instance=True)  # type: ignore[arg-type]
 
     # --- what the trainer sees ---------------------------------------------------------
@@ -207,6 +211,20 @@ class HostEnv:
         if self._probe is not None:  # the user's one instance
             return self._probe
         return self._wrap(self._checked_raw())
+
+    # --- pictures (`experiments.gait`) --------------------------------------------------------------
+    @property
+    def renders(self) -> bool:
+        """Whether its frames can be drawn: a gymnasium env of the `rgb_array` render mode."""
+        return (self.render_mode_option and "rgb_array" in self._render_modes) or self._draws_itself
+
+    def render_env(self) -> gymnasium.Env:
+        """One wrapped env as `make_env` builds it, whose `render()` returns its frame (`rgb_array`)."""
+        if not self.renders:
+            raise RewardRiskError(f"environment {self.name!r} has no rgb_array render mode: it cannot be drawn")
+        if self.render_mode_option:
+            return self._wrap(self.make_raw(render_mode="rgb_array"))  # type: ignore[call-arg]
+        return self.make_env()  # the user's instance or constructor draws in rgb_array itself
 
     def vector_env(self, n_envs: int, asynchronous: bool = False):
         if self.single_instance and n_envs != 1:
@@ -273,9 +291,9 @@ def _copyable_spec(env: gymnasium.Env):
         copy.close()
 
 
-def _make_from_spec(spec) -> gymnasium.Env:
+def _make_from_spec(spec, **options) -> gymnasium.Env:
     with quiet_stdout():
-        return gymnasium.make(spec)
+        return gymnasium.make(spec, **options)
 
 
 def _env_name(env) -> str:
@@ -356,12 +374,13 @@ def make_robot(name: str, *, noise: bool = True, horizon: int = ROBOT_HORIZON, g
         raise missing_extra(name, "robots") from None
     _import_env_packages(env_id)
 
-    def make_raw():  # also in a subprocess of AsyncVectorEnv, where nothing is registered yet
+    def make_raw(**options):  # also in a subprocess of AsyncVectorEnv, where nothing is registered yet
         _import_env_packages(env_id)
         with quiet_stdout():  # PyBullet's C code prints to the process's stdout, which --json owns
-            raw = gymnasium.make(env_id, max_episode_steps=horizon)
+            raw = gymnasium.make(env_id, max_episode_steps=horizon, **options)
         if not noise:
             return AbsorbingTermination(reweight(raw) if reweight else raw, reward=0.0)
         return noisy_robot(raw, reweight)
 
-    return HostEnv(make_raw, name=name, gamma=gamma, horizon=horizon, spec={"robot": name, "noise": noise})
+    spec = {"robot": name, "noise": noise}
+    return HostEnv(make_raw, name=name, gamma=gamma, horizon=horizon, spec=spec, render_mode_option=True)

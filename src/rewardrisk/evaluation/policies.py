@@ -15,6 +15,7 @@ on, §5); the stochastic policy gets its objective; the env's capabilities add t
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from collections.abc import Sequence
 
 import jax
@@ -42,7 +43,8 @@ class EvaluationSettings:
       alphas: the RCVaR levels reported (the run's own alpha is added).
       histogram_samples: rewards drawn from the occupancy measure for the histogram.
       bootstrap: bootstrap resamples of the intervals (0: none).
-      seed: the episodes' seed (run i of the deterministic policy's episodes: `seed` and i).
+      seed: the episodes' seed: on a JAX env run i plays key i of `split(PRNGKey(seed), n_runs)` (both
+        policies), on a host env seed + i (deterministic) and seed + n_runs + i (stochastic).
       optimum_episodes: a sweep's fixed-policy optimum, episodes per policy of the family.
       deterministic: measure the deterministic policy (the mean or most likely action), else the stochastic one.
     """
@@ -59,20 +61,26 @@ class EvaluationSettings:
         object.__setattr__(self, "alphas", tuple(float(a) for a in self.alphas))  # frozen: normalised once, here
 
     def validate(self, where: str = "evaluation") -> EvaluationSettings:
-        """Raises `RewardRiskError` naming the first bad field; returns the settings."""
+        """Raises `RewardRiskError` naming the first bad field as the caller's user spells it (a TOML
+        table's `evaluation.<field>`, `--eval-episodes`, or "" for keywords); returns the settings."""
+
+        def label(name: str) -> str:
+            if where.startswith("--"):
+                return where if name == "episodes" else f"{where} {name}"
+            return f"{where}.{name}" if where else name
+
         for name, least in (("episodes", 1), ("histogram_samples", 1), ("optimum_episodes", 1), ("bootstrap", 0)):
             value = getattr(self, name)
             if value is None and name == "episodes":
                 continue  # the env's
-            if isinstance(value, bool) or not isinstance(value, int) or value < least:
-                label = where if name == "episodes" and where.startswith("--") else f"{where}.{name}"
-                raise RewardRiskError(f"{label} must be an integer >= {least}, got {value!r}")
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < least:
+                raise RewardRiskError(f"{label(name)} must be an integer >= {least}, got {value!r}")
         if not self.alphas or any(not 0 < a <= 1 for a in self.alphas):
-            raise RewardRiskError(f"{where}.alphas must be values in (0, 1], got {list(self.alphas)}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
-            raise RewardRiskError(f"{where}.seed must be an integer, got {self.seed!r}")
-        if not isinstance(self.deterministic, bool):
-            raise RewardRiskError(f"{where}.deterministic must be true or false, got {self.deterministic!r}")
+            raise RewardRiskError(f"{label('alphas')} must be values in (0, 1], got {list(self.alphas)}")
+        if isinstance(self.seed, (bool, np.bool_)) or not isinstance(self.seed, numbers.Integral):
+            raise RewardRiskError(f"{label('seed')} must be an integer, got {self.seed!r}")
+        if not isinstance(self.deterministic, (bool, np.bool_)):
+            raise RewardRiskError(f"{label('deterministic')} must be true or false, got {self.deterministic!r}")
         return self
 
     def episodes_for(self, env) -> int:

@@ -26,6 +26,7 @@ from rewardrisk.compute import programs
 from rewardrisk.evaluation.episodes import Episodes
 from rewardrisk.evaluation.exact import exact_evaluations
 from rewardrisk.evaluation.trading import position_evaluations
+from rewardrisk.rl.trained import actor
 
 
 @dataclasses.dataclass
@@ -77,14 +78,13 @@ def start_actions(env, policy, policy_params, seed: int, n_starts: int = 256) ->
     """Per run, the deterministic policy's mean |action| at `n_starts` start states: the bandit's one
     action (its observation never changes), a Point Reacher's speed as it sets off (from farther than
     2 from 0, where a fixed-speed policy moves at its full speed)."""
-    low, high = env.action_space.low, env.action_space.high
 
     def mean_actions(stacked_params):  # the starts drawn inside the program: one compiled call
         obs, _ = env.evaluation_starts(jax.random.PRNGKey(seed), n_starts)
 
         def mean_action(params):
-            actions = jax.vmap(lambda x: policy.mode(policy.distribution(params, x)))(obs)
-            return jnp.mean(jnp.abs(jnp.clip(actions, low, high)))
+            actions = jax.vmap(lambda x: actor(policy, params, True)(None, x))(obs)
+            return jnp.mean(jnp.abs(env.clip_action(actions)))  # as the env takes them
 
         return jax.vmap(mean_action)(stacked_params)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import math
 from pathlib import Path
 
@@ -50,6 +51,18 @@ def _table(frame, columns, classes=None) -> str:
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
 
 
+def _animations(data_file: Path) -> str:
+    """The gait figure's episodes as GIFs (base64, from its data), side by side."""
+    rows = json.loads(data_file.read_text())["rows"]
+    cells = "".join(
+        f"<figure style='display:inline-block;margin:0 1em 0 0'><img alt='{html.escape(row['title'])}' "
+        f"src='data:image/gif;base64,{row['animation']}'><figcaption class=meta>{html.escape(row['title'])}"
+        "</figcaption></figure>"
+        for row in rows
+    )
+    return f"<div>{cells}</div>"
+
+
 def write_report(results_dir, tolerance: float = 0.02) -> Path:
     """Draw every figure, then write RESULTS/report.html; returns its path."""
     store = ResultsStore(results_dir)
@@ -88,6 +101,8 @@ def write_report(results_dir, tolerance: float = 0.02) -> Path:
         parts.append(
             f"<h2>{html.escape(title)}</h2>{caption}<img alt='{html.escape(title)}' src='data:image/png;base64,{data}'>"
         )
+        if path.stem == "gait":  # beside the filmstrips, both episodes playing
+            parts.append(_animations(path.with_suffix(".json")))
     run_cols = [
         c
         for c in (

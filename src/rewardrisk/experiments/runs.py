@@ -5,8 +5,8 @@
   evaluation.json   per (level, seed) the deterministic policy's evaluation
   policies/*.npz    one checkpoint per (level, seed), loadable by checkpoint.load_policy
   training.npz      the whole runner state, to resume an interrupted training
-A sweep (`rewardrisk.experiments.sweep`) trains each of its groups through the same
-`train_group` and writes each run with `runs_frame`.
+A sweep (`rewardrisk.experiments.sweep`) trains each of its units (a JAX env's group of runs, a
+host env's run) through the same `train_group` and writes each run with `runs_frame`.
 """
 
 from __future__ import annotations
@@ -59,12 +59,14 @@ def train_group(
     progress: bool = True,
     on_chunk=None,
     on_resume=None,
+    on_trained=None,
     echo=None,
 ) -> tuple[TrainedRuns, list[Evaluation]]:
     """A group of runs (levels x seeds, checked by `make_trainer`, which built `trainer`) trained,
     resuming `checkpoint_dir`'s checkpoint, then evaluated: the one path of `rewardrisk train`
-    and of a sweep's units. With `echo`, a damaged checkpoint is set aside and the group trained
-    afresh (a sweep's); without, it is an error naming the file."""
+    and of a sweep's units. `on_trained(result)` runs between the two (what is trained is kept
+    before its evaluation starts). With `echo`, a damaged checkpoint is set aside and the group
+    trained afresh (a sweep's); without, it is an error naming the file."""
 
     def run():
         return train(
@@ -88,6 +90,8 @@ def train_group(
             path.unlink()
         result = run()
     interrupts.check()
+    if on_trained is not None:
+        on_trained(result)
     return result, evaluate_runs(trainer, result, settings)
 
 
@@ -172,9 +176,16 @@ def train_and_evaluate(
             )
 
         result, evaluations = train_group(
-            trainer, level_grid, seeds, settings, checkpoint_dir=out, progress=progress, on_resume=resumed
+            trainer,
+            level_grid,
+            seeds,
+            settings,
+            checkpoint_dir=out,
+            progress=progress,
+            on_resume=resumed,
+            on_trained=lambda trained: _write_runs(out, trainer, trained),  # kept, whatever the evaluation meets
         )
-        rows = _write_training(out, trainer, result, evaluations, episodes)
+        rows = _write_evaluation(out, trainer.config, result, evaluations, episodes)
         if tensorboard is not None:
             write_tensorboard(out, tensorboard, algo)
         return rows
@@ -219,7 +230,8 @@ def _finished_evaluation(out: Path, config, levels, seeds, eval_episodes) -> lis
         return None  # damaged or foreign: evaluated again, and rewritten
 
 
-def _write_training(out: Path, trainer: Trainer, result: TrainedRuns, evaluations, episodes: int) -> list[dict]:
+def _write_runs(out: Path, trainer: Trainer, result: TrainedRuns) -> None:
+    """The trained runs' metrics and policies."""
     config, algo = trainer.config, trainer.algorithm.name
     write_metrics(out, runs_frame(result.metrics, result.run_levels, result.run_seeds))
     policies = result.policies(trainer)
@@ -227,6 +239,9 @@ def _write_training(out: Path, trainer: Trainer, result: TrainedRuns, evaluation
         run = policies.run(i)
         name = f"{algo}_level{level:g}_seed{seed}.npz"
         checkpoint.save_policy(out / "policies" / name, config, float(level), int(seed), run.params, run.obs_norm)
+
+
+def _write_evaluation(out: Path, config, result: TrainedRuns, evaluations, episodes: int) -> list[dict]:
     rows = [e.to_dict() for e in evaluations]
     for row in rows:  # the CLI's JSON stays short: curves and histograms are in the sweep's files
         for key in ("rcvar_curve", "histogram", "measures", "action_map"):

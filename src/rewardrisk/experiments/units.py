@@ -81,10 +81,9 @@ def train_unit(
             checkpoint_dir=checkpoint_dir,
             progress=progress,
             on_chunk=on_chunk,
+            on_trained=(lambda _: report(algo, 1, 1, len(runs), phase="evaluating")) if report else None,
             echo=echo,
         )
-    if report:
-        report(algo, 1, 1, len(runs), phase="evaluating")
     policies = result.policies(trainer)
     out = []
     for i in pending:

@@ -124,7 +124,15 @@ def train(
     if trainer is None:
         trainer, level_grid = make_trainer(config, levels, seed_grid, algorithm=algorithm, env=env)
     else:  # the caller's, whose `make_trainer` checked the levels
-        level_grid = np.asarray(levels, float) if trainer.algorithm.risk_param else np.zeros(1)
+        risk = trainer.algorithm.risk_param
+        if risk and (levels is None or np.size(levels) == 0):
+            raise RewardRiskError(f"algorithm {trainer.algorithm.name} needs --{risk} (one or more values)")
+        level_grid = np.asarray(levels, float).reshape(-1) if risk else np.zeros(1)
+        if trainer.one_run != (level_grid.size * seed_grid.size == 1):  # its layout is a function of the count
+            raise RewardRiskError(
+                f"trainer: built for {'one run' if trainer.one_run else 'several runs'}, given "
+                f"{level_grid.size * seed_grid.size}; make_trainer(config, levels, seeds) builds the one for them"
+            )
     run_levels, run_seeds = np.repeat(level_grid, len(seed_grid)), np.tile(seed_grid, len(level_grid))
     engine = make_engine(trainer, devices)
     total, batch = trainer.n_iterations, trainer.batch_size

@@ -179,7 +179,7 @@ class Trainer:
 
     def update(self, state: RunnerState, segment: Segment, level, key):
         """Everything after the rollout, shared by both rollout paths: occupancy weights,
-        objective statistics, channel rewards, GAE, the policy update's update.
+        objective statistics, channel rewards, GAE, the policy update.
         `state.key` is already the next iteration's; `key` drives this update."""
         trans = segment.transitions
         objective = self.objective(level, state.iteration)

@@ -50,6 +50,10 @@ def _ends_early(env: Env) -> bool:
     return env.ends_early
 
 
+def _films(env: Env) -> bool:
+    return env.ends_early and env.renders
+
+
 @dataclasses.dataclass(frozen=True)
 class FigureSpec:
     name: str
@@ -170,6 +174,16 @@ FIGURES = {
             "robots:fall_rates",
             _ends_early,
             "an env whose episodes can end early (the robots: hopper-brax, walker-brax, hopper, walker, ...)",
+        ),
+        FigureSpec(
+            "gait",
+            "(robots) the gait of the most risk-neutral and most risk-averse policy, as frames",
+            "The paper's Figures 9-10: one validation episode of the trained deterministic policy at the most "
+            "risk-neutral and the most risk-averse level of the comparison algorithm (RMAD-TRPO at lam 0 and 0.5 "
+            "on the Hopper), eight evenly spaced frames each, rendered offscreen; the report plays both episodes.",
+            "robots:gait",
+            _films,
+            "a robot that renders (hopper-brax, walker-brax, hopper, walker, hopper-mujoco, walker-mujoco)",
         ),
     )
 }

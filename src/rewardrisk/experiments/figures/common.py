@@ -26,10 +26,10 @@ def subplots(rows: int = 1, cols: int = 1, *, figsize, squeeze: bool = True, **k
     return fig, fig.subplots(rows, cols, squeeze=squeeze, **kwargs)
 
 
-def save(fig, directory: Path, name: str) -> list[Path]:
-    """DIRECTORY/<name>.png and .pdf, each written atomically."""
+def save(fig, directory: Path, name: str, formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
+    """DIRECTORY/<name>.png and .pdf (or `formats`), each written atomically."""
     paths = []
-    for fmt in ("png", "pdf"):
+    for fmt in formats:
         buffer = io.BytesIO()
         fig.savefig(buffer, format=fmt, dpi=110, bbox_inches="tight")
         path = directory / f"{name}.{fmt}"

@@ -1,13 +1,18 @@
-"""Envs whose episodes can end early (the robots): fall rates, episode lengths, velocity."""
+"""Envs whose episodes can end early (the robots): fall rates, episode lengths, velocity; and their gait."""
 
 from __future__ import annotations
+
+import base64
 
 import numpy as np
 from matplotlib import colormaps
 
+from rewardrisk.errors import RewardRiskError
+from rewardrisk.experiments import gait as gait_films
 from rewardrisk.experiments.figures import not_for
 from rewardrisk.experiments.figures.common import by_algo, finished, level_label, levels_of, subplots
 from rewardrisk.experiments.store import ResultsStore
+from rewardrisk.training import checkpoint
 
 FALL_PANELS = (
     ("termination_rate", "fall rate (episodes that terminate)"),
@@ -67,4 +72,75 @@ def fall_rates(data: dict):
     fig.suptitle(
         f"falls of the trained deterministic policies on the validation episodes ({data['sweep']})", fontsize=10
     )
+    return fig
+
+
+# the algorithm whose most risk-neutral and most risk-averse levels the gait figure films (the paper's first)
+GAIT_ALGORITHMS = ("rmad-trpo", "rmad-ppo", "rcvar-trpo", "rcvar-ppo", "trvo", "mvpi-ppo")
+GAIT_FRAMES = 8
+
+
+def gait_ends(runs) -> tuple[float, float]:
+    """(most risk-neutral, most risk-averse) of the runs' levels: alpha near 1 is neutral, lam and beta 0."""
+    levels = levels_of(runs)
+    neutral_first = sorted(levels, reverse=runs[0].risk_param == "alpha")
+    return neutral_first[0], neutral_first[-1]
+
+
+def gait_data(store: ResultsStore) -> dict:
+    """The first of `GAIT_ALGORITHMS` the sweep has at two levels or more, at its most risk-neutral and
+    most risk-averse level (RMAD-TRPO at lam 0 and 0.5 on the Hopper, as in the paper): each level's
+    first seed's deterministic policy filmed on evaluation episode 0 (`experiments.gait`), as a
+    filmstrip's frames and the whole animation (base64 PNG and GIF), with its J, RMAD and fall rate."""
+    env = store.env
+    if not (env.renders and env.ends_early):
+        raise not_for("gait", store.config()["config"]["env"])
+    groups = by_algo(finished(store))
+    ranked = [a for a in GAIT_ALGORITHMS if a in groups and len(levels_of(groups[a])) >= 2]
+    if not ranked:
+        raise RewardRiskError(
+            f"{store.root}: the gait figure needs one of {', '.join(GAIT_ALGORITHMS)} at two levels or more"
+        )
+    algo = ranked[0]
+    rows = []
+    for level in gait_ends(groups[algo]):
+        run = min((r for r in groups[algo] if r.level == level), key=lambda r: r.seed)
+        _, _, _, trained = checkpoint.load_policy(store.run_dir(run) / "policy.npz", env)
+        film = gait_films.record(env, trained, episode=0)
+        chosen = gait_films.frame_indices(film, GAIT_FRAMES)
+        ev = store.result(run)
+        rows.append(
+            {
+                "algo": algo,
+                "level": level,
+                "seed": run.seed,
+                "title": (
+                    f"{algo} {level_label(run, level)} (seed {run.seed}): J = {ev['J']:.3g}, RMAD = {ev['rmad']:.3g}, "
+                    f"fall rate {ev['termination_rate']:.2f}; this episode: {int(film.steps[-1])} steps"
+                    + (", a fall" if film.terminated else ", no fall")
+                ),
+                "frames": [gait_films.png_base64(film.frames[i]) for i in chosen],
+                "steps": [int(film.steps[i]) for i in chosen],
+                "seconds": [float(film.seconds[i]) for i in chosen],
+                "animation": base64.b64encode(gait_films.animation_bytes(film, "gif")).decode(),
+            }
+        )
+    return {"sweep": store.root.name, "env": env.name, "rows": rows}
+
+
+def gait(data: dict):
+    """The two filmstrips, one above the other (the layout of the paper's Figures 9-10)."""
+    rows = data["rows"]
+    n = max(len(row["frames"]) for row in rows)
+    fig, axes = subplots(len(rows), n, figsize=(1.9 * n, 2.3 * len(rows)), squeeze=False)
+    for row, line in zip(rows, axes):
+        for ax, frame, step, seconds in zip(line, row["frames"], row["steps"], row["seconds"]):
+            ax.imshow(gait_films.decode_png(frame))
+            ax.set_title(f"step {step}, t = {seconds:.2f} s", fontsize=7)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        for ax in line[len(row["frames"]) :]:
+            ax.axis("off")
+        line[0].annotate(row["title"], (0, 1.32), xycoords="axes fraction", fontsize=8, annotation_clip=False)
+    fig.suptitle(f"gait of the trained deterministic policies on {data['env']} ({data['sweep']})", fontsize=10)
     return fig
