@@ -218,3 +218,16 @@ def test_a_robot_sweep_gets_the_gait_figure_and_its_report_plays_both_episodes(t
     assert "lam=0.5" in data["rows"][1]["title"] and "fall rate" in data["rows"][1]["title"]
     page = write_report(tmp_path / "out").read_text()
     assert page.count("data:image/gif;base64,") == 2
+
+
+def test_a_policy_file_of_another_version_is_one_clear_line(robot_results, capsys):
+    from rewardrisk.io import load_arrays, save_arrays
+
+    path = robot_results / "policies" / "rmad-ppo_level0.5_seed0.npz"
+    leaves, meta = load_arrays(path)
+    meta["config"]["optimiser"] = meta["config"].pop("update")  # the key before this version's
+    save_arrays(path, leaves, {k: v for k, v in meta.items() if k not in ("format", "n_leaves", "sha256")})
+    assert main(["render", str(robot_results), "--seed", "0", "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: {path}: a config with unknown key(s) optimiser: written by another version of rewardrisk"
+    )

@@ -165,7 +165,7 @@ class BraxRobot(FunctionalEnv):
     def render_frames(self, pictured, width: int = 320, height: int = 240) -> list[np.ndarray]:
         """Frames [height, width, 3] (uint8) of the robot at each joint position of `pictured` [n, nq],
         by MuJoCo's own renderer on the model Brax loaded: a camera that follows the torso from the
-        side, 3.5 m away and slightly above, with the floor in view."""
+        side, 3 m away and slightly above, with the floor in view."""
         headless_gl()
         import mujoco
 
@@ -178,7 +178,7 @@ class BraxRobot(FunctionalEnv):
         camera = mujoco.MjvCamera()
         camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
         camera.trackbodyid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "torso")
-        camera.distance, camera.elevation, camera.azimuth = 3.5, -10.0, 90.0
+        camera.distance, camera.elevation, camera.azimuth = 3.0, -8.0, 90.0
         frames = []
         try:
             for q in np.asarray(pictured, np.float64):

@@ -377,7 +377,10 @@ def render_runs(
     if n_frames < 1:
         raise RewardRiskError(f"--frames must be >= 1, got {n_frames}")
     chosen = select_runs(stored_runs(results_dir), level, seed)
-    config = TrainConfig.from_dict(load_arrays(chosen[0].path)[1]["config"])
+    try:
+        config = TrainConfig.from_dict(load_arrays(chosen[0].path)[1]["config"])
+    except RewardRiskError as err:
+        raise RewardRiskError(f"{chosen[0].path}: {err}") from None
     if config.env.startswith(USER_PREFIX):
         raise RewardRiskError(f"{config.env} is a user's env, which a results directory cannot rebuild")
     env = envs.make(config.env, **config.env_kwargs)

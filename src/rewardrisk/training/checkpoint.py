@@ -85,7 +85,10 @@ def save_policy(path, config, level: float, seed: int, policy_params, obs_norm=N
 def load_policy(path, env=None):
     """-> (config, level, seed, `TrainedPolicy`); `env` stands in for a user's env that has no name."""
     leaves, meta = load_arrays(path)
-    config = TrainConfig.from_dict(meta["config"])
+    try:
+        config = TrainConfig.from_dict(meta["config"])
+    except RewardRiskError as err:
+        raise RewardRiskError(f"{path}: {err}") from None
     env = env if env is not None else envs.make(config.env, **config.env_kwargs)
     network = make_policy(env.action_space, config)
     template = network.init(jax.random.PRNGKey(0), env.observation_size)

@@ -158,14 +158,22 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
-        """The config `to_dict` wrote."""
+        """The config `to_dict` wrote; a file of another version is one clear error."""
         data = dict(data)
+        unknown = sorted(set(data) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise RewardRiskError(
+                f"a config with unknown key(s) {', '.join(unknown)}: written by another version of rewardrisk"
+            )
         table = data.get("update")
         if isinstance(table, Mapping):
             table = dict(table)
             kind = table.pop("type", None)
             if kind not in SETTINGS:
                 raise RewardRiskError(f"update.type must be one of {', '.join(SETTINGS)}, got {kind!r}")
+            known = {f.name for f in dataclasses.fields(SETTINGS[kind])}
+            if set(table) - known:
+                raise RewardRiskError(f"update: unknown key(s) {', '.join(sorted(set(table) - known))} for {kind}")
             data["update"] = SETTINGS[kind](**table)
         return cls(**data)
 

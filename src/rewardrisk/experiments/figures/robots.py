@@ -6,6 +6,8 @@ import base64
 
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.experiments import gait as gait_films
@@ -132,8 +134,11 @@ def gait(data: dict):
     """The two filmstrips, one above the other (the layout of the paper's Figures 9-10)."""
     rows = data["rows"]
     n = max(len(row["frames"]) for row in rows)
-    fig, axes = subplots(len(rows), n, figsize=(1.9 * n, 2.3 * len(rows)), squeeze=False)
-    for row, line in zip(rows, axes):
+    fig = Figure(figsize=(1.9 * n, 2.4 * len(rows)), layout="constrained")
+    FigureCanvasAgg(fig)  # renders and saves without a GUI
+    for row, part in zip(rows, fig.subfigures(len(rows), 1, squeeze=False)[:, 0]):
+        line = part.subplots(1, n, squeeze=False)[0]
+        part.suptitle(row["title"], fontsize=8)
         for ax, frame, step, seconds in zip(line, row["frames"], row["steps"], row["seconds"]):
             ax.imshow(gait_films.decode_png(frame))
             ax.set_title(f"step {step}, t = {seconds:.2f} s", fontsize=7)
@@ -141,6 +146,5 @@ def gait(data: dict):
             ax.set_yticks([])
         for ax in line[len(row["frames"]) :]:
             ax.axis("off")
-        line[0].annotate(row["title"], (0, 1.32), xycoords="axes fraction", fontsize=8, annotation_clip=False)
     fig.suptitle(f"gait of the trained deterministic policies on {data['env']} ({data['sweep']})", fontsize=10)
     return fig
