@@ -13,7 +13,6 @@ import pytest
 from PIL import Image, ImageSequence
 
 import rewardrisk
-from rewardrisk import envs
 from rewardrisk.cli import main
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.experiments import gait
@@ -97,7 +96,6 @@ def test_envs_without_pictures_are_refused_naming_those_with_them():
     _, env, trained = _untrained("bandit")
     with pytest.raises(RewardRiskError, match="^bandit has no pictures; the envs that have them: hopper-brax"):
         gait.record(env, trained)
-    assert not envs.make("gym:CartPole-v1").renders or True  # CartPole's renderer needs pygame (not installed)
 
 
 @pytest.fixture

@@ -31,14 +31,16 @@ from rewardrisk import envs
 from rewardrisk.envs.base import FunctionalEnv
 from rewardrisk.envs.host import USER_PREFIX, HostEnv
 from rewardrisk.errors import RewardRiskError, missing_extra
+from rewardrisk.evaluation import EvaluationSettings
 from rewardrisk.experiments.figures.common import save, subplots
 from rewardrisk.io import atomic_write_bytes, load_arrays
 from rewardrisk.rl import get_algorithm
 from rewardrisk.rl.host_rollout import env_action
+from rewardrisk.rl.trained import actor
 from rewardrisk.training import checkpoint
 from rewardrisk.training.config import TrainConfig
 
-EPISODE_SEED = 12345  # the evaluation's seed (`evaluation.EvaluationSettings`)
+EPISODE_SEED = EvaluationSettings.seed  # the evaluation's seed
 SLOWEST_FRAME = 0.02  # seconds: GIF players clamp shorter delays (and count in 10 ms), so every k-th step is shown
 PICTURED = (
     "hopper-brax, walker-brax, hopper, walker, hopper-mujoco, walker-mujoco, and gym:ID envs that render rgb_array"
@@ -100,10 +102,29 @@ def _film(env, trained, deterministic, key, seeds, size, steps) -> Film:
 @_film.register
 def _(env: FunctionalEnv, trained, deterministic, key, seeds, size, steps) -> Film:
     """In one compiled episode, its physics kept; drawn afterwards by the env's renderer."""
-    act = trained.actor(deterministic)
+    play = _episode_program(env, trained.network, deterministic, steps)
+    start, pictured, alive, terminated, rewards = jax.device_get(play(trained.params, key))
+    n = int(np.sum(alive))  # the steps the episode took
+    shown = np.concatenate([np.asarray(start)[None], np.asarray(pictured)[:n]])
+    return Film(
+        env.name,
+        env.render_frames(shown, *size),
+        np.arange(n + 1),
+        env.frame_rate,
+        bool(np.any(np.asarray(terminated)[:n])),
+        np.array([env.torso_x(p) for p in shown]),
+        float(np.sum(np.asarray(rewards)[:n])),
+    )
+
+
+@functools.lru_cache(maxsize=16)
+def _episode_program(env, network, deterministic: bool, steps: int):
+    """(params, key) -> one episode's pictured physics: compiled once per env, network, mode and
+    length, so that every run of a directory (and both of the gait figure) shares it."""
 
     @jax.jit
-    def play(key):
+    def play(params, key):
+        act = actor(network, params, deterministic)
         k_reset, k_run = jax.random.split(key)
         obs, state = env.reset(k_reset)
 
@@ -118,18 +139,7 @@ def _(env: FunctionalEnv, trained, deterministic, key, seeds, size, steps) -> Fi
         _, (pictured, alive, terminated, rewards) = jax.lax.scan(step, init, keys)
         return env.picture(state), pictured, alive, terminated, rewards
 
-    start, pictured, alive, terminated, rewards = jax.device_get(play(key))
-    n = int(np.sum(alive))  # the steps the episode took
-    shown = np.concatenate([np.asarray(start)[None], np.asarray(pictured)[:n]])
-    return Film(
-        env.name,
-        env.render_frames(shown, *size),
-        np.arange(n + 1),
-        env.frame_rate,
-        bool(np.any(np.asarray(terminated)[:n])),
-        np.array([env.torso_x(p) for p in shown]),
-        float(np.sum(np.asarray(rewards)[:n])),
-    )
+    return play
 
 
 @_film.register
