@@ -190,3 +190,46 @@ __all__ = [
     "table",
     "np",
 ]
+
+
+class FiveValueStep:
+    """A gymnax 1.0 env through the five-value step that rejax 0.1.3 calls: (obs, state, reward,
+    terminated or truncated, info), with gymnax's own auto-reset."""
+
+    def __init__(self, env):
+        self.env = env
+
+    @property
+    def default_params(self):
+        return self.env.default_params
+
+    def reset(self, key, params):
+        return self.env.reset(key, params)
+
+    def step(self, key, state, action, params):
+        obs, state, reward, terminated, truncated, info = self.env.step(key, state, action, params)
+        return obs, state, reward, jnp.logical_or(terminated, truncated), info
+
+    def action_space(self, params):
+        return self.env.action_space(params)
+
+    def observation_space(self, params):
+        return self.env.observation_space(params)
+
+
+def rejax_program(algo, n_seeds: int, env_steps: int):
+    """rejax's `algo.train`, over `n_seeds` seeds vmapped (one unvmapped), compiled and run once:
+    (run: a call that runs it once and waits, env steps it makes, compile seconds)."""
+    keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
+    train = jax.jit(jax.vmap(algo.train)) if n_seeds > 1 else jax.jit(algo.train)
+    arg = keys if n_seeds > 1 else keys[0]
+
+    def run():
+        jax.block_until_ready(train(arg))
+
+    t0 = time.perf_counter()
+    run()
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run()
+    return run, env_steps, max(first - (time.perf_counter() - t0), 0.0)

@@ -21,12 +21,10 @@ the wall time of each program's runs.
 
 import argparse
 import json
-import time
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
-from common import fmt_rate, machine, pin_to_one_core, prepare, side_by_side, table
+from common import FiveValueStep, fmt_rate, machine, pin_to_one_core, prepare, rejax_program, side_by_side, table
 from flax import struct
 from gymnax.environments import environment, spaces
 
@@ -53,7 +51,7 @@ class GymnaxBandit(environment.Environment):
         obs, state, reward, terminated, truncated, _ = self.env.step(
             key, state, jnp.atleast_1d(action)
         )  # rejax squeezes it
-        return obs, state, reward, terminated | truncated, {}
+        return obs, state, reward, terminated | truncated, {}  # gymnax's step adds its own time limit
 
     def reset_env(self, key, params):
         return self.env.reset(key)
@@ -70,7 +68,7 @@ def prepare_rejax(steps: int, n_seeds: int):
     from rejax import PPO
 
     algo = PPO.create(
-        env=GymnaxBandit(),
+        env=FiveValueStep(GymnaxBandit()),  # gymnax 1.0's env through the step rejax 0.1.3 calls
         num_envs=400,
         num_steps=1,
         num_epochs=10,
@@ -85,19 +83,7 @@ def prepare_rejax(steps: int, n_seeds: int):
         eval_freq=steps,
         agent_kwargs={"activation": "tanh"},
     )
-    keys = jax.random.split(jax.random.PRNGKey(0), n_seeds)
-    train = jax.jit(jax.vmap(algo.train)) if n_seeds > 1 else jax.jit(algo.train)
-    arg = keys if n_seeds > 1 else keys[0]
-
-    def run():
-        jax.block_until_ready(train(arg))
-
-    t0 = time.perf_counter()
-    run()
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    run()
-    return run, steps * n_seeds, max(first - (time.perf_counter() - t0), 0.0)
+    return rejax_program(algo, n_seeds, steps * n_seeds)
 
 
 IDENTICAL = dict(ppo=PPOConfig(minibatch_size=80))  # 5 minibatches of 80, as rejax's must divide the batch

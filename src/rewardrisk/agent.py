@@ -57,11 +57,14 @@ class Agent:
 
     Args:
       algo: an algorithm name (`ppo`, `rmad-ppo`, `rcvar-trpo`, ...; `rewardrisk.rl.ALGORITHMS`).
-      env: a bundled env's name, `gym:ID`, a robot, a `gymnasium.Env` or a constructor of one.
+      env: a bundled env's name, `gym:ID`, `brax:NAME`, `gymnax:ID`, a robot, a gymnax `Environment`,
+        a Brax `Env` (both trained in the compiled path), a `gymnasium.Env` or a constructor of one.
       lam, alpha, beta: the risk level, of the one parameter the algorithm takes.
       seed: the run's seed (parameters, rollouts, action noise).
       horizon: the episode length of a user's env without a `TimeLimit`; without one either,
         the env is an infinite-horizon task (no time feature; docs/math.md §5.1).
+      env_params: a gymnax env's params (its `default_params` if None); the horizon is their
+        `max_steps_in_episode` (docs/math.md §5.3).
       tensorboard_log: a directory for TensorBoard: each iteration's metrics, as SB3 writes them
         (`<dir>/<algo>_<n>`, one per agent; needs tensorboardX: `pip install 'rewardrisk[tensorboard]'`).
       **hyperparameters: `TrainConfig` fields and the algorithm's policy update fields by name,
@@ -78,17 +81,18 @@ class Agent:
         beta: float | None = None,
         seed: int = 0,
         horizon: int | None = None,
+        env_params=None,
         tensorboard_log: str | Path | None = None,
         **hyperparameters,
     ):
         self.algorithm = get_algorithm(algo)
         self.level = self._level(lam, alpha, beta)
         self.seed = int(seed)
-        if isinstance(env, str):
+        if isinstance(env, str) and env_params is None:
             name, self._env = envs.canonical(env), None
             base = paper_config(name, self.algorithm.name)
         else:
-            self._env = envs.as_env(env, horizon=horizon, gamma=hyperparameters.get("gamma"))
+            self._env = envs.as_env(env, horizon=horizon, gamma=hyperparameters.get("gamma"), env_params=env_params)
             name = self._env.name
             base = TrainConfig(env=name, algo=self.algorithm.name)
         self.config = self._configure(base, hyperparameters)

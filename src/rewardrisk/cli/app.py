@@ -146,8 +146,9 @@ ENV_HELP = (
     "Environment: bandit, point-reacher, noisy-point-reacher, garden, bridge (JAX); trading-spy, "
     "trading-eurusd, or trading:PATH for a price file (real prices); hopper-brax, walker-brax (noisy "
     'robots in JAX, --env-kwargs \'{"backend": "mjx"}\' for another Brax backend); hopper, walker, '
-    "hopper-mujoco, walker-mujoco (noisy robots on the host); or gym:ID for any installed gymnasium id, "
-    "gym:MODULE:ID for one your module registers."
+    "hopper-mujoco, walker-mujoco (noisy robots on the host); brax:NAME, gymnax:ID for any Brax or gymnax "
+    "env in the compiled path (--env-kwargs '{\"episode_length\": 500}', '{\"params\": {...}}'); or gym:ID "
+    "for any installed gymnasium id, gym:MODULE:ID for one your module registers."
 )
 ALGO_HELP = (
     "Algorithm: ppo, trpo, rmad-ppo, rmad-trpo, rcvar-ppo, rcvar-trpo, trvo, mvpi-ppo, or any other "

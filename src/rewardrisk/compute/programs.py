@@ -72,7 +72,12 @@ def describe(value) -> str:
     kind = type(value)
     if not kind.__module__.startswith("rewardrisk."):
         raise Undescribable(f"{kind.__module__}.{kind.__qualname__}")
-    if dataclasses.is_dataclass(value):
+    identity = getattr(value, "program_identity", None)  # an object holding another library's (a suite's env)
+    if callable(identity):
+        fields = identity()
+        if fields is None:
+            raise Undescribable(f"{kind.__module__}.{kind.__qualname__}")
+    elif dataclasses.is_dataclass(value):
         fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
     elif hasattr(value, "_fields"):
         fields = value._asdict()

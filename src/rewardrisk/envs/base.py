@@ -34,7 +34,8 @@ Capabilities (each None / False / empty unless an env has it):
   - `normalizable_observations`: whether a run may normalise its observations (gymnasium envs);
   - `single_instance`: one env a run, a user's instance that cannot be copied (gymnasium envs);
   - `appends_time_remaining`: the env's own observation lacks the time remaining, which the
-    run appends (gymnasium envs: the `TimeRemaining` wrapper); a JAX env's includes it;
+    run appends (gymnasium envs: the `TimeRemaining` wrapper; the JAX suites' envs, `envs.suites`:
+    their observation); a bundled JAX env's includes it;
   - `infinite_horizon`: a gymnasium env with no time limit, trained as an infinite-horizon task.
 `Env` is the protocol the layers above program against, implemented by `FunctionalEnv`
 and by `envs.host.HostEnv`.
@@ -249,5 +250,6 @@ class FunctionalEnv:
 
     def clip_action(self, action):
         if isinstance(self.action_space, Box):
-            return jnp.clip(action, self.action_space.low, self.action_space.high)
+            as_bound = lambda b: jnp.asarray(b, jnp.float32) if isinstance(b, tuple) else b  # noqa: E731  (one per component)
+            return jnp.clip(action, as_bound(self.action_space.low), as_bound(self.action_space.high))
         return action

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk.envs.base import Box, EnvState, FunctionalEnv
-from rewardrisk.envs.rendering import headless_gl, renderer_error
+from rewardrisk.envs.rendering import mujoco_frames
 from rewardrisk.envs.robot_rewards import (
     REWARD_NOISE_CAP,
     hopper_reward,
@@ -54,7 +54,7 @@ GAMMA = 0.999
 
 
 @contextlib.contextmanager
-def _quiet_brax():
+def quiet_brax():
     """Brax warns on every model load that it is unmaintained, and MJX prints (to stdout, which
     `--json` owns) that an optional GPU package is missing; neither concerns a user of these envs."""
     with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
@@ -69,11 +69,11 @@ def _brax_env(brax_name: str, backend: str):
     if backend not in BACKENDS:
         raise RewardRiskError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     try:
-        with _quiet_brax():
+        with quiet_brax():
             import brax.envs
     except ImportError:
         raise missing_extra(f"{brax_name} in Brax", "brax") from None
-    with _quiet_brax():
+    with quiet_brax():
         return brax.envs.get_environment(brax_name, backend=backend)
 
 
@@ -163,32 +163,9 @@ class BraxRobot(FunctionalEnv):
         return float(pictured[0])
 
     def render_frames(self, pictured, width: int = 320, height: int = 240) -> list[np.ndarray]:
-        """Frames [height, width, 3] (uint8) of the robot at each joint position of `pictured` [n, nq],
-        by MuJoCo's own renderer on the model Brax loaded: a camera that follows the torso from the
-        side, 3 m away and slightly above, with the floor in view."""
-        headless_gl()
-        import mujoco
-
-        model = self.brax.sys.mj_model
-        data = mujoco.MjData(model)
-        try:
-            renderer = mujoco.Renderer(model, height, width)
-        except Exception as err:  # no offscreen OpenGL context: say how to get one
-            raise renderer_error(self.name, err) from None
-        camera = mujoco.MjvCamera()
-        camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-        camera.trackbodyid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "torso")
-        camera.distance, camera.elevation, camera.azimuth = 3.0, -8.0, 90.0
-        frames = []
-        try:
-            for q in np.asarray(pictured, np.float64):
-                data.qpos[:] = q
-                mujoco.mj_forward(model, data)
-                renderer.update_scene(data, camera)
-                frames.append(renderer.render().copy())
-        finally:
-            renderer.close()
-        return frames
+        """Frames [height, width, 3] (uint8) of the robot at each joint position of `pictured` [n, nq]
+        (`envs.rendering.mujoco_frames`)."""
+        return mujoco_frames(self.brax.sys.mj_model, pictured, width, height, self.name)
 
 
 class HopperBrax(BraxRobot):

@@ -7,6 +7,9 @@
   (PyBullet), hopper-mujoco, walker-mujoco;
 - the trading task on real prices (`envs.trading`, JAX-native): trading-spy, trading-eurusd,
   and `trading:PATH` for a user's price file (loader and env options as keyword arguments);
+- every Brax env as `brax:NAME` and every gymnax id as `gymnax:ID`, in the compiled path
+  (`envs.suites`; keyword arguments: Brax's `episode_length` and the env's own, gymnax's
+  `params` table and `gymnax.make`'s);
 - any installed gymnasium id as `gym:ID`, e.g. `gym:Pendulum-v1`, or `gym:MODULE:ID` where
   importing MODULE registers ID (gymnasium's form); keyword arguments go to `gymnasium.make`
   (`max_episode_steps` sets the horizon).
@@ -24,10 +27,17 @@ from rewardrisk.envs.brax_robots import HopperBrax, WalkerBrax
 from rewardrisk.envs.grid import Bridge, Garden
 from rewardrisk.envs.host import GYM_PREFIX, ROBOTS, USER_PREFIX, HostEnv, make_robot
 from rewardrisk.envs.point_reacher import NoisyPointReacher, PointReacher
+from rewardrisk.envs.suites import BRAX_PREFIX, GYMNAX_PREFIX, BraxEnv, GymnaxEnv, make_suite_env, suite_instance
 from rewardrisk.envs.trading import PACKAGED as TRADING
 from rewardrisk.envs.trading import TRADING_PREFIX, TradingEnv, make_trading
 from rewardrisk.errors import RewardRiskError
 
+PREFIXES = (  # (prefix, an example)
+    (GYM_PREFIX, "gym:Pendulum-v1"),
+    (BRAX_PREFIX, "brax:ant"),
+    (GYMNAX_PREFIX, "gymnax:CartPole-v1"),
+    (TRADING_PREFIX, "trading:prices.csv"),
+)
 ENVS = {cls.name: cls for cls in (Bandit, PointReacher, NoisyPointReacher, Garden, Bridge, HopperBrax, WalkerBrax)}
 ALIASES = {"mab": "bandit"}
 
@@ -39,12 +49,16 @@ def env_type(name: str) -> type[FunctionalEnv] | type[HostEnv]:
         return HostEnv
     if key in TRADING or key.startswith(TRADING_PREFIX):
         return TradingEnv
+    if key.startswith(BRAX_PREFIX):
+        return BraxEnv
+    if key.startswith(GYMNAX_PREFIX):
+        return GymnaxEnv
     return ENVS[key]
 
 
 def canonical(name: str) -> str:
     """The registered name of env `name` (an alias resolved); unknown names list the valid ones."""
-    for prefix, example in ((GYM_PREFIX, "gym:Pendulum-v1"), (TRADING_PREFIX, "trading:prices.csv")):
+    for prefix, example in PREFIXES:
         if name.startswith(prefix):
             if len(name) == len(prefix):
                 what = "a price file" if prefix == TRADING_PREFIX else "an id"
@@ -55,7 +69,7 @@ def canonical(name: str) -> str:
         valid = ", ".join(sorted(ENVS) + sorted(TRADING) + sorted(ROBOTS))
         raise RewardRiskError(
             f"unknown environment {name!r}; valid: {valid}, trading:PATH for a price file, "
-            "or gym:ID for any gymnasium id"
+            "brax:NAME or gymnax:ID for a Brax or gymnax env, or gym:ID for any gymnasium id"
         )
     return key
 
@@ -66,6 +80,8 @@ def make(name: str, **kwargs) -> FunctionalEnv | HostEnv:
     try:
         if key.startswith(GYM_PREFIX):
             return HostEnv.from_id(key[len(GYM_PREFIX) :], **kwargs)
+        if key.startswith((BRAX_PREFIX, GYMNAX_PREFIX)):
+            return make_suite_env(key, **kwargs)
         if key in ROBOTS:
             return make_robot(key, **kwargs)
         if key in TRADING or key.startswith(TRADING_PREFIX):
@@ -75,10 +91,16 @@ def make(name: str, **kwargs) -> FunctionalEnv | HostEnv:
         raise RewardRiskError(f"environment {key!r} does not take {sorted(kwargs)}: {err}") from None
 
 
-def as_env(env, *, horizon: int | None = None, gamma: float | None = None) -> FunctionalEnv | HostEnv:
+def as_env(env, *, horizon: int | None = None, gamma: float | None = None, env_params=None) -> FunctionalEnv | HostEnv:
     """Any env a user may hand over: a name (`make`), a functional or host env (as it
-    is), a `gymnasium.Env` instance, or a constructor returning one (`horizon` for
-    an env without a time limit; `gamma` defaults to `HostEnv`'s)."""
+    is), a gymnax `Environment` (with `env_params`, else its defaults) or a Brax `Env`
+    (`envs.suites`, in the compiled path), a `gymnasium.Env` instance, or a constructor
+    returning one (`horizon` for an env without a time limit; `gamma` defaults to `HostEnv`'s)."""
+    suite_env = suite_instance(env, env_params)
+    if suite_env is not None:
+        return suite_env
+    if env_params is not None:
+        raise RewardRiskError(f"env_params is for a gymnax Environment, got a {type(env).__name__}")
     if isinstance(env, str):
         return make(env)
     if isinstance(env, (FunctionalEnv, HostEnv)):

@@ -11,6 +11,8 @@ from __future__ import annotations
 import ctypes.util
 import os
 
+import numpy as np
+
 from rewardrisk.errors import RewardRiskError
 
 GL_VARIABLE = "MUJOCO_GL"
@@ -37,3 +39,31 @@ def renderer_error(name: str, err: Exception) -> RewardRiskError:
         "install EGL or OSMesa (Debian: apt-get install libegl1 libosmesa6) and set MUJOCO_GL=egl or osmesa "
         "before MuJoCo is first imported"
     )
+
+
+def mujoco_frames(model, pictured, width: int, height: int, name: str) -> list[np.ndarray]:
+    """Frames [height, width, 3] (uint8) of MuJoCo `model` at each joint position of `pictured` [n, nq],
+    by MuJoCo's own renderer: a camera that follows the torso (else the first body) from the side,
+    3 m away and slightly above, with the floor in view."""
+    headless_gl()
+    import mujoco
+
+    data = mujoco.MjData(model)
+    try:
+        renderer = mujoco.Renderer(model, height, width)
+    except Exception as err:  # no offscreen OpenGL context: say how to get one
+        raise renderer_error(name, err) from None
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+    camera.trackbodyid = max(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "torso"), 1)
+    camera.distance, camera.elevation, camera.azimuth = 3.0, -8.0, 90.0
+    frames = []
+    try:
+        for q in np.asarray(pictured, np.float64):
+            data.qpos[:] = q
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera)
+            frames.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    return frames

@@ -178,7 +178,7 @@ class TrainedPolicy:
             bound = lambda b: tuple(b) if isinstance(b, list) else b  # noqa: E731
             space = Box(bound(actions["low"]), bound(actions["high"]), tuple(actions["shape"]))
         n = description.get("discrete_observations")
-        raw = gymnasium.spaces.Discrete(n) if n is not None else None
+        raw: gymnasium.spaces.Discrete | None = gymnasium.spaces.Discrete(n) if n is not None else None
         if description.get("flattened") and raw is None:
             raise RewardRiskError("its observations are a gymnasium space that only its env can flatten")
         return {
