@@ -71,6 +71,9 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) speedups.py --out ../results/bench
 	cd benchmarks && ../$(PY) sb3_adapter.py --out ../results/bench
 	cd benchmarks && ../$(PY) brax_robots.py --out ../results/bench
+	cd benchmarks && ../$(PY) suites_peer.py --out ../results/bench
+	cd benchmarks && ../$(PY) cluster_scaling.py nodes --out ../results/bench
+	cd benchmarks && ../$(PY) cluster_scaling.py robots --out ../results/bench
 
 clean:
 	rm -rf $(VENV) build dist site src/*.egg-info .pytest_cache .hypothesis .mypy_cache .ruff_cache mutants

@@ -90,9 +90,13 @@ def finished_runs(out: Path) -> dict[str, int]:
 
 
 def assert_same_sweep(out: Path, reference: Path):
-    """The index and every run's metrics bit for bit, nothing temporary left, the lock released."""
+    """The index (but where each run trained: another backend's nodes) and every run's metrics bit for
+    bit, nothing temporary left, the lock released."""
+    where = ["node", "device"]
     pd.testing.assert_frame_equal(
-        pd.read_csv(out / "index.csv"), pd.read_csv(reference / "index.csv"), check_exact=True
+        pd.read_csv(out / "index.csv").drop(columns=where),
+        pd.read_csv(reference / "index.csv").drop(columns=where),
+        check_exact=True,
     )
     ref_metrics = sorted(reference.glob("runs/**/metrics.parquet"))
     assert len(ref_metrics) == 6

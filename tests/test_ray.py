@@ -53,8 +53,18 @@ def test_ray_backend_writes_the_same_store_as_the_local_one(tiny, local, tmp_pat
         assert all(np.array_equal(a, b) for a, b in zip(ours, theirs))
     for file in ("sweep.json", "optimum/rmad-ppo.json", "optimum/family.json"):
         assert (tmp_path / "ray" / file).read_text() == (local / file).read_text()
-    assert any(line.startswith("ray: rmad-ppo done, 4 runs in ") and "env-steps/s" in line for line in lines)
+    # 6 pending runs over the 2 CPUs: blocks of 3 (rmad-ppo's 4 runs as 3 + 1, rcvar-ppo's 2 as one)
+    assert any(line.startswith("ray: rmad-ppo/runs-0-1-2 done on ") and ", 3 runs in " in line for line in lines)
+    assert any(line.startswith("ray: rmad-ppo/runs-3 done on ") for line in lines)
+    assert any(line.startswith("ray: rcvar-ppo/runs-0-1 done on ") and "env-steps/s" in line for line in lines)
+    assert len(set(index.node)) == 1 and index.node.iloc[0] != local_index_node(local)  # a Ray node's address/id
     assert lines[-1].startswith("ray: 24,000 env steps in ")  # 6 runs x 10 iterations of 400
+
+
+def local_index_node(out):
+    import pandas as pd
+
+    return pd.read_csv(out / "index.csv").node.iloc[0]
 
 
 SPLIT = TINY.replace("total_steps = 4000", "total_steps = 8000").replace(
@@ -64,8 +74,8 @@ SPLIT = TINY.replace("total_steps = 4000", "total_steps = 8000").replace(
 
 @pytest.mark.slow  # two sweeps and a Ray of its own
 def test_ray_equals_the_local_backend_bit_for_bit_when_it_splits_runs_over_two_devices(tmp_path, monkeypatch):
-    """The local backend cuts each group's runs into one block per device; a Ray task cuts them the
-    same way on whatever devices its worker has, so every number is the same bit for bit."""
+    """The local backend cuts each group's runs into one block per device; Ray tasks take blocks of
+    the group's runs on one device each: every number is the same bit for bit (as users compile)."""
     monkeypatch.setenv("REWARDRISK_DEVICES", "2")  # the driver's split: rmad-ppo's 4 runs in 2 blocks of 2
     (tmp_path / "split.toml").write_text(SPLIT)
     config = load_config(tmp_path / "split.toml")
@@ -205,7 +215,7 @@ def test_ray_missing_or_unreachable_one_line_exit_2(tiny, tmp_path, capsys, monk
     )
     assert capsys.readouterr().err.strip().endswith("--address must be auto or HOST:PORT, got 'nowhere'")
     assert main(["sweep", str(tiny), "--out", str(tmp_path / "c"), "--address", "auto", "--no-progress"]) == 2
-    assert "--address and --max-parallel apply to --backend ray" in capsys.readouterr().err
+    assert "--address, --max-parallel and the other Ray options apply to --backend ray" in capsys.readouterr().err
     monkeypatch.setitem(sys.modules, "ray", None)  # an environment without Ray: its import fails
     assert main(["sweep", str(tiny), "--out", str(tmp_path / "d"), "--backend", "ray", "--no-progress"]) == 2
     assert capsys.readouterr().err.strip().endswith("error: --backend ray needs: pip install 'rewardrisk[ray]'")

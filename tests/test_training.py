@@ -134,13 +134,41 @@ def test_runs_on_two_devices_are_bitwise_those_on_one_as_users_compile(tmp_path,
     runs_alone_in_a_grid_in_chunks_and_on_two_devices(tmp_path, monkeypatch, exact=True)
 
 
+def test_a_block_of_a_grids_runs_computes_what_they_compute_in_the_whole_grid(compiled_as_users):
+    """Runs 1 and 2, and run 3 alone (still vmapped), of a 2 x 2 grid: their metrics and parameters
+    those of the whole grid's training (bitwise as users compile; to 1e-5 under the suite's fast
+    compile, which rounds blocks of other sizes apart in the last bit)."""
+    config = paper_config("bandit", "rmad-ppo", total_steps=2000)
+    whole = train(config, [0.0, 0.4], [0, 1], progress=False, devices=1)
+    for block in ([1, 2], [3]):
+        part = train(config, [0.0, 0.4], [0, 1], progress=False, devices=1, block=block)
+        assert list(part.run_levels) == list(whole.run_levels[block])
+        assert list(part.run_seeds) == list(whole.run_seeds[block])
+        pairs = [(whole.metrics[k][block], part.metrics[k]) for k in whole.metrics]
+        pairs += list(zip((np.asarray(x)[block] for x in jax.tree.leaves(whole.state)), jax.tree.leaves(part.state)))
+        for a, b in pairs:
+            if compiled_as_users:
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            else:
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    with pytest.raises(RewardRiskError, match=r"block must be increasing run indices in \[0, 4\), got \[2, 1\]"):
+        train(config, [0.0, 0.4], [0, 1], progress=False, block=[2, 1])
+    with pytest.raises(RewardRiskError, match="has no metrics on the grid"):
+        part.grid_metrics()
+
+
 def runs_alone_in_a_grid_in_chunks_and_on_two_devices(tmp_path, monkeypatch, exact: bool):
     from rewardrisk.compute.devices import training_devices
 
     assert jax.local_device_count() == 2  # tests/conftest.py splits the CPU in two
     assert len(training_devices(3, None)) == 1  # REWARDRISK_DEVICES=1 in the tests: one unless asked
     assert [d.id for d in training_devices(3, 2)] == [0, 1] and len(training_devices(1, 2)) == 1
-    assert [d.id for d in training_devices(5, 4)] == [0, 1, 0, 1]  # more blocks than devices: they take turns
+    assert [d.id for d in training_devices(5, 4)] == [
+        0,
+        1,
+        0,
+    ]  # blocks of 2 or more; more blocks than devices take turns
+    assert len(training_devices(2, 2)) == 1  # a block of one run is compiled otherwise (compute.devices.MIN_WIDTH)
     config = paper_config("bandit", "rmad-ppo", total_steps=4000)
     levels = [0.58, 1.2, 10.0]
     one = train(config, levels, seeds=[0], progress=False, chunks=2, devices=1)
@@ -244,8 +272,9 @@ def test_training_under_x64_keeps_float32_networks():
 def test_a_training_of_one_run_trains_it_unvmapped_and_a_block_of_one_stays_vmapped():
     """A training of one run is trained by a program of that run alone: no batched products (over one
     run, XLA:CPU keeps the transposes of their weight gradients), the vmapped program's numbers up to
-    rounding. A block of one cut from a training of two runs (one per device) stays vmapped, so that
-    its numbers are the one-device program's."""
+    rounding. Two runs on two devices are one block of two (a block of one run is compiled otherwise,
+    `compute.devices.MIN_WIDTH`); a block of one cut from a training of two runs stays vmapped, beside
+    a copy of itself, so that its numbers are the one-device program's."""
     from rewardrisk.training.engines import CompiledRuns, chunk_function
 
     trainer = Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000), one_run=True)
@@ -261,10 +290,14 @@ def test_a_training_of_one_run_trains_it_unvmapped_and_a_block_of_one_stays_vmap
         assert a.shape == b.shape
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     engine.start(state, np.asarray([0.58]), np.arange(1), 0).run(2, lambda n: None)
-    two = engine.start(engine.init(np.arange(2)), np.asarray([0.58, 0.58]), np.arange(2), 0)
+    several = CompiledRuns(Trainer(paper_config("bandit", "rmad-ppo", total_steps=4000)), 2)
+    two = several.start(several.init(np.arange(2)), np.asarray([0.58, 0.58]), np.arange(2), 0)
+    assert len(two.states) == 1 and jax.tree.leaves(two.states[0])[0].shape[0] == 2
     two.run(2, lambda n: None)
-    assert len(two.states) == 2  # a block of one on each device
-    assert set(engine._chunks) == {(2, True), (2, False)}
+    part = several.start(several.init(np.arange(1)), np.asarray([0.58]), np.arange(1), 0)
+    assert len(part.states) == 1 and jax.tree.leaves(part.states[0])[0].shape[0] == 2  # the run and its copy
+    part.run(2, lambda n: None)
+    assert set(engine._chunks) == {(2, True)} and set(several._chunks) == {(2, False)}
 
 
 def test_flat_adam_makes_the_same_ppo_update_as_adam_per_array():

@@ -234,10 +234,10 @@ def _run_sweep(
     set_pairs,
     tensorboard,
     backend="local",
-    address=None,
-    max_parallel=None,
+    ray=None,
 ):
-    """What `sweep` and `reproduce` run: the keywords are `_SWEEP_OPTIONS`' values (and sweep's --backend ones)."""
+    """What `sweep` and `reproduce` run: the keywords are `_SWEEP_OPTIONS`' values (and sweep's --backend
+    ones, `ray` a `RayOptions`)."""
     from rewardrisk.experiments.config import load_config
     from rewardrisk.experiments.sweep import sweep as run_sweep
 
@@ -262,8 +262,7 @@ def _run_sweep(
         progress=not no_progress,
         echo=lambda line: click.echo(line, err=True),
         backend=backend,
-        address=address,
-        max_parallel=max_parallel,
+        ray=ray,
         fail_fast=fail_fast,
     )
     _write_tensorboard(out_dir, tensorboard)
@@ -334,14 +333,58 @@ def _sweep_options(f):
 @click.option(
     "--max-parallel", type=int, default=None, help="--backend ray: tasks running at once. [default: the cluster's CPUs]"
 )
-def sweep(config_name, profile, backend, address, max_parallel, **sweep_options):
+@click.option(
+    "--runs-per-task",
+    type=int,
+    default=None,
+    help="--backend ray: runs of a JAX env's group in one task. [default: spread so that every task slot has work]",
+)
+@click.option(
+    "--devices-per-task",
+    type=int,
+    default=1,
+    show_default=True,
+    help="--backend ray: JAX devices a task holds (CPU cores, or GPUs where the cluster has them).",
+)
+@click.option(
+    "--storage",
+    type=click.Path(file_okay=False),
+    default=None,
+    metavar="DIR",
+    help="--backend ray: a directory every node shares for the tasks' checkpoints. [default: sent to the driver]",
+)
+@click.option(
+    "--checkpoint-every",
+    type=int,
+    default=5,
+    show_default=True,
+    help="--backend ray: iterations between a task's checkpoints (a lost node costs at most this many).",
+)
+def sweep(
+    config_name,
+    profile,
+    backend,
+    address,
+    max_parallel,
+    runs_per_task,
+    devices_per_task,
+    storage,
+    checkpoint_every,
+    **sweep_options,
+):
     """Run every (algorithm, risk level, seed) of CONFIG (a .toml file or a bundled name).
 
     Resumes an interrupted sweep in the same --out: finished runs are kept, an
     unfinished group restarts from its last checkpoint.
     """
+    from rewardrisk.experiments.ray_backend import RayOptions
+
+    given = (address, max_parallel, runs_per_task, storage)
+    if backend != "ray" and (any(v is not None for v in given) or devices_per_task != 1 or checkpoint_every != 5):
+        raise RewardRiskError("--address, --max-parallel and the other Ray options apply to --backend ray")
+    ray = RayOptions(address, max_parallel, runs_per_task, devices_per_task, storage, checkpoint_every)
     out_dir, index = _run_sweep(
-        config_name, profile, backend=backend, address=address, max_parallel=max_parallel, **sweep_options
+        config_name, profile, backend=backend, ray=ray if backend == "ray" else None, **sweep_options
     )
     print_summary(index, f"sweep results ({out_dir}/index.csv)")
 

@@ -26,6 +26,10 @@ import numpy as np
 from rewardrisk.errors import RewardRiskError
 
 DEVICES_VARIABLE = "REWARDRISK_DEVICES"  # how many devices training.train uses by default (else all)
+# The fewest runs a vmapped block computes: XLA compiles a batch of one run otherwise (its size-1 axis
+# folded away), and its numbers then differ from the same run's in any wider block (1e-7); blocks of
+# 2 or more runs compute every run bit for bit alike, whatever their width, as users compile.
+MIN_WIDTH = 2
 
 
 def available_cores() -> int:
@@ -127,19 +131,21 @@ def device_count(devices: int | None = None) -> int:
 
 def training_devices(n_runs: int, devices: int | None = None) -> list:
     """The device of each block `n_runs` vmapped runs are cut into: `device_count(devices)` blocks,
-    never more than there are runs. Asked for more blocks than there are local devices, the blocks
-    take turns on them: each block is the same program, so every run computes what it computes
-    with one device a block (a Ray task's runs, on a worker with fewer devices, equal the driver's)."""
+    never so many that a block holds fewer than `MIN_WIDTH` runs. Asked for more blocks than there
+    are local devices, the blocks take turns on them: each block is the same program, so every run
+    computes what it computes with one device a block (a Ray task's runs, on a worker with fewer
+    devices, equal the driver's)."""
     local = jax.local_devices()
-    count = max(1, min(device_count(devices), n_runs))
+    count = max(1, min(device_count(devices), -(-n_runs // MIN_WIDTH)))  # blocks of at least 2 runs
     return [local[i % len(local)] for i in range(count)]
 
 
-def split_runs(tree, n_blocks: int):
-    """Cut the leading (runs) axis of every leaf into `n_blocks` equal blocks, the last padded with
-    copies of the last run so that every block has one shape (one compiled program)."""
+def split_runs(tree, n_blocks: int, min_width: int = 1):
+    """Cut the leading (runs) axis of every leaf into `n_blocks` equal blocks of at least `min_width`
+    runs, the last padded with copies of the last run so that every block has one shape (one
+    compiled program)."""
     n = jax.tree.leaves(tree)[0].shape[0]
-    size = -(-n // n_blocks)
+    size = max(-(-n // n_blocks), min_width)
     pad = size * n_blocks - n
 
     def blocks(x):

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk.compute import programs
-from rewardrisk.compute.devices import join_runs, split_runs, training_devices
+from rewardrisk.compute.devices import MIN_WIDTH, join_runs, split_runs, training_devices
 from rewardrisk.envs.base import FunctionalEnv
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.measured import EpisodeBatch, measure_runs
@@ -154,20 +154,24 @@ def occupancy_samples(env, episodes: Episodes, gamma, n_samples: int, seed) -> n
 
 
 @functools.singledispatch
-def run_evaluations(env, policies, n_episodes: int, seed: int):
+def run_evaluations(env, policies, n_episodes: int, seed: int, key_indices=None):
     """Every run's deterministic and stochastic episodes (`policies` a `TrainedPolicy` of runs stacked
-    [n_runs, ...]) -> (episodes, episodes), each stacked [n_runs, ...]; numpy arrays."""
+    [n_runs, ...]) -> (episodes, episodes), each stacked [n_runs, ...]; numpy arrays. On a JAX env
+    run i plays key `key_indices[i]` (default i) of `split(PRNGKey(seed), ...)`, which does not depend
+    on how many keys are split: a block of a group's runs plays the keys they play in the group."""
     raise RewardRiskError(f"{type(env).__name__} is not an env rewardrisk can evaluate (a FunctionalEnv or HostEnv)")
 
 
 @run_evaluations.register
-def _(env: FunctionalEnv, policies, n_episodes: int, seed: int):
-    """The runs at once, in one vmapped program, cut into one block per device as training is."""
+def _(env: FunctionalEnv, policies, n_episodes: int, seed: int, key_indices=None):
+    """The runs at once, in one vmapped program, cut into one block per device as training is (of at
+    least `MIN_WIDTH` runs: a run's numbers are then those of any wider block)."""
     n_runs = policies.n_runs
-    keys = jax.random.split(jax.random.PRNGKey(seed), n_runs)
+    indices = np.arange(n_runs) if key_indices is None else np.asarray(key_indices, np.int64)
+    keys = np.asarray(jax.random.split(jax.random.PRNGKey(seed), int(indices.max()) + 1))[indices]
     program = _evaluation_program(env, policies.network, n_episodes)
     placed = training_devices(n_runs)
-    blocks = split_runs((policies.params, np.asarray(keys)), len(placed))
+    blocks = split_runs((policies.params, keys), len(placed), 1 if key_indices is None else MIN_WIDTH)
     outputs = [program(*jax.device_put(block, device)) for block, device in zip(blocks, placed)]
     return join_runs(outputs, n_runs)
 

@@ -51,8 +51,9 @@ def host_episodes(env, act, n_episodes: int, seed: int, n_envs: int = 8) -> Epis
 
 
 @run_evaluations.register
-def _(env: HostEnv, policies, n_episodes: int, seed: int):
-    """Run by run on the host, each with its observation statistics; stacked like the JAX path's."""
+def _(env: HostEnv, policies, n_episodes: int, seed: int, key_indices=None):
+    """Run by run on the host, each with its observation statistics; stacked like the JAX path's
+    (`key_indices` concern the JAX path: a host env's runs are evaluated one by one)."""
     n_runs = policies.n_runs
     det, sto = [], []
     for i in range(n_runs):

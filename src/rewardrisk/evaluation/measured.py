@@ -102,6 +102,7 @@ def measure_runs(
     lam: float = 0.5,
     beta: float = 1.0,
     devices: int | None = None,
+    min_width: int = 1,
 ) -> list[dict]:
     """Every run's measures (`episodes` stacked [n_runs, N, T]): per run the dict of
     `risk.summary.measure_episodes`, with "objective" (`objectives[i]`'s value) and, given
@@ -117,7 +118,7 @@ def measure_runs(
     dtype = jnp.result_type(float)
     shared = (indices, *(np.asarray(x, dtype) for x in (alphas, gamma, lam, beta)))
     placed = training_devices(n_runs, devices)
-    blocks = split_runs((episodes, stochastic, stacked), len(placed))
+    blocks = split_runs((episodes, stochastic, stacked), len(placed), min_width)  # (a run of a group: MIN_WIDTH)
     program = _measure_program(int(horizon), float(confidence))
     results = [
         program(*jax.device_put(block, device), *jax.device_put(shared, device))

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 import jax
 import numpy as np
 
+from rewardrisk.compute.devices import MIN_WIDTH
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.episodes import occupancy_samples, run_evaluations
 from rewardrisk.evaluation.measured import EpisodeBatch, at_alphas, measure_runs
@@ -98,6 +99,8 @@ def evaluate(
     seeds: Sequence[int] | np.ndarray,
     settings: EvaluationSettings = EvaluationSettings(),
     metric_alpha: float = 0.1,
+    key_indices: Sequence[int] | np.ndarray | None = None,
+    group_alphas: Sequence[float] = (),
 ) -> list[Evaluation]:
     """Every run's evaluation (module docstring).
 
@@ -110,17 +113,20 @@ def evaluate(
       seeds: run i's seed (for the record).
       settings: the evaluation's settings.
       metric_alpha: the RCVaR level reported for objectives without an alpha of their own.
+      key_indices: run i's place in its group (default i), for a block of a group's runs: each then
+        plays its episodes' keys and is measured as it is in the whole group's evaluation.
+      group_alphas: the alphas of the other runs of that group, which share the measures' program.
 
     Returns:
       One `Evaluation` per run.
     """
     settings.validate()
     episodes, seed = settings.episodes_for(env), settings.seed
-    det, sto = run_evaluations(env, policies, episodes, seed)
+    det, sto = run_evaluations(env, policies, episodes, seed, key_indices)
     measured_episodes = det if settings.deterministic else sto
     extras = env_extras(Context(env, policies.network, policies.params, list(objectives), measured_episodes, seed))
     run_alphas = [float(getattr(objective, "alpha", metric_alpha)) for objective in objectives]
-    grid = sorted(set(settings.alphas) | set(run_alphas))  # every run's alphas, in one program
+    grid = sorted(set(settings.alphas) | set(run_alphas) | set(group_alphas))  # every run's alphas, in one program
     measured = measure_runs(
         _batch(env, measured_episodes),
         gamma,
@@ -129,12 +135,14 @@ def evaluate(
         objectives=objectives,
         stochastic=_batch(env, sto),
         n_bootstrap=settings.bootstrap,
+        min_width=1 if key_indices is None else MIN_WIDTH,
     )
     out = []
-    for i, (ev, alpha) in enumerate(zip(measured, run_alphas)):
+    places = range(len(objectives)) if key_indices is None else [int(i) for i in key_indices]
+    for i, (ev, alpha, place) in enumerate(zip(measured, run_alphas, places)):
         ev = at_alphas(ev, sorted(set(settings.alphas) | {alpha}))  # the run's own grid
         run_episodes = jax.tree.map(lambda x: x[i], measured_episodes)
-        samples = occupancy_samples(env, run_episodes, gamma, settings.histogram_samples, [seed, i])
+        samples = occupancy_samples(env, run_episodes, gamma, settings.histogram_samples, [seed, place])
         density, edges = np.histogram(samples, bins=HISTOGRAM_BINS, density=True)
         level = levels[i]
         out.append(

@@ -61,12 +61,15 @@ def train_group(
     on_resume=None,
     on_trained=None,
     echo=None,
+    block=None,
+    chunks: int | None = None,
 ) -> tuple[TrainedRuns, list[Evaluation]]:
     """A group of runs (levels x seeds, checked by `make_trainer`, which built `trainer`) trained,
     resuming `checkpoint_dir`'s checkpoint, then evaluated: the one path of `rewardrisk train`
     and of a sweep's units. `on_trained(result)` runs between the two (what is trained is kept
     before its evaluation starts). With `echo`, a damaged checkpoint is set aside and the group
-    trained afresh (a sweep's); without, it is an error naming the file."""
+    trained afresh (a sweep's); without, it is an error naming the file. `block`: only these runs
+    of the grid (a cluster task's share, `training.train`)."""
 
     def run():
         return train(
@@ -78,6 +81,8 @@ def train_group(
             on_chunk=on_chunk,
             on_resume=on_resume,
             trainer=trainer,
+            block=block,
+            chunks=20 if chunks is None else chunks,
         )
 
     try:
@@ -100,6 +105,8 @@ def evaluate_runs(trainer: Trainer, result: TrainedRuns, settings: EvaluationSet
     algo = trainer.algorithm
     levels = result.run_levels
     objectives = [algo.make_objective(float(level)) for level in levels]
+    in_group = () if result.block is None else [algo.make_objective(float(level)) for level in result.levels]
+    group_alphas = [float(getattr(o, "alpha", trainer.config.metric_alpha)) for o in in_group]
     try:
         with quiet_coherence():  # training warned about these levels
             return evaluate(
@@ -111,6 +118,8 @@ def evaluate_runs(trainer: Trainer, result: TrainedRuns, settings: EvaluationSet
                 seeds=result.run_seeds,
                 settings=settings,
                 metric_alpha=trainer.config.metric_alpha,
+                key_indices=result.block,
+                group_alphas=group_alphas,
             )
     except EnvError as err:  # a user's env that fails on its validation episodes
         raise EnvError(f"{err}, evaluating {algo.name}'s trained policies (training finished and kept)") from None

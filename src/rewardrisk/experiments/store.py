@@ -54,6 +54,8 @@ INDEX_COLUMNS = [
     "rcvar",
     "stochastic_objective",
     "return_mean",
+    "node",  # where it trained: the host, or the Ray node's address/id
+    "device",  # the kind of device it trained on
 ]
 # ... then the columns the env's evaluations add (`evaluation_columns`, shown as `evaluation.columns` says)
 STORE_ENTRIES = (SWEEP_FILE, "index.csv", "index.parquet", "optimum", "groups", "runs", "figures", "report.html")
@@ -277,6 +279,8 @@ class ResultsStore:
                 row |= {"status": "failed", "error": error}
                 failed = True
             if ev:
+                record = self.read_json(Path("runs") / run.id / "config.json") or {}
+                row |= {k: record.get(k) for k in ("node", "device")}
                 trained = ev.get("exact_objective", ev["objective"])
                 row.update({k: ev.get(k) for k in columns if k in ev and k not in ("level", "seed")})
                 row["objective"] = trained

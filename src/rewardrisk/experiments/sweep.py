@@ -30,7 +30,7 @@ from rewardrisk.compute.devices import available_cores, use_cpu_devices
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.optimum import family_measures, has_optimum
 from rewardrisk.experiments.config import ExperimentConfig
-from rewardrisk.experiments.ray_backend import run_on_ray, session
+from rewardrisk.experiments.ray_backend import RayOptions, run_on_ray, session, task_resources
 from rewardrisk.experiments.store import ResultsStore, group_runs
 from rewardrisk.experiments.units import (
     RUN_FAILURES,
@@ -120,6 +120,7 @@ def sweep(
     address: str | None = None,
     max_parallel: int | None = None,
     fail_fast: bool = False,
+    ray: RayOptions | None = None,
 ) -> pd.DataFrame:
     """Run (or resume) every run of `config` into `out_dir`; returns the index.
 
@@ -127,7 +128,8 @@ def sweep(
     refused) before any work; temporary files an interrupted sweep left are removed and
     finished runs with a damaged file are redone. After each chunk and each run is a safe
     point to stop at on SIGINT / SIGTERM (`interrupts`). `backend="ray"` runs the units as
-    Ray tasks (`experiments.ray_backend`; `address`, `max_parallel`); the store is the same.
+    Ray tasks (`experiments.ray_backend`: `ray`'s options, or just `address` and `max_parallel`);
+    the store is the same.
     A run whose env raises (or meets a non-finite number) is marked failed in the index with its
     message while the others go on, and the sweep then ends with a `RewardRiskError` saying how many
     failed (the same command trains them again); `fail_fast` stops at the first instead."""
@@ -136,16 +138,17 @@ def sweep(
     if backend not in BACKENDS:
         raise RewardRiskError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if backend == "ray":
-        if max_parallel is not None and max_parallel < 1:
-            raise RewardRiskError(f"--max-parallel must be >= 1, got {max_parallel}")
-        with session(address):  # Ray missing or unreachable: one line, before any file is touched
-            return _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel, fail_fast)
-    if address is not None or max_parallel is not None:
-        raise RewardRiskError("--address and --max-parallel apply to --backend ray")
-    return _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel, fail_fast)
+        options = ray or RayOptions(address=address, max_parallel=max_parallel)
+        options.check()  # bad settings: one line, before Ray starts or any file is touched
+        with session(options.address) as ray_module:  # Ray missing or unreachable: the same
+            task_resources(ray_module, options.devices_per_task)
+            return _sweep(config, out_dir, jobs, force, progress, echo, backend, options, fail_fast)
+    if address is not None or max_parallel is not None or ray is not None:
+        raise RewardRiskError("--address, --max-parallel and the other Ray options apply to --backend ray")
+    return _sweep(config, out_dir, jobs, force, progress, echo, backend, None, fail_fast)
 
 
-def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_parallel, fail_fast) -> pd.DataFrame:
+def _sweep(config, out_dir, jobs, force, progress, echo, backend, options, fail_fast) -> pd.DataFrame:
     ensure_writable(out_dir)
     with DirectoryLock(out_dir):
         store = ResultsStore(out_dir)
@@ -168,8 +171,7 @@ def _sweep(config, out_dir, jobs, force, progress, echo, backend, address, max_p
                     store,
                     config,
                     units,
-                    address=address,
-                    max_parallel=max_parallel,
+                    options=options,
                     bar=bar,
                     echo=echo,
                     fail_fast=fail_fast,

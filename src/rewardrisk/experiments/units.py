@@ -5,6 +5,7 @@ local and Ray backends share one results store (`experiments.store`)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -44,12 +45,30 @@ class UnitResult:
     env_steps: int
 
 
-def unit_runs(config: ExperimentConfig, algo: str, run_index: int | None = None):
-    """An algorithm's group and the runs of one unit: all of them, or run `run_index` of the group
-    alone (a host env's run, trained in its own process)."""
+def unit_runs(config: ExperimentConfig, algo: str, run_index: int | None = None, block=None):
+    """An algorithm's group and the runs of one unit: all of them, run `run_index` of the group
+    alone (a host env's run, trained in its own process), or the runs of `block` (indices into the
+    group's runs, trained together: a cluster task's share of a JAX env's group)."""
     group = next(g for g in config.algorithms if g.algo == algo)
     runs = group_runs(group, config.seeds)
+    if block is not None:
+        return group, [runs[i] for i in block]
     return group, (runs if run_index is None else runs[run_index : run_index + 1])
+
+
+def provenance() -> dict:
+    """Where this process trains: its node (the Ray node's address and id on a cluster, else the
+    host's name) and its device kind."""
+    import socket
+    import sys
+
+    import jax
+
+    node = socket.gethostname()
+    ray = sys.modules.get("ray")  # imported where this runs as a Ray task
+    if ray is not None and ray.is_initialized():
+        node = f"{ray.util.get_node_ip_address()}/{ray.get_runtime_context().get_node_id()[:8]}"
+    return {"node": node, "device": jax.devices()[0].device_kind}
 
 
 def train_unit(
@@ -62,17 +81,32 @@ def train_unit(
     report=None,
     progress: bool = False,
     echo=print,
+    block=None,
+    checkpoint_every: int | None = None,
+    on_chunk=None,
+    on_resume=None,
 ) -> UnitResult:
     """Train and evaluate one unit (`runs.train_group`, resuming `checkpoint_dir`'s checkpoint if given;
-    a damaged one is set aside and the unit trained afresh); touches no other file."""
-    group, runs = unit_runs(config, algo, run_index)
-    if run_index is None:  # the group's grid
+    a damaged one is set aside and the unit trained afresh); touches no other file. `block`: the
+    group's runs it trains (`unit_runs`); `checkpoint_every`: iterations between checkpoints (and
+    progress reports; default 20 pieces); `on_chunk(done, total)` after each and `on_resume(done, total)`
+    when a checkpoint is resumed, both in iterations."""
+    group, runs = unit_runs(config, algo, run_index, block)
+    if run_index is None:  # the group's grid (or a block of it)
         levels, seeds = list(group.levels) or None, list(config.seeds)
     else:
         levels, seeds = None if runs[0].level is None else [runs[0].level], [runs[0].seed]
-    on_chunk = (lambda done, total, _: report(algo, done, total, len(runs))) if report else None
+    hook = on_chunk
+
+    def after_chunk(done, total, _):  # env steps per run
+        if report is not None:
+            report(algo, done, total, len(runs))
+        if hook is not None:
+            hook(done // trainer.batch_size, trainer.n_iterations)  # in iterations, as `on_resume`
+
     with quiet_coherence():  # the config's levels were checked (and warned about) on loading
         trainer, level_grid = make_trainer(group.config, levels, seeds)
+        chunks = None if checkpoint_every is None else max(1, math.ceil(trainer.n_iterations / checkpoint_every))
         result, evaluations = train_group(
             trainer,
             level_grid,
@@ -80,11 +114,15 @@ def train_unit(
             config.evaluation,
             checkpoint_dir=checkpoint_dir,
             progress=progress,
-            on_chunk=on_chunk,
+            on_chunk=after_chunk,
             on_trained=(lambda _: report(algo, 1, 1, len(runs), phase="evaluating")) if report else None,
             echo=echo,
+            block=block,
+            chunks=chunks,
+            on_resume=on_resume,
         )
     policies = result.policies(trainer)
+    where = provenance()
     out = []
     for i in pending:
         run, trained = runs[i], policies.run(i)
@@ -102,6 +140,7 @@ def train_unit(
                     "train": group.config.to_dict(),
                     "group_train_seconds": result.wall_time,
                     "group_runs": len(runs),
+                    **where,
                 },
                 "metrics": runs_frame(
                     {k: v[i : i + 1] for k, v in result.metrics.items()}, [level], result.run_seeds[i : i + 1]
@@ -130,15 +169,19 @@ def store_unit(store: ResultsStore, config: ExperimentConfig, result: UnitResult
         (folder / FAILED).unlink(missing_ok=True)
 
 
-def pending_runs(store: ResultsStore, config: ExperimentConfig, algo: str, run_index: int | None = None) -> list[int]:
-    _, runs = unit_runs(config, algo, run_index)
+def pending_runs(
+    store: ResultsStore, config: ExperimentConfig, algo: str, run_index: int | None = None, block=None
+) -> list[int]:
+    _, runs = unit_runs(config, algo, run_index, block)
     return [i for i, r in enumerate(runs) if not store.is_done(r)]
 
 
 RUN_FAILURES = (EnvError, NonFiniteError)  # what stops a unit from outside the library: its env, its numbers
 
 
-def mark_unit_failed(store: ResultsStore, config: ExperimentConfig, algo: str, run_index, pending, error: str) -> None:
-    _, runs = unit_runs(config, algo, run_index)
+def mark_unit_failed(
+    store: ResultsStore, config: ExperimentConfig, algo: str, run_index, pending, error: str, block=None
+) -> None:
+    _, runs = unit_runs(config, algo, run_index, block)
     for i in pending:
         store.mark_failed(runs[i], error)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rewardrisk.compute import programs
-from rewardrisk.compute.devices import join_runs, split_runs, training_devices
+from rewardrisk.compute.devices import MIN_WIDTH, join_runs, split_runs, training_devices
 from rewardrisk.compute.programs import CachedProgram
 from rewardrisk.errors import EnvError
 from rewardrisk.training import checkpoint
@@ -142,11 +142,13 @@ class _CompiledGroup:
     def __init__(self, engine: CompiledRuns, state, levels: np.ndarray, n_runs: int):
         self.engine, self.n_runs = engine, n_runs
         placed = training_devices(n_runs, engine.devices)
-        self.states = [jax.device_put(b, d) for b, d in zip(split_runs(state, len(placed)), placed)]
-        self.levels = [jax.device_put(b, d) for b, d in zip(split_runs(levels, len(placed)), placed)]
+        width = 1 if engine.trainer.one_run else MIN_WIDTH  # a block of one of several runs: beside a copy
+        self.states = [jax.device_put(b, d) for b, d in zip(split_runs(state, len(placed), width), placed)]
+        self.levels = [jax.device_put(b, d) for b, d in zip(split_runs(levels, len(placed), width), placed)]
 
     def run(self, n_iterations, advance) -> Metrics:
-        program = self.engine.chunk_program(n_iterations, single=self.n_runs == 1)
+        # a training of one run runs alone; a block of one of several runs' stays vmapped, as in the whole
+        program = self.engine.chunk_program(n_iterations, single=self.engine.trainer.one_run)
         states, metrics = zip(*[program(s, lv) for s, lv in zip(self.states, self.levels)])
         self.states = list(states)
         joined = join_runs(metrics, self.n_runs)

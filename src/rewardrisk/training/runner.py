@@ -31,7 +31,8 @@ from rewardrisk.training.trainer import RunnerState, Trainer
 @dataclasses.dataclass
 class TrainedRuns:
     """Runs trained on a grid of risk levels x seeds, level-major: run i trained at
-    `run_levels[i]` with seed `run_seeds[i]` (level i // S, seed i % S of the grid)."""
+    `run_levels[i]` with seed `run_seeds[i]` (level i // S, seed i % S of the grid), or a block
+    of the grid's runs (`block`: their indices in the grid, in order)."""
 
     config: TrainConfig
     levels: np.ndarray  # [R] the grid's levels (a risk-neutral algorithm: one level, 0)
@@ -39,22 +40,28 @@ class TrainedRuns:
     metrics: dict[str, np.ndarray]  # each [runs, iterations]
     state: RunnerState  # leaves [runs, ...]
     wall_time: float
+    block: np.ndarray | None = None  # the grid's runs trained, by index (None: all of them)
+
+    def _grid_runs(self, per_run: np.ndarray) -> np.ndarray:
+        return (per_run if self.block is None else per_run[self.block])[: self.n_runs]
 
     @property
     def run_levels(self) -> np.ndarray:
         """Each run's level [runs] (runs stopped before they started are not among them)."""
-        return np.repeat(self.levels, len(self.seeds))[: self.n_runs]
+        return self._grid_runs(np.repeat(self.levels, len(self.seeds)))
 
     @property
     def run_seeds(self) -> np.ndarray:
-        return np.tile(self.seeds, len(self.levels))[: self.n_runs]
+        return self._grid_runs(np.tile(self.seeds, len(self.levels)))
 
     @property
     def n_runs(self) -> int:
         return int(next(iter(self.metrics.values())).shape[0])
 
     def grid_metrics(self) -> dict[str, np.ndarray]:
-        """The metrics on the grid, each [levels, seeds, iterations]."""
+        """The metrics on the grid, each [levels, seeds, iterations] (of a whole grid's runs)."""
+        if self.block is not None:
+            raise RewardRiskError("a block of a grid's runs has no metrics on the grid")
         return {k: v.reshape(len(self.levels), len(self.seeds), -1) for k, v in self.metrics.items()}
 
     def policy_params(self, level_index: int, seed_index: int):
@@ -86,6 +93,7 @@ def train(
     init_params=None,
     on_resume=None,
     devices: int | None = None,
+    block: Sequence[int] | np.ndarray | None = None,
 ) -> TrainedRuns:
     """Train `config.algo` at every risk level x seed: the one driver loop of both rollout paths.
 
@@ -114,6 +122,8 @@ def train(
         starts from this trained agent instead of a fresh initialisation.
       on_resume: `on_resume(iterations_done, iterations_total)` when a checkpoint is resumed.
       devices: how many of the local devices to use (default all; `compute.devices`).
+      block: train only these runs of the grid (their indices, level-major), e.g. one task's share
+        of a group on a cluster: each computes what it computes in the whole grid's training.
 
     Returns:
       `TrainedRuns`: per-iteration metrics [runs, iterations] and the final states [runs, ...].
@@ -134,6 +144,11 @@ def train(
                 f"{level_grid.size * seed_grid.size}; make_trainer(config, levels, seeds) builds the one for them"
             )
     run_levels, run_seeds = np.repeat(level_grid, len(seed_grid)), np.tile(seed_grid, len(level_grid))
+    chosen = None if block is None else grid_block(block, len(run_seeds))
+    if chosen is not None:
+        if not trainer.rollout.compiled:
+            raise RewardRiskError("block: a host env's runs train one by one; give one run's level and seed")
+        run_levels, run_seeds = run_levels[chosen], run_seeds[chosen]
     engine = make_engine(trainer, devices)
     total, batch = trainer.n_iterations, trainer.batch_size
     chunk = chunk_length(total, chunks)
@@ -161,7 +176,15 @@ def train(
                 break
     wall = time.perf_counter() - start
     joined = {k: np.concatenate([m[k] for m in metrics]) for k in metrics[0]}
-    return TrainedRuns(config, level_grid, seed_grid, joined, engine.combine(states), wall)
+    return TrainedRuns(config, level_grid, seed_grid, joined, engine.combine(states), wall, chosen)
+
+
+def grid_block(block, n_runs: int) -> np.ndarray:
+    """`block` checked: distinct indices of a grid's `n_runs` runs, in increasing order."""
+    chosen = np.asarray(block, np.int64).reshape(-1)
+    if chosen.size == 0 or chosen.min() < 0 or chosen.max() >= n_runs or np.any(np.diff(chosen) <= 0):
+        raise RewardRiskError(f"block must be increasing run indices in [0, {n_runs}), got {chosen.tolist()}")
+    return chosen
 
 
 def make_trainer(
