@@ -58,3 +58,21 @@ def test_mutants_numbered_with_a_gap_or_no_record_are_refused(record_module, tmp
         record_module._compact(gap)
     assert record_module.restore() == 2  # no record
     assert record_module.save() == 2  # no results
+
+
+def test_the_mutation_forkservers_preloads_never_start_jax():
+    """`make mutate` forks its workers from a server that imported these modules: one that starts
+    JAX's backend on import (gymnax does) would be forked mid-XLA, and every mutant would hang."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    modules = (Path(__file__).parent / "mutmut_preload.txt").read_text().split()
+    script = (
+        "import importlib\nfrom jax._src import xla_bridge\n"
+        f"for m in {modules!r}:\n"
+        "    importlib.import_module(m)\n"
+        "    assert not xla_bridge.backends_are_initialized(), m\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
