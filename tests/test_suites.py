@@ -242,3 +242,33 @@ def test_rcvar_at_low_alpha_takes_the_safe_way_that_ppo_does_not():
     tail = lambda result: result["rcvar_curve"]["0.1"]  # noqa: E731  (the reward's CVaR at 0.1)
     assert neutral["J"] > 0.55 and tail(neutral) < -1.0
     assert tail(averse) > 0.45 and tail(averse) > tail(neutral) + 1.0
+
+
+def test_what_a_brax_env_declares_of_itself_by_name_and_as_an_instance():
+    """Its spaces, bounds, horizon, frame rate and pictures; the listings of both suites."""
+    pendulum = envs.make("brax:inverted_pendulum", episode_length=50)
+    assert pendulum.name == "brax:inverted_pendulum" and pendulum.horizon == 50 and pendulum.gamma == 0.99
+    assert pendulum.action_space == envs.Box(-1.0, 1.0, (1,)) and pendulum.observation_size == 5
+    inf = float("inf")
+    assert pendulum.observation_bounds == ((-inf,) * 4 + (0.0,), (inf,) * 4 + (1.0,))
+    assert pendulum.frame_rate == pytest.approx(1.0 / float(pendulum.suite.dt)) and pendulum.renders
+    assert pendulum.identity["kwargs"] == {"backend": "positional"} and pendulum.identity["horizon"] == 50
+    rise = envs.as_env(Rise())
+    assert rise.name == "user:Rise" and rise.horizon == 1000 and rise.frame_rate == 30.0 and not rise.renders
+    assert rise.observation_bounds == ((-inf, 0.0), (inf, 1.0)) and rise.identity is None
+    assert BraxEnv(brax.envs.training.wrap(Rise(), episode_length=7), episode_length=3).horizon == 3
+    from rewardrisk.envs.suites import brax_names, gymnax_ids
+
+    assert "ant" in brax_names() and brax_names() == sorted(brax_names()) and len(brax_names()) == 12
+    assert "CartPole-v1" in gymnax_ids() and "MNISTBandit-bsuite" not in gymnax_ids() and len(gymnax_ids()) == 25
+    with pytest.raises(RewardRiskError) as err:
+        envs.make("brax:walker")
+    assert str(err.value) == (
+        "unknown brax env 'walker'; valid: walker2d, ... (12 in all: rewardrisk.envs.suites.brax_names())"
+    )
+    with pytest.raises(RewardRiskError, match="expected a Brax Env, got Walk"):
+        BraxEnv(Walk())
+    with pytest.raises(RewardRiskError, match="expected a gymnax Environment, got Rise"):
+        GymnaxEnv(Rise())
+    with pytest.raises(RewardRiskError, match="action_repeat 2: pass the env it wraps"):
+        envs.as_env(brax.envs.training.EpisodeWrapper(Rise(), 5, 2))
