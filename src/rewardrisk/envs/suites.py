@@ -106,7 +106,7 @@ def gymnax_ids() -> list[str]:
     return [i for i in _import_gymnax("gymnax envs").registered_envs if i not in DOWNLOADING]
 
 
-def _box_bounds(space, what: str) -> tuple[tuple[float, ...], tuple[float, ...], tuple[int, ...]]:
+def _box_bounds(space) -> tuple[tuple[float, ...], tuple[float, ...], tuple[int, ...]]:
     shape = tuple(int(n) for n in space.shape)
     low, high = (np.broadcast_to(np.asarray(b, np.float64), shape).ravel() for b in (space.low, space.high))
     return tuple(float(x) for x in low), tuple(float(x) for x in high), shape
@@ -117,7 +117,7 @@ def _observation_encoder(space, what: str) -> tuple[Callable, tuple[float, ...],
     flattened, a Discrete one-hot, a Tuple's or a Dict's parts in order."""
     kind = type(space).__name__
     if kind == "Box":
-        low, high, _ = _box_bounds(space, what)
+        low, high, _ = _box_bounds(space)
         return (lambda obs: jnp.ravel(obs).astype(jnp.float32)), low, high
     if kind == "Discrete":
         n = int(space.n)
@@ -138,7 +138,7 @@ def _gymnasium_space(space):
     suite's own observations as the env does (`rl.trained`)."""
     kind = type(space).__name__
     if kind == "Box":
-        low, high, shape = _box_bounds(space, "")
+        low, high, shape = _box_bounds(space)
         dtype = np.dtype(space.dtype)
         lows, highs = (np.reshape(np.asarray(b, np.float64), shape).astype(dtype) for b in (low, high))
         return gymnasium.spaces.Box(lows, highs, shape, dtype)
@@ -217,7 +217,7 @@ class GymnaxEnv(SuiteEnv):
         if kind == "Discrete":
             return Discrete(int(space.n)), lambda a: jnp.reshape(a, ()).astype(jnp.int32)
         if kind == "Box":
-            low, high, shape = _box_bounds(space, self.name)
+            low, high, shape = _box_bounds(space)
             return Box(low, high, (len(low),)), lambda a: jnp.reshape(a, shape).astype(jnp.float32)
         raise RewardRiskError(f"{self.name}: action space {kind} is not supported (Box, Discrete)")
 

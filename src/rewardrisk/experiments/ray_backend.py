@@ -249,7 +249,7 @@ def _task(config, algo, run_index, block, pending, queue, cache_dir, devices, ke
         folder.mkdir(parents=True, exist_ok=True)
     else:
         folder = Path(tempfile.mkdtemp(prefix="rewardrisk-block-"))
-        for name, data in (ray_get(keeper.get.remote(key)) or {}).items():
+        for name, data in (import_ray().get(keeper.get.remote(key)) or {}).items():
             (folder / name).write_bytes(data)
 
     def report(algo, done, total, n_runs, phase="training"):
@@ -258,7 +258,7 @@ def _task(config, algo, run_index, block, pending, queue, cache_dir, devices, ke
     def send_checkpoint(done, total):
         if keeper is not None and not storage:
             files = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")}
-            keeper.put.remote(key, files, done, ray_module().get_runtime_context().get_node_id())
+            keeper.put.remote(key, files, done, import_ray().get_runtime_context().get_node_id())
 
     def resumed(done, total):
         if keeper is not None:
@@ -280,16 +280,6 @@ def _task(config, algo, run_index, block, pending, queue, cache_dir, devices, ke
         )
     except RUN_FAILURES as err:  # the run's env failed: the driver marks it, the sweep goes on
         return UnitFailure(algo, run_index, pending, str(err), block)
-
-
-def ray_module():
-    import ray
-
-    return ray
-
-
-def ray_get(ref):
-    return ray_module().get(ref)
 
 
 @dataclasses.dataclass
