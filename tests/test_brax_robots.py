@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from rewardrisk import envs
+from rewardrisk.compute import programs
 from rewardrisk.envs import brax_robots as br
 from rewardrisk.errors import RewardRiskError
 from rewardrisk.evaluation.episodes import rollout_episodes
@@ -212,6 +213,22 @@ def test_backends_and_options_are_checked_and_recorded():
     assert q_address.tolist() == qd_address.tolist() == [3, 4, 5, 6, 7, 8]
     np.testing.assert_allclose(low, np.radians([-150, -150, -45] * 2), rtol=1e-5)  # the model has 6 digits
     np.testing.assert_allclose(high, np.radians([0, 0, 45] * 2), atol=1e-6)
+
+
+def test_a_robots_programs_are_keyed_by_its_data_and_kept_on_disk():
+    """The robots hold Brax's env object, which is not plain data: their identity (name, settings, the
+    simulator's versions) keys the training and evaluation programs on disk instead."""
+    hopper = programs.key_of(envs.make("hopper-brax"))
+    assert hopper is not None and "hopper-brax" in hopper and "brax" in hopper and "mujoco" in hopper
+    assert hopper == programs.key_of(envs.make("hopper-brax", backend="positional"))
+    others = [
+        envs.make("walker-brax"),
+        envs.make("hopper-brax", noise=False),
+        envs.make("hopper-brax", reward_noise_cap=0.25),
+        envs.make("hopper-brax", backend="generalized"),
+    ]
+    assert len({hopper, *(programs.key_of(env) for env in others)}) == 5
+    assert programs.key_of(paper_config("hopper-brax", "rmad-ppo"), False, envs.make("hopper-brax")) is not None
 
 
 # --- training ------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from test_trading import minute_csv
 from rewardrisk import envs
 from rewardrisk.compute import programs
 from rewardrisk.training import Trainer, paper_config
-from rewardrisk.training.engines import program_key
+from rewardrisk.training.engines import CompiledRuns, program_key
 
 
 @pytest.fixture
@@ -125,6 +125,33 @@ def test_a_trainer_is_keyed_by_its_data_and_a_given_algorithm_is_not_kept(kept):
     plain = jax.jit(jax.vmap(lambda s, lv: Trainer(config).run(s, lv, 2)))(state, levels)
     for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(plain)):  # the kept program is the program
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_simulators_state_in_a_programs_trees_is_kept_when_it_has_nothing_static(kept):
+    """A JAX suite's state classes (gymnax's and Brax's pytree dataclasses) ride in a training's carry:
+    its programs are kept and read back bitwise, as the bundled envs' are."""
+    config = paper_config("gymnax:CartPole-v1", "ppo", total_steps=256, batch_size=128)
+    engine = CompiledRuns(Trainer(config), 1)
+    state = engine.init(np.arange(2))
+    assert type(state.env.state.inner.env).__module__.startswith("gymnax.")
+    first = engine.chunk_program(1)(state, jnp.zeros(2, jnp.float32))
+    assert {p.name.split("-")[0] for p in kept.iterdir()} == {"init", "chunk"}
+    second = CompiledRuns(Trainer(config), 1).chunk_program(1)(state, jnp.zeros(2, jnp.float32))  # read back
+    assert type(second[0].env.state.inner.env) is type(first[0].env.state.inner.env)
+    for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(second)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+    def node(module: str, static: bool) -> dict:
+        kind = dataclasses.make_dataclass("Node", ["x", "tag"])
+        kind.__module__ = module
+        data, meta = (["x"], ["tag"]) if static else (["x", "tag"], [])
+        jax.tree_util.register_dataclass(kind, data_fields=data, meta_fields=meta)
+        return programs._nodes([jax.tree.structure(kind(jnp.zeros(1), "a" if static else None))])
+
+    assert programs._keepable(node("brax.base", static=False), serialised=True)
+    assert not programs._keepable(node("brax.base", static=True), serialised=True)  # its static fields: not written
+    assert not programs._keepable(node("somewhere.else", static=False), serialised=False)
+    assert programs._keepable(node("rewardrisk.x", static=True), serialised=False)  # an input's tree is only keyed
 
 
 def test_an_error_while_tracing_is_the_functions_own(kept):

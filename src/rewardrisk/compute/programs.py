@@ -51,6 +51,9 @@ _TRACING_FLAGS = (
     "jax_numpy_dtype_promotion",
 )
 _OWN_MODULES = ("rewardrisk.", "optax.")  # whose NamedTuples a kept program's trees may hold
+# simulators whose state classes (pytree dataclasses without static fields) a kept program's trees may
+# hold: an env of theirs keys its programs by their version (`program_identity`)
+_SIMULATOR_MODULES = ("brax.", "gymnax.")
 
 
 class Undescribable(TypeError):
@@ -128,13 +131,14 @@ def _signature(args) -> str:
     return f"{tree}|" + ";".join(f"{a.str_short()}:{getattr(a, 'weak_type', False)}" for a in avals)
 
 
-def _node_types(trees) -> set[type]:
-    found: set[type] = set()
+def _nodes(trees) -> dict[type, set]:
+    """Each node type of the trees, with the auxiliary data its nodes carry."""
+    found: dict[type, set] = {}
 
     def walk(treedef) -> None:
         node = treedef.node_data()
         if node is not None:
-            found.add(node[0])
+            found.setdefault(node[0], set()).add(_hashable(node[1]))
         for child in treedef.children():
             walk(child)
 
@@ -143,19 +147,50 @@ def _node_types(trees) -> set[type]:
     return found
 
 
+def _hashable(aux):
+    try:
+        hash(aux)
+    except TypeError:
+        return repr(aux)
+    return aux
+
+
 def _own(kind: type) -> bool:
     return kind.__module__ == "builtins" or kind.__module__.startswith(_OWN_MODULES)
+
+
+def _keepable(nodes: dict[type, set], serialised: bool) -> bool:
+    """Whether a kept program may take (`serialised` False) or give (True) trees of these nodes: builtins,
+    and classes of this package, optax and the simulators. A tree it gives is serialised by jax.export,
+    which can write NamedTuples and classes whose nodes carry no auxiliary data (by their names); a tree
+    it takes only needs its classes' code covered by the key (this package's: the source digest)."""
+    for kind, aux in nodes.items():
+        if kind.__module__ == "builtins":
+            continue
+        if not kind.__module__.startswith(_OWN_MODULES + _SIMULATOR_MODULES):
+            return False
+        if hasattr(kind, "_fields") or aux <= {(), None} or (_own(kind) and not serialised):
+            continue
+        return False
+    return True
 
 
 _registered: set[type] = set()
 
 
 def _register(kinds) -> None:
-    """jax.export serialises a NamedTuple node by a registered name: module:qualname."""
+    """jax.export serialises a class's nodes by a registered name, module:qualname: a NamedTuple's as
+    such, a simulator's state dataclass's with its (empty) auxiliary data."""
     for kind in kinds:
         if kind in _registered:
             continue
-        jax.export.register_namedtuple_serialization(kind, serialized_name=f"{kind.__module__}:{kind.__qualname__}")
+        name = f"{kind.__module__}:{kind.__qualname__}"
+        if hasattr(kind, "_fields"):
+            jax.export.register_namedtuple_serialization(kind, serialized_name=name)
+        else:
+            jax.export.register_pytree_node_serialization(
+                kind, serialized_name=name, serialize_auxdata=lambda aux: b"", deserialize_auxdata=lambda data: ()
+            )
         _registered.add(kind)
 
 
@@ -163,7 +198,7 @@ def _import_types(names) -> list[type]:
     kinds = []
     for name in names:
         module, _, qualname = name.partition(":")
-        if not module.startswith(_OWN_MODULES):
+        if not module.startswith(_OWN_MODULES + _SIMULATOR_MODULES):
             raise ValueError(f"a kept program names {name!r}")
         value: Any = importlib.import_module(module)
         for part in qualname.split("."):
@@ -177,7 +212,8 @@ class CachedProgram:
 
     A kept program takes its arguments' leaves (their tree is part of its key, and may hold
     this package's pytree classes, whose code the source digest covers); its results keep
-    their tree (NamedTuples of this package and optax, dicts, lists, tuples)."""
+    their tree (NamedTuples of this package and optax, the simulators' state dataclasses without
+    static fields, as Brax's and gymnax's are, dicts, lists, tuples)."""
 
     def __init__(self, fn: Callable, key: str | None, name: str):
         self._fn, self._jit = fn, jax.jit(fn)
@@ -196,7 +232,7 @@ class CachedProgram:
 
     def _program(self, directory: Path, signature: str, args) -> Callable:
         leaves, in_tree = jax.tree.flatten(args)
-        if " at 0x" in signature or not all(_own(k) for k in _node_types([in_tree])):
+        if " at 0x" in signature or not _keepable(_nodes([in_tree]), serialised=False):
             return self._jit  # a tree of a user's classes (or one naming an object): their code is not keyed
         text = "\n".join((self.name, str(self.key), signature, _flags(), _environment_digest()))
         path = directory / f"{self.name}-{hashlib.sha256(text.encode()).hexdigest()[:32]}{SUFFIX}"
@@ -205,9 +241,10 @@ class CachedProgram:
             try:
                 flat = jax.jit(lambda *xs: self._fn(*jax.tree.unflatten(in_tree, xs)))
                 exported = jax.export.export(flat)(*leaves)
-                kinds = {k for k in _node_types([exported.out_tree]) if hasattr(k, "_fields")}
-                if not all(_own(k) for k in kinds):
+                nodes = _nodes([exported.out_tree])
+                if not _keepable(nodes, serialised=True):
                     return self._jit
+                kinds = {k for k in nodes if k.__module__ != "builtins"}
                 _register(kinds)
                 blob = exported.serialize()
             except Exception:  # not exportable (or a bug, which the jit then raises as it would): jitted

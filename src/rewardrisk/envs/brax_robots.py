@@ -28,6 +28,7 @@ import functools
 import io
 import warnings
 from collections.abc import Callable
+from importlib import metadata
 
 import jax
 import jax.numpy as jnp
@@ -121,6 +122,19 @@ class BraxRobot(FunctionalEnv):
         self.observation_bounds = ((-inf,) * n_obs + (0.0,), (inf,) * n_obs + (1.0,))
         self.joints = _actuated_joints(self.brax_name, backend)
         self.frame_rate = 1.0 / float(self.brax.dt)  # steps a second: Brax's control step is 8 ms on both robots
+
+    def program_identity(self) -> dict:
+        """What its traced programs are a function of (`compute.programs.describe`): the robot, its
+        settings and the simulator's versions. Brax's env object is not plain data; without this the
+        robots' training and evaluation programs were traced anew by every command (15 s for an
+        evaluation's) instead of read back from disk."""
+        return {
+            "name": self.name,
+            "backend": self.backend,
+            "noise": self.noise,
+            "reward_noise_cap": self.reward_noise_cap,
+            "versions": {package: metadata.version(package) for package in ("brax", "mujoco")},
+        }
 
     def _reset(self, key, params):
         return self.brax.reset(key)
