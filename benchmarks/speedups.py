@@ -34,7 +34,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import fmt_rate, machine, prepare, side_by_side, table
+from common import fmt_rate, levels_for, machine, prepare, side_by_side, table
 
 PPO_FAMILY = ["ppo", "rmad-ppo", "rcvar-ppo"]
 TRPO_FAMILY = ["trpo", "rmad-trpo", "rcvar-trpo", "trvo"]
@@ -88,6 +88,31 @@ def devices_speedup(cores: int, repeats: int) -> tuple[list, dict]:
     ]
     print(rows, flush=True)
     return rows, {"walls": {str(d): w for d, w in walls.items()}}
+
+
+def trpo_train(cores: int, repeats: int) -> tuple[list, dict]:
+    """The TRPO family against rmad-ppo end to end: one whole `train` of 25 bandit runs x 100k steps
+    on every device, its programs loaded from the on-disk cache (a warm-up compiles them), in turns."""
+    from rewardrisk.errors import quiet_coherence
+    from rewardrisk.training import paper_config, train
+
+    algos = ["rmad-ppo", "rcvar-ppo", "rmad-trpo", "rcvar-trpo", "trvo"]
+    configs = {a: paper_config("bandit", a, total_steps=100_000) for a in algos}
+    levels = {a: levels_for("bandit", a, 5) for a in algos}
+    walls: dict = {a: [] for a in algos}
+    with quiet_coherence():
+        for a in algos:  # warm-up: compiles into the cache
+            train(configs[a], levels[a], range(5), progress=False, devices=cores)
+        for _ in range(repeats):
+            for a in algos:
+                walls[a].append(train(configs[a], levels[a], range(5), progress=False, devices=cores).wall_time)
+    base = statistics.median(walls["rmad-ppo"])
+    rows = []
+    for a, w in walls.items():
+        m = statistics.median(w)
+        rows.append([a, f"{m:.1f} ({min(w):.1f}-{max(w):.1f})", f"{25 * 100_000 / m:,.0f}", f"{base / m:.2f}"])
+    print(rows, flush=True)
+    return rows, {"walls": walls}
 
 
 def evaluation_devices(cores: int, repeats: int) -> tuple[list, dict]:
@@ -186,7 +211,7 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default="../results/bench")
     parser.add_argument("--repeats", type=int, default=3)
-    parts_all = ["trpo", "devices", "evaluation", "train", "compile", "make-run"]
+    parts_all = ["trpo", "trpo-train", "devices", "evaluation", "train", "compile", "make-run"]
     parser.add_argument("--only", choices=parts_all, nargs="*", default=parts_all)
     args = parser.parse_args()
     import jax
@@ -202,6 +227,11 @@ def main():
     if "trpo" in args.only:
         rows, data["trpo"] = trpo_cost(args.repeats)
         parts.append(table(["runs", "algorithm", "steps/s", "/ PPO family"], rows))
+    if "trpo-train" in args.only:
+        rows, data["trpo-train"] = trpo_train(cores, args.repeats)
+        parts.append(
+            table(["algorithm", "train wall s (25 runs x 100k steps)", "steps/s", "rmad-ppo's wall / its"], rows)
+        )
     if "devices" in args.only:
         rows, data["devices"] = devices_speedup(cores, args.repeats)
         parts.append(table(["devices", "train wall s (25 runs x 100k steps)", "steps/s", "speed-up"], rows))

@@ -397,6 +397,38 @@ def test_evaluation_and_bootstrap_interval_cover_the_truth():
     assert lo < 0.6 < hi and hi - lo < 0.05
 
 
+@pytest.mark.parametrize("tails", [True, False])
+def test_a_bootstrap_resample_is_the_batchs_sample_reweighted_by_its_episodes_copies(tails):
+    """Each resample's measures from the batch's one sample, reweighted (`evaluation.measured`), equal
+    those of the resampled episodes built and measured as `risk.measures` measures any batch: ties,
+    early ends and absorbing tails included, to float32 rounding."""
+    from rewardrisk.evaluation import measured
+    from rewardrisk.risk import measures as m
+    from rewardrisk.risk.summary import episode_returns
+
+    rng = np.random.default_rng(3)
+    n, t_max, b, gamma = 12, 40, 64, 0.97
+    rewards = jnp.asarray(np.round(rng.normal(1.0, 1.0, (n, t_max)) * 2) / 2, jnp.float32)  # ties
+    lengths = jnp.asarray(rng.integers(5, t_max + 1, n)) if tails else None
+    episodes = measured.EpisodeBatch(rewards, lengths, jnp.full(n, -0.5, jnp.float32) if tails else None)
+    alphas = jnp.asarray([0.05, 0.1, 0.3, 0.5, 1.0], jnp.float32)
+    indices = jnp.asarray(measured.bootstrap_indices(n, b, 0))
+    r, w = measured._sample(episodes, gamma, t_max)
+    counts = measured._counts(indices, n, w.dtype)
+    assert counts.sum(-1).tolist() == [n] * b and counts[0, 2] == np.sum(np.asarray(indices[0]) == 2)
+    ws = measured._resampled_weights(w, counts, t_max, tails)
+    built = jax.tree.map(lambda x: None if x is None else x[indices], episodes)  # [B, N, ...]
+    rs, wb = measured._sample(built, gamma, t_max)
+    np.testing.assert_allclose(
+        measured.resampled_rcvar(r, ws, alphas), m.rcvar(rs[:, None], wb[:, None], alphas[None]), atol=2e-6
+    )
+    for measure in (m.expected_reward, m.rmad, m.volatility):
+        np.testing.assert_allclose(measure(jnp.broadcast_to(r, ws.shape), ws), measure(rs, wb), atol=2e-6)
+    g = episode_returns(rewards, gamma, lengths, t_max, episodes.tail_reward)
+    g_built = episode_returns(built.rewards, gamma, built.lengths, t_max, built.tail_reward)
+    np.testing.assert_allclose(counts @ g / n, m.return_mean(g_built), rtol=1e-6)
+
+
 def test_deterministic_actor_uses_the_mean():
     config = paper_config("bandit", "ppo")
     trainer = Trainer(config)

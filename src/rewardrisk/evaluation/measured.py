@@ -46,6 +46,46 @@ def _sample(episodes: EpisodeBatch, gamma, horizon):
     )
 
 
+def _counts(indices, n_episodes: int, dtype):
+    """How many times each episode is drawn in each resample: indices [B, N] -> [B, N]."""
+    rows = jnp.arange(indices.shape[0])[:, None]
+    return jnp.zeros((indices.shape[0], n_episodes), dtype).at[rows, indices].add(1)
+
+
+def _resampled_weights(w, counts, t_max: int, tails: bool):
+    """The weights [B, n] that each resample's episodes give the batch's sample (r, w) [n].
+
+    A resample's weighted sample is the batch's, each episode's points counted as often as the
+    episode is drawn, renormalised (the occupancy weights are normalised over the whole batch:
+    docs/math.md §1): every measure of the resample is the measure of (r, w * copies / sum).
+    So the resampled episodes are never built, and the sample is sorted once for every resample."""
+    n_episodes = counts.shape[-1]
+    episode_of = jnp.repeat(jnp.arange(n_episodes), t_max)  # the step samples, episode by episode
+    if tails:  # then one absorbing tail pseudo-sample per episode
+        episode_of = jnp.concatenate([episode_of, jnp.arange(n_episodes)])
+    ws = counts[:, episode_of] * w
+    return ws / jnp.sum(ws, axis=-1, keepdims=True)
+
+
+def resampled_rcvar(r, ws, alphas):
+    """RCVaR at each alpha of one sample r [n] under each of the weightings ws [B, n]: [B, A], the
+    value of `risk.measures.rcvar` on each, from one sort of r.
+
+    The quantile rho (RVaR, the smallest r_i whose weight at or below it reaches alpha, with
+    `risk.measures`' slack of 16 ulps) is found in each weighting's cumulative sum over the sorted
+    sample; the tail sum is taken as `rcvar` takes it."""
+    order = jnp.argsort(r)
+    r_sorted = r[order]
+    cumulative = jnp.cumsum(ws[:, order], axis=-1)  # [B, n]
+    target = alphas - 16 * jnp.finfo(r.dtype).eps
+    first = jax.vmap(lambda c: jnp.searchsorted(c, target * c[-1], side="left"))(cumulative)  # [B, A]
+    rho = r_sorted[jnp.minimum(first, r.shape[-1] - 1)]
+    total = jnp.sum(ws, axis=-1, keepdims=True)  # [B, 1]
+    # alpha by alpha: [B, n] at a time, not [B, A, n]
+    tail = jax.lax.map(lambda rho_a: jnp.sum(ws * m.negative_part(r - rho_a[:, None]), axis=-1), rho.T).T
+    return rho * total - tail / alphas
+
+
 def _one_run(episodes, stochastic, objective, indices, alphas, gamma, lam, beta, horizon, confidence):
     values = episode_measures(
         episodes.rewards, gamma, episodes.lengths, horizon, episodes.tail_reward, alphas, lam, beta
@@ -56,15 +96,17 @@ def _one_run(episodes, stochastic, objective, indices, alphas, gamma, lam, beta,
     if stochastic is not None:
         out["stochastic_objective"] = objective.value(*_sample(stochastic, gamma, horizon))
     if indices is not None:  # every measure of every resample [B], then its percentile interval
-        resampled = jax.tree.map(lambda x: x[indices], episodes)
-        rs, ws = _sample(resampled, gamma, horizon)
-        g = episode_returns(resampled.rewards, gamma, resampled.lengths, horizon, resampled.tail_reward)
+        r, w = _sample(episodes, gamma, horizon)
+        counts = _counts(indices, episodes.rewards.shape[-2], w.dtype)  # [B, N]: each episode's copies
+        ws = _resampled_weights(w, counts, episodes.rewards.shape[-1], episodes.tail_reward is not None)
+        rs = jnp.broadcast_to(r, ws.shape)
+        g = episode_returns(episodes.rewards, gamma, episodes.lengths, horizon, episodes.tail_reward)
         draws = {
             "expected_reward": m.expected_reward(rs, ws),
             "rmad": m.rmad(rs, ws),
             "volatility": m.volatility(rs, ws),
-            "return_mean": m.return_mean(g),
-            "rcvar": m.rcvar(rs[:, None], ws[:, None], alphas[None]),  # [B, A]
+            "return_mean": counts @ g / counts.shape[-1],
+            "rcvar": resampled_rcvar(r, ws, alphas),  # [B, A]
         }
         if objective is not None:
             draws["objective"] = jax.vmap(objective.value)(rs, ws)
