@@ -58,7 +58,9 @@ def _resampled_weights(w, counts, t_max: int, tails: bool):
     A resample's weighted sample is the batch's, each episode's points counted as often as the
     episode is drawn, renormalised (the occupancy weights are normalised over the whole batch:
     docs/math.md §1): every measure of the resample is the measure of (r, w * copies / sum).
-    So the resampled episodes are never built, and the sample is sorted once for every resample."""
+    So the resampled episodes are never built, and the sample is sorted once for every resample.
+    An episode not drawn stays in with weight 0, as padding steps do: the measures (and an objective's
+    value) are functions of the weighted distribution, which points of weight 0 do not change."""
     n_episodes = counts.shape[-1]
     episode_of = jnp.repeat(jnp.arange(n_episodes), t_max)  # the step samples, episode by episode
     if tails:  # then one absorbing tail pseudo-sample per episode
