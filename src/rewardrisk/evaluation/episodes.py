@@ -23,7 +23,6 @@ from rewardrisk.evaluation.measured import EpisodeBatch, measure_runs
 from rewardrisk.risk.occupancy import episode_sample, resample
 from rewardrisk.risk.summary import DEFAULT_ALPHAS, checked_episodes
 from rewardrisk.rl.rollout import EnvCarry, reset_envs, step_envs
-from rewardrisk.rl.trained import actor
 
 Actor = Callable[[jax.Array, jax.Array], jax.Array]
 
@@ -179,12 +178,19 @@ def _(env: FunctionalEnv, policies, n_episodes: int, seed: int, key_indices=None
 @functools.lru_cache(maxsize=16)
 def _evaluation_program(env, network, n_episodes: int):
     """(params, keys) [n_runs, ...] -> the deterministic policy's episodes and the stochastic one's,
-    compiled once per env, policy and number of episodes."""
+    compiled once per env, policy and number of episodes. Both play the same keys side by side:
+    the program holds the env's step once (a Brax robot's evaluation compiled in half the time)."""
 
     def one_run(params, key):
-        det = evaluation_rollout(env, actor(network, params, True), key, n_episodes)
-        sto = evaluation_rollout(env, actor(network, params, False), key, n_episodes)
-        return det, sto
+        def play(deterministic):  # a traced flag: both policies' episodes are one rollout, vmapped
+            def act(k, obs):
+                dist = network.distribution(params, obs)
+                return jnp.where(deterministic, network.mode(dist), network.sample(k, dist))
+
+            return evaluation_rollout(env, act, key, n_episodes)
+
+        both = jax.vmap(play)(jnp.asarray([True, False]))  # one copy of the env's step in the program
+        return jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
 
     key = programs.key_of(env, network, n_episodes)
     return programs.CachedProgram(jax.vmap(one_run), key, "evaluation")
