@@ -315,9 +315,10 @@ def run_on_ray(
         cpus, gpus = task_resources(ray, options.devices_per_task)
         slots = task_slots(ray, cpus, gpus)
         work = _plan(store, config, units, options.runs_per_task, slots)
-        queue = ray.util.queue.Queue(actor_options={"num_cpus": 0})
         here = ray.get_runtime_context().get_node_id()
         affinity = ray.util.scheduling_strategies.NodeAffinitySchedulingStrategy(node_id=here, soft=False)
+        # the progress queue is an actor the driver polls: on a worker node, that node's loss ended the sweep
+        queue = ray.util.queue.Queue(actor_options={"num_cpus": 0, "scheduling_strategy": affinity})
         keeper = (
             ray.remote(num_cpus=0)(CheckpointKeeper)
             .options(name=keeper_name(store.root), scheduling_strategy=affinity)
