@@ -742,11 +742,16 @@ def test_packed_shuffle_rounds_bound_the_chance_of_a_tie():
     from rewardrisk.rl.minibatches import packed_rounds
 
     assert [packed_rounds(n) for n in (1, 2, 64, 80, 90, 400, 500, 2000)] == [1, 1, 1, 1, 2, 2, 0, 0]
-    tie = lambda n: n * (n - 1) / 2 / 2.0 ** (32 - (n - 1).bit_length())  # noqa: E731
+    tie = lambda n, bits=32: n * (n - 1) / 2 / 2.0 ** (bits - (n - 1).bit_length())  # noqa: E731
     assert tie(80) < 1e-4 < tie(90) and tie(400) ** 2 < 1e-4 < tie(500) ** 2
+    # 64-bit keys: the robots' batches of 4,000 and 8,000 leave 52 and 51 random bits, one round
+    sizes = (500, 4000, 8000, 10**5, 2 * 10**5, 10**6)
+    assert [packed_rounds(n, 64) for n in sizes] == [1, 1, 1, 1, 2, 0]
+    assert tie(10**5, 64) < 1e-4 < tie(2 * 10**5, 64) and tie(2 * 10**5, 64) ** 2 < 1e-4 < tie(10**6, 64) ** 2
+    assert 1 <= tie(3 * 10**6, 64) < 2 and packed_rounds(3 * 10**6, 64) == 0  # a bound in [1, 2) packs nothing
 
 
-@pytest.mark.parametrize("n", [6, 400, 500])
+@pytest.mark.parametrize("n", [6, 400, 500, 2000])
 def test_shuffled_indices_are_uniform_permutations(n):
     """Each is a permutation; over 3,000 seeded draws the position of item 0 and the item at
     position 0 are uniform (chi-square at p > 0.001; the draws are fixed, so this cannot flake),
@@ -1309,6 +1314,26 @@ def test_the_trainers_objective_carries_the_configs_line_search_and_offset():
     bound = Trainer(paper_config("bandit", "rmad-trpo", rmad_line_search="bound")).objective(0.3, 0)
     assert bound.line_search == "bound" and float(bound.lam) == pytest.approx(0.3)
     assert Trainer(paper_config("bandit", "rcvar-trpo", offset=False)).objective(0.2, 0).offset is False
+
+
+def test_a_large_batchs_shuffle_sorts_64_bit_keys_of_its_draws_two_words_whatever_jaxs_setting():
+    """n = 8,000: the high word then the low word of each key, the index in its 13 low bits, one round,
+    recomputed in numpy's uint64; the same order with JAX's 64-bit mode on. Beyond what 64-bit keys
+    pack, `jax.random.permutation` itself."""
+    from rewardrisk.rl.minibatches import packed_rounds, shuffled_indices
+
+    n, key = 8000, jax.random.PRNGKey(5)
+    assert packed_rounds(n) == 0 and packed_rounds(n, 64) == 1
+    words = np.asarray(jax.random.bits(key, (1, 2, n), jnp.uint32)).astype(np.uint64)
+    keys = (words[0, 0] << np.uint64(32)) | words[0, 1]
+    mask = np.uint64((1 << 13) - 1)
+    by_hand = (np.sort((keys & ~mask) | np.arange(n, dtype=np.uint64)) & mask).astype(np.int64)
+    drawn = jax.jit(shuffled_indices, static_argnums=1)(key, n)
+    assert drawn.dtype == jnp.int32 and np.asarray(drawn).tolist() == by_hand.tolist()
+    with jax.enable_x64(True):
+        assert np.asarray(shuffled_indices(key, n)).tolist() == by_hand.tolist()
+    assert packed_rounds(10**6, 64) == 0
+    np.testing.assert_array_equal(shuffled_indices(key, 10**6), jax.random.permutation(key, 10**6))
 
 
 def test_packed_rounds_switch_at_their_tie_bounds_and_index_bits_fit_the_largest_index():
