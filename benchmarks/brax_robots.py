@@ -1,10 +1,11 @@
 """The noisy Hopper in JAX (Brax) against the host paths, side by side, at the paper's Hopper settings
 (RMAD-PPO, batch 8000 = 16 envs x 500 steps, 10 epochs of minibatches of 64, std 1).
 
-    cd benchmarks && ../.venv/bin/python brax_robots.py [--out ../results/bench]
+    cd benchmarks && ../.venv/bin/python brax_robots.py [--sweeps] [--out ../results/bench]
 
 1. Raw stepping: `hopper-brax`'s vectorised step (Brax plus the paper's noise, automatic resets)
-   under `lax.scan` with random actions, 25 x 16 envs over every device: the ceiling of training.
+   under `lax.scan` with random actions, 25 x 16 envs over every device: the ceiling of training
+   (and `walker-brax`'s, 25 x 8 envs). A sweep's rate over it is the learner's share.
 2. Training end to end, compilation cached: 25 hopper-brax runs (5 levels x 5 seeds) vmapped over
    every device, the same on one device (one core: a Ray task's unit), and 1 run; env steps/s and
    the learner's overhead over raw stepping, all timed in turns (median of `--repeats`).
@@ -13,6 +14,7 @@
    (one run in one process, the unit of a host sweep; its steady state from two budgets, as
    `robot_cost.py` measures it), and SB3's PPO on `rewardrisk/HopperBrax-v0`, the same Brax
    dynamics through the library's gymnasium adapter (one env, one torch thread, n_steps 8000).
+`--sweeps`: only the two 25-run sweeps on every device, their raw stepping and the PyBullet host path.
 """
 
 from __future__ import annotations
@@ -35,17 +37,24 @@ from rewardrisk.rl.rollout import reset_envs, step_envs  # noqa: E402
 from rewardrisk.training import paper_config, train  # noqa: E402
 
 BATCH, N_ENVS, SWEEP_RUNS = 8000, 16, 25
+SWEEPS = (
+    "raw stepping, 25 x 16 envs",
+    "hopper-brax, 25 runs",
+    "walker raw stepping, 25 x 8 envs",
+    "walker-brax, 25 runs",
+)
 
 
-def raw_stepping(n_envs: int, n_steps: int, devices: int):
-    """A prepared program (as `common.prepare` returns) stepping n_envs noisy Hoppers n_steps times
-    with uniform random actions, the envs split over `devices`."""
-    env = envs.make("hopper-brax")
+def raw_stepping(n_envs: int, n_steps: int, devices: int, name: str = "hopper-brax"):
+    """A prepared program (as `common.prepare` returns) stepping n_envs noisy robots `name` n_steps
+    times with uniform random actions, the envs split over `devices`."""
+    env = envs.make(name)
 
     def run_block(key, carry):
         def one(carry, key):
             k_act, k_env = jax.random.split(key)
-            action = jax.random.uniform(k_act, (carry.obs.shape[0], 3), minval=-1.0, maxval=1.0)
+            shape = (carry.obs.shape[0], *env.action_space.shape)
+            action = jax.random.uniform(k_act, shape, minval=-1.0, maxval=1.0)
             carry, reward, *_ = step_envs(env, k_env, carry, action, env.gamma)
             return carry, reward.sum()
 
@@ -123,49 +132,63 @@ def main() -> None:
     parser.add_argument("--host-iterations", type=int, nargs=2, default=(2, 6))
     parser.add_argument("--sb3-steps", type=int, default=BATCH, help="SB3's budget per repeat (one rollout: 8000)")
     parser.add_argument("--sb3-repeats", type=int, default=1)
+    parser.add_argument(
+        "--sweeps", action="store_true", help="only the 25-run sweeps on every device and their raw stepping (no SB3)"
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     print(machine(), f"{DEVICES} JAX devices", flush=True)
 
-    sweep_envs = SWEEP_RUNS * N_ENVS
-    programs = {
-        "raw stepping, 25 x 16 envs": raw_stepping(sweep_envs, 500 * args.iterations, DEVICES),
-        "raw stepping, 16 envs": raw_stepping(N_ENVS, 500 * args.iterations, 1),
-        "hopper-brax, 25 runs": prepare("hopper-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, DEVICES),
-        "hopper-brax, 25 runs, 1 device": prepare("hopper-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, 1),
-        "hopper-brax, 1 run": prepare("hopper-brax", "rmad-ppo", 1, args.iterations, 1),
+    steps = 500 * args.iterations
+    makers = {
+        "raw stepping, 25 x 16 envs": lambda: raw_stepping(SWEEP_RUNS * N_ENVS, steps, DEVICES),
+        "raw stepping, 16 envs": lambda: raw_stepping(N_ENVS, steps, 1),
+        "hopper-brax, 25 runs": lambda: prepare("hopper-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, DEVICES),
+        "hopper-brax, 25 runs, 1 device": lambda: prepare("hopper-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, 1),
+        "hopper-brax, 1 run": lambda: prepare("hopper-brax", "rmad-ppo", 1, args.iterations, 1),
         # Walker2d at its paper batch (4000 = 8 envs x 500): what its projections are made from
-        "walker-brax, 25 runs": prepare("walker-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, DEVICES),
-        "walker-brax, 25 runs, 1 device": prepare("walker-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, 1),
+        "walker raw stepping, 25 x 8 envs": lambda: raw_stepping(SWEEP_RUNS * 8, steps, DEVICES, "walker-brax"),
+        "walker-brax, 25 runs": lambda: prepare("walker-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, DEVICES),
+        "walker-brax, 25 runs, 1 device": lambda: prepare("walker-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, 1),
     }
+    chosen = [name for name in makers if not args.sweeps or name in SWEEPS]
+    programs = {name: makers[name]() for name in chosen}
     for name, (_, _, compile_s) in programs.items():
         print(f"prepared {name} (compile {compile_s:.0f} s)", flush=True)
     ours = side_by_side(programs, args.repeats)
     host = host_rate(tuple(args.host_iterations))
     print(f"PyBullet host path, 1 run: {host['rate']:,.0f} steps/s", flush=True)
-    sb3 = sb3_rate(args.sb3_steps, args.sb3_repeats)
-    print(f"SB3 PPO on rewardrisk/HopperBrax-v0: {fmt_rate(sb3)} steps/s", flush=True)
+    sb3 = None if args.sweeps else sb3_rate(args.sb3_steps, args.sb3_repeats)
+    if sb3:
+        print(f"SB3 PPO on rewardrisk/HopperBrax-v0: {fmt_rate(sb3)} steps/s", flush=True)
 
-    sweep, single = ours["hopper-brax, 25 runs"], ours["hopper-brax, 1 run"]
-    raw_sweep, raw_single = ours["raw stepping, 25 x 16 envs"], ours["raw stepping, 16 envs"]
-    overhead = {"25 runs": raw_sweep["rate"] / sweep["rate"] - 1, "1 run": raw_single["rate"] / single["rate"] - 1}
     rows = [[name, fmt_rate(r), f"{r['compile_s']:.0f}"] for name, r in ours.items()]
-    rows += [
-        ["PyBullet `hopper`, host path, 1 run", f"{host['rate']:,.0f}", "-"],
-        ["SB3 PPO on `rewardrisk/HopperBrax-v0`", fmt_rate(sb3), "-"],
-    ]
+    rows.append(["PyBullet `hopper`, host path, 1 run", f"{host['rate']:,.0f}", "-"])
+    if sb3:
+        rows.append(["SB3 PPO on `rewardrisk/HopperBrax-v0`", fmt_rate(sb3), "-"])
     print(table(["program", "env steps/s", "compile s"], rows))
+    rate = {name: r["rate"] for name, r in ours.items()}
+    sweep = rate["hopper-brax, 25 runs"]
     ratios = {
-        "25 runs / PyBullet host (1 process)": sweep["rate"] / host["rate"],
-        f"25 runs / PyBullet host ({DEVICES} processes, linear)": sweep["rate"] / (DEVICES * host["rate"]),
-        "1 run / PyBullet host": single["rate"] / host["rate"],
-        "1 run / SB3 on the same Brax env": single["rate"] / sb3["rate"],
-        "25 runs / SB3 on the same Brax env": sweep["rate"] / sb3["rate"],
+        "25 runs / PyBullet host (1 process)": sweep / host["rate"],
+        f"25 runs / PyBullet host ({DEVICES} processes, linear)": sweep / (DEVICES * host["rate"]),
     }
+    if sb3:
+        ratios["1 run / PyBullet host"] = rate["hopper-brax, 1 run"] / host["rate"]
+        ratios["1 run / SB3 on the same Brax env"] = rate["hopper-brax, 1 run"] / sb3["rate"]
+        ratios["25 runs / SB3 on the same Brax env"] = sweep / sb3["rate"]
     for name, value in ratios.items():
         print(f"{name}: {value:.1f}x")
-    for name, value in overhead.items():
-        print(f"learner overhead over raw stepping, {name}: {value:.0%}")
+    # the learner's share: a sweep's rate over raw stepping of as many envs in the same script
+    shares = {
+        "hopper-brax, 25 runs": sweep / rate["raw stepping, 25 x 16 envs"],
+        "walker-brax, 25 runs": rate["walker-brax, 25 runs"] / rate["walker raw stepping, 25 x 8 envs"],
+    }
+    if sb3:
+        shares["hopper-brax, 1 run"] = rate["hopper-brax, 1 run"] / rate["raw stepping, 16 envs"]
+    overhead = {name: 1 / share - 1 for name, share in shares.items()}
+    for name, share in shares.items():
+        print(f"{name}: {share:.0%} of raw stepping (the learner adds {overhead[name]:.0%})")
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "brax_robots.json").write_text(
@@ -177,6 +200,7 @@ def main() -> None:
                     "host": host,
                     "sb3": sb3,
                     "ratios": ratios,
+                    "share_of_raw_stepping": shares,
                     "learner_overhead": overhead,
                 },
                 indent=2,
