@@ -72,6 +72,7 @@ bench: $(STAMP)
 	cd benchmarks && ../$(PY) sb3_adapter.py --out ../results/bench
 	cd benchmarks && ../$(PY) brax_robots.py --out ../results/bench
 	cd benchmarks && ../$(PY) robot_learner.py --out ../results/bench
+	cd benchmarks && ../$(PY) shuffle_robots.py --out ../results/bench
 	cd benchmarks && ../$(PY) suites_peer.py --out ../results/bench
 	cd benchmarks && ../$(PY) cluster_scaling.py nodes --out ../results/bench
 	cd benchmarks && ../$(PY) cluster_scaling.py robots --out ../results/bench
