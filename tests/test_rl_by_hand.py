@@ -1331,9 +1331,13 @@ def test_a_large_batchs_shuffle_sorts_64_bit_keys_of_its_draws_two_words_whateve
     drawn = jax.jit(shuffled_indices, static_argnums=1)(key, n)
     assert drawn.dtype == jnp.int32 and np.asarray(drawn).tolist() == by_hand.tolist()
     with jax.enable_x64(True):
-        assert np.asarray(shuffled_indices(key, n)).tolist() == by_hand.tolist()
+        drawn = shuffled_indices(key, n)
+        assert drawn.dtype == jnp.int32 and np.asarray(drawn).tolist() == by_hand.tolist()
     assert packed_rounds(10**6, 64) == 0
     np.testing.assert_array_equal(shuffled_indices(key, 10**6), jax.random.permutation(key, 10**6))
+    # a batch that 32-bit keys pack sorts 32-bit keys: its program holds no 64-bit type
+    program = lambda n: str(jax.make_jaxpr(lambda k: shuffled_indices(k, n))(key))  # noqa: E731
+    assert "u64" not in program(90) and "u64" in program(n)
 
 
 def test_packed_rounds_switch_at_their_tie_bounds_and_index_bits_fit_the_largest_index():
