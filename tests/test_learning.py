@@ -95,7 +95,8 @@ def greedy_behaviour(result, i):
 @pytest.mark.slow  # a learning check of 100k steps per run
 def test_bridge_ppo_takes_the_short_bridge_and_rcvar_ppo_the_long_one():
     """The categorical policy in the loop. Risk-neutral, the short bridge is worth more
-    (J 0.51 vs 0.37); at alpha 0.6 the long one is (RCVaR -0.06 vs -0.35)."""
+    (J 0.51 vs 0.37); at alpha 0.6, trained for the paper's budget (300k steps), the long one is
+    (RCVaR -0.06 vs -0.35)."""
     from rewardrisk.risk import measures as m
 
     neutral = train(paper_config("bridge", "ppo", total_steps=100_000), None, seeds=[0, 1], progress=False)
@@ -103,7 +104,7 @@ def test_bridge_ppo_takes_the_short_bridge_and_rcvar_ppo_the_long_one():
         kind, r, w = greedy_behaviour(neutral, i)
         assert kind["behaviour"] == "short-bridge", kind
         assert float(m.expected_reward(r, w)) > 0.45
-    averse = train(paper_config("bridge", "rcvar-ppo", total_steps=150_000), [0.6], seeds=[0, 1], progress=False)
+    averse = train(paper_config("bridge", "rcvar-ppo"), [0.6], seeds=[0, 1], progress=False)
     for i in range(2):
         kind, r, w = greedy_behaviour(averse, i)
         assert kind["behaviour"] == "long-bridge", kind
