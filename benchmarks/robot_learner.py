@@ -16,7 +16,18 @@ Layouts (`--layouts`):
 - `mapped`: the runs' updates one after another (`lax.map`), each the lone run's program (Adam
   over one flat vector, bias gradients as products): plain products, the runs in turn;
 - `vmapped-flat`: vmapped, Adam over one flat vector per run;
-- `gathered`: vmapped, each epoch's shuffled batch gathered once, then a scan over its minibatches.
+- `gathered`: vmapped, each epoch's shuffled batch gathered once, then a scan over its minibatches;
+- `permutation`: vmapped, the epochs' shuffle drawn by `jax.random.permutation` (as it was before
+  the batch's index rode in 64-bit keys);
+- `plain-order`: vmapped, every layer's weight gradient in `networks.dense`'s plain order (the
+  first layer's layout for all).
+
+Further parts, each off unless asked:
+- `--options NAME...`: the `vmapped` update compiled with each of `OPTIONS`' XLA options;
+- `--rollout-pieces`: stepping, then the same scan with the policy's sampling, with the critic's
+  values too, and the rollout as collected;
+- `--sorts`: the block's shuffle of each epoch and its alternatives (13 x 8,000 items);
+- `--products`: the second layers' products at the block's shapes, alone.
 """
 
 from __future__ import annotations
@@ -28,12 +39,22 @@ import json
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 from common import machine, pin_to_one_core, table
 
 from rewardrisk.training import use_cpu_devices
 
-LAYOUTS = ("vmapped", "mapped", "vmapped-flat", "gathered")
+LAYOUTS = ("vmapped", "mapped", "vmapped-flat", "gathered", "permutation", "plain-order")
+YNN = "xla_cpu_experimental_ynn_fusion_type"
+OPTIONS = {  # XLA:CPU's options for the update's compile, by name
+    "default": {},
+    "xnnpack": {"xla_cpu_use_xnnpack": True},
+    "onednn": {"xla_cpu_use_onednn": True},
+    "ynn-off": {YNN: ""},
+    "ynn-dots": {YNN: "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT"},
+    "ynn-dots-eltwise": {YNN: "LIBRARY_FUSION_TYPE_INDIVIDUAL_DOT,LIBRARY_FUSION_TYPE_ELTWISE"},
+}
 FAMILY = ("rmad-ppo", "rmad-trpo", "rcvar-trpo", "trvo")
 
 
@@ -90,6 +111,41 @@ def epochs_gathered():
         ppo.ppo_update = original
 
 
+@contextlib.contextmanager
+def shuffled_by_permutation():
+    """While tracing inside it, the epochs' shuffle packs 32-bit keys only, so a batch of 8,000 falls
+    back to `jax.random.permutation`."""
+    from rewardrisk.rl import minibatches
+
+    kept = minibatches.KEY_BITS
+    minibatches.KEY_BITS = (32,)
+    try:
+        yield
+    finally:
+        minibatches.KEY_BITS = kept
+
+
+@contextlib.contextmanager
+def plain_order_gradients():
+    """While tracing inside it, every layer counts as narrow: its weight gradient is taken in the
+    plain order `networks.dense` gives a first layer."""
+    from rewardrisk.rl import networks
+
+    kept = networks.NARROW
+    networks.NARROW = 10**9
+    try:
+        yield
+    finally:
+        networks.NARROW = kept
+
+
+LAYOUT_CONTEXTS = {
+    "gathered": epochs_gathered,
+    "permutation": shuffled_by_permutation,
+    "plain-order": plain_order_gradients,
+}
+
+
 def flat_adam_ppo():
     """PPO vmapped as usual (bias gradients as reduces) but with Adam over one flat vector per run."""
     from rewardrisk.rl import ppo, updates
@@ -139,57 +195,220 @@ def in_turns(programs: dict, repeats: int) -> dict:
     return results
 
 
-def pieces(args, config, levels, keys) -> tuple[list, dict]:
-    """Part 1: stepping, the rollout and each layout of the update, an iteration's pieces."""
+@dataclasses.dataclass
+class Block:
+    """One device's block of runs at the paper's settings: its trainers, states and first segment."""
+
+    config: Any
+    trainer: Any
+    one: Any  # the lone run's trainer (for `mapped`)
+    states: dict
+    collect: Any
+    segment: Any
+    levels: Any
+    update_keys: Any
+
+
+def make_block(args, config, levels, keys) -> Block:
     import jax
     import jax.numpy as jnp
 
     from rewardrisk.training.trainer import Trainer
 
-    trainers = {"vmapped": Trainer(config), "one": Trainer(config, one_run=True)}
-    trainer = trainers["vmapped"]
-    FlatAdamPPO = flat_adam_ppo()
+    trainer, one = Trainer(config), Trainer(config, one_run=True)
 
     def collect(state):
         return trainer.rollout.collect(state.env, state.policy_params, state.critic_params, state.key, trainer.n_steps)
 
-    states = {name: jax.jit(jax.vmap(t.init))(keys) for name, t in trainers.items()}
+    states = {"vmapped": jax.jit(jax.vmap(trainer.init))(keys), "one": jax.jit(jax.vmap(one.init))(keys)}
     collect_fn = jax.jit(jax.vmap(collect))
     segment, _ = collect_fn(states["vmapped"])
     update_keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.runs) + 1000)
-    plain = contextlib.nullcontext
-    stepping = stepping_program(trainer.env, args.runs * trainer.n_envs, trainer.n_steps)
-    programs = {"stepping": (*stepping, plain), "rollout": (collect_fn, (states["vmapped"],), plain)}
-    for layout in args.layouts:
-        if layout == "mapped":
-            one = trainers["one"]
-            fn = jax.jit(lambda st, seg, lv, k: jax.lax.map(lambda a: one.update(*a), (st, seg, lv, k)))
-            programs[layout] = (fn, (states["one"], segment, levels, update_keys), plain)
-        elif layout == "vmapped-flat":
-            flat = Trainer(config)
-            fields = dataclasses.fields(flat.policy_update)
-            flat.policy_update = FlatAdamPPO(**{f.name: getattr(flat.policy_update, f.name) for f in fields})
-            state = jax.jit(jax.vmap(flat.init))(keys)
-            programs[layout] = (jax.jit(jax.vmap(flat.update)), (state, segment, levels, update_keys), plain)
-        else:
-            context = epochs_gathered if layout == "gathered" else plain
-            programs[layout] = (
-                jax.jit(jax.vmap(trainer.update)),
-                (states["vmapped"], segment, levels, update_keys),
-                context,
-            )
-    results = in_turns(programs, args.repeats)
-    base = results["stepping"]["median_s"]
-    rows = [
+    return Block(config, trainer, one, states, collect_fn, segment, levels, update_keys)
+
+
+def rows_against(results: dict, base: str, digits: int = 3) -> list:
+    """Table rows: each program's median (range), its ratio to `base`'s, its compile + first run."""
+    base_s = results[base]["median_s"]
+    return [
         [
             name,
-            f"{r['median_s']:.3f} ({min(r['times']):.3f}-{max(r['times']):.3f})",
-            f"{r['median_s'] / base:.2f}",
+            f"{r['median_s']:.{digits}f} ({min(r['times']):.{digits}f}-{max(r['times']):.{digits}f})",
+            f"{r['median_s'] / base_s:.2f}",
             f"{r['compile_s']:.1f}",
         ]
         for name, r in results.items()
     ]
-    return rows, results
+
+
+def pieces(args, block: Block) -> tuple[list, dict]:
+    """Part 1: stepping, the rollout and each layout of the update, an iteration's pieces."""
+    import jax
+
+    from rewardrisk.training.trainer import Trainer
+
+    trainer = block.trainer
+    FlatAdamPPO = flat_adam_ppo()
+    update_args = (block.states["vmapped"], block.segment, block.levels, block.update_keys)
+    plain = contextlib.nullcontext
+    stepping = stepping_program(trainer.env, args.runs * trainer.n_envs, trainer.n_steps)
+    programs = {"stepping": (*stepping, plain), "rollout": (block.collect, (block.states["vmapped"],), plain)}
+    for layout in args.layouts:
+        if layout == "mapped":
+            one = block.one
+            fn = jax.jit(lambda st, seg, lv, k: jax.lax.map(lambda a: one.update(*a), (st, seg, lv, k)))
+            programs[layout] = (fn, (block.states["one"], *update_args[1:]), plain)
+        elif layout == "vmapped-flat":
+            flat = Trainer(block.config)
+            fields = dataclasses.fields(flat.policy_update)
+            flat.policy_update = FlatAdamPPO(**{f.name: getattr(flat.policy_update, f.name) for f in fields})
+            state = jax.jit(jax.vmap(flat.init))(jax.vmap(jax.random.PRNGKey)(jax.numpy.arange(args.runs)))
+            programs[layout] = (jax.jit(jax.vmap(flat.update)), (state, *update_args[1:]), plain)
+        else:
+            programs[layout] = (jax.jit(jax.vmap(trainer.update)), update_args, LAYOUT_CONTEXTS.get(layout, plain))
+    results = in_turns(programs, args.repeats)
+    return rows_against(results, "stepping"), results
+
+
+def compiler_options(args, block: Block) -> tuple[list, dict]:
+    """Part: the `vmapped` update compiled with each named set of XLA options, timed in turns."""
+    import jax
+
+    update_args = (block.states["vmapped"], block.segment, block.levels, block.update_keys)
+    lowered = jax.jit(jax.vmap(block.trainer.update)).lower(*update_args)
+    programs = {}
+    for name in args.options:
+        t0 = time.perf_counter()
+        compiled = lowered.compile(compiler_options=OPTIONS[name] or None)
+        print(f"  compiled with {name} in {time.perf_counter() - t0:.1f} s", flush=True)
+        programs[name] = (compiled, update_args, contextlib.nullcontext)
+    results = in_turns(programs, args.repeats)
+    return rows_against(results, args.options[0]), results
+
+
+def rollout_pieces(args, block: Block) -> tuple[list, dict]:
+    """Part: the rollout built up from stepping: the policy's sampling, then the critic's values, then
+    the rollout as training collects it (its transitions kept)."""
+    import jax
+
+    from rewardrisk.rl.networks import critic
+    from rewardrisk.rl.rollout import step_envs
+
+    trainer = block.trainer
+    env, policy, gamma = trainer.rollout.env, trainer.rollout.policy, trainer.rollout.gamma
+
+    def scan_of(with_policy: bool, with_critic: bool):
+        def run(state):
+            def one(carry, key):
+                k_act, k_env = jax.random.split(key)
+                out = 0.0
+                if with_policy:
+                    dist = policy.distribution(state.policy_params, carry.obs)
+                    action = policy.sample(k_act, dist)
+                    out = policy.log_prob(dist, action).sum()
+                else:
+                    shape = (carry.obs.shape[0], *env.action_space.shape)
+                    action = jax.random.uniform(k_act, shape, minval=-1.0, maxval=1.0)
+                if with_critic:
+                    out = out + critic(state.critic_params, carry.obs).sum()
+                carry, reward, *_ = step_envs(env, k_env, carry, action, gamma)
+                return carry, reward.sum() + out
+
+            return jax.lax.scan(one, state.env, jax.random.split(state.key, trainer.n_steps))
+
+        return jax.jit(jax.vmap(run))
+
+    state = (block.states["vmapped"],)
+    plain = contextlib.nullcontext
+    programs = {
+        "stepping, uniform actions": (scan_of(False, False), state, plain),
+        "with the policy's sampling": (scan_of(True, False), state, plain),
+        "with the critic's values too": (scan_of(True, True), state, plain),
+        "the rollout as collected": (block.collect, state, plain),
+    }
+    results = in_turns(programs, args.repeats)
+    return rows_against(results, "stepping, uniform actions"), results
+
+
+def looped(fn):
+    """A jitted program that calls fn on each of its inputs, stacked on a leading axis."""
+    import jax
+
+    return jax.jit(lambda xs: jax.lax.map(fn, xs))
+
+
+def sorts(args, n_items: int) -> tuple[list, dict]:
+    """Part: each epoch's shuffle of the block (n_items per run) and the sorts it could be built on,
+    `--calls` of them in one program, timed in turns: ms a shuffle of the whole block."""
+    import jax
+    import jax.numpy as jnp
+
+    from rewardrisk.rl.minibatches import shuffled_indices
+
+    n = n_items
+
+    def bits(k):
+        return jax.random.bits(k, (n,), jnp.uint32)
+
+    variants = {
+        "jax.random.permutation": lambda k: jax.random.permutation(k, n),
+        "shuffled_indices (ours: 64-bit packed keys)": lambda k: shuffled_indices(k, n),
+        "a plain sort of uint32": lambda k: jnp.sort(bits(k)),
+        "an argsort of uint32": lambda k: jnp.argsort(bits(k)),
+        "a sort of float32": lambda k: jnp.sort(jax.random.uniform(k, (n,))),
+    }
+    calls = args.calls
+    keys = jax.random.split(jax.random.PRNGKey(0), calls * args.runs).reshape(calls, args.runs, -1)
+    programs = {name: (looped(jax.vmap(fn)), (keys,), contextlib.nullcontext) for name, fn in variants.items()}
+    results = in_turns(programs, args.repeats)
+    for r in results.values():  # per call, in ms
+        r["times"] = [t / calls * 1e3 for t in r["times"]]
+        r["median_s"] = statistics.median(r["times"])
+    return rows_against(results, "jax.random.permutation", 2), results
+
+
+def products(args) -> tuple[list, dict]:
+    """Part: the products of a minibatch step's second layers (64 x 64) at the block's shapes, each
+    chained `--calls` times in one program (orthogonal factors keep the values bounded): us a
+    product, and its rate."""
+    import jax
+    import jax.numpy as jnp
+
+    runs, rows, width = args.runs, 64, 64  # the paper's minibatch, and the hidden layers' width
+
+    def orthogonal(key, batch):
+        q, _ = jnp.linalg.qr(jax.random.normal(key, (*batch, width, width)))
+        return q
+
+    def chained(x, w):
+        return jax.jit(lambda x, w: jax.lax.fori_loop(0, args.calls, lambda _, x: x @ w, x)), (x, w)
+
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    shapes = {  # name: (x, w, multiply-adds a product)
+        f"{runs} x [{rows},{width}] @ [{width},{width}] (batched, the runs' own weights)": (
+            orthogonal(k1, (runs,))[:, :rows],
+            orthogonal(k2, (runs,)),
+        ),
+        f"[{runs * rows},{width}] @ [{width},{width}] (the weights shared)": (
+            orthogonal(k1, (runs * rows // width,)).reshape(runs * rows, width),
+            orthogonal(k2, ()),
+        ),
+        f"{2 * runs} x [{rows},{width}] @ [{width},{width}] (the policy's and critic's stacked)": (
+            orthogonal(k1, (2 * runs,))[:, :rows],
+            orthogonal(k2, (2 * runs,)),
+        ),
+    }
+    programs = {name: (*chained(x, w), contextlib.nullcontext) for name, (x, w) in shapes.items()}
+    results = in_turns(programs, args.repeats)
+    rows_out = []
+    for name, r in results.items():
+        x = shapes[name][0]
+        flop = 2 * x.size * width
+        r["times"] = [t / args.calls * 1e6 for t in r["times"]]
+        r["median_s"] = statistics.median(r["times"])
+        spread = f"{min(r['times']):.0f}-{max(r['times']):.0f}"
+        rows_out.append([name, f"{r['median_s']:.0f} ({spread})", f"{flop / r['median_s'] / 1e3:.0f}"])
+    return rows_out, results
 
 
 def family(args) -> tuple[list, dict]:
@@ -219,6 +438,11 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--layouts", nargs="*", default=list(LAYOUTS), choices=LAYOUTS)
     parser.add_argument("--family", nargs="*", default=list(FAMILY), help="algorithms timed whole, the first the base")
+    parser.add_argument("--options", nargs="*", default=[], choices=list(OPTIONS), help="the first is the base")
+    parser.add_argument("--rollout-pieces", action="store_true")
+    parser.add_argument("--sorts", action="store_true")
+    parser.add_argument("--products", action="store_true")
+    parser.add_argument("--calls", type=int, default=200, help="sorts or products in one timed program")
     parser.add_argument("--out", type=Path, default=Path("../results/bench"))
     args = parser.parse_args()
     core = pin_to_one_core()
@@ -234,10 +458,28 @@ def main():
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.runs))
     print(f"{args.env}, {args.runs} runs on one core ({core}), batch {config.batch_size}; {machine()}", flush=True)
     out: dict = {}
+    timed_header = ["program", "s an iteration", "", "compile + first s"]
+    block = make_block(args, config, levels, keys) if args.layouts or args.options or args.rollout_pieces else None
     if args.layouts:
-        rows, out["pieces"] = pieces(args, config, levels, keys)
+        rows, out["pieces"] = pieces(args, block)
         print(f"an iteration's pieces ({args.algo}):")
-        print(table(["program", "s an iteration", "/ stepping", "compile + first s"], rows), flush=True)
+        print(table([*timed_header[:2], "/ stepping", timed_header[3]], rows), flush=True)
+    if args.options:
+        rows, out["options"] = compiler_options(args, block)
+        print(f"the vmapped update compiled with XLA's options, against {args.options[0]}:")
+        print(table(["options", "s an update", f"/ {args.options[0]}", "first run s"], rows), flush=True)
+    if args.rollout_pieces:
+        rows, out["rollout_pieces"] = rollout_pieces(args, block)
+        print("the rollout built up from stepping:")
+        print(table([*timed_header[:2], "/ stepping", timed_header[3]], rows), flush=True)
+    if args.sorts:
+        rows, out["sorts"] = sorts(args, config.batch_size)
+        print(f"each epoch's shuffle of {args.runs} x {config.batch_size} items, {args.calls} in a program:")
+        print(table(["shuffle or sort", "ms the block", "/ permutation", "compile + first s"], rows), flush=True)
+    if args.products:
+        rows, out["products"] = products(args)
+        print(f"the second layers' products, {args.calls} chained in a program:")
+        print(table(["product", "us", "GFLOP/s"], rows), flush=True)
     if args.family:
         rows, out["family"] = family(args)
         print(f"whole iterations, against {args.family[0]}:")
