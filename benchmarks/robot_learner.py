@@ -27,7 +27,12 @@ Further parts, each off unless asked:
 - `--rollout-pieces`: stepping, then the same scan with the policy's sampling, with the critic's
   values too, and the rollout as collected;
 - `--sorts`: the block's shuffle of each epoch and its alternatives (13 x 8,000 items);
-- `--products`: the second layers' products at the block's shapes, alone.
+- `--products`: the second layers' products at the block's shapes, alone;
+- `--profile`: one `vmapped` update under `jax.profiler`, its XLA operations ranked by their time.
+
+`--neighbour stepping|update` times all of it while another core runs the block's stepping or its
+update in a loop (a second process of this script, `--load`), as the other device of a sweep would:
+two devices whose updates coincide, as a sweep's do, share what the two cores share.
 """
 
 from __future__ import annotations
@@ -36,7 +41,10 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import os
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -227,6 +235,11 @@ def make_block(args, config, levels, keys) -> Block:
     return Block(config, trainer, one, states, collect_fn, segment, levels, update_keys)
 
 
+def update_args_of(block: Block) -> tuple:
+    """The `vmapped` update's arguments: the block's states, its first segment, levels and keys."""
+    return (block.states["vmapped"], block.segment, block.levels, block.update_keys)
+
+
 def rows_against(results: dict, base: str, digits: int = 3) -> list:
     """Table rows: each program's median (range), its ratio to `base`'s, its compile + first run."""
     base_s = results[base]["median_s"]
@@ -249,7 +262,7 @@ def pieces(args, block: Block) -> tuple[list, dict]:
 
     trainer = block.trainer
     FlatAdamPPO = flat_adam_ppo()
-    update_args = (block.states["vmapped"], block.segment, block.levels, block.update_keys)
+    update_args = update_args_of(block)
     plain = contextlib.nullcontext
     stepping = stepping_program(trainer.env, args.runs * trainer.n_envs, trainer.n_steps)
     programs = {"stepping": (*stepping, plain), "rollout": (block.collect, (block.states["vmapped"],), plain)}
@@ -274,7 +287,7 @@ def compiler_options(args, block: Block) -> tuple[list, dict]:
     """Part: the `vmapped` update compiled with each named set of XLA options, timed in turns."""
     import jax
 
-    update_args = (block.states["vmapped"], block.segment, block.levels, block.update_keys)
+    update_args = update_args_of(block)
     lowered = jax.jit(jax.vmap(block.trainer.update)).lower(*update_args)
     programs = {}
     for name in args.options:
@@ -430,6 +443,96 @@ def family(args) -> tuple[list, dict]:
     return rows, timed_rates
 
 
+def profile(args, block: Block, top: int = 14) -> tuple[list, dict]:
+    """Part: the `vmapped` update compiled with XLA:CPU's per-operation trace events, run once under
+    `jax.profiler` (the trace kept under `--out`), its operations ranked by their total time."""
+    import collections
+    import gzip
+    import re
+    import shutil
+
+    import jax
+
+    update_args = update_args_of(block)
+    lowered = jax.jit(jax.vmap(block.trainer.update)).lower(*update_args)
+    compiled = lowered.compile(compiler_options={"xla_cpu_enable_xprof_traceme": True})
+    jax.block_until_ready(compiled(*update_args))
+    shapes = {}  # each instruction's result type and what it is, from the optimized program
+    for line in compiled.as_text().splitlines():
+        m = re.match(r"\s*(?:ROOT )?%([\w.\-]+) = (\S+) (\w[\w-]*)\(", line)
+        if m:
+            kind = "YNNPACK fusion" if "__ynn_fusion" in line else m.group(3)
+            shapes[m.group(1)] = f"{kind} {m.group(2).split('{')[0]}"
+    trace_dir = args.out / "robot_learner_trace"
+    shutil.rmtree(trace_dir, ignore_errors=True)
+    t0 = time.perf_counter()
+    with jax.profiler.trace(str(trace_dir)):
+        jax.block_until_ready(compiled(*update_args))
+    wall_us = (time.perf_counter() - t0) * 1e6
+    events = json.loads(gzip.open(next(trace_dir.rglob("*.trace.json.gz"))).read())["traceEvents"]
+    total, calls = collections.Counter(), collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and e["name"] in shapes:  # XLA's operations, not the runtime's spans
+            total[e["name"]] += e.get("dur", 0.0)
+            calls[e["name"]] += 1
+    ops_us = sum(total.values())
+    rows = [
+        [name, shapes[name], f"{calls[name]:,}", f"{us / calls[name]:.1f}", f"{us / 1e3:.1f}", f"{us / ops_us:.1%}"]
+        for name, us in total.most_common(top)
+    ]
+    rest = ops_us - sum(us for _, us in total.most_common(top))
+    rows.append(
+        [
+            f"the other {len(total) - top} operations",
+            "",
+            f"{sum(calls.values()):,} in all",
+            "",
+            f"{rest / 1e3:.1f}",
+            f"{rest / ops_us:.1%}",
+        ]
+    )
+    result = {"wall_us": wall_us, "ops_us": ops_us, "ops": {n: [calls[n], us] for n, us in total.items()}}
+    return rows, result
+
+
+def load(args, block: Block) -> None:
+    """`--load`: the block's stepping or update, run again and again until this process is ended."""
+    import jax
+
+    if args.load == "update":
+        fn, fn_args = jax.jit(jax.vmap(block.trainer.update)), update_args_of(block)
+    else:
+        fn, fn_args = stepping_program(block.trainer.env, args.runs * block.trainer.n_envs, block.trainer.n_steps)
+    jax.block_until_ready(fn(*fn_args))
+    print("ready", flush=True)
+    while True:
+        jax.block_until_ready(fn(*fn_args))
+
+
+@contextlib.contextmanager
+def neighbour(args, cores: list[int]):
+    """While inside it, a second process on cores[1] runs `--load args.neighbour` (none: nothing)."""
+    if not args.neighbour:
+        yield None
+        return
+    if len(cores) < 2:
+        raise SystemExit("--neighbour needs two cores")
+    command = [sys.executable, __file__, "--load", args.neighbour, "--load-core", str(cores[1])]
+    command += ["--env", args.env, "--runs", str(args.runs)]
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None
+        for line in child.stdout:  # its programs compile first
+            if line.strip() == "ready":
+                break
+        else:
+            raise SystemExit(f"the --load process ended with code {child.wait()}")
+        yield cores[1]
+    finally:
+        child.kill()
+        child.wait()
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="hopper-brax")
@@ -442,9 +545,16 @@ def main():
     parser.add_argument("--rollout-pieces", action="store_true")
     parser.add_argument("--sorts", action="store_true")
     parser.add_argument("--products", action="store_true")
+    parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--neighbour", choices=("stepping", "update"), help="another core runs this meanwhile")
+    parser.add_argument("--load", choices=("stepping", "update"), help=argparse.SUPPRESS)
+    parser.add_argument("--load-core", type=int, help=argparse.SUPPRESS)  # the neighbour's process
     parser.add_argument("--calls", type=int, default=200, help="sorts or products in one timed program")
     parser.add_argument("--out", type=Path, default=Path("../results/bench"))
     args = parser.parse_args()
+    if args.load_core is not None:  # the neighbour's process, on its own core
+        os.sched_setaffinity(0, {args.load_core})
+    cores = sorted(os.sched_getaffinity(0))
     core = pin_to_one_core()
     use_cpu_devices(1)
     import jax
@@ -456,10 +566,27 @@ def main():
     config = paper_config(args.env, args.algo, total_steps=10**9)
     levels = jnp.asarray(levels_for(args.env, args.algo, args.runs), jnp.float32)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.runs))
-    print(f"{args.env}, {args.runs} runs on one core ({core}), batch {config.batch_size}; {machine()}", flush=True)
+    if args.load:
+        load(args, make_block(args, config, levels, keys))
+        return
+    with neighbour(args, cores) as other:
+        beside = f", core {other} running the block's {args.neighbour}" if other is not None else ""
+        print(
+            f"{args.env}, {args.runs} runs on one core ({core}{beside}), batch {config.batch_size}; {machine()}",
+            flush=True,
+        )
+        out = measure(args, config, levels, keys)
+    out["neighbour"] = args.neighbour
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"robot_learner_{args.env}.json").write_text(json.dumps(out, indent=1))
+
+
+def measure(args, config, levels, keys) -> dict:
+    """Every part asked for, printed as it ends: {part: its results}."""
     out: dict = {}
     timed_header = ["program", "s an iteration", "", "compile + first s"]
-    block = make_block(args, config, levels, keys) if args.layouts or args.options or args.rollout_pieces else None
+    needs_block = args.layouts or args.options or args.rollout_pieces or args.profile
+    block = make_block(args, config, levels, keys) if needs_block else None
     if args.layouts:
         rows, out["pieces"] = pieces(args, block)
         print(f"an iteration's pieces ({args.algo}):")
@@ -480,12 +607,16 @@ def main():
         rows, out["products"] = products(args)
         print(f"the second layers' products, {args.calls} chained in a program:")
         print(table(["product", "us", "GFLOP/s"], rows), flush=True)
+    if args.profile:
+        rows, out["profile"] = profile(args, block)
+        r = out["profile"]
+        print(f"the update's XLA operations, {r['ops_us'] / 1e6:.2f} s in all (one update, profiled):")
+        print(table(["operation", "what", "calls", "us a call", "ms", "share"], rows), flush=True)
     if args.family:
         rows, out["family"] = family(args)
         print(f"whole iterations, against {args.family[0]}:")
         print(table(["algorithm", "env steps/s", f"/ {args.family[0]}", "compile s"], rows), flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"robot_learner_{args.env}.json").write_text(json.dumps(out, indent=1))
+    return out
 
 
 if __name__ == "__main__":
