@@ -28,7 +28,8 @@ Further parts, each off unless asked:
   values too, and the rollout as collected;
 - `--sorts`: the block's shuffle of each epoch and its alternatives (13 x 8,000 items);
 - `--products`: the second layers' products at the block's shapes, alone;
-- `--profile`: one `vmapped` update under `jax.profiler`, its XLA operations ranked by their time.
+- `--profile`: one `vmapped` update (or `--profile-layout`'s) under `jax.profiler`, its XLA
+  operations ranked by their time.
 
 `--neighbour stepping|update` times all of it while another core runs the block's stepping or its
 update in a loop (a second process of this script, `--load`), as the other device of a sweep would:
@@ -444,8 +445,9 @@ def family(args) -> tuple[list, dict]:
 
 
 def profile(args, block: Block, top: int = 14) -> tuple[list, dict]:
-    """Part: the `vmapped` update compiled with XLA:CPU's per-operation trace events, run once under
-    `jax.profiler` (the trace kept under `--out`), its operations ranked by their total time."""
+    """Part: the update (`vmapped`, or the layout `--profile-layout`) compiled with XLA:CPU's
+    per-operation trace events, run once under `jax.profiler` (the trace kept under `--out`), its
+    operations ranked by their total time, each a share of all operations' time."""
     import collections
     import gzip
     import re
@@ -454,15 +456,17 @@ def profile(args, block: Block, top: int = 14) -> tuple[list, dict]:
     import jax
 
     update_args = update_args_of(block)
-    lowered = jax.jit(jax.vmap(block.trainer.update)).lower(*update_args)
+    with LAYOUT_CONTEXTS.get(args.profile_layout, contextlib.nullcontext)():  # traced by `lower`
+        lowered = jax.jit(jax.vmap(block.trainer.update)).lower(*update_args)
     compiled = lowered.compile(compiler_options={"xla_cpu_enable_xprof_traceme": True})
     jax.block_until_ready(compiled(*update_args))
     shapes = {}  # each instruction's result type and what it is, from the optimized program
     for line in compiled.as_text().splitlines():
-        m = re.match(r"\s*(?:ROOT )?%([\w.\-]+) = (\S+) (\w[\w-]*)\(", line)
-        if m:
+        m = re.match(r"\s*(?:ROOT )?%([\w.\-]+) = (.*?) ([a-z][\w-]*)\(", line)  # a type may be a tuple
+        if m and m.group(3) not in ("while", "conditional", "call"):  # their spans hold their bodies' ops
             kind = "YNNPACK fusion" if "__ynn_fusion" in line else m.group(3)
-            shapes[m.group(1)] = f"{kind} {m.group(2).split('{')[0]}"
+            result = re.sub(r"\{[^}]*\}", "", m.group(2))[:48]  # without layouts
+            shapes[m.group(1)] = f"{kind} {result}"
     trace_dir = args.out / "robot_learner_trace"
     shutil.rmtree(trace_dir, ignore_errors=True)
     t0 = time.perf_counter()
@@ -496,7 +500,8 @@ def profile(args, block: Block, top: int = 14) -> tuple[list, dict]:
 
 
 def load(args, block: Block) -> None:
-    """`--load`: the block's stepping or update, run again and again until this process is ended."""
+    """`--load`: the block's stepping or update, run again and again until the measuring process
+    (this one's parent) ends."""
     import jax
 
     if args.load == "update":
@@ -505,7 +510,8 @@ def load(args, block: Block) -> None:
         fn, fn_args = stepping_program(block.trainer.env, args.runs * block.trainer.n_envs, block.trainer.n_steps)
     jax.block_until_ready(fn(*fn_args))
     print("ready", flush=True)
-    while True:
+    parent = os.getppid()
+    while os.getppid() == parent:  # until the measuring process ends, however it ends
         jax.block_until_ready(fn(*fn_args))
 
 
@@ -518,7 +524,7 @@ def neighbour(args, cores: list[int]):
     if len(cores) < 2:
         raise SystemExit("--neighbour needs two cores")
     command = [sys.executable, __file__, "--load", args.neighbour, "--load-core", str(cores[1])]
-    command += ["--env", args.env, "--runs", str(args.runs)]
+    command += ["--env", args.env, "--algo", args.algo, "--runs", str(args.runs)]
     child = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout is not None
@@ -546,6 +552,7 @@ def main():
     parser.add_argument("--sorts", action="store_true")
     parser.add_argument("--products", action="store_true")
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--profile-layout", default="vmapped", choices=["vmapped", *LAYOUT_CONTEXTS])
     parser.add_argument("--neighbour", choices=("stepping", "update"), help="another core runs this meanwhile")
     parser.add_argument("--load", choices=("stepping", "update"), help=argparse.SUPPRESS)
     parser.add_argument("--load-core", type=int, help=argparse.SUPPRESS)  # the neighbour's process
@@ -610,8 +617,8 @@ def measure(args, config, levels, keys) -> dict:
     if args.profile:
         rows, out["profile"] = profile(args, block)
         r = out["profile"]
-        print(f"the update's XLA operations, {r['ops_us'] / 1e6:.2f} s in all (one update, profiled):")
-        print(table(["operation", "what", "calls", "us a call", "ms", "share"], rows), flush=True)
+        print(f"the {args.profile_layout} update's XLA operations, {r['ops_us'] / 1e6:.2f} s in all (one, profiled):")
+        print(table(["operation", "what", "calls", "us a call", "ms", "share of the operations"], rows), flush=True)
     if args.family:
         rows, out["family"] = family(args)
         print(f"whole iterations, against {args.family[0]}:")
