@@ -10,6 +10,7 @@ registration of the same environment, with the same hyper-parameters.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import statistics
@@ -35,6 +36,20 @@ def levels_for(env: str, algo: str, n_levels: int) -> list[float]:
         return [0.0] * n_levels
     table = PAPER_LEVELS.get(env, PAPER_LEVELS["bandit"])[trainer_algo.risk_param]
     return [table[i % len(table)] for i in range(n_levels)]
+
+
+@contextlib.contextmanager
+def shuffle_key_bits(widths: tuple[int, ...]):
+    """While tracing inside it, the epochs' shuffle packs keys of these widths only: `(32,)` sends a
+    batch of 8,000 back to `jax.random.permutation`, as the shuffle was before 64-bit keys."""
+    from rewardrisk.rl import minibatches
+
+    kept = minibatches.KEY_BITS
+    minibatches.KEY_BITS = widths
+    try:
+        yield
+    finally:
+        minibatches.KEY_BITS = kept
 
 
 def pin_to_one_core() -> int:

@@ -50,7 +50,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common import machine, pin_to_one_core, table
+from common import machine, pin_to_one_core, shuffle_key_bits, table
 
 from rewardrisk.training import use_cpu_devices
 
@@ -121,20 +121,6 @@ def epochs_gathered():
 
 
 @contextlib.contextmanager
-def shuffled_by_permutation():
-    """While tracing inside it, the epochs' shuffle packs 32-bit keys only, so a batch of 8,000 falls
-    back to `jax.random.permutation`."""
-    from rewardrisk.rl import minibatches
-
-    kept = minibatches.KEY_BITS
-    minibatches.KEY_BITS = (32,)
-    try:
-        yield
-    finally:
-        minibatches.KEY_BITS = kept
-
-
-@contextlib.contextmanager
 def plain_order_gradients():
     """While tracing inside it, every layer counts as narrow: its weight gradient is taken in the
     plain order `networks.dense` gives a first layer."""
@@ -150,7 +136,7 @@ def plain_order_gradients():
 
 LAYOUT_CONTEXTS = {
     "gathered": epochs_gathered,
-    "permutation": shuffled_by_permutation,
+    "permutation": lambda: shuffle_key_bits((32,)),
     "plain-order": plain_order_gradients,
 }
 
@@ -215,6 +201,7 @@ class Block:
     collect: Any
     segment: Any
     levels: Any
+    keys: Any  # the runs' init keys
     update_keys: Any
 
 
@@ -233,7 +220,7 @@ def make_block(args, config, levels, keys) -> Block:
     collect_fn = jax.jit(jax.vmap(collect))
     segment, _ = collect_fn(states["vmapped"])
     update_keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.runs) + 1000)
-    return Block(config, trainer, one, states, collect_fn, segment, levels, update_keys)
+    return Block(config, trainer, one, states, collect_fn, segment, levels, keys, update_keys)
 
 
 def update_args_of(block: Block) -> tuple:
@@ -276,7 +263,7 @@ def pieces(args, block: Block) -> tuple[list, dict]:
             flat = Trainer(block.config)
             fields = dataclasses.fields(flat.policy_update)
             flat.policy_update = FlatAdamPPO(**{f.name: getattr(flat.policy_update, f.name) for f in fields})
-            state = jax.jit(jax.vmap(flat.init))(jax.vmap(jax.random.PRNGKey)(jax.numpy.arange(args.runs)))
+            state = jax.jit(jax.vmap(flat.init))(block.keys)
             programs[layout] = (jax.jit(jax.vmap(flat.update)), (state, *update_args[1:]), plain)
         else:
             programs[layout] = (jax.jit(jax.vmap(trainer.update)), update_args, LAYOUT_CONTEXTS.get(layout, plain))
@@ -344,13 +331,6 @@ def rollout_pieces(args, block: Block) -> tuple[list, dict]:
     return rows_against(results, "stepping, uniform actions"), results
 
 
-def looped(fn):
-    """A jitted program that calls fn on each of its inputs, stacked on a leading axis."""
-    import jax
-
-    return jax.jit(lambda xs: jax.lax.map(fn, xs))
-
-
 def sorts(args, n_items: int) -> tuple[list, dict]:
     """Part: each epoch's shuffle of the block (n_items per run) and the sorts it could be built on,
     `--calls` of them in one program, timed in turns: ms a shuffle of the whole block."""
@@ -373,7 +353,8 @@ def sorts(args, n_items: int) -> tuple[list, dict]:
     }
     calls = args.calls
     keys = jax.random.split(jax.random.PRNGKey(0), calls * args.runs).reshape(calls, args.runs, -1)
-    programs = {name: (looped(jax.vmap(fn)), (keys,), contextlib.nullcontext) for name, fn in variants.items()}
+    looped = {name: jax.jit(lambda ks, fn=fn: jax.lax.map(jax.vmap(fn), ks)) for name, fn in variants.items()}
+    programs = {name: (fn, (keys,), contextlib.nullcontext) for name, fn in looped.items()}
     results = in_turns(programs, args.repeats)
     for r in results.values():  # per call, in ms
         r["times"] = [t / calls * 1e3 for t in r["times"]]
@@ -398,7 +379,7 @@ def products(args) -> tuple[list, dict]:
         return jax.jit(lambda x, w: jax.lax.fori_loop(0, args.calls, lambda _, x: x @ w, x)), (x, w)
 
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
-    shapes = {  # name: (x, w, multiply-adds a product)
+    shapes = {  # name: (x, w)
         f"{runs} x [{rows},{width}] @ [{width},{width}] (batched, the runs' own weights)": (
             orthogonal(k1, (runs,))[:, :rows],
             orthogonal(k2, (runs,)),
@@ -469,10 +450,8 @@ def profile(args, block: Block, top: int = 14) -> tuple[list, dict]:
             shapes[m.group(1)] = f"{kind} {result}"
     trace_dir = args.out / "robot_learner_trace"
     shutil.rmtree(trace_dir, ignore_errors=True)
-    t0 = time.perf_counter()
     with jax.profiler.trace(str(trace_dir)):
         jax.block_until_ready(compiled(*update_args))
-    wall_us = (time.perf_counter() - t0) * 1e6
     events = json.loads(gzip.open(next(trace_dir.rglob("*.trace.json.gz"))).read())["traceEvents"]
     total, calls = collections.Counter(), collections.Counter()
     for e in events:
@@ -495,7 +474,7 @@ def profile(args, block: Block, top: int = 14) -> tuple[list, dict]:
             f"{rest / ops_us:.1%}",
         ]
     )
-    result = {"wall_us": wall_us, "ops_us": ops_us, "ops": {n: [calls[n], us] for n, us in total.items()}}
+    result = {"ops_us": ops_us, "ops": {n: [calls[n], us] for n, us in total.items()}}
     return rows, result
 
 
@@ -591,13 +570,13 @@ def main():
 def measure(args, config, levels, keys) -> dict:
     """Every part asked for, printed as it ends: {part: its results}."""
     out: dict = {}
-    timed_header = ["program", "s an iteration", "", "compile + first s"]
+    timed_header = ["program", "s an iteration", "/ stepping", "compile + first s"]
     needs_block = args.layouts or args.options or args.rollout_pieces or args.profile
     block = make_block(args, config, levels, keys) if needs_block else None
     if args.layouts:
         rows, out["pieces"] = pieces(args, block)
         print(f"an iteration's pieces ({args.algo}):")
-        print(table([*timed_header[:2], "/ stepping", timed_header[3]], rows), flush=True)
+        print(table(timed_header, rows), flush=True)
     if args.options:
         rows, out["options"] = compiler_options(args, block)
         print(f"the vmapped update compiled with XLA's options, against {args.options[0]}:")
@@ -605,7 +584,7 @@ def measure(args, config, levels, keys) -> dict:
     if args.rollout_pieces:
         rows, out["rollout_pieces"] = rollout_pieces(args, block)
         print("the rollout built up from stepping:")
-        print(table([*timed_header[:2], "/ stepping", timed_header[3]], rows), flush=True)
+        print(table(timed_header, rows), flush=True)
     if args.sorts:
         rows, out["sorts"] = sorts(args, config.batch_size)
         print(f"each epoch's shuffle of {args.runs} x {config.batch_size} items, {args.calls} in a program:")

@@ -8,7 +8,6 @@ stepping, all on every device and timed in turns.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 from pathlib import Path
 
@@ -17,20 +16,7 @@ from rewardrisk.training import use_cpu_devices
 DEVICES = use_cpu_devices()  # before JAX computes anything: one device per core
 
 from brax_robots import N_ENVS, SWEEP_RUNS, raw_stepping  # noqa: E402
-from common import fmt_rate, machine, prepare, side_by_side, table  # noqa: E402
-
-from rewardrisk.rl import minibatches  # noqa: E402
-
-
-@contextlib.contextmanager
-def key_bits(widths: tuple[int, ...]):
-    """While tracing inside it, the shuffle packs keys of these widths only."""
-    kept = minibatches.KEY_BITS
-    minibatches.KEY_BITS = widths
-    try:
-        yield
-    finally:
-        minibatches.KEY_BITS = kept
+from common import fmt_rate, machine, prepare, shuffle_key_bits, side_by_side, table  # noqa: E402
 
 
 def main() -> None:
@@ -44,7 +30,7 @@ def main() -> None:
     programs["hopper-brax, 25 runs (64-bit keys)"] = prepare(
         "hopper-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, DEVICES
     )
-    with key_bits((32,)):
+    with shuffle_key_bits((32,)):
         programs["hopper-brax, 25 runs (jax.random.permutation)"] = prepare(
             "hopper-brax", "rmad-ppo", SWEEP_RUNS, args.iterations, DEVICES
         )
